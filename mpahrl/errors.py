@@ -1,0 +1,25 @@
+"""Typed errors. Every error a user can cause says what is wrong and what to do about it.
+
+The CLI turns any :class:`MpahrlError` into a one-paragraph message and a non-zero exit
+code instead of a traceback.
+"""
+
+from __future__ import annotations
+
+
+class MpahrlError(Exception):
+    """Base class of every error raised on purpose by mpahrl."""
+
+    exit_code: int = 2
+
+
+class RobotModelError(MpahrlError):
+    """A robot description (URDF/SRDF/generated Drake model) is missing, corrupt or stale."""
+
+
+class ConfigurationError(MpahrlError, ValueError):
+    """A joint configuration has the wrong shape, holds NaN/inf, or violates joint limits."""
+
+
+class EnvironmentSetupError(MpahrlError):
+    """The machine lacks something the simulator needs (e.g. a Vulkan device)."""
