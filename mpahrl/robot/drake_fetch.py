@@ -31,6 +31,9 @@ import pydrake.common  # noqa: E402,F401  (configures the "drake" logger; must p
 
 logging.getLogger("drake").setLevel(logging.ERROR)  # inertia/friction warnings of the stock URDF
 
+TCP_FRAME = "tcp"
+"""Drake frame equal to ManiSkill's ``Fetch.tcp`` (the ``gripper_link`` frame)."""
+
 
 def parse_srdf_pairs(srdf: Path) -> list[tuple[str, str]]:
     """The ``<disable_collisions>`` link pairs of an SRDF."""
@@ -46,7 +49,9 @@ def parse_srdf_pairs(srdf: Path) -> list[tuple[str, str]]:
 def add_fetch(plant, scene_graph, urdf: Path | str | None = None, srdf: Path | str | None = None):
     """Add the Fetch to an un-finalized ``plant``, weld its root to the world and return the
     model instance. Call :func:`apply_srdf_filters` after ``plant.Finalize()``."""
+    from pydrake.math import RigidTransform
     from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.tree import FixedOffsetFrame
 
     urdf = Path(urdf) if urdf is not None else DRAKE_FETCH_URDF
     if not urdf.is_file():
@@ -63,8 +68,11 @@ def add_fetch(plant, scene_graph, urdf: Path | str | None = None, srdf: Path | s
         raise RobotModelError(f"Drake could not parse the Fetch URDF {urdf}: {first}") from None
     try:
         plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(ROOT_LINK, model))
+        gripper = plant.GetFrameByName(TCP_LINK, model)
     except RuntimeError:
-        raise RobotModelError(f"{urdf} has no link {ROOT_LINK!r}; it is not the mpahrl Fetch model") from None
+        raise RobotModelError(f"{urdf} lacks link {ROOT_LINK!r} or {TCP_LINK!r}; it is not the mpahrl Fetch model") from None
+    # ManiSkill's Fetch.tcp is the gripper_link frame itself; name it so IK can ask for "tcp".
+    plant.AddFrame(FixedOffsetFrame(TCP_FRAME, gripper, RigidTransform()))
     return model
 
 
@@ -167,11 +175,15 @@ class DrakeFetch:
         return self.plant.EvalBodyPoseInWorld(self.plant_context, self.bodies[name]).GetAsMatrix4()
 
     def tcp_transform(self) -> np.ndarray:
-        """ManiSkill's ``Fetch.tcp``: the ``gripper_link`` frame."""
-        return self.link_transform(TCP_LINK)
+        """ManiSkill's ``Fetch.tcp``: the ``gripper_link`` frame (Drake frame ``"tcp"``)."""
+        return self.plant.GetFrameByName(TCP_FRAME, self.model).CalcPoseInWorld(self.plant_context).GetAsMatrix4()
 
     def finger_midpoint(self) -> np.ndarray:
-        """MS-HAB's ``tcp_pose`` position: the midpoint of the two finger link origins."""
+        """MS-HAB's ``tcp_pose`` position: the midpoint of the two finger link origins.
+
+        The finger origins sit at +-(0.015425 + q_finger) along gripper_link's y axis, so with
+        equal finger positions (the mimic gripper) this is exactly the gripper_link origin.
+        """
         a, b = (self.link_transform(n)[:3, 3] for n in FINGER_LINKS)
         return 0.5 * (a + b)
 

@@ -32,6 +32,13 @@ class SelfContact:
     min_separation: float
 
 
+def default_render_backend() -> str:
+    """ManiSkill's "gpu" renderer where CUDA exists, else SAPIEN's cpu renderer (lavapipe)."""
+    import torch
+
+    return "gpu" if torch.cuda.is_available() else "cpu"
+
+
 def make_maniskill_env(env_id: str = "Empty-v1", **kwargs):
     """``gym.make`` a ManiSkill env, turning a missing Vulkan device into a clear error."""
     import gymnasium as gym
@@ -39,6 +46,7 @@ def make_maniskill_env(env_id: str = "Empty-v1", **kwargs):
     import mani_skill.envs  # noqa: F401  (registers the envs)
 
     logging.getLogger("mani_skill").setLevel(logging.ERROR)
+    kwargs.setdefault("render_backend", default_render_backend())
     try:
         return gym.make(env_id, **kwargs)
     except RuntimeError as e:

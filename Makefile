@@ -1,0 +1,23 @@
+# The two commands of the README: `make demo` (main job) and `make test` (test-suite).
+# Both run `make setup` first, which is idempotent and takes seconds once done.
+.PHONY: setup demo test bench drake-models clean
+
+VENV := .venv
+
+setup:
+	@bash tools/setup.sh
+
+demo: setup
+	$(VENV)/bin/mpahrl demo
+
+test: setup
+	$(VENV)/bin/python -m pytest -q
+
+bench: setup
+	$(VENV)/bin/python bench/kinematics.py
+
+drake-models: setup
+	$(VENV)/bin/python tools/build_drake_fetch.py
+
+clean:
+	rm -rf $(VENV) drake_models/fetch outputs .pytest_cache

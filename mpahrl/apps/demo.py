@@ -1,0 +1,199 @@
+"""``mpahrl demo``: the main job on the embedded default.
+
+For now (foundation stage) it (1) proves that the Drake and SAPIEN Fetch agree, and (2) drives
+ManiSkill's Fetch through a short scripted routine with the same 13-D ``pd_joint_delta_pos``
+action the RL policies use: lower the torso, drive forward, turn around, raise the torso, reach, open and close
+the gripper. It checks that each phase did what it should and writes a plot, a camera image
+and a JSON summary. Later stages grow this into the full long-horizon task demo.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mpahrl import atomic_io
+from mpahrl.robot.fetch_spec import ACTION_LAYOUT, load_fetch_spec
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    out_dir: Path | str = "outputs/demo"
+    n_check: int = 200
+    steps: int = 180
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Phase:
+    name: str
+    steps: int
+    action: dict[str, float]  # joint group -> normalized command
+
+
+def scripted_phases() -> list[Phase]:
+    """The routine, in normalized action units ([-1, 1] per dimension)."""
+    return [
+        Phase("lower torso", 20, {"torso": -1.0}),
+        Phase("drive forward", 40, {"forward": 0.6}),
+        Phase("turn around", 40, {"yaw_rate": 0.5}),
+        Phase("raise torso", 20, {"torso": 1.0}),
+        Phase("reach", 20, {"shoulder_lift_joint": 0.5, "elbow_flex_joint": -0.5}),
+        Phase("open gripper", 10, {"gripper": 1.0}),
+        Phase("close gripper", 10, {"gripper": -1.0}),
+        Phase("settle", 20, {}),
+    ]
+
+
+def phase_action(phase: Phase) -> np.ndarray:
+    """Build the 13-D action of a phase from :data:`ACTION_LAYOUT` (no hard-coded indices)."""
+    a = np.zeros(ACTION_LAYOUT.dim, dtype=np.float32)
+    arm, body, base = ACTION_LAYOUT.arm.start, ACTION_LAYOUT.body.start, ACTION_LAYOUT.base.start
+    for key, v in phase.action.items():
+        if key in ACTION_LAYOUT.arm_joints:
+            a[arm + ACTION_LAYOUT.arm_joints.index(key)] = v
+        elif key == "torso":
+            a[body + ACTION_LAYOUT.body_joints.index("torso_lift_joint")] = v
+        elif key == "gripper":
+            a[ACTION_LAYOUT.gripper.start] = v
+        elif key == "forward":
+            a[base] = v
+        elif key == "yaw_rate":
+            a[base + 1] = v
+        else:
+            raise KeyError(key)
+    return a
+
+
+def run_scripted_fetch(steps: int, seed: int, render: bool = True) -> dict:
+    """Run the routine in ManiSkill (Empty-v1, Fetch, pd_joint_delta_pos); return the log."""
+    import torch
+    from mani_skill.utils.sapien_utils import look_at
+
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+
+    spec = load_fetch_spec()
+    env = make_maniskill_env(
+        "Empty-v1",
+        robot_uids="fetch",
+        obs_mode="state",
+        control_mode="pd_joint_delta_pos",
+        sim_backend="cpu",
+        render_mode="rgb_array" if render else None,
+        human_render_camera_configs=dict(width=640, height=480, pose=look_at([3.2, -2.2, 2.0], [1.0, 0.0, 0.6])),
+    )
+    try:
+        env.reset(seed=seed)
+        env.unwrapped.agent.reset(torch.as_tensor(spec.rest_qpos, dtype=torch.float32)[None])  # rest keyframe
+        robot = env.unwrapped.agent.robot
+        qs, tcps, names = [], [], []
+        tcp_link = env.unwrapped.agent.tcp
+        phases = scripted_phases()
+        schedule = [(p, phase_action(p)) for p in phases for _ in range(p.steps)][:steps]
+        qs.append(robot.get_qpos()[0].numpy().astype(np.float64))
+        tcps.append(tcp_link.pose.p[0].numpy().astype(np.float64))
+        for phase, action in schedule:
+            env.step(action)
+            qs.append(robot.get_qpos()[0].numpy().astype(np.float64))
+            tcps.append(tcp_link.pose.p[0].numpy().astype(np.float64))
+            names.append(phase.name)
+        frame = None
+        if render:
+            img = env.render()
+            frame = np.asarray(img[0] if getattr(img, "ndim", 0) == 4 else img)
+    finally:
+        env.close()
+    return {"q": np.stack(qs), "tcp": np.stack(tcps), "phase": names, "frame": frame, "spec": spec}
+
+
+def evaluate_routine(log: dict) -> dict[str, dict]:
+    """What each phase achieved, and whether that is what it was meant to do."""
+    spec, q, names = log["spec"], log["q"], log["phase"]
+    ix, iy, iyaw = (spec.index(n) for n in ("root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"))
+    it, il, igr = spec.index("torso_lift_joint"), spec.index("shoulder_lift_joint"), spec.index("l_gripper_finger_joint")
+
+    def span(name):
+        idx = [i for i, n in enumerate(names) if n == name]
+        return (idx[0], idx[-1] + 1) if idx else None
+
+    out: dict[str, dict] = {}
+    checks = {
+        "lower torso": (lambda a, b: q[a, it] - q[b, it], 0.25, "torso drop (m)"),
+        "raise torso": (lambda a, b: q[b, it] - q[a, it], 0.25, "torso rise (m)"),
+        "drive forward": (lambda a, b: float(np.hypot(q[b, ix] - q[a, ix], q[b, iy] - q[a, iy])), 0.8, "distance (m)"),
+        "turn around": (lambda a, b: abs(q[b, iyaw] - q[a, iyaw]), 2.5, "yaw change (rad)"),
+        "reach": (lambda a, b: q[b, il] - q[a, il], 0.3, "shoulder lift travel (rad)"),
+        "open gripper": (lambda a, b: q[b, igr] - q[a, igr], 0.02, "finger opening (m)"),
+        "close gripper": (lambda a, b: q[a, igr] - q[b, igr], 0.02, "finger closing (m)"),
+    }
+    for name, (measure, minimum, what) in checks.items():
+        s = span(name)
+        if s is None:
+            continue
+        v = float(measure(*s))
+        out[name] = {"measured": v, "minimum": minimum, "what": what, "ok": bool(v >= minimum)}
+    return out
+
+
+def plot_routine(log: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spec, q, tcp = log["spec"], log["q"], log["tcp"]
+    ix, iy, iyaw = (spec.index(n) for n in ("root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"))
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5))
+    ax0.plot(q[:, ix], q[:, iy], "-", color="tab:blue", label="base")
+    ax0.plot(tcp[:, 0], tcp[:, 1], "-", color="tab:orange", label="TCP (gripper_link)")
+    for k in range(0, len(q), 20):
+        ax0.arrow(q[k, ix], q[k, iy], 0.15 * math.cos(q[k, iyaw]), 0.15 * math.sin(q[k, iyaw]), head_width=0.04, color="tab:blue")
+    ax0.set_aspect("equal")
+    ax0.set_xlabel("x (m)")
+    ax0.set_ylabel("y (m)")
+    ax0.set_title("scripted Fetch: top-down")
+    ax0.legend(loc="best")
+    t = np.arange(len(q)) / 20.0
+    for name in ("torso_lift_joint", "root_z_rotation_joint", "shoulder_lift_joint", "elbow_flex_joint", "l_gripper_finger_joint"):
+        ax1.plot(t, q[:, spec.index(name)], label=name)
+    ax1.set_xlabel("time (s)")
+    ax1.set_ylabel("position (m or rad)")
+    ax1.legend(fontsize=8)
+    ax1.set_title("joint positions")
+    fig.tight_layout()
+    atomic_io.save_figure(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def run_demo(cfg: DemoConfig) -> int:
+    from mpahrl.consistency.kinematics import KinematicsCheckConfig, check_kinematics
+
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"[demo] 1/2 kinematics consistency on {cfg.n_check} random configurations", flush=True)
+    report = check_kinematics(KinematicsCheckConfig(n=cfg.n_check, seed=cfg.seed), progress=sys.stderr.isatty())
+    print(report.to_table(), flush=True)
+
+    print(f"[demo] 2/2 scripted Fetch in ManiSkill ({cfg.steps} control steps at 20 Hz)", flush=True)
+    log = run_scripted_fetch(cfg.steps, cfg.seed)
+    results = evaluate_routine(log)
+    for name, r in results.items():
+        print(f"  {name:14s} {r['what']:28s} {r['measured']:7.3f}  (need >= {r['minimum']})  {'ok' if r['ok'] else 'FAILED'}")
+    plot_routine(log, out / "scripted_fetch.png")
+    if log["frame"] is not None:
+        import matplotlib.pyplot as plt
+
+        with atomic_io.atomic_path(out / "camera.png") as tmp:
+            plt.imsave(tmp, log["frame"], format="png")
+    ok = report.passed and all(r["ok"] for r in results.values())
+    atomic_io.write_json(
+        out / "summary.json",
+        {"kinematics": {k: v for k, v in report.to_dict().items() if k != "disagreements"}, "routine": results, "passed": ok},
+    )
+    print(f"[demo] wrote {out}/scripted_fetch.png, camera.png, summary.json", flush=True)
+    print("[demo] PASS" if ok else "[demo] FAIL", flush=True)
+    return 0 if ok else 1

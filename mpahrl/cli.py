@@ -1,0 +1,82 @@
+"""The ``mpahrl`` command: one entry point, one subcommand per job.
+
+Any :class:`mpahrl.errors.MpahrlError` ends the command with its message and exit code 2,
+never a traceback; a failed check exits 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Callable, Sequence
+
+from mpahrl.errors import MpahrlError
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def cmd_check_kinematics(args: argparse.Namespace) -> int:
+    from mpahrl.consistency.kinematics import KinematicsCheckConfig, check_kinematics
+    from mpahrl.robot.drake_fetch import DrakeFetch
+
+    cfg = KinematicsCheckConfig(n=args.n, seed=args.seed, self_collision=not args.no_self_collision)
+    drake = DrakeFetch(urdf=args.drake_urdf) if args.drake_urdf else None
+    report = check_kinematics(cfg, drake=drake, progress=not args.json and sys.stderr.isatty())
+    if args.json:
+        print(json.dumps(report.to_dict(), default=float))
+    else:
+        print(report.to_table())
+    return 0 if report.passed else 1
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from mpahrl.apps.demo import DemoConfig, run_demo
+
+    return run_demo(DemoConfig(out_dir=args.out, n_check=args.n_check, steps=args.steps))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mpahrl", description="Motion-planning-augmented hierarchical RL for the Fetch.")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("check-kinematics", help="prove Drake and SAPIEN agree on the Fetch (FK, joints, self-collision)")
+    p.add_argument("--n", type=_positive_int, default=1000, help="random configurations (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--drake-urdf", default=None, help="check this Drake URDF instead of drake_models/fetch/fetch.urdf")
+    p.add_argument("--no-self-collision", action="store_true", help="skip the self-collision comparison")
+    p.set_defaults(func=cmd_check_kinematics)
+
+    p = sub.add_parser("demo", help="the main job on the embedded default (currently: consistency check + scripted Fetch demo)")
+    p.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")
+    p.add_argument("--n-check", type=_positive_int, default=200, help="configurations for the kinematics check")
+    p.add_argument("--steps", type=_positive_int, default=180, help="control steps of the scripted demo")
+    p.set_defaults(func=cmd_demo)
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except MpahrlError as e:
+        print(f"mpahrl {args.command}: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print(f"mpahrl {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

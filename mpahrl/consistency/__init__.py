@@ -1,0 +1,1 @@
+"""Checkers proving that the Drake models and the SAPIEN simulation agree."""
