@@ -105,3 +105,43 @@ def test_no_registry_host_is_written_into_the_repo():
     for path in list((REPO_ROOT / "tools").rglob("*")) + [REPO_ROOT / "Makefile", REPO_ROOT / ".ci" / "run"]:
         if path.is_file():
             assert not pattern.search(path.read_text(errors="ignore")), path
+
+
+def test_visuals_load_in_meshcat():
+    """Every visual mesh is accepted by Drake's Meshcat (STL visuals were converted to OBJ)."""
+    import logging
+
+    from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
+    from pydrake.planning import RobotDiagramBuilder
+
+    from mpahrl.robot.drake_fetch import add_fetch
+
+    class Collect(logging.Handler):
+        def __init__(self):
+            super().__init__(level=logging.WARNING)
+            self.messages: list[str] = []
+
+        def emit(self, record):
+            self.messages.append(record.getMessage())
+
+    log = logging.getLogger("drake")
+    handler, old = Collect(), log.level
+    log.addHandler(handler)
+    log.setLevel(logging.WARNING)
+    try:
+        b = RobotDiagramBuilder(0.0)
+        add_fetch(b.plant(), b.scene_graph())
+        b.plant().Finalize()
+        meshcat = Meshcat()
+        MeshcatVisualizer.AddToBuilder(b.builder(), b.scene_graph(), meshcat, MeshcatVisualizerParams(role=Role.kIllustration))
+        diagram = b.Build()
+        diagram.ForcedPublish(diagram.CreateDefaultContext())
+        html = meshcat.StaticHtml()
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(old)
+    mesh_warnings = [m for m in handler.messages if "mesh" in m.lower() or "unsupported" in m.lower()]
+    assert not mesh_warnings, mesh_warnings[:3]
+    for link in ("base_link", "gripper_link", "l_wheel_link", "laser_link", "torso_lift_link"):
+        assert meshcat.HasPath(f"/drake/visualizer/fetch/{link}"), link
+    assert len(html) > 5_000_000  # the meshes themselves are embedded
