@@ -1,0 +1,1 @@
+"""Embedded procedural apartments (layout data, SAPIEN builder) and the ReplicaCAD path."""
