@@ -46,9 +46,10 @@ def parse_srdf_pairs(srdf: Path) -> list[tuple[str, str]]:
     return [(e.attrib["link1"], e.attrib["link2"]) for e in root.findall("disable_collisions")]
 
 
-def add_fetch(plant, scene_graph, urdf: Path | str | None = None, srdf: Path | str | None = None):
-    """Add the Fetch to an un-finalized ``plant``, weld its root to the world and return the
-    model instance. Call :func:`apply_srdf_filters` after ``plant.Finalize()``."""
+def add_fetch(plant, scene_graph, urdf: Path | str | None = None, X_WR=None):
+    """Add the Fetch to an un-finalized ``plant``, weld its root to the world (at ``X_WR``,
+    default identity) and return the model instance. Call :func:`apply_srdf_filters` after
+    ``plant.Finalize()``."""
     from pydrake.math import RigidTransform
     from pydrake.multibody.parsing import Parser
     from pydrake.multibody.tree import FixedOffsetFrame
@@ -67,7 +68,7 @@ def add_fetch(plant, scene_graph, urdf: Path | str | None = None, srdf: Path | s
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise RobotModelError(f"Drake could not parse the Fetch URDF {urdf}: {first}") from None
     try:
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(ROOT_LINK, model))
+        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(ROOT_LINK, model), X_WR if X_WR is not None else RigidTransform())
         gripper = plant.GetFrameByName(TCP_LINK, model)
     except RuntimeError:
         raise RobotModelError(f"{urdf} lacks link {ROOT_LINK!r} or {TCP_LINK!r}; it is not the mpahrl Fetch model") from None

@@ -1,0 +1,1 @@
+"""Scene mirror: SAPIEN scenes and their Drake twins."""

@@ -1,0 +1,328 @@
+"""The Drake twin of a SAPIEN scene: the Fetch from drake_models plus every other actor and
+articulation of the scene, derived from the SAPIEN scene itself (collision shapes, poses,
+joints, joint states and collision groups), so that any ManiSkill scene gets one.
+
+* static actors become geometry on the world body;
+* dynamic actors become free bodies whose pose can be set (``set_object_pose``);
+* articulations become their own model instances with the same joints
+  (``set_articulation_qpos``); a fixed root is welded where it stands;
+* PhysX's collision-group rule (``collide = (a0 & b1 or b0 & a1) and not (a2 & b2)``) is
+  mirrored as Drake collision filters between robot and scene; scene-vs-scene pairs are
+  filtered out, because the twin answers one question: does the robot (and what it holds)
+  touch the scene;
+* a held object can be attached to the gripper (``attach``): it then follows the TCP and is
+  checked against the scene, but not against the fingers that hold it.
+
+Configurations are in SAPIEN order.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mpahrl.errors import ConfigurationError
+from mpahrl.robot.drake_fetch import Penetration, add_fetch, apply_srdf_filters
+from mpahrl.robot.fetch_spec import FINGER_LINKS, TCP_LINK, FetchSpec, load_fetch_spec
+from mpahrl.scene.shapes import drake_shapes, sapien_pose_to_rigid_transform
+
+_PREFIX = re.compile(r"^scene-\d+_(L\d+_)?")
+
+
+def canonical_name(entity_name: str) -> str:
+    """Strip ManiSkill's sub-scene prefix (``scene-0_``) and mpahrl's layout tag (``L3_``)."""
+    return _PREFIX.sub("", entity_name)
+
+
+def _groups_collide(a, b) -> bool:
+    return bool(((a[0] & b[1]) or (b[0] & a[1])) and not (a[2] & b[2]))
+
+
+@dataclass
+class TwinBody:
+    """Bookkeeping of one mirrored SAPIEN entity."""
+
+    name: str
+    kind: str  # "static" | "dynamic" | "link"
+    body: object | None  # Drake body (None: welded to world as world geometry)
+    geometries: list = field(default_factory=list)
+    groups: list = field(default_factory=list)
+    n_sapien_shapes: int = 0
+
+
+class DrakeSceneTwin:
+    """Drake MultibodyPlant + SceneGraph mirror of a SAPIEN scene with the Fetch in it."""
+
+    def __init__(self, scene, robot_articulation=None, spec: FetchSpec | None = None, robot_urdf: Path | None = None) -> None:
+        import sapien.physx as px
+        from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+        from pydrake.math import RigidTransform
+        from pydrake.multibody.tree import FixedOffsetFrame, PrismaticJoint, RevoluteJoint, SpatialInertia, WeldJoint
+        from pydrake.multibody.plant import CoulombFriction
+        from pydrake.planning import RobotDiagramBuilder
+
+        from mpahrl.robot.drake_export import require_current_model
+
+        if robot_urdf is None:
+            require_current_model()
+        self.spec = spec or load_fetch_spec()
+        builder = RobotDiagramBuilder(time_step=0.0)
+        plant, sg = builder.plant(), builder.scene_graph()
+        self.plant = plant
+        robot_pose = RigidTransform()
+        robot_links = set()
+        if robot_articulation is not None:
+            robot_pose = sapien_pose_to_rigid_transform(robot_articulation.get_root_pose())
+            robot_links = set(robot_articulation.get_links())
+        self.robot = add_fetch(plant, sg, robot_urdf, X_WR=robot_pose)
+        friction = CoulombFriction(0.5, 0.5)
+        self.entities: dict[str, TwinBody] = {}
+        self.articulations: dict[str, dict] = {}
+
+        def register(tb: TwinBody, body, shapes, label: str, X_WB=None) -> None:
+            """Mirror ``shapes`` onto ``body`` (or onto the world at ``X_WB`` for static actors)."""
+            frame_body = body if body is not None else plant.world_body()
+            for k, s in enumerate(shapes):
+                for j, ds in enumerate(drake_shapes(s, f"{label}_{k}")):
+                    X = ds.X_BG if X_WB is None else X_WB @ ds.X_BG
+                    gid = plant.RegisterCollisionGeometry(frame_body, X, ds.shape, f"{label}_{k}_{j}", friction)
+                    tb.geometries.append(gid)
+                    tb.groups.append(tuple(int(g) for g in s.get_collision_groups()))
+            tb.n_sapien_shapes += len(shapes)
+
+        for entity in scene.entities:
+            comps = [c for c in entity.components if isinstance(c, (px.PhysxRigidStaticComponent, px.PhysxRigidDynamicComponent))]
+            if not comps or isinstance(comps[0], px.PhysxArticulationLinkComponent):
+                continue
+            comp = comps[0]
+            shapes = comp.get_collision_shapes()
+            if not shapes:
+                continue
+            name = canonical_name(entity.name)
+            tb_pose = sapien_pose_to_rigid_transform(entity.get_pose())
+            if isinstance(comp, px.PhysxRigidStaticComponent):
+                tb = TwinBody(name, "static", None)
+                register(tb, None, shapes, name, X_WB=tb_pose)
+            else:
+                inst = plant.AddModelInstance(f"obj_{name}")
+                mass = max(float(comp.get_mass()), 1e-3)
+                body = plant.AddRigidBody(name, inst, SpatialInertia.SolidSphereWithMass(mass, 0.05))
+                tb = TwinBody(name, "dynamic", body)
+                register(tb, body, shapes, name)
+                tb.initial_pose = tb_pose  # type: ignore[attr-defined]
+            self.entities[name] = tb
+
+        for art in scene.get_all_articulations():
+            if art.get_links()[0] in robot_links or (robot_articulation is not None and art is robot_articulation):
+                continue
+            aname = canonical_name(art.get_name() or art.get_links()[0].entity.name)
+            inst = plant.AddModelInstance(f"art_{aname}")
+            bodies = {}
+            for link in art.get_links():
+                lname = canonical_name(link.entity.name)
+                body = plant.AddRigidBody(lname, inst, SpatialInertia.SolidSphereWithMass(max(float(link.get_mass()), 1e-3), 0.05))
+                bodies[link] = body
+                tb = TwinBody(lname, "link", body)
+                register(tb, body, link.get_collision_shapes(), lname)
+                self.entities[lname] = tb
+            joints = []
+            for link in art.get_links():
+                j = link.get_joint()
+                parent = link.get_parent()
+                child_body = bodies[link]
+                if parent is None:  # root: welded where it stands when the articulation is fixed
+                    if j is not None and j.get_type() not in ("fixed", "undefined"):
+                        raise ConfigurationError(f"articulation {aname}: free-floating roots are not mirrored")
+                    X_WL = sapien_pose_to_rigid_transform(link.get_entity_pose())
+                    plant.AddJoint(WeldJoint(f"{aname}_root_weld", plant.world_frame(), child_body.body_frame(), X_WL))
+                    continue
+                pb = bodies[parent]
+                F = plant.AddFrame(FixedOffsetFrame(f"{j.get_name()}_F", pb.body_frame(), sapien_pose_to_rigid_transform(j.get_pose_in_parent())))
+                M = plant.AddFrame(FixedOffsetFrame(f"{j.get_name()}_M", child_body.body_frame(), sapien_pose_to_rigid_transform(j.get_pose_in_child())))
+                t = j.get_type()
+                lim = np.asarray(j.get_limits(), dtype=np.float64).reshape(-1, 2) if j.get_dof() else None
+                if t == "prismatic":
+                    dj = plant.AddJoint(PrismaticJoint(j.get_name(), F, M, [1.0, 0.0, 0.0], lim[0, 0], lim[0, 1]))
+                elif t in ("revolute", "revolute_unwrapped", "continuous"):
+                    dj = plant.AddJoint(RevoluteJoint(j.get_name(), F, M, [1.0, 0.0, 0.0], lim[0, 0], lim[0, 1], 0.0))
+                elif t == "fixed":
+                    plant.AddJoint(WeldJoint(j.get_name(), F, M, RigidTransform()))
+                    continue
+                else:
+                    raise ConfigurationError(f"articulation {aname}: joint {j.get_name()} of type {t} is not mirrored")
+                joints.append((j.get_name(), dj))
+            self.articulations[aname] = {"instance": inst, "joints": joints, "sapien": art}
+
+        plant.Finalize()
+        srdf = (robot_urdf or _default_urdf()).with_suffix(".srdf")
+        if srdf.is_file():
+            apply_srdf_filters(plant, sg, self.robot, srdf)
+
+        # --- collision filters --------------------------------------------------------------
+        manager = sg.collision_filter_manager()
+        scene_geoms = [g for tb in self.entities.values() for g in tb.geometries]
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(scene_geoms)))
+        self._robot_bodies = {plant.get_body(b).name(): plant.get_body(b) for b in plant.GetBodyIndices(self.robot)}
+        robot_groups = {}
+        if robot_articulation is not None:
+            for link in robot_articulation.get_links():
+                if link.get_collision_shapes():
+                    robot_groups[_link_name(link)] = tuple(int(g) for g in link.get_collision_shapes()[0].get_collision_groups())
+        n_excluded = 0
+        for lname, rgroups in robot_groups.items():
+            body = self._robot_bodies.get(lname)
+            if body is None:
+                continue
+            rg = plant.GetCollisionGeometriesForBody(body)
+            blocked = [g for tb in self.entities.values() for g, sg_ in zip(tb.geometries, tb.groups) if not _groups_collide(rgroups, sg_)]
+            if rg and blocked:
+                manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(rg), GeometrySet(blocked)))
+                n_excluded += len(blocked)
+        self.n_group_filtered = n_excluded
+
+        self.diagram = builder.Build()
+        self.scene_graph = self.diagram.scene_graph()
+        self.context = self.diagram.CreateDefaultContext()
+        self.plant_context = plant.GetMyContextFromRoot(self.context)
+        self.sg_context = self.scene_graph.GetMyContextFromRoot(self.context)
+        self._query_port = self.scene_graph.get_query_output_port()
+        self._inspector = self.scene_graph.model_inspector()
+        self._owner = {}
+        for tb in self.entities.values():
+            for g in tb.geometries:
+                self._owner[g] = ("scene", tb.name)
+        for name, body in self._robot_bodies.items():
+            for g in plant.GetCollisionGeometriesForBody(body):
+                self._owner[g] = ("robot", name)
+        self._attached: tuple[str, object] | None = None
+        for tb in self.entities.values():
+            if tb.kind == "dynamic":
+                plant.SetFreeBodyPose(self.plant_context, tb.body, tb.initial_pose)  # type: ignore[attr-defined]
+        for aname in self.articulations:
+            self.set_articulation_qpos(aname, np.asarray(self.articulations[aname]["sapien"].get_qpos(), dtype=np.float64))
+
+    # --- state ---------------------------------------------------------------------------
+    def set_robot_q(self, q: np.ndarray, validate: bool = True) -> None:
+        q = self.spec.validate(q) if validate else np.asarray(q, dtype=np.float64)
+        self.plant.SetPositions(self.plant_context, self.robot, self.spec.to_drake(q))
+        if self._attached is not None:
+            name, X_GO = self._attached
+            X_WG = self.plant.EvalBodyPoseInWorld(self.plant_context, self._robot_bodies[TCP_LINK])
+            self.plant.SetFreeBodyPose(self.plant_context, self.entities[name].body, X_WG @ X_GO)
+
+    def set_articulation_qpos(self, name: str, qpos) -> None:
+        """Joint positions of articulation ``name`` (its SAPIEN active-joint order)."""
+        if name not in self.articulations:
+            raise ConfigurationError(f"unknown articulation {name!r}; the scene has {sorted(self.articulations)}")
+        joints = self.articulations[name]["joints"]
+        qpos = np.atleast_1d(np.asarray(qpos, dtype=np.float64))
+        if len(qpos) != len(joints):
+            raise ConfigurationError(f"articulation {name!r} has {len(joints)} joints, got {len(qpos)} positions")
+        for (_, j), v in zip(joints, qpos):
+            lo, hi = j.position_lower_limits()[0], j.position_upper_limits()[0]
+            if not lo - 1e-6 <= v <= hi + 1e-6:
+                raise ConfigurationError(f"articulation {name!r}: {j.name()} = {v:.4g} outside [{lo:.4g}, {hi:.4g}]")
+            if j.type_name() == "prismatic":
+                j.set_translation(self.plant_context, v)
+            else:
+                j.set_angle(self.plant_context, v)
+
+    def set_object_pose(self, name: str, pose) -> None:
+        """World pose of dynamic object ``name`` (a sapien.Pose or a RigidTransform)."""
+        tb = self._dynamic(name)
+        X = pose if hasattr(pose, "rotation") else sapien_pose_to_rigid_transform(pose)
+        self.plant.SetFreeBodyPose(self.plant_context, tb.body, X)
+
+    def object_pose(self, name: str):
+        return self.plant.EvalBodyPoseInWorld(self.plant_context, self._dynamic(name).body)
+
+    def _dynamic(self, name: str) -> TwinBody:
+        tb = self.entities.get(name)
+        if tb is None or tb.kind != "dynamic":
+            dyn = sorted(n for n, t in self.entities.items() if t.kind == "dynamic")
+            raise ConfigurationError(f"unknown object {name!r}; movable objects: {dyn}")
+        return tb
+
+    # --- held objects -----------------------------------------------------------------------
+    def attach(self, name: str, X_GO=None) -> None:
+        """Attach object ``name`` to the gripper (at ``X_GO`` in gripper_link, default: as it is now)."""
+        from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+
+        tb = self._dynamic(name)
+        if X_GO is None:
+            X_WG = self.plant.EvalBodyPoseInWorld(self.plant_context, self._robot_bodies[TCP_LINK])
+            X_GO = X_WG.inverse() @ self.object_pose(name)
+        self.detach()
+        held = GeometrySet(tb.geometries)
+        others = [g for t in self.entities.values() if t is not tb for g in t.geometries]
+        grip = [g for n in (TCP_LINK, *FINGER_LINKS) for g in self.plant.GetCollisionGeometriesForBody(self._robot_bodies[n])]
+        mgr = self.scene_graph.collision_filter_manager(self.sg_context)
+        self._filter_id = mgr.ApplyTransient(
+            CollisionFilterDeclaration().AllowBetween(held, GeometrySet(others)).ExcludeBetween(held, GeometrySet(grip))
+        )
+        self._attached = (name, X_GO)
+        self._owner.update({g: ("held", name) for g in tb.geometries})
+
+    def detach(self) -> None:
+        if self._attached is None:
+            return
+        name = self._attached[0]
+        self.scene_graph.collision_filter_manager(self.sg_context).RemoveDeclaration(self._filter_id)
+        self._owner.update({g: ("scene", name) for g in self.entities[name].geometries})
+        self._attached = None
+
+    # --- queries --------------------------------------------------------------------------
+    def _query(self):
+        return self._query_port.Eval(self.sg_context)
+
+    def has_collisions(self) -> bool:
+        """Robot (and held object) in collision with the scene or itself."""
+        return self._query().HasCollisions()
+
+    def penetrations(self) -> list[tuple[str, str, str, float]]:
+        """(kind, robot/held body, other body, depth) of every penetrating pair, deepest first."""
+        out = []
+        for pp in self._query().ComputePointPairPenetration():
+            a, b = self._owner.get(pp.id_A), self._owner.get(pp.id_B)
+            if a is None or b is None:
+                continue
+            if a[0] == "scene":
+                a, b = b, a
+            kind = "self" if a[0] == b[0] == "robot" else f"{a[0]}-scene"
+            out.append((kind, a[1], b[1], float(pp.depth)))
+        return sorted(out, key=lambda t: -t[3])
+
+    def robot_scene_penetrations(self) -> list[Penetration]:
+        return [Penetration(a, b, d) for kind, a, b, d in self.penetrations() if kind == "robot-scene"]
+
+    def robot_scene_distances(self, max_distance: float) -> dict[tuple[str, str], float]:
+        """Signed distance of each robot-scene body pair closer than ``max_distance``."""
+        out: dict[tuple[str, str], float] = {}
+        for sd in self._query().ComputeSignedDistancePairwiseClosestPoints(max_distance):
+            a, b = self._owner.get(sd.id_A), self._owner.get(sd.id_B)
+            if a is None or b is None or {a[0], b[0]} != {"robot", "scene"}:
+                continue
+            if a[0] == "scene":
+                a, b = b, a
+            key = (a[1], b[1])
+            out[key] = min(out.get(key, np.inf), float(sd.distance))
+        return out
+
+    def collision_bodies(self) -> dict[str, int]:
+        """Mirrored scene entities -> number of Drake collision geometries."""
+        return {n: len(tb.geometries) for n, tb in self.entities.items()}
+
+
+def _default_urdf() -> Path:
+    from mpahrl.paths import DRAKE_FETCH_URDF
+
+    return DRAKE_FETCH_URDF
+
+
+def _link_name(link) -> str:
+    """A robot link's URDF name from its SAPIEN entity name (``scene-0-fetch_base_link``)."""
+    name = link.get_name()
+    return name.split("fetch_", 1)[1] if "fetch_" in name else name
