@@ -45,6 +45,31 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(DemoConfig(out_dir=args.out, n_check=args.n_check, steps=args.steps))
 
 
+def cmd_check_scene(args: argparse.Namespace) -> int:
+    from mpahrl.apps.scenes import format_scene_summary, layouts_from_args, run_check_scene
+
+    summary = run_check_scene(layouts_from_args(args.layout, args.all), args.n, args.seed, progress=not args.json and sys.stderr.isatty())
+    print(json.dumps(summary, default=float) if args.json else format_scene_summary(summary))
+    return 0 if summary["passed"] else 1
+
+
+def cmd_show_scene(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mpahrl.apps.scenes import layouts_from_args, run_show_scene
+
+    (layout,) = layouts_from_args(args.layout, False)
+    for p in run_show_scene(layout, Path(args.out), args.camera):
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_build_tasks(args: argparse.Namespace) -> int:
+    from mpahrl.apps.scenes import run_build_tasks
+
+    return run_build_tasks(args.check)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mpahrl", description="Motion-planning-augmented hierarchical RL for the Fetch.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -56,6 +81,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--drake-urdf", default=None, help="check this Drake URDF instead of drake_models/fetch/fetch.urdf")
     p.add_argument("--no-self-collision", action="store_true", help="skip the self-collision comparison")
     p.set_defaults(func=cmd_check_kinematics)
+
+    p = sub.add_parser("check-scene", help="prove a scene's Drake twin and SAPIEN agree on robot-scene collisions")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--layout", type=int, help="embedded layout index")
+    g.add_argument("--all", action="store_true", help="every embedded layout")
+    p.add_argument("--n", type=_positive_int, default=300, help="robot configurations per layout (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.set_defaults(func=cmd_check_scene)
+
+    p = sub.add_parser("show-scene", help="draw a layout's top-down map (and, with --camera, a SAPIEN camera image)")
+    p.add_argument("--layout", type=int, required=True)
+    p.add_argument("--out", required=True, help="PNG file of the map; the camera image goes to <out>_camera.png")
+    p.add_argument("--camera", action="store_true")
+    p.set_defaults(func=cmd_show_scene)
+
+    p = sub.add_parser("build-tasks", help="(re)write the task files of the embedded layouts")
+    p.add_argument("--check", action="store_true", help="only check the committed files are current")
+    p.set_defaults(func=cmd_build_tasks)
 
     p = sub.add_parser("demo", help="the main job on the embedded default (currently: consistency check + scripted Fetch demo)")
     p.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")

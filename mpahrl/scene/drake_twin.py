@@ -26,7 +26,7 @@ import numpy as np
 
 from mpahrl.errors import ConfigurationError
 from mpahrl.robot.drake_fetch import Penetration, add_fetch, apply_srdf_filters
-from mpahrl.robot.fetch_spec import FINGER_LINKS, TCP_LINK, FetchSpec, load_fetch_spec
+from mpahrl.robot.fetch_spec import BASE_LINK, FINGER_LINKS, TCP_LINK, FetchSpec, load_fetch_spec
 from mpahrl.scene.shapes import drake_shapes, sapien_pose_to_rigid_transform
 
 _PREFIX = re.compile(r"^scene-\d+_(L\d+_)?")
@@ -50,6 +50,7 @@ class TwinBody:
     body: object | None  # Drake body (None: welded to world as world geometry)
     geometries: list = field(default_factory=list)
     groups: list = field(default_factory=list)
+    kinds: list = field(default_factory=list)
     n_sapien_shapes: int = 0
 
 
@@ -90,6 +91,7 @@ class DrakeSceneTwin:
                     X = ds.X_BG if X_WB is None else X_WB @ ds.X_BG
                     gid = plant.RegisterCollisionGeometry(frame_body, X, ds.shape, f"{label}_{k}_{j}", friction)
                     tb.geometries.append(gid)
+                    tb.kinds.append(ds.kind)
                     tb.groups.append(tuple(int(g) for g in s.get_collision_groups()))
             tb.n_sapien_shapes += len(shapes)
 
@@ -182,6 +184,12 @@ class DrakeSceneTwin:
                 manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(rg), GeometrySet(blocked)))
                 n_excluded += len(blocked)
         self.n_group_filtered = n_excluded
+        # The planar base cannot leave the floor: the bodies welded to base_link rest on it by
+        # construction (PhysX reports them touching at +1e-6 m); checking them is meaningless.
+        base_group = [g for b in plant.GetBodiesWeldedTo(self._robot_bodies[BASE_LINK]) for g in plant.GetCollisionGeometriesForBody(b)]
+        planes = [g for tb in self.entities.values() for g, kind in zip(tb.geometries, tb.kinds) if kind == "plane"]
+        if base_group and planes:
+            manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(base_group), GeometrySet(planes)))
 
         self.diagram = builder.Build()
         self.scene_graph = self.diagram.scene_graph()

@@ -2,7 +2,7 @@
 
 Every PhysX shape type has a Drake twin: box, sphere, capsule and cylinder (PhysX's long axis
 is x, Drake's is z, hence a fixed rotation), convex mesh (the cooked hull's vertices), plane
-(a half-space). A non-convex triangle mesh (static scenery such as ReplicaCAD's stage) becomes
+(a slab whose top face is the plane). A non-convex triangle mesh (static scenery such as ReplicaCAD's stage) becomes
 one thin convex prism per triangle: Drake would otherwise replace it by its convex hull, which
 for a room is the whole room.
 """
@@ -19,6 +19,8 @@ from mpahrl.errors import MpahrlError
 TRIANGLE_SHELL = 0.002
 """Thickness (m) of the prism that stands in for each triangle of a non-convex mesh."""
 MAX_TRIANGLES = 200_000
+PLANE_SLAB_WIDTH = 1000.0
+PLANE_SLAB_DEPTH = 10.0
 
 
 class SceneMirrorError(MpahrlError):
@@ -77,7 +79,7 @@ def _triangle_prisms(vertices: np.ndarray, triangles: np.ndarray, name: str) -> 
 def drake_shapes(shape, name: str) -> list[DrakeShape]:
     """Drake shapes (and their poses in the SAPIEN body frame) of one PhysX collision shape."""
     import sapien.physx as px
-    from pydrake.geometry import Box, Capsule, Cylinder, HalfSpace, Sphere
+    from pydrake.geometry import Box, Capsule, Cylinder, Sphere
     from pydrake.math import RigidTransform, RotationMatrix
 
     X = sapien_pose_to_rigid_transform(shape.get_local_pose())
@@ -91,8 +93,11 @@ def drake_shapes(shape, name: str) -> list[DrakeShape]:
     if isinstance(shape, px.PhysxCollisionShapeCylinder):
         return [DrakeShape(Cylinder(float(shape.radius), 2 * float(shape.half_length)), X @ z_to_x, "cylinder")]
     if isinstance(shape, px.PhysxCollisionShapePlane):
-        # PhysX plane: the half-space x <= 0 of the shape frame; Drake HalfSpace: z <= 0.
-        return [DrakeShape(HalfSpace(), X @ z_to_x, "plane")]
+        # PhysX plane: the half-space x <= 0 of the shape frame. Drake's HalfSpace has no
+        # signed distance to convex shapes, so it becomes a slab 1 km wide and 10 m deep
+        # whose top face is the plane (identical anywhere a robot can be).
+        slab = RigidTransform([-PLANE_SLAB_DEPTH / 2, 0.0, 0.0])
+        return [DrakeShape(Box(PLANE_SLAB_DEPTH, PLANE_SLAB_WIDTH, PLANE_SLAB_WIDTH), X @ slab, "plane")]
     if isinstance(shape, px.PhysxCollisionShapeConvexMesh):
         v = np.asarray(shape.get_vertices(), dtype=np.float64) * np.asarray(shape.get_scale(), dtype=np.float64)
         return [DrakeShape(convex_from_vertices(v, np.asarray(shape.get_triangles()), name), X, "convex")]

@@ -1,7 +1,10 @@
-"""``mpahrl/ApartmentScene-v0``: the Fetch in an embedded apartment, with no task.
+"""``mpahrl/ApartmentScene-v0``: the Fetch in an apartment, with no task.
 
 The base environment that scene tools (``show-scene``, ``check-scene``) and the subtask
-environments build on. ``layout`` picks the apartment (an int, or one per parallel env).
+environments build on. ``scene="embedded"`` (default) uses the procedural apartments and
+``layout`` picks one (an int, or one per parallel env); ``scene="replicacad"`` uses
+mani-skill's ReplicaCAD builder with ``build_config`` (a ReplicaCAD scene config name), and
+fails with the download command when those assets are absent.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from mani_skill.utils.registration import register_env
 from mpahrl.errors import ConfigurationError
 from sims.scenes.apartment_builder import ApartmentSceneBuilder
 from sims.scenes.layout import APARTMENT_SIZE, N_LAYOUTS
+from sims.scenes.replicacad import replicacad_scene_builder, require_replicacad
 
 
 @register_env("mpahrl/ApartmentScene-v0", max_episode_steps=1000)
@@ -26,7 +30,13 @@ class ApartmentSceneEnv(BaseEnv):
     SUPPORTED_ROBOTS = ["fetch"]
     SUPPORTED_REWARD_MODES = ["none"]
 
-    def __init__(self, *args, robot_uids: str = "fetch", layout: int | list[int] = 0, **kwargs):
+    def __init__(self, *args, robot_uids: str = "fetch", layout: int | list[int] = 0, scene: str = "embedded",
+                 build_config: str | None = None, **kwargs):
+        if scene not in ("embedded", "replicacad"):
+            raise ConfigurationError(f"unknown scene source {scene!r}: use 'embedded' or 'replicacad'")
+        self._scene_source, self._build_config = scene, build_config
+        if scene == "replicacad":
+            require_replicacad()
         layouts = [layout] if isinstance(layout, (int, np.integer)) else list(layout)
         for l in layouts:
             if not isinstance(l, (int, np.integer)) or not 0 <= int(l) < N_LAYOUTS:
@@ -48,6 +58,11 @@ class ApartmentSceneEnv(BaseEnv):
         super()._load_agent(options, sapien.Pose())
 
     def _load_scene(self, options: dict):
+        if self._scene_source == "replicacad":
+            self.scene_builder = replicacad_scene_builder(self, [self._build_config] if self._build_config else None)
+            idx = self.scene_builder.build_config_names_to_idxs[self._build_config] if self._build_config else 0
+            self.scene_builder.build([idx] * self.num_envs)
+            return
         self.scene_builder = ApartmentSceneBuilder(self)
         n = self.num_envs
         idxs = self._layout_arg * n if len(self._layout_arg) == 1 else self._layout_arg

@@ -530,7 +530,7 @@ def _place_objects(rng: np.random.Generator, fixtures: list[Fixture]) -> list[Pl
             if all(math.hypot(lx - a, ly - b) > o.radius_xy + rad + 0.03 for a, b, rad in taken[rec]):
                 taken[rec].append((lx, ly, o.radius_xy))
                 wx, wy, wz = f.to_world([lx, ly, r.center[2] + o.half_height + 0.002])
-                out.append(Placement(obj, rec, (float(wx), float(wy), float(wz)), float(rng.uniform(-math.pi, math.pi))))
+                out.append(Placement(obj, str(rec), (float(wx), float(wy), float(wz)), float(rng.uniform(-math.pi, math.pi))))
                 return True
         return False
 

@@ -1,0 +1,1 @@
+"""Long-horizon task definitions (format, schema check)."""
