@@ -42,7 +42,7 @@ def cmd_check_kinematics(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from mpahrl.apps.demo import DemoConfig, run_demo
 
-    return run_demo(DemoConfig(out_dir=args.out, n_check=args.n_check, steps=args.steps))
+    return run_demo(DemoConfig(out_dir=args.out, n_check=args.n_check, steps=args.steps, layout=args.layout))
 
 
 def cmd_check_scene(args: argparse.Namespace) -> int:
@@ -105,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")
     p.add_argument("--n-check", type=_positive_int, default=200, help="configurations for the kinematics check")
     p.add_argument("--steps", type=_positive_int, default=180, help="control steps of the scripted demo")
+    p.add_argument("--layout", type=int, default=0, help="embedded apartment to show (default: %(default)s)")
     p.set_defaults(func=cmd_demo)
     return ap
 

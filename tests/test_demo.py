@@ -42,5 +42,6 @@ def test_demo_command_writes_its_outputs(tmp_path):
     assert "[demo] PASS" in out.stdout
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["passed"] and summary["kinematics"]["passed"]
-    for name in ("scripted_fetch.png", "camera.png"):
+    assert summary["scene"]["passed"]
+    for name in ("scripted_fetch.png", "camera.png", "layout00.png", "layout00_camera.png"):
         assert (tmp_path / name).stat().st_size > 10_000

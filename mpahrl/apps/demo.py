@@ -1,10 +1,11 @@
 """``mpahrl demo``: the main job on the embedded default.
 
-For now (foundation stage) it (1) proves that the Drake and SAPIEN Fetch agree, and (2) drives
+So far it (1) proves that the Drake and SAPIEN Fetch agree, (2) drives
 ManiSkill's Fetch through a short scripted routine with the same 13-D ``pd_joint_delta_pos``
 action the RL policies use: lower the torso, drive forward, turn around, raise the torso, reach, open and close
-the gripper. It checks that each phase did what it should and writes a plot, a camera image
-and a JSON summary. Later stages grow this into the full long-horizon task demo.
+the gripper, checking that each phase did what it should, and (3) builds an embedded
+apartment, draws its map and a camera image and checks its Drake twin against SAPIEN. It
+writes plots, images and a JSON summary. Later stages grow this into the long-horizon demo.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ class DemoConfig:
     n_check: int = 200
     steps: int = 180
     seed: int = 0
+    layout: int = 0
 
 
 @dataclass(frozen=True)
@@ -174,11 +176,11 @@ def run_demo(cfg: DemoConfig) -> int:
 
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"[demo] 1/2 kinematics consistency on {cfg.n_check} random configurations", flush=True)
+    print(f"[demo] 1/3 kinematics consistency on {cfg.n_check} random configurations", flush=True)
     report = check_kinematics(KinematicsCheckConfig(n=cfg.n_check, seed=cfg.seed), progress=sys.stderr.isatty())
     print(report.to_table(), flush=True)
 
-    print(f"[demo] 2/2 scripted Fetch in ManiSkill ({cfg.steps} control steps at 20 Hz)", flush=True)
+    print(f"[demo] 2/3 scripted Fetch in ManiSkill ({cfg.steps} control steps at 20 Hz)", flush=True)
     log = run_scripted_fetch(cfg.steps, cfg.seed)
     results = evaluate_routine(log)
     for name, r in results.items():
@@ -189,11 +191,19 @@ def run_demo(cfg: DemoConfig) -> int:
 
         with atomic_io.atomic_path(out / "camera.png") as tmp:
             plt.imsave(tmp, log["frame"], format="png")
-    ok = report.passed and all(r["ok"] for r in results.values())
+    from mpahrl.apps.scenes import format_scene_summary, run_check_scene, run_show_scene
+
+    print(f"[demo] 3/3 embedded apartment layout {cfg.layout}: map, camera image, Drake-twin consistency", flush=True)
+    scene_pngs = run_show_scene(cfg.layout, out / f"layout{cfg.layout:02d}.png", camera=True)
+    scene = run_check_scene([cfg.layout], cfg.n_check, cfg.seed, progress=False)
+    print(format_scene_summary(scene), flush=True)
+    ok = report.passed and all(r["ok"] for r in results.values()) and scene["passed"]
     atomic_io.write_json(
         out / "summary.json",
-        {"kinematics": {k: v for k, v in report.to_dict().items() if k != "disagreements"}, "routine": results, "passed": ok},
+        {"kinematics": {k: v for k, v in report.to_dict().items() if k != "disagreements"}, "routine": results,
+         "scene": {k: v for k, v in scene.items() if k != "disagreements"}, "passed": ok},
     )
-    print(f"[demo] wrote {out}/scripted_fetch.png, camera.png, summary.json", flush=True)
+    names = ", ".join(p.name for p in [out / "scripted_fetch.png", out / "camera.png", *scene_pngs, out / "summary.json"])
+    print(f"[demo] wrote {out}/: {names}", flush=True)
     print("[demo] PASS" if ok else "[demo] FAIL", flush=True)
     return 0 if ok else 1

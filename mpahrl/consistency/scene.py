@@ -54,14 +54,18 @@ class SceneReport:
 
 
 class SapienSceneProbe:
-    """Places the robot of a ManiSkill cpu env and reads robot-vs-scene PhysX contacts."""
+    """Places a robot articulation in a cpu PhysX system and reads robot-vs-scene contacts."""
 
-    def __init__(self, env) -> None:
-        u = env.unwrapped
-        self.px = u.scene.px
-        self.robot = u.agent.robot._objs[0]
+    def __init__(self, px_system, robot) -> None:
+        self.px = px_system
+        self.robot = robot
         self.robot_links = set(self.robot.get_links())
         self.saved = self.px.pack()
+
+    @classmethod
+    def of_env(cls, env) -> "SapienSceneProbe":
+        u = env.unwrapped
+        return cls(u.scene.px, u.agent.robot._objs[0])
 
     def contacts(self, q: np.ndarray) -> dict[tuple[str, str], float]:
         self.px.unpack(self.saved)
@@ -104,7 +108,7 @@ def check_scene(env, name: str, floor_box, cfg: SceneCheckConfig = SceneCheckCon
     u = env.unwrapped
     if twin is None:
         twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
-    probe = SapienSceneProbe(env)
+    probe = SapienSceneProbe.of_env(env)
     t_build = time.perf_counter() - t0
     rng = np.random.default_rng(cfg.seed)
     Q = sample_scene_configs(twin.spec, rng, cfg.n, floor_box, cfg.arm_random_fraction)

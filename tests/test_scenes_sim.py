@@ -1,0 +1,156 @@
+"""The embedded apartments in SAPIEN, and their Drake twins."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpahrl.apps.scenes import open_apartment_env
+from mpahrl.errors import ConfigurationError
+from mpahrl.scene.drake_twin import DrakeSceneTwin, canonical_name
+from sims.scenes.layout import N_LAYOUTS, make_layout
+
+
+@pytest.fixture(scope="module")
+def env0():
+    env = open_apartment_env(0)
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize("i", range(N_LAYOUTS))
+def test_layout_builds_and_stays_put_for_100_steps(i):
+    env = open_apartment_env(i)
+    try:
+        sb = env.unwrapped.scene_builder
+        start = {n: o.pose.p[0].numpy().copy() for n, o in sb.movable_objects.items()}
+        assert set(start) == {o.name for o in make_layout(i).objects}
+        for _ in range(100):
+            env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+        for n, o in sb.movable_objects.items():
+            moved = float(np.linalg.norm(o.pose.p[0].numpy() - start[n]))
+            assert moved < 0.01, f"layout {i}: {n} moved {moved * 100:.1f} cm with the robot idle"
+        for name, art in sb.articulations.items():
+            assert abs(float(art.qpos[0, 0])) < 0.01, f"{name} drifted open"
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("name, force_axis", [("kitchen_counter", "prismatic"), ("fridge", "revolute")])
+def test_articulations_move_through_their_full_range(env0, name, force_axis):
+    art = env0.unwrapped.scene_builder.articulations[name]._objs[0]
+    link = art.get_links()[1]
+    lo, hi = np.asarray(art.get_active_joints()[0].get_limits())[0]
+    px = env0.unwrapped.scene.px
+    saved = px.pack()
+    try:
+        def push(sign):
+            if force_axis == "prismatic":
+                axis = art.get_active_joints()[0].get_global_pose().to_transformation_matrix()[:3, 0]
+                return sign * 60.0 * axis, np.zeros(3)
+            axis = art.get_active_joints()[0].get_global_pose().to_transformation_matrix()[:3, 0]
+            return np.zeros(3), sign * 40.0 * axis
+
+        for _ in range(400):
+            link.add_force_torque(*push(+1.0))
+            px.step()
+        opened = float(art.get_qpos()[0])
+        assert opened >= lo + 0.95 * (hi - lo), f"{name} opened only to {opened:.3f} of [{lo}, {hi}]"
+        for _ in range(400):
+            link.add_force_torque(*push(-1.0))
+            px.step()
+        closed = float(art.get_qpos()[0])
+        assert closed <= lo + 0.05 * (hi - lo), f"{name} closed only to {closed:.3f}"
+    finally:
+        px.unpack(saved)
+
+
+def test_twin_has_the_same_collision_bodies(env0):
+    import sapien.physx as px
+
+    u = env0.unwrapped
+    twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+    robot_links = set(u.agent.robot._objs[0].get_links())
+    expected = {}
+    for e in u.scene.sub_scenes[0].entities:
+        for c in e.components:
+            kinds = (px.PhysxRigidStaticComponent, px.PhysxRigidDynamicComponent, px.PhysxArticulationLinkComponent)
+            if isinstance(c, kinds) and c not in robot_links:
+                if c.get_collision_shapes():
+                    expected[canonical_name(e.name)] = len(c.get_collision_shapes())
+    got = {n: tb.n_sapien_shapes for n, tb in twin.entities.items()}
+    assert got == expected
+    assert twin.collision_bodies() == expected  # one Drake geometry per PhysX shape (no triangle meshes here)
+    assert set(twin.articulations) == {"kitchen_counter", "fridge"}
+
+
+def test_twin_articulation_state_matches_sapien(env0):
+    u = env0.unwrapped
+    twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+    for name, q in (("kitchen_counter", 0.33), ("fridge", 1.2)):
+        art = u.scene_builder.articulations[name]._objs[0]
+        saved = art.get_qpos()
+        art.set_qpos(np.array([q], dtype=np.float32))
+        twin.set_articulation_qpos(name, [q])
+        link = art.get_links()[1]
+        X = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin.entities[canonical_name(link.entity.name)].body)
+        np.testing.assert_allclose(X.translation(), link.get_entity_pose().p, atol=1e-5)
+        art.set_qpos(saved)
+    with pytest.raises(ConfigurationError, match="outside"):
+        twin.set_articulation_qpos("kitchen_counter", [0.9])
+    with pytest.raises(ConfigurationError, match="unknown articulation"):
+        twin.set_articulation_qpos("oven", [0.0])
+
+
+def test_held_object_follows_the_gripper_and_collides_with_the_scene(env0, spec):
+    u = env0.unwrapped
+    twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+    from pydrake.math import RigidTransform
+
+    q = u.agent.robot.get_qpos()[0].numpy().astype(np.float64)
+    twin.set_robot_q(q)
+    twin.attach("apple", RigidTransform([0.0, 0.0, 0.0]))  # the apple between the fingers
+    twin.set_robot_q(q)
+    assert not twin.has_collisions(), twin.penetrations()  # touching the fingers is not a collision
+    q2 = q.copy()
+    q2[spec.index("root_x_axis_joint")] += 0.3
+    twin.set_robot_q(q2)
+    X_WG = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin._robot_bodies["gripper_link"])
+    np.testing.assert_allclose(twin.object_pose("apple").translation(), X_WG.translation(), atol=1e-9)
+    # drive the held apple into the west wall (x = 0) with the arm out front: the apple hits first
+    q3 = q.copy()
+    q3[spec.index("root_x_axis_joint")] = 0.38
+    q3[spec.index("root_z_rotation_joint")] = np.pi
+    twin.set_robot_q(q3)
+    kinds = {k for k, *_ in twin.penetrations()}
+    assert "held-scene" in kinds
+    twin.detach()
+    twin.set_robot_q(q3)
+    assert "held-scene" not in {k for k, *_ in twin.penetrations()}
+    with pytest.raises(ConfigurationError, match="unknown object"):
+        twin.attach("pineapple")
+
+
+def test_check_scene_catches_a_twin_that_disagrees(env0):
+    """A twin whose drawer is open while SAPIEN's is closed must disagree near the counter."""
+    from mpahrl.consistency.scene import SceneCheckConfig, check_scene
+
+    u = env0.unwrapped
+    twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+    twin.set_articulation_qpos("kitchen_counter", [0.4])
+    counter = make_layout(0).fixture("kitchen_counter")
+    x0, y0, x1, y1 = counter.world_rect(0.3, -0.6, 1.1, 0.6)  # the floor in front of the drawer
+    r = check_scene(env0, "layout00-broken", (x0, y0, x1, y1), SceneCheckConfig(n=150, arm_random_fraction=0.0), twin=twin)
+    assert r.n_disagreements > 0 and r.agreement_outside_band < 0.99
+    good = check_scene(env0, "layout00", (x0, y0, x1, y1), SceneCheckConfig(n=150, arm_random_fraction=0.0))
+    assert good.agreement_outside_band == 1.0
+
+
+def test_apartment_env_rejects_bad_kwargs():
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+    import sims.envs  # noqa: F401
+
+    with pytest.raises(ConfigurationError, match="unknown layout 42"):
+        make_maniskill_env("mpahrl/ApartmentScene-v0", layout=42, sim_backend="cpu", render_backend="none")
+    with pytest.raises(ConfigurationError, match="unknown scene source"):
+        make_maniskill_env("mpahrl/ApartmentScene-v0", scene="habitat", sim_backend="cpu", render_backend="none")
