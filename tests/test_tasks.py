@@ -94,3 +94,49 @@ def test_the_format_describes_replicacad_task_plans():
     spec = load_task_file(DATA / "replicacad_set_table_example.yaml")
     assert spec.scene.source == "replicacad" and spec.scene.build_config.startswith("v3_sc0_staging")
     assert [s.type for s in spec.subtasks] == ["navigate", "open", "navigate", "pick", "navigate", "place", "navigate", "close"]
+
+
+def _mshab_set_table_plan() -> dict:
+    """A plan in MS-HAB's PlanData structure (mshab_spec.md section 5), written by hand."""
+    art = {"articulation_type": "kitchen_counter", "articulation_id": "kitchen_counter-0",
+           "articulation_handle_link_idx": 7, "articulation_handle_active_joint_idx": 3}
+    return {
+        "build_config_name": "v3_sc1_staging_05.scene_instance.json",
+        "init_config_name": "train/set_table/episode_12.json",
+        "subtasks": [
+            {"type": "navigate", "goal_pos": [1.0, 2.0, 0.0]},
+            {"type": "open", "obj_id": "024_bowl-0", **art},
+            {"type": "pick", "obj_id": "024_bowl-0"},
+            {"type": "place", "obj_id": "024_bowl-0", "goal_pos": [-0.9, 1.4, 0.78]},
+            {"type": "close", **art},
+        ],
+    }
+
+
+def test_mshab_plans_convert_to_the_format(tmp_path):
+    import json
+
+    from mpahrl.tasks.mshab_plans import load_mshab_plans
+
+    f = tmp_path / "all.json"
+    f.write_text(json.dumps({"dataset": "ReplicaCADSetTableTrain", "plans": [_mshab_set_table_plan()]}))
+    (spec,) = load_mshab_plans(f)
+    assert spec.task == "set_table" and spec.scene.build_config == "v3_sc1_staging_05.scene_instance.json"
+    assert [s.type for s in spec.subtasks] == ["navigate", "open", "navigate", "pick", "navigate", "place", "navigate", "close"]
+    assert spec.object("024_bowl-0").goal_position == (-0.9, 1.4, 0.78)
+    (a,) = spec.articulations
+    assert (a.handle_link, a.joint, a.open_fraction) == (7, 3, 0.9)
+    assert parse_task(yaml.safe_load(dump_task(spec))) == spec  # and it round-trips through a task file
+
+
+def test_bad_mshab_plans_are_named(tmp_path):
+    from mpahrl.tasks.mshab_plans import from_mshab_plan, load_mshab_plans
+
+    plan = _mshab_set_table_plan()
+    del plan["subtasks"][3]["goal_pos"]
+    with pytest.raises(TaskFileError, match=r"subtasks\[2\] \(place 024_bowl-0\) has no goal_pos"):
+        from_mshab_plan(plan, "ReplicaCADSetTableTrain")
+    with pytest.raises(TaskFileError, match="names no known task"):
+        from_mshab_plan(_mshab_set_table_plan(), "ReplicaCADCookDinner")
+    with pytest.raises(TaskFileError, match="not found.*ReplicaCADRearrange"):
+        load_mshab_plans(tmp_path / "none.json")

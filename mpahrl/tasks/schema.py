@@ -55,16 +55,20 @@ class SceneRef:
 @dataclass(frozen=True)
 class ObjectGoal:
     name: str
-    start_receptacle: str
-    goal_receptacle: str
+    start_receptacle: str | None
+    goal_receptacle: str | None
     goal_position: tuple[float, float, float]
+    """Receptacles may be ``None`` for ReplicaCAD plans, which only give the goal position."""
 
 
 @dataclass(frozen=True)
 class ArticulationRef:
+    """An articulation a task opens/closes. Its handle link and joint are named, or (as in
+    MS-HAB's ReplicaCAD plans) given by index in the articulation's link / active-joint list."""
+
     name: str
-    joint: str
-    handle_link: str
+    joint: str | int
+    handle_link: str | int
     open_fraction: float = 0.9
 
 
@@ -99,6 +103,8 @@ class TaskSpec:
             "objects": [
                 {"name": o.name, "start_receptacle": o.start_receptacle,
                  "goal": {"receptacle": o.goal_receptacle, "position": [round(v, 4) for v in o.goal_position]}}
+                if o.start_receptacle is not None else
+                {"name": o.name, "goal": {"position": [round(v, 4) for v in o.goal_position]}}
                 for o in self.objects
             ],
             "articulations": [asdict(a) for a in self.articulations],
@@ -179,16 +185,20 @@ def parse_task(data: Any, source: str = "<task>", known_objects: Iterable[str] |
     objects = []
     for i, o in enumerate(top["objects"]):
         w = f"objects[{i}]"
-        o = _mapping(ctx, o, w, ("name", "start_receptacle", "goal"))
+        needs_rec = scene.source == "embedded"
+        o = _mapping(ctx, o, w, ("name", "goal") + (("start_receptacle",) if needs_rec else ()),
+                     () if needs_rec else ("start_receptacle",))
         oname = _str(ctx, o["name"], f"{w}.name")
         if known_o is not None and oname not in known_o:
             raise ctx.fail(f"{w}.name", f"unknown object {oname!r} (the scene has: {', '.join(sorted(known_o))})")
         if any(x.name == oname for x in objects):
             raise ctx.fail(f"{w}.name", f"object {oname!r} is listed twice")
-        g = _mapping(ctx, o["goal"], f"{w}.goal", ("receptacle", "position"))
-        start, goal_r = _str(ctx, o["start_receptacle"], f"{w}.start_receptacle"), _str(ctx, g["receptacle"], f"{w}.goal.receptacle")
+        g = _mapping(ctx, o["goal"], f"{w}.goal", ("position",) + (("receptacle",) if needs_rec else ()),
+                     () if needs_rec else ("receptacle",))
+        start = _str(ctx, o["start_receptacle"], f"{w}.start_receptacle") if "start_receptacle" in o else None
+        goal_r = _str(ctx, g["receptacle"], f"{w}.goal.receptacle") if "receptacle" in g else None
         for fld, rec in ((f"{w}.start_receptacle", start), (f"{w}.goal.receptacle", goal_r)):
-            if known_r is not None and rec not in known_r:
+            if rec is not None and known_r is not None and rec not in known_r:
                 raise ctx.fail(fld, f"unknown receptacle {rec!r} (the scene has: {', '.join(sorted(known_r))})")
         objects.append(ObjectGoal(oname, start, goal_r, _vec3(ctx, g["position"], f"{w}.goal.position")))
 
@@ -205,7 +215,16 @@ def parse_task(data: Any, source: str = "<task>", known_objects: Iterable[str] |
         frac = a.get("open_fraction", 0.9)
         if isinstance(frac, bool) or not isinstance(frac, (int, float)) or not 0.0 < frac <= 1.0:
             raise ctx.fail(f"{w}.open_fraction", f"expected a number in (0, 1], got {frac!r}")
-        arts.append(ArticulationRef(aname, _str(ctx, a["joint"], f"{w}.joint"), _str(ctx, a["handle_link"], f"{w}.handle_link"), float(frac)))
+        refs = []
+        for fld in ("joint", "handle_link"):
+            v = a[fld]
+            if isinstance(v, int) and not isinstance(v, bool):
+                if v < 0:
+                    raise ctx.fail(f"{w}.{fld}", f"an index must be >= 0, got {v}")
+                refs.append(v)
+            else:
+                refs.append(_str(ctx, v, f"{w}.{fld}"))
+        arts.append(ArticulationRef(aname, refs[0], refs[1], float(frac)))
 
     obj_names = {o.name for o in objects}
     art_names = {a.name for a in arts}
