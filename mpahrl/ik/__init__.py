@@ -1,0 +1,1 @@
+"""Inverse kinematics: batched arm kinematics, grasp targets, feasibility."""

@@ -1,0 +1,115 @@
+"""Batched forward kinematics and Jacobians of the Fetch arm chain (base_link -> gripper_link)
+in numpy, read from the same URDF as everything else.
+
+Drake answers one configuration at a time; the region-goal builder needs tens of thousands of
+IK problems per target, which this module solves in vectorised form. Every result that
+matters is re-checked by Drake afterwards (tests compare this FK with Drake's to 1e-9 m).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpahrl.robot.fetch_spec import BASE_LINK, TCP_LINK, FetchSpec, JointSpec, load_fetch_spec
+
+
+def _rpy_matrix(r: float, p: float, y: float) -> np.ndarray:
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+def _axis_angle(axis: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) rotations about the fixed unit ``axis`` by angles ``q`` (B,)."""
+    x, y, z = axis
+    K = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+    s, c = np.sin(q)[:, None, None], np.cos(q)[:, None, None]
+    return np.eye(3) + s * K + (1 - c) * (K @ K)
+
+
+@dataclass(frozen=True)
+class ChainJoint:
+    name: str
+    type: str  # "revolute" | "continuous" | "prismatic" | "fixed"
+    origin: np.ndarray  # 4x4 parent->joint frame
+    axis: np.ndarray  # unit, in the joint frame
+
+
+class ArmChain:
+    """The serial chain from base_link to gripper_link with its 8 moving joints
+    (torso, shoulder pan, shoulder lift, upperarm roll, elbow, forearm roll, wrist flex, wrist roll)."""
+
+    def __init__(self, spec: FetchSpec | None = None) -> None:
+        self.spec = spec or load_fetch_spec()
+        by_child = {j.child: j for j in self.spec.joints.values()}
+        chain: list[JointSpec] = []
+        link = TCP_LINK
+        while link != BASE_LINK:
+            j = by_child[link]
+            chain.append(j)
+            link = j.parent
+        chain.reverse()
+        self.joints = []
+        for j in chain:
+            T = np.eye(4)
+            T[:3, :3] = _rpy_matrix(*j.origin_rpy)
+            T[:3, 3] = j.origin_xyz
+            self.joints.append(ChainJoint(j.name, j.type, T, np.asarray(j.axis, dtype=np.float64) / np.linalg.norm(j.axis)))
+        self.moving = [j for j in self.joints if j.type != "fixed"]
+        self.names = tuple(j.name for j in self.moving)
+        self.index_in_q = self.spec.indices(self.names)  # positions in the 15-D SAPIEN vector
+        self.lower = self.spec.lower[self.index_in_q]
+        self.upper = self.spec.upper[self.index_in_q]
+
+    def forward(self, qa: np.ndarray, with_jacobian: bool = False):
+        """TCP pose in the base_link frame for arm configurations ``qa`` (B, 8).
+
+        Returns ``(p (B,3), R (B,3,3))`` and, with ``with_jacobian``, the geometric Jacobian
+        ``J (B, 6, 8)`` (linear rows first) in the base_link frame.
+        """
+        qa = np.atleast_2d(qa)
+        B = qa.shape[0]
+        R = np.repeat(np.eye(3)[None], B, axis=0)
+        p = np.zeros((B, 3))
+        axes, origins, kinds = [], [], []
+        k = 0
+        for j in self.joints:
+            p = p + np.einsum("bij,j->bi", R, j.origin[:3, 3])
+            R = R @ j.origin[:3, :3]
+            if j.type == "fixed":
+                continue
+            a = np.einsum("bij,j->bi", R, j.axis)
+            axes.append(a)
+            origins.append(p.copy())
+            kinds.append(j.type)
+            if j.type == "prismatic":
+                p = p + a * qa[:, k : k + 1]
+            else:
+                R = R @ _axis_angle(j.axis, qa[:, k])
+            k += 1
+        if not with_jacobian:
+            return p, R
+        J = np.zeros((B, 6, len(self.moving)))
+        for i, (a, o, t) in enumerate(zip(axes, origins, kinds)):
+            if t == "prismatic":
+                J[:, :3, i] = a
+            else:
+                J[:, :3, i] = np.cross(a, p - o)
+                J[:, 3:, i] = a
+        return p, R, J
+
+    def pan_axis_xy(self) -> np.ndarray:
+        """xy of the shoulder-pan axis in base_link (vertical, independent of the torso)."""
+        R = np.eye(3)
+        p = np.zeros(3)
+        for j in self.joints:
+            p = p + R @ j.origin[:3, 3]
+            R = R @ j.origin[:3, :3]
+            if j.name == "shoulder_pan_joint":
+                return p[:2].copy()
+        raise KeyError("shoulder_pan_joint")  # pragma: no cover
