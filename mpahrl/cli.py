@@ -70,6 +70,27 @@ def cmd_build_tasks(args: argparse.Namespace) -> int:
     return run_build_tasks(args.check)
 
 
+def cmd_build_regions(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mpahrl.apps.regions import build_regions
+    from mpahrl.apps.scenes import layouts_from_args
+
+    layouts = layouts_from_args(args.layout, args.all) if args.layouts is None else [
+        l for x in args.layouts for l in layouts_from_args(x, False)]
+    results = build_regions(layouts, tuple(args.tasks), Path(args.out), args.jobs, not args.no_png, args.only, args.force,
+                            progress=sys.stderr.isatty())
+    built = sum(len(r.built) for r in results)
+    skipped = sum(len(r.skipped) for r in results)
+    secs = [s for r in results for s in r.seconds.values()]
+    print(f"built {built} maps, skipped {skipped} valid ones, in {args.out}"
+          + (f" (median {sorted(secs)[len(secs) // 2]:.1f} s per map)" if secs else ""))
+    for r in results:
+        for e in r.empty:
+            print(f"  empty region: {e}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mpahrl", description="Motion-planning-augmented hierarchical RL for the Fetch.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -100,6 +121,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("build-tasks", help="(re)write the task files of the embedded layouts")
     p.add_argument("--check", action="store_true", help="only check the committed files are current")
     p.set_defaults(func=cmd_build_tasks)
+
+    p = sub.add_parser("build-regions", help="build region-goal maps G_r offline (parallel, resumable, atomic)")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--layout", type=int)
+    g.add_argument("--layouts", type=int, nargs="+")
+    g.add_argument("--all", action="store_true")
+    p.add_argument("--tasks", nargs="+", default=["tidy_house", "set_table"], choices=["tidy_house", "set_table"])
+    p.add_argument("--out", default="outputs/region_maps")
+    p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes (one layout each)")
+    p.add_argument("--no-png", action="store_true")
+    p.add_argument("--only", default=None, help="only maps whose path contains this text")
+    p.add_argument("--force", action="store_true", help="rebuild valid maps too")
+    p.set_defaults(func=cmd_build_regions)
 
     p = sub.add_parser("demo", help="the main job on the embedded default (currently: consistency check + scripted Fetch demo)")
     p.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")

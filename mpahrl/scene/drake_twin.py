@@ -282,6 +282,48 @@ class DrakeSceneTwin:
         self._owner.update({g: ("scene", name) for g in self.entities[name].geometries})
         self._attached = None
 
+    def allow_gripper_contact(self, bodies) -> "_GripperContact":
+        """Context manager: the gripper and fingers may touch ``bodies`` (the grasped object,
+        the handle link) without it counting as a collision."""
+        return _GripperContact(self, tuple(bodies))
+
+    def upright_box_slices(self, z: float) -> np.ndarray:
+        """(K, 5) rows (cx, cy, hx, hy, yaw) of every scene box that is upright (vertical z
+        axis) and spans height ``z``: the exact obstacle footprint at that height. Other
+        shapes are left out, so anything derived from this is conservative."""
+        qo = self._query()
+        rows = []
+        for tb in self.entities.values():
+            for g in tb.geometries:
+                shape = self._inspector.GetShape(g)
+                if type(shape).__name__ != "Box":
+                    continue
+                X = qo.GetPoseInWorld(g)
+                R = X.rotation().matrix()
+                if abs(R[2, 2]) < 1 - 1e-9:
+                    continue
+                hz = shape.depth() / 2
+                c = X.translation()
+                if not c[2] - hz <= z <= c[2] + hz:
+                    continue
+                rows.append((c[0], c[1], shape.width() / 2, shape.height() / 2, np.arctan2(R[1, 0], R[0, 0])))
+        return np.asarray(rows, dtype=np.float64).reshape(-1, 5)
+
+    def scene_fingerprint(self) -> str:
+        """SHA-256 of every scene geometry (type, size, world pose at the current state), so a
+        cached result computed on another scene or articulation state is detected."""
+        import hashlib
+
+        h = hashlib.sha256()
+        qo = self._query()
+        for name in sorted(self.entities):
+            for g in self.entities[name].geometries:
+                shape = self._inspector.GetShape(g)
+                X = qo.GetPoseInWorld(g).GetAsMatrix4()
+                h.update(f"{name}|{type(shape).__name__}|{_shape_dims(shape)}|".encode())
+                h.update(np.round(X[:3], 6).tobytes())
+        return h.hexdigest()
+
     # --- queries --------------------------------------------------------------------------
     def _query(self):
         return self._query_port.Eval(self.sg_context)
@@ -322,6 +364,46 @@ class DrakeSceneTwin:
     def collision_bodies(self) -> dict[str, int]:
         """Mirrored scene entities -> number of Drake collision geometries."""
         return {n: len(tb.geometries) for n, tb in self.entities.items()}
+
+
+class _GripperContact:
+    def __init__(self, twin: DrakeSceneTwin, bodies: tuple[str, ...]) -> None:
+        self.twin, self.bodies, self.id = twin, bodies, None
+
+    def __enter__(self):
+        from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+
+        t = self.twin
+        unknown = [b for b in self.bodies if b not in t.entities]
+        if unknown:
+            raise ConfigurationError(f"unknown scene bodies {unknown}")
+        geoms = [g for b in self.bodies for g in t.entities[b].geometries]
+        grip = [g for n in (TCP_LINK, *FINGER_LINKS) for g in t.plant.GetCollisionGeometriesForBody(t._robot_bodies[n])]
+        if geoms:
+            mgr = t.scene_graph.collision_filter_manager(t.sg_context)
+            self.id = mgr.ApplyTransient(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(grip), GeometrySet(geoms)))
+        return t
+
+    def __exit__(self, *exc) -> None:
+        if self.id is not None:
+            self.twin.scene_graph.collision_filter_manager(self.twin.sg_context).RemoveDeclaration(self.id)
+
+
+def _shape_dims(shape) -> str:
+    import hashlib
+
+    name = type(shape).__name__
+    if name == "Box":
+        return str(np.round(shape.size(), 6).tolist())
+    if name == "Sphere":
+        return f"{shape.radius():.6f}"
+    if name in ("Cylinder", "Capsule"):
+        return f"{shape.radius():.6f},{shape.length():.6f}"
+    if name == "Convex":
+        src = shape.source()
+        data = src.in_memory().mesh_file.contents() if src.is_in_memory() else str(src.path())
+        return hashlib.sha256(data.encode() if isinstance(data, str) else bytes(data)).hexdigest()[:16]
+    return name
 
 
 def _default_urdf() -> Path:

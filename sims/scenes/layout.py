@@ -265,7 +265,8 @@ def kitchen_counter(x: float, y: float, yaw: float, name: str = "kitchen_counter
         links=(LinkSpec("drawer", joint, drawer),),
         receptacles=(
             Receptacle("counter_top", "open", (0.0, 0.6, h), (0.22, 0.32)),
-            Receptacle("drawer", "drawer", (0.02, 0.0, dz0 + 0.01), (0.18, 0.2), link="drawer"),
+            # the front of the tray: exposed (not under the top) once the drawer is open
+            Receptacle("drawer", "drawer", (0.13, 0.0, dz0 + 0.01), (0.06, 0.16), link="drawer"),
         ),
         handle=Handle("drawer", (dx1 + 0.0375, 0.0, 0.7525), (0.0075, 0.07, 0.0125)),
         approach=((d + 0.95, 0.0), (d + 0.6, 0.6)),

@@ -1,0 +1,51 @@
+"""Manipulation targets for IK feasibility: where the TCP must go and how it may approach.
+
+A target is a TCP position (gripper_link origin, = MS-HAB's finger midpoint) plus a set of
+approach families:
+
+* ``top_down``: the approach axis (gripper x) points straight down; any roll.
+* ``side``: the approach axis is horizontal, any azimuth; any roll.
+* ``handle``: horizontal approach whose world azimuth lies within ``half_width`` of
+  ``azimuth`` (pointing into the handle), fingers closing ``vertical`` (across a horizontal bar)
+  or ``horizontal`` (across a vertical bar).
+
+``ignore_bodies`` are scene bodies the gripper and fingers are allowed to touch (the object
+being grasped, the handle link being pulled).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ApproachFamily:
+    name: str
+    mode: str  # "down" | "horizontal" | "azimuth"
+    azimuth: float = 0.0
+    half_width: float = 0.0
+    closing: str = "any"  # "any" | "vertical" | "horizontal"
+
+
+TOP_DOWN = ApproachFamily("top_down", "down")
+SIDE = ApproachFamily("side", "horizontal")
+
+
+def handle_family(azimuth: float, closing: str, half_width: float = math.radians(45)) -> ApproachFamily:
+    return ApproachFamily("handle", "azimuth", float(azimuth), float(half_width), closing)
+
+
+@dataclass(frozen=True)
+class GraspTarget:
+    name: str
+    kind: str  # "pick" | "place" | "open" | "close"
+    position: tuple[float, float, float]
+    families: tuple[ApproachFamily, ...] = (TOP_DOWN, SIDE)
+    ignore_bodies: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def p(self) -> np.ndarray:
+        return np.asarray(self.position, dtype=np.float64)

@@ -1,0 +1,1 @@
+"""Region goals G_r: feasible base-pose regions built from IK feasibility."""

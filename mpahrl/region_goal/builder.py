@@ -1,0 +1,283 @@
+"""Build G_r densely and analytically: a canonical reachability table, inverted per target,
+then every candidate pose confirmed by Drake.
+
+Why it is fast: with the shoulder-pan joint at 0, the arm reaches a target at distance rho
+from the pan axis, at height z, with the approach families of :mod:`mpahrl.ik.targets`.
+Turning the pan joint by theta turns that solution rigidly about the (vertical) pan axis, so
+for *any* base pose the question "can the arm reach the target" reduces to a lookup at
+(rho, z) plus "is theta within the pan limits" (and, for handles, "is the approach azimuth
+within the allowed range"). The table is solved once per target height by batched IK
+(:mod:`mpahrl.ik.batched_ik`, 1 cm in rho, so the lookup is off by <= 5 mm). Each candidate
+pose is then confirmed by Drake: the full 15-D configuration is set in the scene twin, the
+TCP must be within ``tol_pos`` / ``tol_ang`` of the target and the robot collision-free (the
+gripper may touch the target body). Only confirmed poses enter G_r.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from mpahrl.ik import batched_ik
+from mpahrl.ik.arm_kinematics import ArmChain
+from mpahrl.ik.targets import ApproachFamily, GraspTarget
+from mpahrl.region_goal.region import RegionGoal, RegionGrid
+
+PAN = "shoulder_pan_joint"
+ROLL = "wrist_roll_joint"
+HANDLE_BETAS = np.deg2rad([-60.0, -30.0, 0.0, 30.0, 60.0])
+BASE_SLICE_Z = 0.2
+BASE_INSCRIBED_RADIUS = 0.25
+"""A disc of this radius lies inside the Fetch base hull's cross-section at BASE_SLICE_Z
+(tested against drake_models): if it meets an obstacle there, the base collides at any yaw."""
+
+
+def base_blocked(xy: np.ndarray, boxes: np.ndarray, radius: float = BASE_INSCRIBED_RADIUS) -> np.ndarray:
+    """True where a disc of ``radius`` at ``xy`` (N, 2) overlaps one of the upright ``boxes``."""
+    out = np.zeros(len(xy), dtype=bool)
+    for cx, cy, hx, hy, yaw in boxes:
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy = xy[:, 0] - cx, xy[:, 1] - cy
+        lx, ly = np.abs(c * dx + s * dy) - hx, np.abs(-s * dx + c * dy) - hy
+        d = np.hypot(np.maximum(lx, 0), np.maximum(ly, 0)) + np.minimum(np.maximum(lx, ly), 0)
+        out |= d < radius
+    return out
+"""Approach azimuths (relative to the arm's pan direction) tabulated for handle families."""
+
+
+@dataclass(frozen=True)
+class RegionBuildConfig:
+    half_size: float = 2.0
+    res: float = 0.05
+    n_yaw: int = 36
+    rho_step: float = 0.01
+    rho_min: float = 0.05
+    rho_max: float = 1.25
+    n_seeds: int = 8
+    fill_rounds: int = 3
+    ik_iters: int = 80
+    tol_pos: float = 0.01
+    tol_ang: float = math.radians(5.0)
+    max_solutions: int = 3
+    finger_opening: float = 0.045
+    seed: int = 0
+
+    def grid(self, center) -> RegionGrid:
+        return RegionGrid((float(center[0]), float(center[1])), self.half_size, self.res, self.n_yaw)
+
+
+@dataclass
+class _Table:
+    """Canonical solutions: q[cell, k] (8,) with pan = 0, ok[cell, k]; beta[k] approach azimuth."""
+
+    family: ApproachFamily
+    rho: np.ndarray
+    q: np.ndarray  # (n_rho, n_beta, S, 8)
+    ok: np.ndarray  # (n_rho, n_beta, S)
+    beta: np.ndarray  # (n_beta,)
+
+
+def _closing_roll(chain: ArmChain, q: np.ndarray, closing: str) -> np.ndarray:
+    """wrist_roll offsets aligning the finger closing axis (gripper y) as ``closing`` asks."""
+    if closing == "any":
+        return np.zeros(len(q))
+    _, R = chain.forward(q)
+    y_z, z_z = R[:, 2, 1], R[:, 2, 2]
+    if closing == "vertical":
+        return np.arctan2(z_z, y_z)
+    return np.arctan2(-y_z, z_z)
+
+
+_TABLES: dict[tuple, _Table] = {}
+
+
+def build_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> _Table:
+    """The canonical reachability table of ``family`` at height ``z`` (base frame), memoised
+    per process: targets at the same height (objects on one table) share it."""
+    key = (family, round(z, 4), cfg.rho_step, cfg.rho_min, cfg.rho_max, cfg.n_seeds, cfg.fill_rounds, cfg.ik_iters, cfg.seed)
+    if key not in _TABLES:
+        _TABLES[key] = _solve_table(chain, family, z, cfg)
+    return _TABLES[key]
+
+
+def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> _Table:
+    rng = np.random.default_rng([cfg.seed, int(round(z * 1000))])
+    rest = chain.spec.rest_qpos[chain.index_in_q]
+    lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
+    hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
+    seeds = np.stack([rest] + [rng.uniform(lo, hi) for _ in range(cfg.n_seeds - 1)])
+    ipan, iroll = chain.names.index(PAN), chain.names.index(ROLL)
+    seeds[:, ipan] = 0.0
+    seeds[:, iroll] = 0.0
+    free = np.ones(len(chain.names), dtype=bool)
+    free[[ipan, iroll]] = False
+    rho = np.arange(cfg.rho_min, cfg.rho_max + 1e-9, cfg.rho_step)
+    betas = HANDLE_BETAS if family.mode == "azimuth" else np.zeros(1)
+    sx, sy = chain.pan_axis_xy()
+    nr, nb, S = len(rho), len(betas), len(seeds)
+    P = np.zeros((nr, nb, S, 3))
+    P[..., 0] = sx + rho[:, None, None]
+    P[..., 1] = sy
+    P[..., 2] = z
+    D = None
+    mode = {"down": "down", "horizontal": "horizontal", "azimuth": "dir"}[family.mode]
+    if family.mode == "down":
+        D = batched_ik.DOWN
+    elif family.mode == "azimuth":
+        D = np.zeros((nr, nb, S, 3))
+        D[..., 0] = np.cos(betas)[None, :, None]
+        D[..., 1] = np.sin(betas)[None, :, None]
+        D = D.reshape(-1, 3)
+    Q0 = np.broadcast_to(seeds, (nr, nb, S, len(chain.names))).reshape(-1, len(chain.names))
+    res = batched_ik.solve(chain, P.reshape(-1, 3), mode, Q0, D, free=free, iters=cfg.ik_iters,
+                           tol_pos=2e-3, tol_ang=math.radians(1.0))
+    q = res.q.reshape(nr, nb, S, -1)
+    ok = res.ok.reshape(nr, nb, S)
+    # continuation: failed cells restart from the nearest solved cell's solution
+    for _ in range(cfg.fill_rounds):
+        any_ok = ok.any(axis=2)
+        todo = np.argwhere(~any_ok)
+        solved = np.argwhere(any_ok)
+        if len(todo) == 0 or len(solved) == 0:
+            break
+        seeds_f = []
+        for r, b in todo:
+            same_b = solved[solved[:, 1] == b]
+            pool = same_b if len(same_b) else solved
+            nr_i, nb_i = pool[np.argmin(np.abs(pool[:, 0] - r))]
+            seeds_f.append(q[nr_i, nb_i, np.argmax(ok[nr_i, nb_i])])
+        Pf = P[todo[:, 0], todo[:, 1], 0]
+        Df = None if D is None or D.ndim == 1 else D.reshape(nr, nb, S, 3)[todo[:, 0], todo[:, 1], 0]
+        rf = batched_ik.solve(chain, Pf, mode, np.stack(seeds_f), Df if family.mode == "azimuth" else D, free=free,
+                              iters=cfg.ik_iters, tol_pos=2e-3, tol_ang=math.radians(1.0))
+        if not rf.ok.any():
+            break
+        for (r, b), qq, k in zip(todo, rf.q, rf.ok):
+            if k:
+                q[r, b, 0], ok[r, b, 0] = qq, True
+    return _Table(family, rho, q, ok, betas)
+
+
+def _wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuildConfig(), base_height: float = 0.0,
+                 chain: ArmChain | None = None) -> RegionGoal:
+    """G_r of ``target`` in the twin's current state (articulations, held object)."""
+    t0 = time.perf_counter()
+    chain = chain or ArmChain(twin.spec)
+    spec = twin.spec
+    grid = cfg.grid(target.position[:2])
+    z = float(target.position[2]) - base_height
+    tables = [build_table(chain, f, z, cfg) for f in target.families]
+    t_table = time.perf_counter() - t0
+
+    poses = grid.all_poses()
+    ipan, iroll = chain.names.index(PAN), chain.names.index(ROLL)
+    pan_lo, pan_hi = chain.lower[ipan], chain.upper[ipan]
+    sx, sy = chain.pan_axis_xy()
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    dx, dy = target.position[0] - poses[:, 0], target.position[1] - poses[:, 1]
+    bx, by = c * dx + s * dy - sx, -s * dx + c * dy - sy  # target relative to the pan axis, base frame
+    rho = np.hypot(bx, by)
+    theta = np.arctan2(by, bx)
+
+    # the base cannot stand where its inscribed disc meets an obstacle (exact, conservative)
+    free_base = ~base_blocked(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
+    # candidate (pose, table entry) pairs: rho in range, pan within limits, approach allowed
+    cand_pose, cand_q = [], []
+    for tab in tables:
+        ir = np.rint((rho - tab.rho[0]) / (tab.rho[1] - tab.rho[0])).astype(np.int64)
+        in_range = (ir >= 0) & (ir < len(tab.rho))
+        irc = np.clip(ir, 0, len(tab.rho) - 1)
+        for ib, beta in enumerate(tab.beta):
+            for k in range(tab.ok.shape[2]):
+                okk = tab.ok[irc, ib, k] & in_range & free_base
+                pan = theta + tab.q[irc, ib, k, ipan]
+                okk &= (pan >= pan_lo) & (pan <= pan_hi)
+                if tab.family.mode == "azimuth":
+                    world_az = beta + poses[:, 2] + theta
+                    okk &= np.abs(_wrap(world_az - tab.family.azimuth)) <= tab.family.half_width
+                idx = np.flatnonzero(okk)
+                if idx.size == 0:
+                    continue
+                qa = tab.q[irc[idx], ib, k].copy()
+                qa[:, ipan] = pan[idx]
+                qa[:, iroll] = _wrap(qa[:, iroll] + _closing_roll(chain, tab.q[irc[idx], ib, k], tab.family.closing))
+                cand_pose.append(idx)
+                cand_q.append(qa)
+    mask = np.zeros(len(poses), dtype=bool)
+    q_members: dict[int, np.ndarray] = {}
+    n_checked = 0
+    if cand_pose:
+        pose_idx = np.concatenate(cand_pose)
+        qa_all = np.concatenate(cand_q)
+        rest = spec.rest_qpos
+        dq = np.linalg.norm(qa_all - rest[chain.index_in_q], axis=1)
+        order = np.lexsort((dq, pose_idx))  # per pose, the solution closest to rest first
+        tries: dict[int, int] = {}
+        q_full = np.repeat(rest[None], 1, axis=0)[0].copy()
+        ix, iy, iyaw = (spec.index(j) for j in ("root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"))
+        fingers = spec.indices(("l_gripper_finger_joint", "r_gripper_finger_joint"))
+        X_tcp = twin.plant.GetFrameByName("tcp", twin.robot)
+        with twin.allow_gripper_contact(target.ignore_bodies):
+            for j in order:
+                pi = int(pose_idx[j])
+                if mask[pi] or tries.get(pi, 0) >= cfg.max_solutions:
+                    continue
+                tries[pi] = tries.get(pi, 0) + 1
+                q = q_full.copy()
+                q[[ix, iy, iyaw]] = poses[pi]
+                q[chain.index_in_q] = qa_all[j]
+                q[fingers] = cfg.finger_opening
+                twin.set_robot_q(q, validate=False)
+                n_checked += 1
+                X = X_tcp.CalcPoseInWorld(twin.plant_context)
+                if np.linalg.norm(X.translation() - target.p) > cfg.tol_pos:
+                    continue
+                if not _approach_ok(X.rotation().matrix()[:, 0], target, cfg.tol_ang):
+                    continue
+                if twin.has_collisions():
+                    continue
+                mask[pi] = True
+                q_members[pi] = q
+    members = np.flatnonzero(mask)
+    q_arr = np.stack([q_members[i] for i in members]).astype(np.float32) if len(members) else np.zeros((0, spec.nq), np.float32)
+    reason = ""
+    if not len(members):
+        if not cand_pose:
+            reason = (f"target {target.name} at {np.round(target.p, 3).tolist()} is out of the arm's reach from every base "
+                      f"pose in the {2 * cfg.half_size:.0f} m window (no IK solution at height {z:.2f} m)")
+        else:
+            reason = (f"target {target.name}: {n_checked} kinematically reachable base poses were all in collision "
+                      "(target inside or behind an obstacle?)")
+    meta = {
+        "seconds": {"table": t_table, "total": time.perf_counter() - t0},
+        "n_candidates": int(len(np.unique(np.concatenate(cand_pose)))) if cand_pose else 0,
+        "n_drake_checks": n_checked,
+        "config": asdict(cfg),
+    }
+    return RegionGoal(grid, mask.reshape(grid.n_xy, grid.n_xy, grid.n_yaw), q_arr,
+                      {"name": target.name, "kind": target.kind, "position": list(target.position),
+                       "families": [asdict(f) for f in target.families], "ignore_bodies": list(target.ignore_bodies)},
+                      reason, meta)
+
+
+def _approach_ok(x_axis: np.ndarray, target: GraspTarget, tol: float) -> bool:
+    for f in target.families:
+        if f.mode == "down":
+            if math.acos(min(1.0, max(-1.0, -x_axis[2]))) <= tol:
+                return True
+        elif f.mode == "horizontal":
+            if abs(math.asin(min(1.0, max(-1.0, x_axis[2])))) <= tol:
+                return True
+        else:
+            if abs(math.asin(min(1.0, max(-1.0, x_axis[2])))) <= tol:
+                az = math.atan2(x_axis[1], x_axis[0])
+                if abs(_wrap(az - f.azimuth)) <= f.half_width + tol:
+                    return True
+    return False

@@ -1,0 +1,114 @@
+"""The IK target of every manipulation subtask of an embedded task, and the scene state it
+starts from (articulation openings, held object), read from the layout and the Drake twin."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mpahrl.ik.targets import SIDE, TOP_DOWN, GraspTarget, handle_family
+from mpahrl.tasks.schema import TaskSpec
+from sims.scenes.layout import Layout
+
+HANDLE_CLOSING = {"kitchen_counter": "vertical", "fridge": "horizontal"}
+"""Fingers close across the bar: the drawer bar is horizontal, the fridge bar vertical."""
+
+
+@dataclass(frozen=True)
+class SubtaskTarget:
+    index: int  # position of the subtask in the task's chain
+    type: str  # pick | place | open | close
+    target: GraspTarget
+    articulation_qpos: dict[str, float] = field(default_factory=dict)
+    held_object: str | None = None
+    object_at_goal: tuple[str, tuple[float, float, float]] | None = None
+    """Place: the object stands at its goal (upright) while the robot releases it."""
+
+
+def _articulation_open(layout: Layout, task: TaskSpec) -> dict[str, float]:
+    return {a.name: a.open_fraction * layout.fixture(a.name).links[0].joint.upper for a in task.articulations}
+
+
+def _handle_target(twin, layout: Layout, name: str, q: float, kind: str) -> GraspTarget:
+    f = layout.fixture(name)
+    link = f.links[0]
+    twin.set_articulation_qpos(name, [q])
+    X = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin.entities[link.name].body)
+    X_WF = np.eye(4)
+    X_WF[:3, :3] = X.rotation().matrix()
+    X_WF[:3, 3] = X.translation()
+    p = X_WF[:3, :3] @ np.asarray(f.handle.center) + X_WF[:3, 3]
+    normal = X_WF[:3, :3] @ np.array([1.0, 0.0, 0.0])  # out of the fixture front, moved with the link
+    approach_az = math.atan2(-normal[1], -normal[0])  # approach points into the handle
+    return GraspTarget(f"{name}_handle", kind, tuple(float(v) for v in p),
+                       (handle_family(approach_az, HANDLE_CLOSING[name]),), (link.name,))
+
+
+def subtask_targets(twin, layout: Layout, task: TaskSpec) -> list[SubtaskTarget]:
+    """Targets of ``task``'s manipulation subtasks, in chain order, with their start state."""
+    opened = _articulation_open(layout, task)
+    state = {a.name: 0.0 for a in task.articulations}
+    held: str | None = None
+    out = []
+    for i, s in enumerate(task.subtasks):
+        if s.type == "navigate":
+            continue
+        if s.type == "open":
+            t = _handle_target(twin, layout, s.articulation, 0.0, "open")
+            out.append(SubtaskTarget(i, "open", t, dict(state)))
+            state[s.articulation] = opened[s.articulation]
+        elif s.type == "close":
+            t = _handle_target(twin, layout, s.articulation, state[s.articulation], "close")
+            out.append(SubtaskTarget(i, "close", t, dict(state)))
+            state[s.articulation] = 0.0
+        elif s.type == "pick":
+            for n, v in state.items():
+                twin.set_articulation_qpos(n, [v])
+            p = _object_start(twin, layout, s.object, state)
+            out.append(SubtaskTarget(i, "pick", GraspTarget(s.object, "pick", p, (TOP_DOWN, SIDE), (s.object,)), dict(state)))
+            held = s.object
+        else:  # place
+            goal = task.object(s.object).goal_position
+            out.append(SubtaskTarget(i, "place", GraspTarget(f"{s.object}_goal", "place", tuple(goal), (TOP_DOWN, SIDE),
+                                                             (s.object,)), dict(state), held, (s.object, tuple(goal))))
+            held = None
+    for n in state:
+        twin.set_articulation_qpos(n, [0.0])
+    return out
+
+
+def _object_start(twin, layout: Layout, obj: str, state: dict[str, float]) -> tuple[float, float, float]:
+    """Object position at pick time: where it was placed, carried along by an opened drawer."""
+    pl = layout.placement(obj)
+    p = np.asarray(pl.position, dtype=np.float64)
+    f, r = layout.receptacles()[pl.receptacle]
+    if r.link is not None and state.get(f.name, 0.0):
+        j = next(l for l in f.links if l.name == r.link).joint
+        if j.type == "prismatic":
+            axis = f.to_world(np.asarray(j.axis)) - f.to_world(np.zeros(3))
+            p = p + axis * state[f.name]
+    return tuple(float(v) for v in p)
+
+
+def apply_start_state(twin, st: SubtaskTarget) -> None:
+    """Put the twin in the state the subtask's target is evaluated in."""
+    from pydrake.math import RigidTransform
+
+    for n, v in st.articulation_qpos.items():
+        twin.set_articulation_qpos(n, [v])
+    if st.object_at_goal is not None:
+        name, pos = st.object_at_goal
+        twin.set_object_pose(name, RigidTransform(np.asarray(pos, dtype=np.float64)))
+
+
+def reset_state(twin, layout: Layout) -> None:
+    """Articulations closed, objects where the layout places them."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    for f in layout.fixtures:
+        if f.articulated:
+            twin.set_articulation_qpos(f.name, [0.0])
+    for p in layout.placements:
+        twin.set_object_pose(p.object, RigidTransform(RollPitchYaw(0, 0, p.yaw), np.asarray(p.position)))

@@ -1,0 +1,188 @@
+"""Region goals: batched kinematics vs Drake, G_r confirmed by independent Drake IK, empty
+regions explained, storage hash-checked, builds deterministic, killed builds resume."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpahrl.ik import batched_ik
+from mpahrl.ik.arm_kinematics import ArmChain
+from mpahrl.ik.targets import SIDE, TOP_DOWN, GraspTarget
+from mpahrl.region_goal.builder import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, RegionBuildConfig, build_region
+from mpahrl.region_goal.storage import StaleRegionMapError, load_region, robot_model_hash, save_region
+
+MPAHRL = [sys.executable, "-m", "mpahrl.cli"]
+
+
+def test_batched_fk_matches_drake(spec, drake_fetch):
+    chain = ArmChain(spec)
+    Q = spec.sample_uniform(np.random.default_rng(3), 40)
+    Q[:, :3] = 0.0
+    p, R = chain.forward(Q[:, chain.index_in_q])
+    for i, q in enumerate(Q):
+        drake_fetch.set_q(q)
+        T = drake_fetch.tcp_transform()
+        np.testing.assert_allclose(T[:3, 3], p[i], atol=1e-9)
+        np.testing.assert_allclose(T[:3, :3], R[i], atol=1e-9)
+
+
+def test_batched_ik_reaches_reachable_targets(spec):
+    chain = ArmChain(spec)
+    rng = np.random.default_rng(5)
+    Q = spec.sample_uniform(rng, 64)[:, chain.index_in_q]
+    p, R = chain.forward(Q)
+    rest = np.repeat(spec.rest_qpos[chain.index_in_q][None], 64, axis=0)
+    res = batched_ik.solve(chain, p, "dir", rest, R[:, :, 0], iters=150)
+    p2, R2 = chain.forward(res.q)
+    ok = res.ok
+    assert ok.mean() > 0.6  # a single seed; the region builder adds seeds and continuation
+    assert np.all(np.linalg.norm(p2[ok] - p[ok], axis=1) < 2e-3)
+    assert np.all(np.sum(R2[ok, :, 0] * R[ok, :, 0], axis=1) > math.cos(math.radians(2)))
+    lo, hi = chain.lower, chain.upper
+    lim = np.isfinite(lo)
+    assert np.all(res.q[:, lim] >= lo[lim] - 1e-9) and np.all(res.q[:, lim] <= hi[lim] + 1e-9)
+
+
+def test_base_inscribed_disc_is_inside_the_base_hull():
+    import trimesh
+    from scipy.spatial import ConvexHull
+
+    from mpahrl.paths import DRAKE_FETCH_DIR
+
+    hull = trimesh.load(DRAKE_FETCH_DIR / "meshes" / "collision" / "base_link_0.obj", force="mesh").convex_hull
+    section = hull.section(plane_origin=[0, 0, BASE_SLICE_Z], plane_normal=[0, 0, 1])
+    eq = ConvexHull(np.asarray(section.vertices)[:, :2]).equations
+    assert (-eq[:, 2]).min() >= BASE_INSCRIBED_RADIUS
+
+
+@pytest.fixture(scope="module")
+def scene0():
+    from mpahrl.apps.scenes import open_apartment_env
+    from mpahrl.scene.drake_twin import DrakeSceneTwin
+    from sims.scenes.layout import make_layout
+
+    env = open_apartment_env(0)
+    u = env.unwrapped
+    twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+    yield env, twin, make_layout(0)
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def drawer_region(scene0):
+    from sims.scenes.subtask_targets import apply_start_state, reset_state, subtask_targets
+    from sims.scenes.task_gen import load_embedded_task
+
+    env, twin, L = scene0
+    sub = next(s for s in subtask_targets(twin, L, load_embedded_task(0, "set_table")) if s.type == "open")
+    reset_state(twin, L)
+    apply_start_state(twin, sub)
+    region = build_region(twin, sub.target)
+    return sub, region, twin.scene_fingerprint()
+
+
+def test_reachable_target_gives_a_region_confirmed_by_independent_drake_ik(scene0, drawer_region):
+    from mpahrl.ik.drake_ik import solve_ik_at_base, verify
+    from mpahrl.scene.drake_twin import DrakeSceneTwin
+
+    env, _, _ = scene0
+    sub, region, _ = drawer_region
+    assert region.n_poses > 1000, region.reason
+    u = env.unwrapped
+    fresh = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])  # independent of the builder's twin
+    poses, qs = region.sample(25, np.random.default_rng(0))
+    assert all(verify(fresh, sub.target, q) for q in qs)
+    assert np.allclose(qs[:, :3], poses)
+    for p in poses[:3]:
+        assert solve_ik_at_base(fresh, sub.target, p) is not None
+
+
+def test_membership_and_distance_numpy_and_torch(drawer_region):
+    import torch
+
+    _, region, _ = drawer_region
+    members = region.member_poses()
+    assert region.contains(members).all()
+    far = members[:50] + np.array([10.0, 0.0, 0.0])
+    assert not region.contains(far).any()
+    t = torch.as_tensor(np.concatenate([members[:50], far]))
+    assert torch.equal(region.contains(t), torch.as_tensor(region.contains(t.numpy())))
+    d_np = region.distance(np.concatenate([members[:50], far]))
+    d_t = region.distance(t).numpy()
+    np.testing.assert_allclose(d_np, d_t, rtol=1e-6)
+    assert np.all(d_np[:50] == 0) and np.all(d_np[50:] > 7.0)  # outside the window: window distance + edge value
+    step = np.array([[0.0, 0.0, 0.0]]) + members[:1]
+    ds = [region.distance(step + [[0.0, -k * 0.5, 0.0]])[0] for k in range(6)]
+    assert ds[-1] > ds[0]
+
+
+def test_unreachable_targets_give_empty_regions_with_a_reason(scene0):
+    _, twin, L = scene0
+    high = build_region(twin, GraspTarget("ceiling", "pick", (2.0, 3.0, 2.4), (TOP_DOWN, SIDE)), RegionBuildConfig(half_size=1.0))
+    assert high.empty and "out of the arm's reach" in high.reason
+    counter = L.fixture("kitchen_counter")
+    inside = counter.to_world([-0.1, -0.6, 0.45])  # inside the counter's cabinet block
+    buried = build_region(twin, GraspTarget("buried", "pick", tuple(inside), (TOP_DOWN, SIDE)), RegionBuildConfig(half_size=1.0))
+    assert buried.empty and "in collision" in buried.reason
+    with pytest.raises(Exception, match="empty region"):
+        buried.sample(1, np.random.default_rng(0))
+
+
+def test_storage_round_trip_and_hash_mismatch(tmp_path, drawer_region):
+    _, region, scene_hash = drawer_region
+    path = tmp_path / "m.npz"
+    rh = robot_model_hash()
+    save_region(path, region, rh, scene_hash, {"layout": 0})
+    back = load_region(path, rh, scene_hash)
+    assert np.array_equal(back.mask, region.mask) and np.array_equal(back.q, region.q)
+    with pytest.raises(StaleRegionMapError, match="different scene"):
+        load_region(path, rh, "0" * 64)
+    with pytest.raises(StaleRegionMapError, match="different robot model"):
+        load_region(path, "f" * 64, scene_hash)
+    path.write_bytes(b"not a map")
+    with pytest.raises(StaleRegionMapError, match="not a readable region map"):
+        load_region(path)
+
+
+def _arrays(path: Path):
+    with np.load(path) as z:
+        return z["mask"].copy(), z["q"].copy()
+
+
+def test_builds_are_bit_identical_and_a_killed_build_resumes(tmp_path):
+    args = ["build-regions", "--layout", "2", "--tasks", "set_table", "--no-png", "--only", "open"]
+    a, b = tmp_path / "a", tmp_path / "b"
+    out = subprocess.run([*MPAHRL, *args, "--out", str(a)], capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    maps = sorted(a.rglob("*.npz"))
+    assert len(maps) == 2  # open drawer, open fridge
+    # a second build in another process, killed as soon as its first map lands, then resumed
+    proc = subprocess.Popen([*MPAHRL, *args, "--out", str(b)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 600
+    while time.time() < deadline and not list(b.rglob("*.npz")):
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = sorted(p.name for p in b.rglob("*.npz"))
+    assert 1 <= len(done_before) <= 2
+    for p in b.rglob("*.npz"):
+        load_region(p)  # whatever exists is complete
+    out = subprocess.run([*MPAHRL, *args, "--out", str(b)], capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert f"skipped {len(done_before)} valid" in out.stdout
+    assert not list(b.rglob("*.partial"))
+    for pa in maps:
+        pb = b / pa.relative_to(a)
+        ma, qa = _arrays(pa)
+        mb, qb = _arrays(pb)
+        assert np.array_equal(ma, mb) and np.array_equal(qa, qb), pa.name
