@@ -70,6 +70,7 @@ def main() -> None:
     ap.add_argument("--layout", type=int, default=0)
     ap.add_argument("--coarse-xy", type=float, default=0.2)
     ap.add_argument("--coarse-yaw", type=float, default=30.0)
+    ap.add_argument("--targets", nargs="+", default=None, help="subset of object_on_table bowl_in_open_drawer apple_in_open_fridge")
     args = ap.parse_args()
     import torch
 
@@ -93,6 +94,8 @@ def main() -> None:
     chosen = {"object_on_table": on_table,
               "bowl_in_open_drawer": next(t for t in st if t.type == "pick" and t.target.name == "bowl"),
               "apple_in_open_fridge": next(t for t in st if t.type == "pick" and t.target.name == "apple")}
+    if args.targets:
+        chosen = {k: v for k, v in chosen.items() if k in args.targets}
     cfg = RegionBuildConfig()
     per = {}
     for label, sub in chosen.items():

@@ -31,7 +31,8 @@ class ApproachFamily:
 
 
 TOP_DOWN = ApproachFamily("top_down", "down")
-SIDE = ApproachFamily("side", "horizontal")
+SIDE = ApproachFamily("side", "horizontal", closing="horizontal")
+"""Side grasp of an upright object: fingers close horizontally, so the palm clears the surface."""
 
 
 def handle_family(azimuth: float, closing: str, half_width: float = math.radians(45)) -> ApproachFamily:

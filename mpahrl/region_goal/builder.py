@@ -29,6 +29,10 @@ from mpahrl.region_goal.region import RegionGoal, RegionGrid
 PAN = "shoulder_pan_joint"
 ROLL = "wrist_roll_joint"
 HANDLE_BETAS = np.deg2rad([-60.0, -30.0, 0.0, 30.0, 60.0])
+BEARING_STEPS = np.deg2rad([8.0, 16.0, 24.0, 36.0, 50.0, 65.0])
+"""Target bearings (about the pan axis, relative to the arm's pan direction) tabulated: the
+arm can reach sideways (upper-arm roll + elbow), which matters near the pan limits and when
+the straight-ahead solution collides."""
 BASE_SLICE_Z = 0.2
 BASE_INSCRIBED_RADIUS = 0.25
 """A disc of this radius lies inside the Fetch base hull's cross-section at BASE_SLICE_Z
@@ -61,7 +65,7 @@ class RegionBuildConfig:
     ik_iters: int = 80
     tol_pos: float = 0.01
     tol_ang: float = math.radians(5.0)
-    max_solutions: int = 3
+    max_solutions: int = 4
     finger_opening: float = 0.045
     seed: int = 0
 
@@ -75,9 +79,10 @@ class _Table:
 
     family: ApproachFamily
     rho: np.ndarray
-    q: np.ndarray  # (n_rho, n_beta, S, 8)
+    q: np.ndarray  # (n_rho, n_beta, S, 8), S = seeds x bearing offsets
     ok: np.ndarray  # (n_rho, n_beta, S)
     beta: np.ndarray  # (n_beta,)
+    delta: np.ndarray  # (S,) bearing offset of each solution slot
 
 
 def _closing_roll(chain: ArmChain, q: np.ndarray, closing: str) -> np.ndarray:
@@ -97,7 +102,8 @@ _TABLES: dict[tuple, _Table] = {}
 def build_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> _Table:
     """The canonical reachability table of ``family`` at height ``z`` (base frame), memoised
     per process: targets at the same height (objects on one table) share it."""
-    key = (family, round(z, 4), cfg.rho_step, cfg.rho_min, cfg.rho_max, cfg.n_seeds, cfg.fill_rounds, cfg.ik_iters, cfg.seed)
+    key = (family, round(z, 4), cfg.rho_step, cfg.rho_min, cfg.rho_max, cfg.n_seeds, cfg.fill_rounds,
+           cfg.ik_iters, cfg.seed)
     if key not in _TABLES:
         _TABLES[key] = _solve_table(chain, family, z, cfg)
     return _TABLES[key]
@@ -117,48 +123,66 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
     rho = np.arange(cfg.rho_min, cfg.rho_max + 1e-9, cfg.rho_step)
     betas = HANDLE_BETAS if family.mode == "azimuth" else np.zeros(1)
     sx, sy = chain.pan_axis_xy()
-    nr, nb, S = len(rho), len(betas), len(seeds)
-    P = np.zeros((nr, nb, S, 3))
-    P[..., 0] = sx + rho[:, None, None]
-    P[..., 1] = sy
-    P[..., 2] = z
-    D = None
+    nr, nb = len(rho), len(betas)
     mode = {"down": "down", "horizontal": "horizontal", "azimuth": "dir"}[family.mode]
-    if family.mode == "down":
-        D = batched_ik.DOWN
-    elif family.mode == "azimuth":
-        D = np.zeros((nr, nb, S, 3))
-        D[..., 0] = np.cos(betas)[None, :, None]
-        D[..., 1] = np.sin(betas)[None, :, None]
-        D = D.reshape(-1, 3)
-    Q0 = np.broadcast_to(seeds, (nr, nb, S, len(chain.names))).reshape(-1, len(chain.names))
-    res = batched_ik.solve(chain, P.reshape(-1, 3), mode, Q0, D, free=free, iters=cfg.ik_iters,
-                           tol_pos=2e-3, tol_ang=math.radians(1.0))
-    q = res.q.reshape(nr, nb, S, -1)
-    ok = res.ok.reshape(nr, nb, S)
-    # continuation: failed cells restart from the nearest solved cell's solution
+
+    def problems(delta: float, cells: np.ndarray, n_per_cell: int):
+        r, b = cells[:, 0], cells[:, 1]
+        P = np.zeros((len(cells), 3))
+        P[:, 0] = sx + rho[r] * math.cos(delta)
+        P[:, 1] = sy + rho[r] * math.sin(delta)
+        P[:, 2] = z
+        P = np.repeat(P, n_per_cell, axis=0)
+        if family.mode == "down":
+            return P, batched_ik.DOWN
+        if family.mode == "horizontal":
+            return P, None
+        ang = np.repeat(betas[b] + delta, n_per_cell)
+        return P, np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1)
+
+    def solve(delta, cells, Q0, n_per_cell):
+        P, D = problems(delta, cells, n_per_cell)
+        return batched_ik.solve(chain, P, mode, Q0, D, free=free, iters=cfg.ik_iters, tol_pos=2e-3, tol_ang=math.radians(1.0))
+
+    cells = np.array([(r, b) for r in range(nr) for b in range(nb)])
+    S0 = len(seeds)
+    res = solve(0.0, cells, np.tile(seeds, (len(cells), 1)), S0)
+    q0 = res.q.reshape(nr, nb, S0, -1)
+    ok0 = res.ok.reshape(nr, nb, S0)
+    # continuation in rho: failed cells restart from the nearest solved cell's solution
     for _ in range(cfg.fill_rounds):
-        any_ok = ok.any(axis=2)
-        todo = np.argwhere(~any_ok)
-        solved = np.argwhere(any_ok)
+        any_ok = ok0.any(axis=2)
+        todo, solved = np.argwhere(~any_ok), np.argwhere(any_ok)
         if len(todo) == 0 or len(solved) == 0:
             break
         seeds_f = []
         for r, b in todo:
-            same_b = solved[solved[:, 1] == b]
-            pool = same_b if len(same_b) else solved
+            pool = solved[solved[:, 1] == b] if np.any(solved[:, 1] == b) else solved
             nr_i, nb_i = pool[np.argmin(np.abs(pool[:, 0] - r))]
-            seeds_f.append(q[nr_i, nb_i, np.argmax(ok[nr_i, nb_i])])
-        Pf = P[todo[:, 0], todo[:, 1], 0]
-        Df = None if D is None or D.ndim == 1 else D.reshape(nr, nb, S, 3)[todo[:, 0], todo[:, 1], 0]
-        rf = batched_ik.solve(chain, Pf, mode, np.stack(seeds_f), Df if family.mode == "azimuth" else D, free=free,
-                              iters=cfg.ik_iters, tol_pos=2e-3, tol_ang=math.radians(1.0))
+            seeds_f.append(q0[nr_i, nb_i, np.argmax(ok0[nr_i, nb_i])])
+        rf = solve(0.0, todo, np.stack(seeds_f), 1)
         if not rf.ok.any():
             break
         for (r, b), qq, k in zip(todo, rf.q, rf.ok):
             if k:
-                q[r, b, 0], ok[r, b, 0] = qq, True
-    return _Table(family, rho, q, ok, betas)
+                q0[r, b, 0], ok0[r, b, 0] = qq, True
+    # continuation in the bearing offset: reach sideways, step by step from straight ahead
+    slots_q, slots_ok, slots_delta = [q0], [ok0], [np.zeros(S0)]
+    for sign in (1.0, -1.0):
+        prev_q, prev_ok = q0, ok0
+        for d in BEARING_STEPS:
+            best = np.argmax(prev_ok, axis=2)
+            seed_q = np.take_along_axis(prev_q, best[:, :, None, None], axis=2)[:, :, 0]
+            has = prev_ok.any(axis=2)
+            r = solve(sign * d, cells, seed_q.reshape(-1, seed_q.shape[-1]), 1)
+            qd = r.q.reshape(nr, nb, 1, -1)
+            okd = (r.ok.reshape(nr, nb) & has.reshape(nr, nb))[:, :, None]
+            slots_q.append(qd)
+            slots_ok.append(okd)
+            slots_delta.append(np.array([sign * d]))
+            prev_q, prev_ok = qd, okd
+    return _Table(family, rho, np.concatenate(slots_q, axis=2), np.concatenate(slots_ok, axis=2), betas,
+                  np.concatenate(slots_delta))
 
 
 def _wrap(a):
@@ -197,10 +221,10 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
         for ib, beta in enumerate(tab.beta):
             for k in range(tab.ok.shape[2]):
                 okk = tab.ok[irc, ib, k] & in_range & free_base
-                pan = theta + tab.q[irc, ib, k, ipan]
+                pan = theta - tab.delta[k] + tab.q[irc, ib, k, ipan]
                 okk &= (pan >= pan_lo) & (pan <= pan_hi)
                 if tab.family.mode == "azimuth":
-                    world_az = beta + poses[:, 2] + theta
+                    world_az = beta + tab.delta[k] + poses[:, 2] + pan
                     okk &= np.abs(_wrap(world_az - tab.family.azimuth)) <= tab.family.half_width
                 idx = np.flatnonzero(okk)
                 if idx.size == 0:
