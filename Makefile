@@ -15,6 +15,8 @@ test: setup
 
 bench: setup
 	$(VENV)/bin/python bench/kinematics.py
+	$(VENV)/bin/python bench/scenes.py
+	$(VENV)/bin/python bench/region_goals.py  # ~10 min: brute-force Drake IK on 3 targets
 
 drake-models: setup
 	$(VENV)/bin/python tools/build_drake_fetch.py
