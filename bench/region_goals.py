@@ -70,6 +70,7 @@ def main() -> None:
     ap.add_argument("--layout", type=int, default=0)
     ap.add_argument("--coarse-xy", type=float, default=0.2)
     ap.add_argument("--coarse-yaw", type=float, default=30.0)
+    ap.add_argument("--no-bruteforce", action="store_true", help="time the builds only")
     ap.add_argument("--targets", nargs="+", default=None, help="subset of object_on_table bowl_in_open_drawer apple_in_open_fridge")
     args = ap.parse_args()
     import torch
@@ -119,7 +120,7 @@ def main() -> None:
             q = members[tuple(np.round(coarse[i], 6))].astype(np.float64)
             verified[i] = verify(twin, sub.target, q)
         t1 = time.perf_counter()
-        brute, n_ik = brute_force(twin, sub.target, coarse)
+        brute, n_ik = (np.zeros(len(coarse), bool), 0) if args.no_bruteforce else brute_force(twin, sub.target, coarse)
         t_brute = time.perf_counter() - t1
         truth = brute | verified
         per[label] = {

@@ -248,6 +248,7 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
         ix, iy, iyaw = (spec.index(j) for j in ("root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"))
         fingers = spec.indices(("l_gripper_finger_joint", "r_gripper_finger_joint"))
         X_tcp = twin.plant.GetFrameByName("tcp", twin.robot)
+        base_group = twin.base_group_bodies()
         with twin.allow_gripper_contact(target.ignore_bodies):
             for j in order:
                 pi = int(pose_idx[j])
@@ -266,6 +267,8 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
                 if not _approach_ok(X.rotation().matrix()[:, 0], target, cfg.tol_ang):
                     continue
                 if twin.has_collisions():
+                    if tries[pi] == 1 and any(kind == "robot-scene" and a in base_group for kind, a, _, _ in twin.penetrations()):
+                        tries[pi] = cfg.max_solutions  # the base itself collides: no arm solution can help
                     continue
                 mask[pi] = True
                 q_members[pi] = q

@@ -282,6 +282,11 @@ class DrakeSceneTwin:
         self._owner.update({g: ("scene", name) for g in self.entities[name].geometries})
         self._attached = None
 
+    def base_group_bodies(self) -> frozenset[str]:
+        """Robot bodies rigidly attached to base_link (their pose depends on the base alone)."""
+        base = self._robot_bodies[BASE_LINK]
+        return frozenset(b.name() for b in self.plant.GetBodiesWeldedTo(base))
+
     def allow_gripper_contact(self, bodies) -> "_GripperContact":
         """Context manager: the gripper and fingers may touch ``bodies`` (the grasped object,
         the handle link) without it counting as a collision."""
