@@ -43,5 +43,6 @@ def test_demo_command_writes_its_outputs(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["passed"] and summary["kinematics"]["passed"]
     assert summary["scene"]["passed"]
-    for name in ("scripted_fetch.png", "camera.png", "layout00.png", "layout00_camera.png"):
+    assert summary["region_goal"]["n_poses"] > 1000
+    for name in ("scripted_fetch.png", "camera.png", "layout00.png", "layout00_camera.png", "layout00_region_drawer.png"):
         assert (tmp_path / name).stat().st_size > 10_000

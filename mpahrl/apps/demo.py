@@ -4,8 +4,9 @@ So far it (1) proves that the Drake and SAPIEN Fetch agree, (2) drives
 ManiSkill's Fetch through a short scripted routine with the same 13-D ``pd_joint_delta_pos``
 action the RL policies use: lower the torso, drive forward, turn around, raise the torso, reach, open and close
 the gripper, checking that each phase did what it should, and (3) builds an embedded
-apartment, draws its map and a camera image and checks its Drake twin against SAPIEN. It
-writes plots, images and a JSON summary. Later stages grow this into the long-horizon demo.
+apartment, draws its map and a camera image and checks its Drake twin against SAPIEN, and
+(4) builds the region goal G_r of the kitchen drawer's handle with the paper's 16 ring
+candidates. It writes plots, images and a JSON summary. Later stages grow this into the long-horizon demo.
 """
 
 from __future__ import annotations
@@ -171,16 +172,50 @@ def plot_routine(log: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def demo_region_goal(layout: int, png: Path) -> dict:
+    """Build G_r of the drawer handle (SetTable's first Open) and draw it with the ring candidates."""
+    import time
+
+    from mpahrl.apps.scenes import open_apartment_env
+    from mpahrl.region_goal.builder import build_region
+    from mpahrl.region_goal.plot import save_region_png
+    from mpahrl.region_goal.ring import select_ring_target
+    from mpahrl.scene.drake_twin import DrakeSceneTwin
+    from sims.scenes.layout import make_layout
+    from sims.scenes.map_plot import draw_layout
+    from sims.scenes.subtask_targets import apply_start_state, subtask_targets
+    from sims.scenes.task_gen import load_embedded_task
+
+    L = make_layout(layout)
+    env = open_apartment_env(layout)
+    try:
+        u = env.unwrapped
+        twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+        sub = next(s for s in subtask_targets(twin, L, load_embedded_task(layout, "set_table")) if s.type == "open")
+        apply_start_state(twin, sub)
+        t0 = time.perf_counter()
+        region = build_region(twin, sub.target)
+        secs = time.perf_counter() - t0
+        start = u.agent.robot.get_qpos()[0].numpy()[:3]
+        ring = select_ring_target(twin, sub.target, start, region=region)
+        save_region_png(region, png, lambda ax: draw_layout(ax, L, navigable=False, labels=False), ring)
+    finally:
+        env.close()
+    return {"target": sub.target.name, "n_poses": region.n_poses, "seconds": secs,
+            "ring_feasible": sum(c.feasible for c in ring.candidates),
+            "best_ring_in_region": None if ring.best is None else ring.best.in_region}
+
+
 def run_demo(cfg: DemoConfig) -> int:
     from mpahrl.consistency.kinematics import KinematicsCheckConfig, check_kinematics
 
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"[demo] 1/3 kinematics consistency on {cfg.n_check} random configurations", flush=True)
+    print(f"[demo] 1/4 kinematics consistency on {cfg.n_check} random configurations", flush=True)
     report = check_kinematics(KinematicsCheckConfig(n=cfg.n_check, seed=cfg.seed), progress=sys.stderr.isatty())
     print(report.to_table(), flush=True)
 
-    print(f"[demo] 2/3 scripted Fetch in ManiSkill ({cfg.steps} control steps at 20 Hz)", flush=True)
+    print(f"[demo] 2/4 scripted Fetch in ManiSkill ({cfg.steps} control steps at 20 Hz)", flush=True)
     log = run_scripted_fetch(cfg.steps, cfg.seed)
     results = evaluate_routine(log)
     for name, r in results.items():
@@ -193,17 +228,22 @@ def run_demo(cfg: DemoConfig) -> int:
             plt.imsave(tmp, log["frame"], format="png")
     from mpahrl.apps.scenes import format_scene_summary, run_check_scene, run_show_scene
 
-    print(f"[demo] 3/3 embedded apartment layout {cfg.layout}: map, camera image, Drake-twin consistency", flush=True)
+    print(f"[demo] 3/4 embedded apartment layout {cfg.layout}: map, camera image, Drake-twin consistency", flush=True)
     scene_pngs = run_show_scene(cfg.layout, out / f"layout{cfg.layout:02d}.png", camera=True)
     scene = run_check_scene([cfg.layout], cfg.n_check, cfg.seed, progress=False)
     print(format_scene_summary(scene), flush=True)
-    ok = report.passed and all(r["ok"] for r in results.values()) and scene["passed"]
+    print(f"[demo] 4/4 region goal G_r of the kitchen drawer handle (SetTable Open) in layout {cfg.layout}", flush=True)
+    region = demo_region_goal(cfg.layout, out / f"layout{cfg.layout:02d}_region_drawer.png")
+    print(f"  {region['n_poses']} confirmed base poses in {region['seconds']:.1f} s; ring candidates feasible: "
+          f"{region['ring_feasible']}/16; best ring pose in G_r: {region['best_ring_in_region']}", flush=True)
+    ok = report.passed and all(r["ok"] for r in results.values()) and scene["passed"] and region["n_poses"] > 0
     atomic_io.write_json(
         out / "summary.json",
         {"kinematics": {k: v for k, v in report.to_dict().items() if k != "disagreements"}, "routine": results,
-         "scene": {k: v for k, v in scene.items() if k != "disagreements"}, "passed": ok},
+         "scene": {k: v for k, v in scene.items() if k != "disagreements"}, "region_goal": region, "passed": ok},
     )
-    names = ", ".join(p.name for p in [out / "scripted_fetch.png", out / "camera.png", *scene_pngs, out / "summary.json"])
+    names = ", ".join(p.name for p in [out / "scripted_fetch.png", out / "camera.png", *scene_pngs,
+                                       out / f"layout{cfg.layout:02d}_region_drawer.png", out / "summary.json"])
     print(f"[demo] wrote {out}/: {names}", flush=True)
     print("[demo] PASS" if ok else "[demo] FAIL", flush=True)
     return 0 if ok else 1
