@@ -25,7 +25,6 @@ def solve_ik_at_base(twin, target: GraspTarget, base_pose, q_seed: np.ndarray | 
                      min_distance: float = 1e-4, seed: int = 0, finger_opening: float = 0.045) -> np.ndarray | None:
     """A collision-free 15-D configuration (SAPIEN order) with the base at ``base_pose`` whose TCP
     reaches ``target`` with one of its approach families, or ``None``."""
-    from pydrake.math import RotationMatrix  # noqa: F401
     from pydrake.multibody.inverse_kinematics import InverseKinematics
     from pydrake.solvers import Solve
 

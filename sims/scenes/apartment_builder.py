@@ -9,6 +9,7 @@ has the same object and articulation names, so they merge into batched views).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -215,13 +216,7 @@ class ApartmentSceneBuilder(SceneBuilder):
     # --- initialize ----------------------------------------------------------------------
     def robot_start(self, layout: Layout) -> tuple[float, float, float]:
         """A collision-free base pose in the kitchen's free area (deterministic per layout)."""
-        free = ~occupancy_grid(layout.walls, layout.fixtures)
-        xs = (np.arange(free.shape[0]) + 0.5) * GRID_RES
-        ys = (np.arange(free.shape[1]) + 0.5) * GRID_RES
-        X, Y = np.meshgrid(xs, ys, indexing="ij")
-        d = np.where(free, np.hypot(X - 2.0, Y - 3.0), np.inf)
-        i, j = np.unravel_index(np.argmin(d), d.shape)
-        return float(xs[i]), float(ys[j]), 0.0
+        return robot_start_pose(layout.index)
 
     def initialize(self, env_idx: torch.Tensor, init_config_idxs: list[int] | None = None):
         env_list = env_idx.tolist() if isinstance(env_idx, torch.Tensor) else list(env_idx)
@@ -249,3 +244,16 @@ def sapien_pose_batch(p: torch.Tensor):
     from mani_skill.utils.structs.pose import Pose
 
     return Pose.create_from_pq(p=p[:, :3], q=p[:, 3:])
+
+
+@functools.lru_cache(maxsize=None)
+def robot_start_pose(index: int) -> tuple[float, float, float]:
+    """The free grid cell nearest the kitchen centre (2, 3) of layout ``index``, facing +x."""
+    layout = make_layout(index)
+    free = ~occupancy_grid(layout.walls, layout.fixtures)
+    xs = (np.arange(free.shape[0]) + 0.5) * GRID_RES
+    ys = (np.arange(free.shape[1]) + 0.5) * GRID_RES
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    d = np.where(free, np.hypot(X - 2.0, Y - 3.0), np.inf)
+    i, j = np.unravel_index(np.argmin(d), d.shape)
+    return float(xs[i]), float(ys[j]), 0.0
