@@ -98,15 +98,12 @@ def run_show_scene(layout: int, out: Path, camera: bool) -> list[Path]:
 
 
 def run_build_tasks(check: bool) -> int:
-    import runpy
+    from sims.scenes.task_gen import TASK_DIR, all_generated, write_task_files
 
-    from mpahrl.paths import REPO_ROOT
-
-    argv, sys.argv = sys.argv, ["build_tasks.py"] + (["--check"] if check else [])
-    try:
-        runpy.run_path(str(REPO_ROOT / "tools" / "build_tasks.py"), run_name="__main__")
-    except SystemExit as e:
-        return int(e.code or 0)
-    finally:
-        sys.argv = argv
+    stale = write_task_files(check)
+    if check and stale:
+        print(f"out of date: {', '.join(stale)}; run `mpahrl build-tasks`", file=sys.stderr)
+        return 1
+    verb = "checked" if check else f"wrote {len(stale)} changed of"
+    print(f"[tasks] {verb} {len(all_generated())} task files in {TASK_DIR}")
     return 0

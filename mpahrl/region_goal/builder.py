@@ -244,7 +244,7 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
         dq = np.linalg.norm(qa_all - rest[chain.index_in_q], axis=1)
         order = np.lexsort((dq, pose_idx))  # per pose, the solution closest to rest first
         tries: dict[int, int] = {}
-        q_full = np.repeat(rest[None], 1, axis=0)[0].copy()
+        q_full = rest.copy()
         ix, iy, iyaw = (spec.index(j) for j in ("root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"))
         fingers = spec.indices(("l_gripper_finger_joint", "r_gripper_finger_joint"))
         X_tcp = twin.plant.GetFrameByName("tcp", twin.robot)

@@ -97,7 +97,7 @@ class DrakeSceneTwin:
 
         for entity in scene.entities:
             comps = [c for c in entity.components if isinstance(c, (px.PhysxRigidStaticComponent, px.PhysxRigidDynamicComponent))]
-            if not comps or isinstance(comps[0], px.PhysxArticulationLinkComponent):
+            if not comps:  # articulation links are mirrored with their articulation below
                 continue
             comp = comps[0]
             shapes = comp.get_collision_shapes()
@@ -118,7 +118,7 @@ class DrakeSceneTwin:
             self.entities[name] = tb
 
         for art in scene.get_all_articulations():
-            if art.get_links()[0] in robot_links or (robot_articulation is not None and art is robot_articulation):
+            if art.get_links()[0] in robot_links:
                 continue
             aname = canonical_name(art.get_name() or art.get_links()[0].entity.name)
             inst = plant.AddModelInstance(f"art_{aname}")
