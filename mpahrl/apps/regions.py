@@ -35,10 +35,6 @@ class BuildResult:
     empty: list[str] = field(default_factory=list)
 
 
-def map_path(out: Path, layout: int, task: str, sub) -> Path:
-    return Path(out) / f"layout{layout:02d}" / task / f"{sub.index:02d}_{sub.type}_{sub.target.name}.npz"
-
-
 def build_layout(job: BuildJob) -> BuildResult:
     """Build (or skip) every map of one layout; runs in a worker process."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -50,6 +46,7 @@ def build_layout(job: BuildJob) -> BuildResult:
     from mpahrl.region_goal.storage import StaleRegionMapError, load_region, robot_model_hash, save_region
     from mpahrl.scene.drake_twin import DrakeSceneTwin
     from sims.scenes.layout import make_layout
+    from sims.scenes.region_cache import map_path, region_key
     from sims.scenes.subtask_targets import apply_start_state, reset_state, subtask_targets
     from sims.scenes.task_gen import load_embedded_task
 
@@ -80,9 +77,7 @@ def build_layout(job: BuildJob) -> BuildResult:
                         pass  # rebuild below
                 t0 = time.perf_counter()
                 region = build_region(twin, sub.target, cfg)
-                key = {"layout": job.layout, "task": task, "subtask_index": sub.index, "subtask": sub.type,
-                       "articulation_qpos": sub.articulation_qpos, "held_object": sub.held_object}
-                save_region(path, region, robot_hash, scene_hash, key)
+                save_region(path, region, robot_hash, scene_hash, region_key(job.layout, task, sub))
                 if job.png:
                     from mpahrl.region_goal.plot import save_region_png
                     from mpahrl.region_goal.ring import select_ring_target

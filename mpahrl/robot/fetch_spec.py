@@ -252,6 +252,11 @@ class FetchSpec:
         """Mask of unlimited joints (base yaw and the three roll joints)."""
         return ~(np.isfinite(self.lower) & np.isfinite(self.upper))
 
+    @functools.cached_property
+    def prismatic_mask(self) -> np.ndarray:
+        """Mask of prismatic joints (base x, y, torso, fingers): their steps are in metres."""
+        return np.array([self.joints[n].type == "prismatic" for n in SAPIEN_JOINT_ORDER])
+
     def sample_bounds(self, base_xy: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
         """Finite bounds for sampling: limits, [-pi, pi] for unlimited joints, +-base_xy for the base."""
         lo, hi = self.lower.copy(), self.upper.copy()

@@ -307,11 +307,11 @@ class DrakeSceneTwin:
                 R = X.rotation().matrix()
                 if abs(R[2, 2]) < 1 - 1e-9:
                     continue
-                hz = shape.depth() / 2
+                hz = shape.height() / 2  # Drake's Box(width, depth, height) spans x, y, z
                 c = X.translation()
                 if not c[2] - hz <= z <= c[2] + hz:
                     continue
-                rows.append((c[0], c[1], shape.width() / 2, shape.height() / 2, np.arctan2(R[1, 0], R[0, 0])))
+                rows.append((c[0], c[1], shape.width() / 2, shape.depth() / 2, np.arctan2(R[1, 0], R[0, 0])))
         return np.asarray(rows, dtype=np.float64).reshape(-1, 5)
 
     def scene_fingerprint(self) -> str:
@@ -332,6 +332,22 @@ class DrakeSceneTwin:
     # --- queries --------------------------------------------------------------------------
     def _query(self):
         return self._query_port.Eval(self.sg_context)
+
+    def query_object(self):
+        """SceneGraph's QueryObject at the current state (poses of every geometry)."""
+        return self._query()
+
+    def robot_geometries(self) -> list:
+        """Collision geometry ids of the robot, plus those of the held object when one is attached."""
+        out = [g for b in self._robot_bodies.values() for g in self.plant.GetCollisionGeometriesForBody(b)]
+        if self._attached is not None:
+            out += self.entities[self._attached[0]].geometries
+        return out
+
+    def scene_geometries(self) -> list:
+        """Collision geometry ids of the scene that the robot can touch (the held object excluded)."""
+        held = self._attached[0] if self._attached is not None else None
+        return [g for n, tb in self.entities.items() if n != held for g in tb.geometries]
 
     def has_collisions(self) -> bool:
         """Robot (and held object) in collision with the scene or itself."""

@@ -1,0 +1,64 @@
+"""A 2-D clearance field of the scene: the horizontal distance from any floor point to the
+nearest scene footprint, as a lower bound. With the robot's horizontal radius R at a fixed
+arm configuration, ``clearance(x, y) > R`` proves the whole robot is free of the scene at
+(x, y, any yaw); the base stage of the planner uses it to skip most Drake queries.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class ClearanceField:
+    """Lower bound on the xy distance to the scene's footprints, on a regular grid."""
+
+    def __init__(self, footprints: list[np.ndarray], res: float = 0.02, pad: float = 1.0) -> None:
+        from scipy.ndimage import distance_transform_edt
+        from scipy.spatial import ConvexHull
+
+        pts = np.concatenate(footprints) if footprints else np.zeros((1, 2))
+        self.res = float(res)
+        self.origin = pts.min(axis=0) - pad
+        n = np.ceil((pts.max(axis=0) + pad - self.origin) / res).astype(int) + 1
+        occ = np.zeros((int(n[0]), int(n[1])), dtype=bool)
+        reach = res * math.sqrt(2) / 2  # a cell holding any footprint point has its centre this close
+        for fp in footprints:
+            try:
+                hull = fp[ConvexHull(fp, qhull_options="QJ").vertices]
+            except Exception:  # fewer than 3 distinct points: mark its bounding box
+                hull = np.array([fp.min(0), [fp.max(0)[0], fp.min(0)[1]], fp.max(0), [fp.min(0)[0], fp.max(0)[1]]])
+            lo = np.floor((hull.min(0) - reach - self.origin) / res).astype(int).clip(0, n - 1)
+            hi = np.ceil((hull.max(0) + reach - self.origin) / res).astype(int).clip(0, n - 1)
+            xs = self.origin[0] + res * np.arange(lo[0], hi[0] + 1)
+            ys = self.origin[1] + res * np.arange(lo[1], hi[1] + 1)
+            X, Y = np.meshgrid(xs, ys, indexing="ij")
+            # signed distance to every edge line (outward positive); max <= reach: within the offset polygon
+            e = np.roll(hull, -1, axis=0) - hull
+            nrm = np.stack([e[:, 1], -e[:, 0]], 1)
+            nrm /= np.linalg.norm(nrm, axis=1, keepdims=True) + 1e-12
+            if _orientation(hull) < 0:  # clockwise: flip so normals point outward
+                nrm = -nrm
+            sd = (X[..., None] - hull[:, 0]) * nrm[:, 0] + (Y[..., None] - hull[:, 1]) * nrm[:, 1]
+            occ[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1] |= sd.max(axis=-1) <= reach
+        self.shape = occ.shape
+        self.margin = res * math.sqrt(2)
+        self.dist = (distance_transform_edt(~occ, sampling=res) - self.margin).astype(np.float32)
+
+    def clearance(self, xy: np.ndarray) -> np.ndarray:
+        """Lower bound (m) on the distance from (N, 2) points to the nearest footprint; points
+        off the grid get 0 (unknown, never proven free)."""
+        xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))
+        ij = np.rint((xy - self.origin) / self.res).astype(np.int64)
+        inside = (ij >= 0).all(1) & (ij[:, 0] < self.shape[0]) & (ij[:, 1] < self.shape[1])
+        out = np.zeros(len(xy), dtype=np.float32)
+        out[inside] = self.dist[ij[inside, 0], ij[inside, 1]]
+        # the nearest-cell lookup moves the point by up to res*sqrt(2)/2
+        return out - self.res * math.sqrt(2) / 2
+
+
+def _orientation(poly: np.ndarray) -> float:
+    """Twice the signed area: positive for counter-clockwise vertex order."""
+    x, y = poly[:, 0], poly[:, 1]
+    return float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))

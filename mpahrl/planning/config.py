@@ -1,0 +1,78 @@
+"""Planner settings (a dataclass; YAML files under configs/ set any subset of its fields)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from mpahrl.errors import MpahrlError
+
+PLANNERS = ("rrtconnect", "rrtstar", "informed_rrtstar", "bitstar", "aorrtc", "prmstar")
+
+
+class PlannerConfigError(MpahrlError):
+    """A planner configuration (file or keyword) is malformed."""
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    planner: str = "rrtconnect"
+    """OMPL planner of both stages (one of PLANNERS). The default plans to the first solution
+    and shortcuts it; ``rrtstar`` is the paper's anytime planner."""
+    time_budget: float = 1.0
+    """Seconds for the whole plan (target selection, both stages, shortcutting, verification)."""
+    cost_ratio: float = 1.2
+    """Anytime planners stop once a stage's path is at most this times its straight-line length."""
+    resolution: float = 0.03
+    """Largest step (planning metric: metres and radians) between states checked while planning."""
+    verify_step: float = 0.01
+    """Largest base translation (m) and torso step (m) between verified states."""
+    verify_step_angle: float = math.radians(1.0)
+    """Largest step of any revolute joint (base yaw included) between verified states."""
+    shortcut_rounds: int = 40
+    """Random shortcut attempts per stage (0 disables shortcutting)."""
+    goal_candidates: int = 40
+    """Best-scoring goal configurations tried before the goal is declared infeasible."""
+    score_weight: float = 0.1
+    """w of the paper's target score s = d + w * ||dq||^2."""
+    base_margin: float = 2.0
+    """Base-stage bounds: the box around start and goal grown by this much (m)."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.planner not in PLANNERS:
+            raise PlannerConfigError(f"planner {self.planner!r} is unknown; choose one of {', '.join(PLANNERS)}")
+        for name in ("time_budget", "resolution", "verify_step", "verify_step_angle", "cost_ratio"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise PlannerConfigError(f"planner config {name} must be a positive number, got {v!r}")
+        if self.cost_ratio < 1.0:
+            raise PlannerConfigError(f"planner config cost_ratio must be >= 1, got {self.cost_ratio}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "planner config") -> "PlannerConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise PlannerConfigError(f"{source}: unknown field(s) {unknown}; known: {sorted(known)}")
+        try:
+            return cls(**d)
+        except TypeError as e:
+            raise PlannerConfigError(f"{source}: {e}") from None
+
+    @classmethod
+    def from_yaml(cls, path: Path | str) -> "PlannerConfig":
+        import yaml
+
+        try:
+            d = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as e:
+            raise PlannerConfigError(f"cannot read planner config {path}: {e}") from None
+        if not isinstance(d, dict):
+            raise PlannerConfigError(f"{path}: expected a mapping of PlannerConfig fields, got {type(d).__name__}")
+        return cls.from_dict(d, str(path))

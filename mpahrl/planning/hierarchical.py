@@ -1,0 +1,205 @@
+"""Hierarchical planning of the reference path zeta (paper Sec. 3.4 / 4.3, App. B):
+
+1. **target selection**: among goal configurations (the confirmed members of the region goal
+   G_r, or the paper's ring candidates) take the best score s = d + w * ||dq_arm||^2 whose goal
+   configuration and stage-2 start (goal base, start arm) are both collision-free;
+2. **stage 1**, base in SE(2): (x, y, yaw) from the start to the selected base pose, torso and
+   arm held at the start configuration (a 2-D clearance field proves most states free);
+3. **stage 2**, torso + arm: from the start arm to the goal arm with the base at the goal;
+4. the concatenated path is **verified** by Drake at fine resolution (1 cm / 1 deg by
+   default); a stage whose verification fails is re-planned once at the verification
+   resolution, and a path that still fails is never returned.
+
+Yaw is planned unwrapped (the goal yaw is moved to within pi of the start), so the base turns
+the short way. Everything runs inside one time budget; any failure is a
+:class:`~mpahrl.planning.reference_path.PlanningFailure` with its reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mpahrl.planning.config import PlannerConfig
+from mpahrl.planning.ompl_stage import plan_stage
+from mpahrl.planning.reference_path import PlannerStats, PlanningFailure, ReferencePath, planning_distance
+from mpahrl.planning.validity import ConfigValidity
+from mpahrl.planning.verify import verify_path
+from mpahrl.robot.fetch_spec import ARM_JOINTS, BASE_JOINTS, PLANNING_JOINTS, TORSO_JOINT
+
+
+@dataclass
+class PlanningProblem:
+    """What to plan: from ``start_q`` to one of ``goal_q`` (rows, best first after scoring)."""
+
+    start_q: np.ndarray  # (15,) SAPIEN order
+    goal_q: np.ndarray  # (M, 15) candidate goal configurations (e.g. G_r members)
+    base_only: bool = False
+    """Navigate: only the base moves; the arm stays at its start configuration."""
+    allowed_contact: tuple[str, ...] = ()
+    """Scene bodies the gripper and fingers may touch (the grasped object, the handle link)."""
+    held_object: str | None = None
+    X_GO: object | None = None
+    """Pose of the held object in gripper_link (a RigidTransform). None: the grasp that leaves
+    the object upright with its origin at the TCP in the selected goal configuration (Place:
+    the object stands on its goal), chosen per goal candidate."""
+    name: str = ""
+    meta: dict = field(default_factory=dict)
+
+
+def _wrap(a):
+    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
+
+
+def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), clearance=None) -> ReferencePath | PlanningFailure:
+    """Plan zeta for ``problem`` in ``twin`` (which must be at the subtask's scene state)."""
+    from mpahrl.scene.footprint import robot_xy_radius, scene_footprints
+
+    t_start = time.perf_counter()
+    deadline = t_start + cfg.time_budget
+    spec = twin.spec
+    stats = PlannerStats(planner=cfg.planner)
+    pidx = spec.indices(PLANNING_JOINTS)
+    base_i, arm_i = spec.indices(BASE_JOINTS), spec.indices((TORSO_JOINT,) + ARM_JOINTS)
+
+    def fail(reason: str, msg: str) -> PlanningFailure:
+        stats.total_s = time.perf_counter() - t_start
+        return PlanningFailure(reason, msg, stats)
+
+    start = np.asarray(problem.start_q, dtype=np.float64)
+    goals = np.atleast_2d(np.asarray(problem.goal_q, dtype=np.float64))
+    if start.shape != (spec.nq,) or goals.shape[1:] != (spec.nq,) or len(goals) == 0:
+        return fail("infeasible_goal", f"need a ({spec.nq},) start and (M, {spec.nq}) goals, got {start.shape} and {goals.shape}")
+    if not (np.isfinite(start).all() and np.isfinite(goals).all()):
+        return fail("invalid_start", "the start or goal configuration holds NaN or inf")
+
+    held = problem.held_object
+    if held is not None and problem.X_GO is not None:
+        twin.attach(held, problem.X_GO)
+    try:
+        with twin.allow_gripper_contact(problem.allowed_contact):
+            if clearance is None:
+                from mpahrl.planning.clearance import ClearanceField
+
+                clearance = ClearanceField(scene_footprints(twin, exclude=(held,) if held else ()))
+            drake = ConfigValidity(twin, start, np.arange(spec.nq))
+            if problem.X_GO is not None or held is None:
+                if not drake(start):
+                    return fail("invalid_start", "the start configuration is in collision (robot-scene or self)")
+            start_ok = 0
+
+            # --- target selection -----------------------------------------------------------------
+            t0 = time.perf_counter()
+            cand = goals.copy()
+            keep = [i for i in range(spec.nq) if i not in set(pidx)]
+            cand[:, keep] = start[keep]  # head and fingers keep their start values
+            if problem.base_only:
+                cand[:, arm_i] = start[arm_i]
+            cand[:, 2] = start[2] + _wrap(cand[:, 2] - start[2])
+            d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
+            dq = np.linalg.norm(_wrap(cand[:, arm_i] - spec.rest_qpos[arm_i]), axis=1)
+            order = np.argsort(d + cfg.score_weight * dq**2, kind="stable")
+            goal = None
+            for k in order[: cfg.goal_candidates]:
+                mid = cand[k].copy()
+                mid[arm_i] = start[arm_i]
+                if held is not None and problem.X_GO is None:
+                    _attach_upright_at(twin, held, cand[k])
+                    if not drake(start):
+                        continue
+                    start_ok += 1
+                if drake(cand[k]) and drake(mid):
+                    goal = cand[k]
+                    break
+                if time.perf_counter() > deadline:
+                    break
+            stats.select_s = time.perf_counter() - t0
+            if goal is None:
+                if held is not None and problem.X_GO is None and start_ok == 0:
+                    return fail("invalid_start", "the start configuration is in collision with the held object in every "
+                                "grasp tried (robot-scene or self)")
+                return fail("infeasible_goal", f"none of the {min(len(cand), cfg.goal_candidates)} best goal configurations "
+                            "is collision-free with the start arm and at the goal (empty or blocked region goal)")
+            stats.straight_length = float(planning_distance(start[pidx], goal[pidx]))
+
+            twin.set_robot_q(start, validate=False)
+            radius = robot_xy_radius(twin)
+            res = cfg.resolution
+            for attempt in range(2):
+                c = dataclasses.replace(cfg, resolution=res)
+                # --- stage 1: base ------------------------------------------------------------------
+                v1 = ConfigValidity(twin, start, base_i, clearance, radius)
+                lo = np.minimum(start[base_i], goal[base_i]) - [cfg.base_margin, cfg.base_margin, math.pi]
+                hi = np.maximum(start[base_i], goal[base_i]) + [cfg.base_margin, cfg.base_margin, math.pi]
+                s1 = plan_stage(v1, lo, hi, start[base_i], goal[base_i], c, deadline, cfg.seed)
+                stats.base_s += s1.seconds
+                stats.base_direct = s1.direct
+                stats.checks += v1.n_drake
+                stats.prefilter_free += v1.n_prefilter
+                if s1.path is None:
+                    return fail("timeout", f"base stage found no path within the {cfg.time_budget:g} s budget")
+                # --- stage 2: torso + arm -----------------------------------------------------------
+                mid = start.copy()
+                mid[base_i] = goal[base_i]
+                v2 = ConfigValidity(twin, mid, arm_i)
+                if problem.base_only or np.allclose(start[arm_i], goal[arm_i]):
+                    s2p = np.stack([start[arm_i], goal[arm_i]])
+                    stats.arm_direct = True
+                else:
+                    lo2, hi2 = _arm_bounds(spec, arm_i, start, goal)
+                    s2 = plan_stage(v2, lo2, hi2, start[arm_i], goal[arm_i], c, deadline, cfg.seed + 1)
+                    stats.arm_s += s2.seconds
+                    stats.arm_direct = s2.direct
+                    stats.checks += v2.n_drake
+                    if s2.path is None:
+                        return fail("timeout", f"arm stage found no path within the {cfg.time_budget:g} s budget")
+                    s2p = s2.path
+                    stats.simplify_s += s2.simplify_s
+                    stats.raw_length += s2.raw_length
+                stats.simplify_s += s1.simplify_s
+                stats.raw_length += s1.raw_length
+
+                wp = np.repeat(start[None], len(s1.path) + len(s2p) - 1, axis=0)
+                wp[: len(s1.path), base_i] = s1.path
+                wp[len(s1.path) :, base_i] = goal[base_i]
+                wp[len(s1.path) :, arm_i] = s2p[1:]
+                # --- verification -------------------------------------------------------------------
+                t0 = time.perf_counter()
+                vr = verify_path(twin, wp, cfg.verify_step, cfg.verify_step_angle, deadline)
+                stats.verify_s += time.perf_counter() - t0
+                stats.verify_checks += vr.checks
+                if vr.ok:
+                    stats.total_s = time.perf_counter() - t_start
+                    return ReferencePath(wp, pidx, stats, {"problem": problem.name, "planner_config": cfg.to_dict()})
+                if vr.first_bad is None:
+                    return fail("timeout", f"verification did not finish within the {cfg.time_budget:g} s budget")
+                stats.repairs += 1
+                res = min(cfg.verify_step, cfg.verify_step_angle)
+            return fail("verification_failed", "the path collides between its planning-resolution checks even when "
+                        "re-planned at the verification resolution")
+    finally:
+        if held is not None:
+            twin.detach()
+
+
+def _attach_upright_at(twin, name: str, q_goal: np.ndarray) -> None:
+    """Attach ``name`` so that at ``q_goal`` it stands upright with its origin at the TCP."""
+    from pydrake.math import RigidTransform
+
+    twin.detach()
+    twin.set_robot_q(q_goal, validate=False)
+    X_WG = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin.plant.GetBodyByName("gripper_link", twin.robot))
+    twin.attach(name, X_WG.inverse() @ RigidTransform(X_WG.translation()))
+
+
+def _arm_bounds(spec, arm_i, start, goal) -> tuple[np.ndarray, np.ndarray]:
+    """Joint limits of torso + arm; unlimited roll joints get +-pi around start and goal."""
+    lo, hi = spec.lower[arm_i].copy(), spec.upper[arm_i].copy()
+    cont = ~np.isfinite(lo) | ~np.isfinite(hi)
+    lo[cont] = np.minimum(start[arm_i], goal[arm_i])[cont] - math.pi
+    hi[cont] = np.maximum(start[arm_i], goal[arm_i])[cont] + math.pi
+    return lo, hi

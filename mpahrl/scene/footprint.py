@@ -1,0 +1,81 @@
+"""Top-down (xy) footprints of the Drake twin's geometry, for conservative 2-D prefilters.
+
+Every shape is reduced to points whose xy convex hull contains the shape's projection onto
+the floor (boxes: corners; cylinders and spheres: a circumscribed 16-gon; convex hulls and
+meshes: their hull vertices). Projecting drops height, so a footprint can only be larger than
+what the shape blocks at any one height: "far from every footprint" proves "collision-free".
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_N_GON = 16
+_GON = np.stack([np.cos(np.arange(_N_GON) * 2 * math.pi / _N_GON), np.sin(np.arange(_N_GON) * 2 * math.pi / _N_GON)], 1)
+_GON_SCALE = 1.0 / math.cos(math.pi / _N_GON)  # circumscribed polygon of the unit circle
+
+
+def _local_points(shape) -> np.ndarray:
+    """(n, 3) points in the geometry frame whose hull contains the shape."""
+    name = type(shape).__name__
+    if name == "Box":
+        h = np.array([shape.width(), shape.depth(), shape.height()]) / 2
+        return np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+    if name in ("Cylinder", "Capsule"):
+        r, hl = shape.radius() * _GON_SCALE, shape.length() / 2 + (shape.radius() if name == "Capsule" else 0.0)
+        ring = np.concatenate([_GON * r, np.zeros((_N_GON, 1))], 1)
+        return np.concatenate([ring + [0, 0, -hl], ring + [0, 0, hl]])
+    if name == "Sphere":
+        r = shape.radius() * _GON_SCALE
+        pts = []
+        for ax in range(3):  # a circumscribed 16-gon prism around each axis contains the ball
+            ring = np.insert(_GON * r, ax, 0.0, axis=1)
+            e = np.zeros(3)
+            e[ax] = r
+            pts += [ring + e, ring - e]
+        return np.concatenate(pts)
+    if name == "Ellipsoid":
+        a = np.array([shape.a(), shape.b(), shape.c()])
+        return np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * a
+    if name in ("Convex", "Mesh"):
+        hull = shape.GetConvexHull()
+        return np.array([hull.vertex(i) for i in range(hull.num_vertices())])
+    raise NotImplementedError(f"no footprint for Drake shape {name}")
+
+
+class FootprintSet:
+    """Footprint points of a set of geometries, re-posed from the twin's current state."""
+
+    def __init__(self, twin, geometry_ids) -> None:
+        insp = twin.scene_graph.model_inspector()
+        self.twin = twin
+        self.ids = list(geometry_ids)
+        self.local = [_local_points(insp.GetShape(g)) for g in self.ids]
+
+    def world_points(self) -> list[np.ndarray]:
+        """World (n, 3) points per geometry at the twin's current state."""
+        qo = self.twin.query_object()
+        out = []
+        for g, p in zip(self.ids, self.local):
+            X = qo.GetPoseInWorld(g)
+            out.append(p @ X.rotation().matrix().T + X.translation())
+        return out
+
+
+def scene_footprints(twin, min_top: float = 0.005, exclude: tuple[str, ...] = ()) -> list[np.ndarray]:
+    """xy points (n, 2) per scene geometry whose top is above ``min_top`` (the floor is left out:
+    the robot stands on it); bodies in ``exclude`` (e.g. an object about to be carried) too."""
+    skip = {g for n in exclude for g in twin.entities[n].geometries}
+    ids = [g for g in twin.scene_geometries() if g not in skip]
+    return [p[:, :2] for p in FootprintSet(twin, ids).world_points() if p[:, 2].max() > min_top]
+
+
+def robot_xy_radius(twin) -> float:
+    """Largest horizontal distance of the robot's (and held object's) collision geometry from
+    the base_link origin at the current configuration."""
+    X = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin.plant.GetBodyByName("base_link", twin.robot))
+    c = X.translation()[:2]
+    pts = np.concatenate([p[:, :2] for p in FootprintSet(twin, twin.robot_geometries()).world_points()])
+    return float(np.max(np.linalg.norm(pts - c, axis=1)))

@@ -1,0 +1,116 @@
+"""Robot start poses for subtask episodes: ``standard`` (MS-HAB-like: a random collision-free
+base position within 2 m of the target, facing it up to +-0.5 rad of noise), ``challenging``
+(the same positions, yaw exactly pi away from the bearing to the target) and
+``door_compartment`` (Close of the fridge: the base inside the area the door swept while
+opening, facing exactly away from the handle).
+
+A spawn is kept only if the robot (at its start arm configuration, with a held object when
+carrying) is collision-free in the Drake twin and its base cell is connected, through floor
+where the base disc fits, to a pose of the subtask's region goal G_r (if one is given).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mpahrl.errors import MpahrlError
+from sims.scenes.layout import Layout
+
+INIT_MODES = ("standard", "challenging", "door_compartment")
+SPAWN_RADIUS = (0.6, 2.0)
+YAW_NOISE_STD, YAW_NOISE_CLIP = 0.25, 0.5
+BASE_DISC = 0.26
+"""Connectivity test radius: the base's inscribed disc at its widest, slightly padded."""
+
+
+class SpawnError(MpahrlError):
+    """No valid spawn could be drawn (bad init mode for the subtask, or a blocked target)."""
+
+
+def check_init_mode(init: str, subtask_type: str, articulation: str | None) -> None:
+    if init not in INIT_MODES:
+        raise SpawnError(f"unknown init mode {init!r}; choose one of {', '.join(INIT_MODES)}")
+    if init == "door_compartment" and not (subtask_type == "close" and articulation == "fridge"):
+        raise SpawnError("init 'door_compartment' exists only for Close of the fridge (the robot starts inside the "
+                         f"opened door's swept area); got subtask {subtask_type!r} of {articulation!r}")
+
+
+def door_sector(layout: Layout, name: str, q_open: float) -> tuple[np.ndarray, float, float, float]:
+    """(hinge xy, radius, start angle, end angle) of the floor area a door swept from 0 to q_open."""
+    f = layout.fixture(name)
+    link = f.links[0]
+    if link.joint.type != "revolute":
+        raise SpawnError(f"{name} has no door (its joint is {link.joint.type})")
+    hinge = f.to_world(np.asarray(link.joint.origin)[:2])
+    ys = [c for p in link.parts if p.name == "panel" for c in (p.center[1] - p.half_size[1], p.center[1] + p.half_size[1])]
+    radius = max(abs(v - link.joint.origin[1]) for v in ys)
+    sign = -1.0 if link.joint.axis[2] < 0 else 1.0
+    a0 = f.yaw + math.pi / 2  # closed door runs along the fixture's local +y from the hinge
+    return hinge, radius, a0, a0 + sign * q_open
+
+
+def _in_sector(xy: np.ndarray, hinge, radius, a0, a1) -> np.ndarray:
+    d = xy - hinge
+    r = np.hypot(d[:, 0], d[:, 1])
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    lo, hi = min(a0, a1), max(a0, a1)
+    rel = (ang - lo) % (2 * math.pi)
+    return (r <= radius) & (rel <= hi - lo)
+
+
+def sample_spawns(twin, layout: Layout, target_xy, init: str, n: int, rng: np.random.Generator, start_q: np.ndarray,
+                  clearance, region=None, door: tuple[str, float] | None = None, max_tries: int = 4000,
+                  radius: tuple[float, float] | None = None) -> np.ndarray:
+    """(n, 3) base poses (x, y, yaw) for ``init``; ``start_q`` gives the arm (and its validity
+    is checked with the twin as it is: articulations set, held object attached)."""
+    from scipy.ndimage import label
+
+    target_xy = np.asarray(target_xy, dtype=np.float64)
+    free = clearance.dist > BASE_DISC
+    comp, _ = label(free, structure=np.ones((3, 3)))
+
+    def cell(xy):
+        ij = np.rint((np.atleast_2d(xy) - clearance.origin) / clearance.res).astype(np.int64)
+        ij = ij.clip(0, np.array(clearance.shape) - 1)
+        return comp[ij[:, 0], ij[:, 1]]
+
+    goal_comps = None
+    if region is not None and not region.empty:
+        goal_comps = set(np.unique(cell(region.member_poses()[:, :2]))) - {0}
+    out = []
+    for _ in range(max_tries):
+        if len(out) == n:
+            break
+        if init == "door_compartment":
+            if door is None:
+                raise SpawnError("door_compartment needs the door (articulation name, opening)")
+            hinge, radius, a0, a1 = door_sector(layout, *door)
+            ang = rng.uniform(min(a0, a1), max(a0, a1))
+            r = radius * math.sqrt(rng.uniform(0.0, 1.0))
+            xy = hinge + r * np.array([math.cos(ang), math.sin(ang)])
+        else:
+            ang = rng.uniform(-math.pi, math.pi)
+            r0, r1 = radius or SPAWN_RADIUS
+            r = math.sqrt(rng.uniform(r0**2, r1**2))
+            xy = target_xy + r * np.array([math.cos(ang), math.sin(ang)])
+        c = int(cell(xy)[0])
+        if c == 0 or (goal_comps is not None and c not in goal_comps):
+            continue
+        bearing = math.atan2(target_xy[1] - xy[1], target_xy[0] - xy[0])
+        if init == "standard":
+            yaw = bearing + float(np.clip(rng.normal(0.0, YAW_NOISE_STD), -YAW_NOISE_CLIP, YAW_NOISE_CLIP))
+        else:
+            yaw = bearing + math.pi
+        yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
+        q = np.asarray(start_q, dtype=np.float64).copy()
+        q[:3] = (xy[0], xy[1], yaw)
+        twin.set_robot_q(q, validate=False)
+        if twin.has_collisions():
+            continue
+        out.append((xy[0], xy[1], yaw))
+    if len(out) < n:
+        raise SpawnError(f"only {len(out)} of {n} {init} spawns found in {max_tries} tries near {target_xy.round(2).tolist()}; "
+                         "the target may be enclosed or its region goal empty")
+    return np.asarray(out)

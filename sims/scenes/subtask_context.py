@@ -1,0 +1,165 @@
+"""Everything a subtask episode of an embedded task needs besides physics: the Drake twin at
+the subtask's start state, its IK target and region goal G_r, the robot's start
+configuration (arm at rest; carrying the object for Place and for Navigate to a Place), spawns
+for the three init modes, and the planning problem from a spawn to G_r.
+
+Navigate subtasks take the region goal of the manipulation subtask that follows them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mpahrl.errors import ConfigurationError
+from mpahrl.planning.hierarchical import PlanningProblem
+
+SUBTASK_TYPES = ("navigate", "pick", "place", "open", "close")
+
+
+@dataclass
+class ResolvedSubtask:
+    index: int  # position in the task's chain
+    type: str  # navigate | pick | place | open | close
+    target: object  # the SubtaskTarget of the manipulation subtask (the next one for navigate)
+    held_object: str | None
+    articulation: str | None
+
+
+@dataclass
+class SubtaskContext:
+    layout_index: int
+    task_name: str
+    layout: object
+    task: object
+    twin: object
+    targets: list = field(default_factory=list)
+    _clearance: dict = field(default_factory=dict)
+    _regions: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_scene(cls, sapien_scene, robot_articulation, layout_index: int, task: str) -> "SubtaskContext":
+        from mpahrl.scene.drake_twin import DrakeSceneTwin
+        from sims.scenes.layout import make_layout
+        from sims.scenes.subtask_targets import subtask_targets
+        from sims.scenes.task_gen import load_embedded_task
+
+        L = make_layout(layout_index)
+        spec = load_embedded_task(layout_index, task)
+        twin = DrakeSceneTwin(sapien_scene, robot_articulation)
+        return cls(layout_index, task, L, spec, twin, subtask_targets(twin, L, spec))
+
+    # --- subtasks ---------------------------------------------------------------------------
+    def resolve(self, subtask: int | str) -> ResolvedSubtask:
+        """A subtask by chain index (``3``) or by type and occurrence (``pick`` = the first
+        pick, ``pick:1`` the second)."""
+        chain = self.task.subtasks
+        if isinstance(subtask, str) and not subtask.lstrip("-").isdigit():
+            typ, _, k = subtask.partition(":")
+            if typ not in SUBTASK_TYPES:
+                raise ConfigurationError(f"unknown subtask type {typ!r}; choose one of {', '.join(SUBTASK_TYPES)}")
+            hits = [i for i, s in enumerate(chain) if s.type == typ]
+            k = int(k) if k else 0
+            if not 0 <= k < len(hits):
+                raise ConfigurationError(f"{self.task.name} has {len(hits)} {typ} subtask(s); asked for number {k}")
+            idx = hits[k]
+        else:
+            idx = int(subtask)
+            if not 0 <= idx < len(chain):
+                raise ConfigurationError(f"subtask index {idx} is out of range: {self.task.name} has subtasks 0..{len(chain) - 1}")
+        s = chain[idx]
+        nxt = next((t for t in self.targets if t.index >= idx), None)
+        if nxt is None:
+            raise ConfigurationError(f"subtask {idx} ({s.type}) of {self.task.name} has no manipulation subtask after it")
+        held = nxt.held_object if s.type in ("navigate", "place") else None
+        art = s.articulation or (s.target or {}).get("articulation")
+        return ResolvedSubtask(idx, s.type, nxt, held, art)
+
+    # --- state ------------------------------------------------------------------------------
+    def set_state(self, sub: ResolvedSubtask) -> None:
+        """The twin at the subtask's start: articulations as the chain left them; for Place, the
+        object standing at its goal (where the region goal was built; it is carried when planning)."""
+        from sims.scenes.subtask_targets import apply_start_state, reset_state
+
+        reset_state(self.twin, self.layout)
+        apply_start_state(self.twin, sub.target)
+
+    def clearance(self, sub: ResolvedSubtask):
+        from mpahrl.planning.clearance import ClearanceField
+        from mpahrl.scene.footprint import scene_footprints
+
+        held = tuple(sub.target.target.ignore_bodies) if sub.target.type == "place" else ()
+        key = (tuple(sorted(sub.target.articulation_qpos.items())), held)
+        if key not in self._clearance:
+            self.set_state(sub)
+            fps = scene_footprints(self.twin, exclude=held)
+            self._clearance[key] = ClearanceField(fps)
+        return self._clearance[key]
+
+    def region(self, sub: ResolvedSubtask, cache_dir=None, build: bool = True, cfg=None):
+        from sims.scenes.region_cache import load_or_build_region
+
+        k = sub.target.index
+        if k not in self._regions:
+            self._regions[k] = load_or_build_region(self.twin, self.layout, self.layout_index, self.task_name, sub.target,
+                                                    cache_dir, cfg, build)
+        return self._regions[k]
+
+    def start_config(self, sub: ResolvedSubtask):
+        """(15-D start configuration with the base at 0, X_GO of the held object). X_GO None:
+        the planner picks the grasp that sets the object upright on its goal."""
+        q = self.twin.spec.rest_qpos.copy()
+        return q, None
+
+    def spawns(self, sub: ResolvedSubtask, init: str, n: int, rng: np.random.Generator, region=None) -> np.ndarray:
+        from sims.scenes.spawns import check_init_mode, sample_spawns
+
+        check_init_mode(init, sub.type, sub.articulation)
+        self.set_state(sub)
+        q0, X_GO = self.start_config(sub)
+        door = None
+        if init == "door_compartment":
+            door = (sub.articulation, sub.target.articulation_qpos[sub.articulation])
+        target_xy = np.asarray(sub.target.target.position[:2])
+        with self.carrying(sub, q0, X_GO):
+            return sample_spawns(self.twin, self.layout, target_xy, init, n, rng, q0, self.clearance(sub), region, door,
+                                 radius=NAV_SPAWN_RADIUS if sub.type == "navigate" else None)
+
+    def carrying(self, sub: ResolvedSubtask, q0, X_GO):
+        return _Carry(self.twin, sub.held_object, q0, X_GO)
+
+    def problem(self, sub: ResolvedSubtask, base_pose, region) -> PlanningProblem:
+        q0, X_GO = self.start_config(sub)
+        q0[:3] = base_pose
+        allowed = tuple(sub.target.target.ignore_bodies) if sub.type != "navigate" else ()
+        return PlanningProblem(q0, region.q.astype(np.float64), base_only=sub.type == "navigate", allowed_contact=allowed,
+                               held_object=sub.held_object, X_GO=X_GO,
+                               name=f"layout{self.layout_index:02d}/{self.task_name}/{sub.index:02d}_{sub.type}")
+
+
+NAV_SPAWN_RADIUS = (1.5, 3.5)
+
+
+class _Carry:
+    """Context: the held object attached at X_GO with the robot at q0 (no-op without one)."""
+
+    def __init__(self, twin, name, q0, X_GO) -> None:
+        self.twin, self.name, self.q0, self.X_GO = twin, name, q0, X_GO
+
+    def __enter__(self):
+        if self.name:
+            from pydrake.math import RigidTransform
+
+            self.twin.set_robot_q(self.q0, validate=False)
+            X_GO = self.X_GO
+            if X_GO is None:  # upright at the TCP, as held at the start configuration
+                X_WG = self.twin.plant.EvalBodyPoseInWorld(self.twin.plant_context,
+                                                           self.twin.plant.GetBodyByName("gripper_link", self.twin.robot))
+                X_GO = X_WG.inverse() @ RigidTransform(X_WG.translation())
+            self.twin.attach(self.name, X_GO)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.name:
+            self.twin.detach()
