@@ -91,6 +91,54 @@ def cmd_build_regions(args: argparse.Namespace) -> int:
     return 0
 
 
+def _planner_config(args: argparse.Namespace):
+    from mpahrl.planning.config import PlannerConfig
+
+    cfg = PlannerConfig.from_yaml(args.config) if args.config else PlannerConfig()
+    over = {k: v for k, v in (("planner", args.planner), ("time_budget", args.budget), ("seed", args.seed)) if v is not None}
+    return PlannerConfig.from_dict({**cfg.to_dict(), **over})
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mpahrl.apps.planning import run_plan
+
+    return run_plan(args.layout, args.task, args.subtask, args.init, args.seed or 0, _planner_config(args),
+                    Path(args.out) if args.out else None, args.json)
+
+
+def cmd_build_paths(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mpahrl.apps.planning import build_paths
+    from mpahrl.apps.scenes import layouts_from_args
+
+    layouts = layouts_from_args(args.layout, args.all) if args.layouts is None else [
+        l for x in args.layouts for l in layouts_from_args(x, False)]
+    results = build_paths(layouts, tuple(args.tasks), tuple(args.inits), args.per, Path(args.out), _planner_config(args),
+                          args.jobs, tuple(args.subtasks) if args.subtasks else None, progress=sys.stderr.isatty(),
+                          seed=args.seed or 0)
+    built = sum(r.built for r in results)
+    skipped = sum(r.skipped for r in results)
+    secs = sorted(s for r in results for s in r.seconds)
+    print(f"planned {built} paths, skipped {skipped} current ones, in {args.out}"
+          + (f" (median {secs[len(secs) // 2] * 1e3:.0f} ms per plan)" if secs else ""))
+    failed = [f for r in results for f in r.failed]
+    for f in failed:
+        print(f"  failed: {f}")
+    return 0
+
+
+def _planner_args(p: argparse.ArgumentParser) -> None:
+    from mpahrl.planning.config import PLANNERS
+
+    p.add_argument("--planner", choices=PLANNERS, default=None, help="OMPL planner (default: rrtconnect)")
+    p.add_argument("--budget", type=float, default=None, help="seconds per plan (default: 1)")
+    p.add_argument("--config", default=None, help="YAML file of PlannerConfig fields")
+    p.add_argument("--seed", type=int, default=None)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mpahrl", description="Motion-planning-augmented hierarchical RL for the Fetch.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -134,6 +182,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--only", default=None, help="only maps whose path contains this text")
     p.add_argument("--force", action="store_true", help="rebuild valid maps too")
     p.set_defaults(func=cmd_build_regions)
+
+    p = sub.add_parser("plan", help="plan one reference path zeta (statistics, PNG and 3-D HTML with --out)")
+    p.add_argument("--layout", type=int, required=True)
+    p.add_argument("--task", choices=["tidy_house", "set_table"], default="set_table")
+    p.add_argument("--subtask", required=True, help="chain index (e.g. 3) or type[:k] (e.g. pick, open:1)")
+    p.add_argument("--init", choices=["standard", "challenging", "door_compartment"], default="standard")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, help="folder for the path (.npz), picture (.png) and 3-D page (.html)")
+    _planner_args(p)
+    p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser("build-paths", help="plan reference paths for a spawn set offline (parallel, resumable, atomic)")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--layout", type=int)
+    g.add_argument("--layouts", type=int, nargs="+")
+    g.add_argument("--all", action="store_true")
+    p.add_argument("--tasks", nargs="+", default=["tidy_house", "set_table"], choices=["tidy_house", "set_table"])
+    p.add_argument("--subtasks", nargs="+", default=None, help="only these (chain index or type[:k]); default: all")
+    p.add_argument("--inits", nargs="+", default=["standard", "challenging", "door_compartment"],
+                   choices=["standard", "challenging", "door_compartment"])
+    p.add_argument("--per", type=_positive_int, default=8, help="spawns per (subtask, init mode)")
+    p.add_argument("--out", default="outputs/reference_paths")
+    p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes (one layout each)")
+    _planner_args(p)
+    p.set_defaults(func=cmd_build_paths)
 
     p = sub.add_parser("demo", help="the main job on the embedded default (currently: consistency check + scripted Fetch demo)")
     p.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")

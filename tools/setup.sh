@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One-step, idempotent set-up of a fresh machine (called by `make setup`, `make demo`, `make test`):
 #   1. a Vulkan device for SAPIEN (Mesa lavapipe >= 24.3 on GPU-less machines; tools/setup_vulkan.sh)
+#      and chromium for the HTML rendering test (tools/setup_chromium.sh)
 #   2. the virtualenv .venv: torch==2.13.0 first (CPU build on local disk), then this package
 #   3. the generated Drake Fetch in drake_models/fetch (regenerated only when stale)
 # A second run only checks stamps and takes a few seconds.
@@ -13,6 +14,7 @@ STAMP=$VENV/.mpahrl-installed
 TORCH_SPEC="torch==2.13.0"
 
 bash tools/setup_vulkan.sh
+bash tools/setup_chromium.sh
 
 if [ ! -x "$VENV/bin/python" ]; then
   echo "[setup] creating $VENV with $($PYTHON --version 2>&1)"

@@ -44,7 +44,37 @@ class ClearanceField:
             occ[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1] |= sd.max(axis=-1) <= reach
         self.shape = occ.shape
         self.margin = res * math.sqrt(2)
+        self.lookup_slack = res * math.sqrt(2) / 2
+        """A nearest-cell lookup moves the point by up to this much."""
         self.dist = (distance_transform_edt(~occ, sampling=res) - self.margin).astype(np.float32)
+
+    def cell_centres(self) -> np.ndarray:
+        """(nx, ny, 2) world xy of every cell centre."""
+        xs = self.origin[0] + self.res * np.arange(self.shape[0])
+        ys = self.origin[1] + self.res * np.arange(self.shape[1])
+        return np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+
+    def blocked_layer(self, boxes: np.ndarray, radius: float) -> np.ndarray:
+        """(nx, ny) True where a disc of ``radius`` anywhere in the cell surely meets one of the
+        upright ``boxes`` (rows cx, cy, hx, hy, yaw): the cell centre's disc is shrunk by the
+        distance to the cell's corners."""
+        from mpahrl.region_goal.builder import base_blocked
+
+        key = (radius, boxes.tobytes())
+        cache = self.__dict__.setdefault("_blocked", {})
+        if key not in cache:
+            c = self.cell_centres().reshape(-1, 2)
+            r = radius - self.res * math.sqrt(2) / 2
+            cache[key] = base_blocked(c, boxes, r).reshape(self.shape) if r > 0 and len(boxes) else np.zeros(self.shape, bool)
+        return cache[key]
+
+    def lookup(self, layer: np.ndarray, x: float, y: float, default):
+        """Value of ``layer`` at the cell holding (x, y) (scalar; ``default`` off the grid)."""
+        i = int(round((x - self.origin[0]) / self.res))
+        j = int(round((y - self.origin[1]) / self.res))
+        if 0 <= i < self.shape[0] and 0 <= j < self.shape[1]:
+            return layer[i, j]
+        return default
 
     def clearance(self, xy: np.ndarray) -> np.ndarray:
         """Lower bound (m) on the distance from (N, 2) points to the nearest footprint; points
@@ -54,8 +84,7 @@ class ClearanceField:
         inside = (ij >= 0).all(1) & (ij[:, 0] < self.shape[0]) & (ij[:, 1] < self.shape[1])
         out = np.zeros(len(xy), dtype=np.float32)
         out[inside] = self.dist[ij[inside, 0], ij[inside, 1]]
-        # the nearest-cell lookup moves the point by up to res*sqrt(2)/2
-        return out - self.res * math.sqrt(2) / 2
+        return out - self.lookup_slack
 
 
 def _orientation(poly: np.ndarray) -> float:

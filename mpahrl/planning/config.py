@@ -21,8 +21,9 @@ class PlannerConfig:
     planner: str = "rrtconnect"
     """OMPL planner of both stages (one of PLANNERS). The default plans to the first solution
     and shortcuts it; ``rrtstar`` is the paper's anytime planner."""
-    time_budget: float = 1.0
-    """Seconds for the whole plan (target selection, both stages, shortcutting, verification)."""
+    time_budget: float = 2.0
+    """Seconds for the whole plan (target selection, both stages, shortcutting, verification);
+    typical plans take a tenth of a second, the budget bounds the rare narrow-passage cases."""
     cost_ratio: float = 1.2
     """Anytime planners stop once a stage's path is at most this times its straight-line length."""
     resolution: float = 0.03
@@ -31,6 +32,9 @@ class PlannerConfig:
     """Largest base translation (m) and torso step (m) between verified states."""
     verify_step_angle: float = math.radians(1.0)
     """Largest step of any revolute joint (base yaw included) between verified states."""
+    max_step: float = 0.0
+    """Extension length of the tree planners (planning metric); 0 keeps OMPL's default (a fifth
+    of the space's extent, which extends blindly across narrow passages)."""
     shortcut_rounds: int = 40
     """Random shortcut attempts per stage (0 disables shortcutting)."""
     goal_candidates: int = 40

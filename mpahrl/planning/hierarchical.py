@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mpahrl.planning.config import PlannerConfig
-from mpahrl.planning.ompl_stage import plan_stage
+from mpahrl.planning.ompl_stage import ANYTIME, plan_stage
 from mpahrl.planning.reference_path import PlannerStats, PlanningFailure, ReferencePath, planning_distance
 from mpahrl.planning.validity import ConfigValidity
 from mpahrl.planning.verify import verify_path
@@ -57,7 +57,8 @@ def _wrap(a):
 
 def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), clearance=None) -> ReferencePath | PlanningFailure:
     """Plan zeta for ``problem`` in ``twin`` (which must be at the subtask's scene state)."""
-    from mpahrl.scene.footprint import robot_xy_radius, scene_footprints
+    from mpahrl.region_goal.builder import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z
+    from mpahrl.scene.footprint import robot_discs, scene_footprints
 
     t_start = time.perf_counter()
     deadline = t_start + cfg.time_budget
@@ -127,31 +128,38 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
             stats.straight_length = float(planning_distance(start[pidx], goal[pidx]))
 
             twin.set_robot_q(start, validate=False)
-            radius = robot_xy_radius(twin)
+            discs = robot_discs(twin)
+            blocked = twin.upright_box_slices(BASE_SLICE_Z)
             res = cfg.resolution
             for attempt in range(2):
                 c = dataclasses.replace(cfg, resolution=res)
                 # --- stage 1: base ------------------------------------------------------------------
-                v1 = ConfigValidity(twin, start, base_i, clearance, radius)
+                v1 = ConfigValidity(twin, start, base_i, clearance, discs, blocked, BASE_INSCRIBED_RADIUS)
                 lo = np.minimum(start[base_i], goal[base_i]) - [cfg.base_margin, cfg.base_margin, math.pi]
                 hi = np.maximum(start[base_i], goal[base_i]) + [cfg.base_margin, cfg.base_margin, math.pi]
-                s1 = plan_stage(v1, lo, hi, start[base_i], goal[base_i], c, deadline, cfg.seed)
+                two_stages = not (problem.base_only or np.allclose(start[arm_i], goal[arm_i]))
+                now = time.perf_counter()
+                # anytime planners run to their deadline: leave time for the arm stage and verification
+                share = (0.6 if two_stages else 0.85) if cfg.planner in ANYTIME else 0.9
+                s1 = plan_stage(v1, lo, hi, start[base_i], goal[base_i], c, now + share * (deadline - now), cfg.seed)
                 stats.base_s += s1.seconds
                 stats.base_direct = s1.direct
                 stats.checks += v1.n_drake
                 stats.prefilter_free += v1.n_prefilter
+                stats.prefilter_blocked += v1.n_blocked
                 if s1.path is None:
                     return fail("timeout", f"base stage found no path within the {cfg.time_budget:g} s budget")
                 # --- stage 2: torso + arm -----------------------------------------------------------
                 mid = start.copy()
                 mid[base_i] = goal[base_i]
                 v2 = ConfigValidity(twin, mid, arm_i)
-                if problem.base_only or np.allclose(start[arm_i], goal[arm_i]):
+                if not two_stages:
                     s2p = np.stack([start[arm_i], goal[arm_i]])
                     stats.arm_direct = True
                 else:
                     lo2, hi2 = _arm_bounds(spec, arm_i, start, goal)
-                    s2 = plan_stage(v2, lo2, hi2, start[arm_i], goal[arm_i], c, deadline, cfg.seed + 1)
+                    now = time.perf_counter()
+                    s2 = plan_stage(v2, lo2, hi2, start[arm_i], goal[arm_i], c, now + 0.8 * (deadline - now), cfg.seed + 1)
                     stats.arm_s += s2.seconds
                     stats.arm_direct = s2.direct
                     stats.checks += v2.n_drake

@@ -134,6 +134,8 @@ def _ompl(valid, lo, hi, start, goal, cfg: PlannerConfig, deadline: float, seed:
     b[0:D] = [float(v) for v in goal]
     ss.setStartAndGoalStates(a, b)
     planner = _make_planner(cfg.planner, si)
+    if cfg.max_step > 0 and hasattr(planner, "setRange"):
+        planner.setRange(float(cfg.max_step))
     ss.setPlanner(planner)
     straight = float(np.linalg.norm(goal - start))
     out = None

@@ -38,6 +38,7 @@ class PlannerStats:
     total_s: float = 0.0
     checks: int = 0
     prefilter_free: int = 0
+    prefilter_blocked: int = 0
     verify_checks: int = 0
     base_direct: bool = False
     arm_direct: bool = False

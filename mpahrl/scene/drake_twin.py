@@ -57,7 +57,10 @@ class TwinBody:
 class DrakeSceneTwin:
     """Drake MultibodyPlant + SceneGraph mirror of a SAPIEN scene with the Fetch in it."""
 
-    def __init__(self, scene, robot_articulation=None, spec: FetchSpec | None = None, robot_urdf: Path | None = None) -> None:
+    def __init__(self, scene, robot_articulation=None, spec: FetchSpec | None = None, robot_urdf: Path | None = None,
+                 meshcat=None) -> None:
+        """``meshcat``: a pydrake Meshcat to draw into (robot visuals, scene collision shapes);
+        publish with :meth:`publish`."""
         import sapien.physx as px
         from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
         from pydrake.math import RigidTransform
@@ -191,6 +194,14 @@ class DrakeSceneTwin:
         if base_group and planes:
             manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(base_group), GeometrySet(planes)))
 
+        self._visualizers = []
+        if meshcat is not None:
+            from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Rgba, Role
+
+            # collision geometry only: it is what the twin checks, and the robot's COLLADA visuals
+            # reference texture files that a static (file://) page cannot load
+            params = MeshcatVisualizerParams(role=Role.kProximity, prefix="collision", default_color=Rgba(0.55, 0.65, 0.85, 1.0))
+            self._visualizers.append(MeshcatVisualizer.AddToBuilder(builder.builder(), sg, meshcat, params))
         self.diagram = builder.Build()
         self.scene_graph = self.diagram.scene_graph()
         self.context = self.diagram.CreateDefaultContext()
@@ -332,6 +343,13 @@ class DrakeSceneTwin:
     # --- queries --------------------------------------------------------------------------
     def _query(self):
         return self._query_port.Eval(self.sg_context)
+
+    def publish(self, time: float | None = None) -> None:
+        """Draw the current state in the Meshcat given at construction (at ``time`` when recording)."""
+        if time is not None:
+            self.context.SetTime(time)
+        for v in self._visualizers:
+            v.ForcedPublish(v.GetMyContextFromRoot(self.context))
 
     def query_object(self):
         """SceneGraph's QueryObject at the current state (poses of every geometry)."""

@@ -79,3 +79,21 @@ def robot_xy_radius(twin) -> float:
     c = X.translation()[:2]
     pts = np.concatenate([p[:, :2] for p in FootprintSet(twin, twin.robot_geometries()).world_points()])
     return float(np.max(np.linalg.norm(pts - c, axis=1)))
+
+
+def robot_discs(twin) -> np.ndarray:
+    """(K, 3) discs (cx, cy, r) in the base frame, one per robot (and held-object) collision
+    geometry at the current configuration, each containing that geometry's xy projection (a
+    disc holding every hull vertex holds the hull). Discs inside another are dropped."""
+    X = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin.plant.GetBodyByName("base_link", twin.robot))
+    R, c = X.rotation().matrix()[:2, :2], X.translation()[:2]
+    discs = []
+    for p in FootprintSet(twin, twin.robot_geometries()).world_points():
+        xy = (p[:, :2] - c) @ R  # world -> base frame
+        m = (xy.min(0) + xy.max(0)) / 2
+        discs.append((m[0], m[1], float(np.max(np.linalg.norm(xy - m, axis=1)))))
+    d = np.asarray(discs)
+    keep = [i for i in range(len(d)) if not any(
+        j != i and np.hypot(*(d[i, :2] - d[j, :2])) + d[i, 2] <= d[j, 2] + 1e-12 and (d[j, 2] > d[i, 2] or j < i)
+        for j in range(len(d)))]
+    return d[keep]

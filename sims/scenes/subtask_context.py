@@ -39,7 +39,7 @@ class SubtaskContext:
     _regions: dict = field(default_factory=dict)
 
     @classmethod
-    def from_scene(cls, sapien_scene, robot_articulation, layout_index: int, task: str) -> "SubtaskContext":
+    def from_scene(cls, sapien_scene, robot_articulation, layout_index: int, task: str, meshcat=None) -> "SubtaskContext":
         from mpahrl.scene.drake_twin import DrakeSceneTwin
         from sims.scenes.layout import make_layout
         from sims.scenes.subtask_targets import subtask_targets
@@ -47,7 +47,7 @@ class SubtaskContext:
 
         L = make_layout(layout_index)
         spec = load_embedded_task(layout_index, task)
-        twin = DrakeSceneTwin(sapien_scene, robot_articulation)
+        twin = DrakeSceneTwin(sapien_scene, robot_articulation, meshcat=meshcat)
         return cls(layout_index, task, L, spec, twin, subtask_targets(twin, L, spec))
 
     # --- subtasks ---------------------------------------------------------------------------
@@ -87,6 +87,7 @@ class SubtaskContext:
 
     def clearance(self, sub: ResolvedSubtask):
         from mpahrl.planning.clearance import ClearanceField
+        from mpahrl.region_goal.builder import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z
         from mpahrl.scene.footprint import scene_footprints
 
         held = tuple(sub.target.target.ignore_bodies) if sub.target.type == "place" else ()
@@ -94,7 +95,9 @@ class SubtaskContext:
         if key not in self._clearance:
             self.set_state(sub)
             fps = scene_footprints(self.twin, exclude=held)
-            self._clearance[key] = ClearanceField(fps)
+            field = ClearanceField(fps)
+            field.blocked_layer(self.twin.upright_box_slices(BASE_SLICE_Z), BASE_INSCRIBED_RADIUS)  # built once, here
+            self._clearance[key] = field
         return self._clearance[key]
 
     def region(self, sub: ResolvedSubtask, cache_dir=None, build: bool = True, cfg=None):

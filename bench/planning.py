@@ -1,0 +1,133 @@
+#!/usr/bin/env python
+"""Benchmark: reference-path planning (hierarchical base-then-arm, OMPL + Drake) on start/goal
+problems across layouts and subtasks, half of them with the challenging start (robot facing
+exactly pi away from the target; Close of the fridge: inside the opened door's swept area).
+
+Problems: for each layout and each subtask of SetTable (open/close drawer and fridge, pick
+and place bowl and apple, navigate), ``--per`` spawns per init mode. Goals come from the
+region maps G_r (cached in outputs/region_maps; built on first use). Every planner runs on
+the same problems, one core, ``--budget`` seconds each.
+
+* ``success_rate``: valid (verified) paths / problems whose start is valid and whose G_r is
+  non-empty (the feasible problems);
+* ``median_s`` / ``p95_s``: wall time of ``plan`` (target selection, both stages,
+  shortcutting and verification), over all feasible problems;
+* ``mean_path_length_ratio``: path length / straight-line C-space length start -> goal;
+* ``verify_median_s``: time of the fine verification (1 cm / 1 deg).
+
+Last line: one JSON object; the top-level figures are those of the default planner.
+
+    .venv/bin/python bench/planning.py [--json] [--layouts 0 1] [--per 3] [--planners rrtconnect rrtstar]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+
+def problems_for_layout(layout: int, per: int, seed: int):
+    """(context, [(label, init, resolved subtask, problem)]) for one layout."""
+    from mpahrl.apps.scenes import open_apartment_env
+    from sims.scenes.subtask_context import SubtaskContext
+
+    env = open_apartment_env(layout)
+    u = env.unwrapped
+    ctx = SubtaskContext.from_scene(u.scene.sub_scenes[0], u.agent.robot._objs[0], layout, "set_table")
+    out = []
+    rng = np.random.default_rng(seed + layout)
+    names = ["open", "pick", "place", "close", "open:1", "pick:1", "place:1", "close:1", "navigate", "navigate:3"]
+    for name in names:
+        sub = ctx.resolve(name)
+        region = ctx.region(sub)
+        for init in ("standard", "challenging"):
+            mode = "door_compartment" if init == "challenging" and sub.type == "close" and sub.articulation == "fridge" else init
+            spawns = ctx.spawns(sub, mode, per, rng, region)
+            for p in spawns:
+                out.append((f"L{layout}/{name}/{mode}", init, sub, ctx.problem(sub, p, region), region))
+    return env, ctx, out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
+    ap.add_argument("--layouts", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--per", type=int, default=3, help="spawns per (subtask, init mode)")
+    ap.add_argument("--planners", nargs="+", default=["rrtconnect", "rrtstar", "bitstar", "aorrtc"])
+    ap.add_argument("--budget", type=float, default=None, help="seconds per plan (default: PlannerConfig.time_budget)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    from mpahrl.planning.config import PlannerConfig
+    from mpahrl.planning.hierarchical import plan
+
+    per_planner: dict[str, list[dict]] = {p: [] for p in args.planners}
+    n_problems = 0
+    for layout in args.layouts:
+        t0 = time.perf_counter()
+        env, ctx, probs = problems_for_layout(layout, args.per, args.seed)
+        print(f"layout {layout}: {len(probs)} problems ready in {time.perf_counter() - t0:.1f} s", flush=True)
+        n_problems += len(probs)
+        for label, init, sub, prob, region in probs:
+            clearance = ctx.clearance(sub)
+            for name in args.planners:
+                ctx.set_state(sub)
+                cfg = PlannerConfig(planner=name, seed=args.seed, **({"time_budget": args.budget} if args.budget else {}))
+                t = time.perf_counter()
+                r = plan(ctx.twin, prob, cfg, clearance)
+                dt = time.perf_counter() - t
+                row = {"label": label, "init": init, "ok": r.ok, "s": dt, "feasible": True}
+                if r.ok:
+                    row.update(ratio=r.length / max(r.stats.straight_length, 1e-9), verify_s=r.stats.verify_s)
+                else:
+                    row.update(reason=r.reason)
+                    row["feasible"] = r.reason not in ("invalid_start",) and not region.empty
+                per_planner[name].append(row)
+        env.close()
+        for name in args.planners:
+            rows = per_planner[name]
+            ok = sum(r["ok"] for r in rows)
+            print(f"  {name}: {ok}/{len(rows)} ok so far", flush=True)
+
+    summary = {}
+    for name, rows in per_planner.items():
+        feas = [r for r in rows if r["feasible"]]
+        ok = [r for r in feas if r["ok"]]
+        times = sorted(r["s"] for r in feas)
+        s = {
+            "n_problems": len(rows),
+            "n_feasible": len(feas),
+            "n_challenging": sum(r["init"] == "challenging" for r in rows),
+            "success_rate": len(ok) / max(len(feas), 1),
+            "median_s": statistics.median(times) if times else None,
+            "p95_s": float(np.percentile(times, 95)) if times else None,
+            "mean_path_length_ratio": statistics.fmean(r["ratio"] for r in ok) if ok else None,
+            "verify_median_s": statistics.median(r["verify_s"] for r in ok) if ok else None,
+            "failures": sorted({f"{r['label']}: {r['reason']}" for r in feas if not r["ok"]})[:10],
+        }
+        for init in ("standard", "challenging"):
+            sub = [r for r in feas if r["init"] == init]
+            s[f"success_rate_{init}"] = sum(r["ok"] for r in sub) / max(len(sub), 1)
+            s[f"median_s_{init}"] = statistics.median(r["s"] for r in sub) if sub else None
+        summary[name] = s
+        print(f"{name:12s} success {s['success_rate']:.3f}  median {s['median_s']:.3f} s  p95 {s['p95_s']:.3f} s  "
+              f"length ratio {s['mean_path_length_ratio']:.3f}  verify median {s['verify_median_s']:.3f} s", flush=True)
+    default = PlannerConfig().planner
+    top = summary.get(default, next(iter(summary.values())))
+    out = {"default_planner": default, "n_problems": n_problems, "budget_s": args.budget or PlannerConfig().time_budget,
+           **{k: top[k] for k in ("success_rate", "median_s", "p95_s", "mean_path_length_ratio", "verify_median_s")},
+           "per_planner": summary}
+    print(json.dumps(out, default=float))
+
+
+if __name__ == "__main__":
+    main()

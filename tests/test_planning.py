@@ -1,0 +1,316 @@
+"""Reference paths: collision-free in Drake (fine re-check) and in SAPIEN (kinematic replay),
+start and goal as asked, typed failures within the budget, seeded determinism, sound 2-D
+prefilters, the CLI's statistics/PNG/HTML (rendered in headless Chromium), and offline
+paths that are resumable and hash-checked."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpahrl.planning.config import PlannerConfig, PlannerConfigError
+from mpahrl.planning.hierarchical import PlanningProblem, plan
+from mpahrl.planning.reference_path import PlanningFailure, ReferencePath
+from mpahrl.planning.verify import verify_path
+from mpahrl.region_goal.builder import RegionBuildConfig
+
+MPAHRL = [sys.executable, "-m", "mpahrl.cli"]
+COARSE = RegionBuildConfig(res=0.1, n_yaw=18)
+"""Coarse region maps keep the fixture quick; the planner is the same."""
+
+
+@pytest.fixture(scope="module")
+def planning0(tmp_path_factory):
+    from mpahrl.apps.scenes import open_apartment_env
+    from sims.scenes.subtask_context import SubtaskContext
+
+    env = open_apartment_env(0)
+    u = env.unwrapped
+    ctx = SubtaskContext.from_scene(u.scene.sub_scenes[0], u.agent.robot._objs[0], 0, "set_table")
+    cache = tmp_path_factory.mktemp("regions")
+    subs = {n: ctx.resolve(n) for n in ("pick", "close:1", "place", "navigate:3")}
+    regions = {n: ctx.region(s, cache, cfg=COARSE) for n, s in subs.items()}
+    yield env, ctx, subs, regions
+    env.close()
+
+
+def _plan(ctx, sub, region, spawn, **kw):
+    ctx.set_state(sub)
+    return plan(ctx.twin, ctx.problem(sub, spawn, region), PlannerConfig(**kw), ctx.clearance(sub))
+
+
+def _spawns(ctx, sub, region, init, n=2, seed=0):
+    return ctx.spawns(sub, init, n, np.random.default_rng(seed), region)
+
+
+@pytest.mark.parametrize("name,init", [("pick", "standard"), ("pick", "challenging"), ("close:1", "door_compartment"),
+                                       ("place", "challenging"), ("navigate:3", "standard")])
+def test_paths_are_collision_free_and_connect_start_to_goal(planning0, name, init):
+    env, ctx, subs, regions = planning0
+    sub, region = subs[name], regions[name]
+    for spawn in _spawns(ctx, sub, region, init):
+        r = _plan(ctx, sub, region, spawn)
+        assert r.ok, r.message
+        assert isinstance(r, ReferencePath)
+        np.testing.assert_allclose(r.start[:3], spawn, atol=1e-12)
+        q0, _ = ctx.start_config(sub)
+        np.testing.assert_allclose(r.start[3:], q0[3:], atol=1e-12)
+        # the goal is a member of G_r: its base pose lies in the region
+        g = r.goal.copy()
+        g[2] = (g[2] + math.pi) % (2 * math.pi) - math.pi
+        assert region.contains(g[None, :3])[0]
+        if sub.type != "navigate":
+            members = region.q.astype(np.float64)
+            pidx = r.planning_index
+            d = np.abs(members[:, pidx[3:]] - r.goal[pidx[3:]]).max(axis=1)
+            assert d.min() < 1e-5, "the goal arm configuration is a confirmed G_r configuration"
+        # an independent, finer Drake re-check (0.5 cm / 0.5 deg), held object attached as planned
+        ctx.set_state(sub)
+        with ctx.twin.allow_gripper_contact(ctx.problem(sub, spawn, region).allowed_contact):
+            if sub.held_object:
+                from mpahrl.planning.hierarchical import _attach_upright_at
+
+                _attach_upright_at(ctx.twin, sub.held_object, r.goal)
+            try:
+                vr = verify_path(ctx.twin, r.waypoints, 0.005, math.radians(0.5))
+            finally:
+                ctx.twin.detach()
+        assert vr.ok, f"state {vr.bad_q} collides"
+        assert r.stats.verify_checks > 0 and r.length > 0
+
+
+def test_paths_replayed_in_sapien_touch_nothing(planning0):
+    """Kinematic replay in PhysX: no robot link penetrates anything but the grasp target."""
+    from mpahrl.consistency.scene import SapienSceneProbe
+    from mpahrl.scene.drake_twin import canonical_name
+
+    env, ctx, subs, regions = planning0
+    u = env.unwrapped
+    arts = {canonical_name(a.name): a for a in u.scene.sub_scenes[0].get_all_articulations()}
+    grip = ("gripper_link", "l_gripper_finger_link", "r_gripper_finger_link")
+    for name, init in (("pick", "challenging"), ("close:1", "door_compartment")):
+        sub, region = subs[name], regions[name]
+        spawn = _spawns(ctx, sub, region, init, n=1, seed=3)[0]
+        r = _plan(ctx, sub, region, spawn)
+        assert r.ok, r.message
+        for a, q in sub.target.articulation_qpos.items():
+            arts[a].set_qpos(np.array([q], dtype=np.float32))
+        try:
+            probe = SapienSceneProbe.of_env(env)
+            allowed = set(sub.target.target.ignore_bodies)
+            for q in r.densify(0.03).waypoints:
+                hits = {k: s for k, s in probe.contacts(q).items() if s < -1e-4 and not (k[0] in grip and k[1] in allowed)}
+                assert not hits, f"{name}: SAPIEN contacts {hits} at {q.round(3)}"
+        finally:
+            for a in sub.target.articulation_qpos:
+                arts[a].set_qpos(np.zeros(1, dtype=np.float32))
+
+
+def test_same_seed_same_path_and_other_seed_allowed_to_differ(planning0):
+    env, ctx, subs, regions = planning0
+    sub, region = subs["close:1"], regions["close:1"]
+    spawn = _spawns(ctx, sub, region, "door_compartment", n=1, seed=7)[0]
+    a = _plan(ctx, sub, region, spawn, seed=4, time_budget=30.0)
+    b = _plan(ctx, sub, region, spawn, seed=4, time_budget=30.0)
+    assert a.ok and b.ok
+    np.testing.assert_array_equal(a.waypoints, b.waypoints)
+
+
+def test_infeasible_goal_fails_fast_with_a_reason(planning0):
+    env, ctx, subs, regions = planning0
+    sub, region = subs["pick"], regions["pick"]
+    spawn = _spawns(ctx, sub, region, "standard", n=1)[0]
+    ctx.set_state(sub)
+    prob = ctx.problem(sub, spawn, region)
+    inside_wall = prob.goal_q[:5].copy()
+    inside_wall[:, :2] = (4.0, 1.0)  # in the interior wall between the rooms
+    t = time.perf_counter()
+    r = plan(ctx.twin, PlanningProblem(prob.start_q, inside_wall, name="wall"), PlannerConfig(), ctx.clearance(sub))
+    assert isinstance(r, PlanningFailure) and not r.ok
+    assert r.reason == "infeasible_goal" and "collision-free" in r.message
+    assert time.perf_counter() - t < 0.5
+    with pytest.raises(Exception, match="infeasible_goal"):
+        r.raise_error()
+    bad_start = prob.start_q.copy()
+    bad_start[:2] = (4.0, 1.0)
+    r = plan(ctx.twin, PlanningProblem(bad_start, prob.goal_q, name="start"), PlannerConfig(), ctx.clearance(sub))
+    assert r.reason == "invalid_start"
+    nan = prob.start_q.copy()
+    nan[5] = np.nan
+    assert plan(ctx.twin, PlanningProblem(nan, prob.goal_q), PlannerConfig(), ctx.clearance(sub)).reason == "invalid_start"
+
+
+def test_timeout_is_a_typed_failure_within_the_budget(planning0):
+    env, ctx, subs, regions = planning0
+    sub, region = subs["close:1"], regions["close:1"]
+    spawn = _spawns(ctx, sub, region, "door_compartment", n=1, seed=7)[0]
+    t = time.perf_counter()
+    r = _plan(ctx, sub, region, spawn, time_budget=0.05)
+    elapsed = time.perf_counter() - t
+    assert not r.ok and r.reason == "timeout", r
+    assert elapsed < 0.05 + 0.15, elapsed
+
+
+def test_verification_rejects_a_path_through_an_obstacle(planning0):
+    env, ctx, subs, regions = planning0
+    sub, region = subs["navigate:3"], regions["navigate:3"]
+    ctx.set_state(sub)
+    q = ctx.twin.spec.rest_qpos.copy()
+    a, b = q.copy(), q.copy()
+    a[:3], b[:3] = (3.4, 2.0, 0.0), (4.6, 2.0, 0.0)  # straight through the interior wall at x = 4
+    res = verify_path(ctx.twin, np.stack([a, b]), 0.01, math.radians(1))
+    assert not res.ok and res.first_bad == 0 and 3.5 < res.bad_q[0] < 4.1  # the robot front meets the wall
+    r = _plan(ctx, sub, region, _spawns(ctx, sub, region, "standard", n=1)[0])
+    assert r.ok
+    res = verify_path(ctx.twin, r.waypoints, 0.01, math.radians(1))
+    assert res.ok and res.checks >= r.stats.verify_checks - 1
+
+
+def test_two_d_prefilters_are_sound(planning0):
+    """States proven free are free in Drake; states proven blocked collide in Drake."""
+    from mpahrl.planning.validity import ConfigValidity
+    from mpahrl.region_goal.builder import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z
+    from mpahrl.scene.footprint import robot_discs
+
+    env, ctx, subs, regions = planning0
+    for name in ("close:1", "place"):
+        sub = subs[name]
+        ctx.set_state(sub)
+        q0, _ = ctx.start_config(sub)
+        with ctx.carrying(sub, q0, None):
+            ctx.twin.set_robot_q(q0, validate=False)
+            v = ConfigValidity(ctx.twin, q0, np.arange(3), ctx.clearance(sub), robot_discs(ctx.twin),
+                               ctx.twin.upright_box_slices(BASE_SLICE_Z), BASE_INSCRIBED_RADIUS)
+            rng = np.random.default_rng(1)
+            n_free = n_blocked = 0
+            for _ in range(600):
+                x = np.array([rng.uniform(0.3, 8.7), rng.uniform(0.3, 5.7), rng.uniform(-math.pi, math.pi)])
+                truth = v.drake_valid(v.full(x))
+                if v.proven_free(x):
+                    n_free += 1
+                    assert truth, f"{name}: {x} proven free but collides"
+                if v.proven_blocked(x):
+                    n_blocked += 1
+                    assert not truth, f"{name}: {x} proven blocked but free"
+            assert n_free > 100 and n_blocked > 20
+
+
+def test_planner_config_errors_are_typed(tmp_path):
+    with pytest.raises(PlannerConfigError, match="unknown"):
+        PlannerConfig(planner="astar")
+    with pytest.raises(PlannerConfigError, match="time_budget"):
+        PlannerConfig(time_budget=-1)
+    bad = tmp_path / "p.yaml"
+    bad.write_text("planner: rrtconnect\nbudget_s: 3\n")
+    with pytest.raises(PlannerConfigError, match="budget_s"):
+        PlannerConfig.from_yaml(bad)
+    bad.write_text("- a list\n")
+    with pytest.raises(PlannerConfigError, match="mapping"):
+        PlannerConfig.from_yaml(bad)
+    good = tmp_path / "g.yaml"
+    good.write_text("planner: rrtstar\ntime_budget: 0.5\n")
+    assert PlannerConfig.from_yaml(good).planner == "rrtstar"
+
+
+def test_reference_path_storage_roundtrip_and_format(tmp_path, spec):
+    from mpahrl.planning.reference_path import PlanningError
+    from mpahrl.robot.fetch_spec import PLANNING_JOINTS
+
+    q = np.repeat(spec.rest_qpos[None], 3, axis=0)
+    q[1:, 0], q[2, 2] = 1.0, 3.0
+    p = ReferencePath(q, spec.indices(PLANNING_JOINTS))
+    assert p.arc_length[0] == 0 and p.length == pytest.approx(1.0 + 3.0)
+    p.save(tmp_path / "p.npz", {"note": "x"})
+    back = ReferencePath.load(tmp_path / "p.npz")
+    np.testing.assert_array_equal(back.waypoints, p.waypoints)
+    assert back.meta["note"] == "x"
+    with pytest.raises(PlanningError, match="finite"):
+        ReferencePath(np.full((2, 15), np.nan), spec.indices(PLANNING_JOINTS))
+    np.savez(tmp_path / "old.npz", waypoints=q, planning_index=spec.indices(PLANNING_JOINTS), meta=np.array('{"format": "x"}'))
+    with pytest.raises(PlanningError, match="build-paths"):
+        ReferencePath.load(tmp_path / "old.npz")
+
+
+def _chromium() -> str:
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert exe, "chromium is missing: `make setup` installs it (tools/setup_chromium.sh)"
+    return exe
+
+
+def test_cli_plan_writes_stats_png_and_an_html_page_that_renders(tmp_path):
+    import os
+
+    env = {**os.environ, "MPAHRL_REGION_DIR": str(tmp_path / "regions")}
+    out = tmp_path / "plan"
+    # a coarse map in the cache makes the CLI skip the full build
+    _build_coarse_map(tmp_path / "regions", 0, "set_table", "open")
+    p = subprocess.run([*MPAHRL, "plan", "--layout", "0", "--subtask", "open", "--init", "challenging", "--json",
+                        "--out", str(out)], capture_output=True, text=True, env=env, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    rep = json.loads(p.stdout.strip().splitlines()[-1])
+    assert rep["ok"] and rep["stats"]["total_s"] > 0 and rep["n_waypoints"] >= 2
+    assert abs(rep["start_facing_error_deg"] - 180.0) < 1.0
+    files = [Path(f) for f in rep["files"]]
+    assert all(f.is_file() and f.stat().st_size > 1000 for f in files)
+    html = next(f for f in files if f.suffix == ".html")
+    shot = tmp_path / "shot.png"
+    c = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
+                        "--enable-unsafe-swiftshader", "--enable-logging=stderr", "--v=0", "--virtual-time-budget=8000",
+                        "--window-size=640,480", f"--screenshot={shot}", html.as_uri()],
+                       capture_output=True, text=True, timeout=300)
+    console = [l for l in c.stderr.splitlines() if ":CONSOLE" in l and "GPU stall" not in l]
+    errors = [l for l in console if any(w in l for w in ("Uncaught", "Error", "error", "blocked", "Failed"))]
+    assert not errors, errors[:5]
+    from PIL import Image
+
+    img = np.asarray(Image.open(shot).convert("RGB"))
+    assert len(np.unique(img.reshape(-1, 3), axis=0)) > 50, "the page rendered a blank image"
+
+
+def test_cli_plan_bad_input_is_a_clear_error(tmp_path):
+    p = subprocess.run([*MPAHRL, "plan", "--layout", "0", "--subtask", "fly"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "unknown subtask type 'fly'" in p.stderr and "Traceback" not in p.stderr
+    p = subprocess.run([*MPAHRL, "plan", "--layout", "0", "--subtask", "pick", "--init", "door_compartment"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "door_compartment" in p.stderr and "Traceback" not in p.stderr
+
+
+def _build_coarse_map(cache: Path, layout: int, task: str, name: str) -> None:
+    code = ("import sys; from mpahrl.apps.planning import open_context; from mpahrl.region_goal.builder import RegionBuildConfig\n"
+            f"env, ctx = open_context({layout}, {task!r}); sub = ctx.resolve({name!r})\n"
+            f"ctx.region(sub, {str(cache)!r}, cfg=RegionBuildConfig(res=0.1, n_yaw=18)); env.close()")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=600, capture_output=True)
+
+
+def test_build_paths_resumes_and_rejects_stale_paths(tmp_path):
+    import os
+
+    env = {**os.environ, "MPAHRL_REGION_DIR": str(tmp_path / "regions")}
+    _build_coarse_map(tmp_path / "regions", 0, "set_table", "pick")
+    out = tmp_path / "paths"
+    args = [*MPAHRL, "build-paths", "--layout", "0", "--tasks", "set_table", "--subtasks", "pick",
+            "--inits", "standard", "challenging", "--per", "2", "--out", str(out)]
+    p = subprocess.run(args, capture_output=True, text=True, env=env, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    files = sorted(out.rglob("*.npz"))
+    assert len(files) == 4 and "planned 4 paths" in p.stdout
+    meta = ReferencePath.load(files[0]).meta
+    assert {"robot_hash", "scene_hash", "spawn", "init"} <= set(meta)
+    # resume: all current -> skipped; a stale one (other scene hash) is re-planned
+    stale = ReferencePath.load(files[0])
+    stale.meta["scene_hash"] = "0" * 64
+    stale.save(files[0])
+    (out / "layout00" / ".x.npz.partial").write_bytes(b"half")
+    p = subprocess.run(args, capture_output=True, text=True, env=env, timeout=600)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "planned 1 paths, skipped 3" in p.stdout
+    assert ReferencePath.load(files[0]).meta["scene_hash"] != "0" * 64
+    assert not list(out.rglob("*.partial"))
