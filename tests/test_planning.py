@@ -248,7 +248,7 @@ def _chromium() -> str:
 def test_cli_plan_writes_stats_png_and_an_html_page_that_renders(tmp_path):
     import os
 
-    env = {**os.environ, "MPAHRL_REGION_DIR": str(tmp_path / "regions")}
+    env = {**os.environ, "MPAHRL_REGION_DIR": str(tmp_path / "regions"), "MPAHRL_SPAWN_DIR": str(tmp_path / "spawns")}
     out = tmp_path / "plan"
     # a coarse map in the cache makes the CLI skip the full build
     _build_coarse_map(tmp_path / "regions", 0, "set_table", "open")
@@ -293,7 +293,7 @@ def _build_coarse_map(cache: Path, layout: int, task: str, name: str) -> None:
 def test_build_paths_resumes_and_rejects_stale_paths(tmp_path):
     import os
 
-    env = {**os.environ, "MPAHRL_REGION_DIR": str(tmp_path / "regions")}
+    env = {**os.environ, "MPAHRL_REGION_DIR": str(tmp_path / "regions"), "MPAHRL_SPAWN_DIR": str(tmp_path / "spawns")}
     _build_coarse_map(tmp_path / "regions", 0, "set_table", "pick")
     out = tmp_path / "paths"
     args = [*MPAHRL, "build-paths", "--layout", "0", "--tasks", "set_table", "--subtasks", "pick",

@@ -14,14 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mpahrl.errors import MpahrlError
-
-DEFAULT_PATH_DIR = Path("outputs/reference_paths")
-
-
-class StalePathError(MpahrlError):
-    """A cached reference path was planned for another robot model, scene state or spawn."""
-
+from sims.scenes.path_cache import StalePathError, check_path_meta, path_file
 
 def open_context(layout: int, task: str, meshcat=None):
     """(env, SubtaskContext) of an embedded layout and task."""
@@ -32,13 +25,6 @@ def open_context(layout: int, task: str, meshcat=None):
     env = open_apartment_env(layout)
     u = env.unwrapped
     return env, SubtaskContext.from_scene(u.scene.sub_scenes[0], u.agent.robot._objs[0], layout, task, meshcat=meshcat)
-
-
-def spawn_seed(layout: int, task: str, index: int, init: str, seed: int) -> int:
-    """A spawn-set seed that depends on what the spawns are for (stable across runs)."""
-    import zlib
-
-    return zlib.crc32(f"{layout}/{task}/{index}/{init}/{seed}".encode())
 
 
 def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, out: Path | None, as_json: bool) -> int:
@@ -53,6 +39,8 @@ def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, ou
     try:
         sub = ctx.resolve(subtask)
         region = ctx.region(sub)
+        from sims.scenes.spawn_sets import spawn_seed
+
         (spawn,) = ctx.spawns(sub, init, 1, np.random.default_rng(spawn_seed(layout, task, sub.index, init, seed)), region)
         ctx.set_state(sub)
         problem = ctx.problem(sub, spawn, region)
@@ -117,6 +105,7 @@ class PathJob:
     cfg: dict
     seed: int = 0
     subtasks: tuple[str, ...] | None = None
+    spawn_dir: str | None = None
 
 
 @dataclass
@@ -126,19 +115,6 @@ class PathJobResult:
     skipped: int = 0
     failed: list[str] = field(default_factory=list)
     seconds: list[float] = field(default_factory=list)
-
-
-def path_file(out: Path, layout: int, task: str, sub, init: str, k: int) -> Path:
-    return Path(out) / f"layout{layout:02d}" / task / f"{sub.index:02d}_{sub.type}" / init / f"{k:03d}.npz"
-
-
-def check_path_meta(meta: dict, robot_hash: str, scene_hash: str, spawn) -> None:
-    if meta.get("robot_hash") != robot_hash:
-        raise StalePathError("reference path was planned for another robot model; rebuild with `mpahrl build-paths`")
-    if meta.get("scene_hash") != scene_hash:
-        raise StalePathError("reference path was planned for another scene state; rebuild with `mpahrl build-paths`")
-    if not np.allclose(meta.get("spawn", []), spawn, atol=1e-9):
-        raise StalePathError("reference path starts from another spawn; rebuild with `mpahrl build-paths`")
 
 
 def build_layout_paths(job: PathJob) -> PathJobResult:
@@ -152,6 +128,7 @@ def build_layout_paths(job: PathJob) -> PathJobResult:
     from mpahrl.planning.hierarchical import plan
     from mpahrl.planning.reference_path import PlanningError, ReferencePath
     from mpahrl.region_goal.storage import robot_model_hash
+    from sims.scenes.spawn_sets import load_or_build_spawns
     from sims.scenes.spawns import SpawnError, check_init_mode
 
     cfg = PlannerConfig.from_dict(job.cfg)
@@ -169,9 +146,8 @@ def build_layout_paths(job: PathJob) -> PathJobResult:
                     except SpawnError:
                         continue  # door_compartment applies to Close of the fridge only
                     region = ctx.region(sub)
-                    rng = np.random.default_rng(spawn_seed(job.layout, task, sub.index, init, job.seed))
                     try:
-                        spawns = ctx.spawns(sub, init, job.per, rng, region)
+                        spawns = load_or_build_spawns(ctx, sub, init, job.per, region, job.spawn_dir, job.seed)
                     except SpawnError as e:
                         res.failed.append(f"layout{job.layout:02d}/{task}/{sub.index}/{init}: {e}")
                         continue

@@ -21,7 +21,7 @@ class PlannerConfig:
     planner: str = "rrtconnect"
     """OMPL planner of both stages (one of PLANNERS). The default plans to the first solution
     and shortcuts it; ``rrtstar`` is the paper's anytime planner."""
-    time_budget: float = 2.0
+    time_budget: float = 3.0
     """Seconds for the whole plan (target selection, both stages, shortcutting, verification);
     typical plans take a tenth of a second, the budget bounds the rare narrow-passage cases."""
     cost_ratio: float = 1.2

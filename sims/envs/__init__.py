@@ -1,3 +1,5 @@
 """ManiSkill3 environments of mpahrl, registered under ``mpahrl/...`` gymnasium ids on import."""
 
 from sims.envs.apartment_env import ApartmentSceneEnv  # noqa: F401
+from sims.envs.subtask_env import (  # noqa: F401
+    CloseSubtaskEnv, NavigateSubtaskEnv, OpenSubtaskEnv, PickSubtaskEnv, PlaceSubtaskEnv)

@@ -1,0 +1,49 @@
+"""Where the offline reference paths of the embedded scenes live (``mpahrl build-paths``) and
+how a stored one is accepted: its robot-model hash, scene hash (the subtask's start state) and
+spawn must all match, or it is stale and never reused."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from mpahrl.errors import MpahrlError
+from mpahrl.paths import REPO_ROOT
+
+DEFAULT_PATH_DIR = Path(os.environ.get("MPAHRL_PATH_DIR", REPO_ROOT / "outputs" / "reference_paths"))
+
+
+class StalePathError(MpahrlError):
+    """A cached reference path was planned for another robot model, scene state or spawn."""
+
+
+def path_file(out: Path | str, layout: int, task: str, sub, init: str, k: int) -> Path:
+    """``<out>/layoutNN/<task>/<II>_<type>/<init>/<kkk>.npz``: path of spawn k of the spawn set."""
+    return Path(out) / f"layout{layout:02d}" / task / f"{sub.index:02d}_{sub.type}" / init / f"{k:03d}.npz"
+
+
+def check_path_meta(meta: dict, robot_hash: str, scene_hash: str, spawn) -> None:
+    if meta.get("robot_hash") != robot_hash:
+        raise StalePathError("reference path was planned for another robot model; rebuild with `mpahrl build-paths`")
+    if meta.get("scene_hash") != scene_hash:
+        raise StalePathError("reference path was planned for another scene state; rebuild with `mpahrl build-paths`")
+    if not np.allclose(meta.get("spawn", []), spawn, atol=1e-9):
+        raise StalePathError("reference path starts from another spawn; rebuild with `mpahrl build-paths`")
+
+
+def load_cached_path(out: Path | str, ctx, sub, init: str, k: int, spawn, robot_hash: str):
+    """The stored ReferencePath of spawn k when it exists and is current, else None."""
+    from mpahrl.planning.reference_path import PlanningError, ReferencePath
+
+    f = path_file(out, ctx.layout_index, ctx.task_name, sub, init, k)
+    if not f.is_file():
+        return None
+    try:
+        p = ReferencePath.load(f)
+        ctx.set_state(sub)
+        check_path_meta(p.meta, robot_hash, ctx.twin.scene_fingerprint(), spawn)
+        return p
+    except (StalePathError, PlanningError, OSError, ValueError):
+        return None
