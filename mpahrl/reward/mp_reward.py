@@ -5,13 +5,14 @@ differences wrapped):
 
 * the reference path zeta is resampled to waypoints w_0..w_K at most ``spacing`` apart, with
   arc lengths s_0 = 0 .. s_K = L_path;
-* **progress** k_t is the index of the furthest waypoint the robot has come within
-  ``tolerance`` of, searched only up to ``lookahead`` waypoints ahead of k_{t-1}; it never
-  decreases. ``s_traj = s_{k_t}``. Because k_t is a running maximum over waypoints actually
-  reached in order, moving back and forth cannot raise it: only reaching new waypoints does;
-* the **target** q*_t = w_{min(k_t + 1, K)}, the next waypoint not yet reached, and
-  ``d_t = ||q_t - q*_t||``. On zeta, d_t is at most one spacing; any deviation from zeta
-  increases it.
+* the **nearest waypoint** j_t is the waypoint closest to q_t among w_{k_{t-1}} ..
+  w_{k_{t-1} + lookahead} (never behind the progress, never far ahead);
+* **progress** k_t = max(k_{t-1}, j_t) when q_t is within ``tolerance`` of w_{j_t}, else
+  k_{t-1}; ``s_traj = s_{k_t}``. k_t is a running maximum over waypoints actually reached, so
+  moving back and forth cannot raise it: only reaching new waypoints does;
+* the **target** q*_t = w_{min(j_t + 1, K)}, the waypoint just after the nearest one, and
+  ``d_t = ||q_t - q*_t||``: on zeta d_t is one spacing (R_IK close to its maximum 2), any
+  deviation from zeta increases it, and the target always lies ahead along zeta.
 
 Episodes without a path (planning failed) get R_MP = 0 and are flagged by ``has_path``.
 """
@@ -26,14 +27,6 @@ R_MP_MAX = 2.5
 """Upper bound of R_MP (R_IK <= 2, progress term <= 0.5): used to normalise rewards."""
 
 
-def _wrapped_diff(a: torch.Tensor, b: torch.Tensor, yaw_col: int = 2) -> torch.Tensor:
-    d = a - b
-    y = d[..., yaw_col]
-    d = d.clone()
-    d[..., yaw_col] = torch.remainder(y + math.pi, 2 * math.pi) - math.pi
-    return d
-
-
 class PathTracker:
     """Per-env reference paths and progress; ``step(q)`` returns R_MP for (N, 11) configurations."""
 
@@ -46,6 +39,8 @@ class PathTracker:
         self.length = torch.ones(num_envs, device=self.device)
         self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.has_path = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        self._rows = torch.arange(num_envs, device=self.device)
+        self._window = torch.arange(lookahead + 1, device=self.device)[None]
 
     def set_paths(self, env_idx: torch.Tensor, paths: list) -> None:
         """Install one ReferencePath (or None: no path) per env in ``env_idx``."""
@@ -69,34 +64,32 @@ class PathTracker:
             self.length[e] = max(float(a[-1]), 1e-6)
             self.has_path[e] = True
 
-    def update_progress(self, q: torch.Tensor) -> None:
-        """Advance k_t to the furthest waypoint within tolerance in the look-ahead window."""
-        idx = self.progress[:, None] + torch.arange(self.lookahead + 1, device=self.device)[None]
-        idx = torch.minimum(idx, self.last[:, None])
-        w = torch.gather(self.waypoints, 1, idx[..., None].expand(-1, -1, self.waypoints.shape[2]))
-        d = torch.linalg.norm(_wrapped_diff(q[:, None, :], w), dim=-1)
-        reached = d <= self.tolerance
-        far = torch.where(reached, idx, torch.full_like(idx, -1)).max(dim=1).values
-        self.progress = torch.where(self.has_path, torch.maximum(self.progress, far), self.progress)
+    def _wrapped(self, d: torch.Tensor) -> torch.Tensor:
+        d[..., 2] = torch.remainder(d[..., 2] + math.pi, 2 * math.pi) - math.pi
+        return d
 
-    def target(self) -> torch.Tensor:
-        """q*_t: (N, 11) next waypoint not yet reached."""
-        nxt = torch.minimum(self.progress + 1, self.last)
-        return self.waypoints[torch.arange(self.n, device=self.device), nxt]
+    def _window_nearest(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(index j_t of the nearest waypoint in the look-ahead window, its distance)."""
+        idx = torch.minimum(self.progress[:, None] + self._window, self.last[:, None])  # (N, W)
+        d = torch.linalg.norm(self._wrapped(self.waypoints[self._rows[:, None], idx] - q[:, None]), dim=-1)
+        dmin, arg = d.min(dim=1)
+        return idx[self._rows, arg], dmin
 
-    def distance(self, q: torch.Tensor) -> torch.Tensor:
-        return torch.linalg.norm(_wrapped_diff(q, self.target()), dim=-1)
+    def target(self, nearest: torch.Tensor) -> torch.Tensor:
+        """q*_t: (N, 11) the waypoint after the nearest one."""
+        return self.waypoints[self._rows, torch.minimum(nearest + 1, self.last)]
 
     def s_traj(self) -> torch.Tensor:
-        return self.arc[torch.arange(self.n, device=self.device), self.progress]
+        return self.arc[self._rows, self.progress]
 
     def step(self, q: torch.Tensor) -> torch.Tensor:
         """Update progress with (N, 11) ``q`` and return R_MP (0 where there is no path)."""
         q = q.to(self.waypoints.dtype)
-        self.update_progress(q)
-        r_ik = 2.0 * (1.0 - torch.tanh(2.0 * self.distance(q)))
-        r = r_ik + 0.5 * self.s_traj() / self.length
-        return torch.where(self.has_path, r, torch.zeros_like(r))
+        j, dj = self._window_nearest(q)
+        self.progress = torch.where(dj <= self.tolerance, torch.maximum(self.progress, j), self.progress)
+        d = torch.linalg.norm(self._wrapped(self.target(j) - q), dim=-1)
+        r = 2.0 * (1.0 - torch.tanh(2.0 * d)) + 0.5 * self.s_traj() / self.length
+        return r * self.has_path
 
     def peek(self, q: torch.Tensor) -> torch.Tensor:
         """R_MP for ``q`` as if stepped now, without changing progress (for tests and plots)."""

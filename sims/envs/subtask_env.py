@@ -12,7 +12,9 @@ Keyword arguments (all validated, errors name the bad value):
 * ``goal_mode`` (Navigate): "region" (success inside G_r of the next subtask) or "point";
 * ``n_spawns``, ``spawn_seed``: the stored spawn set used at reset (sims/scenes/spawn_sets.py);
 * ``path_dir``: offline reference paths (``mpahrl build-paths``); missing or stale ones are
-  planned online at reset; ``planner``: a PlannerConfig for online planning.
+  planned online at reset; ``planner``: a PlannerConfig for online planning;
+* ``region_dir`` / ``region_config`` / ``spawn_dir``: where region maps and spawn sets are
+  cached and how missing maps are built (defaults: outputs/, the default RegionBuildConfig).
 
 Control: ``pd_joint_delta_pos``, 13-D action (arm and torso deltas, gripper target, base
 forward velocity and yaw rate); the head dims are zeroed (MS-HAB's stationary head). Sim 100 Hz,
@@ -61,7 +63,7 @@ class SubtaskEnv(ApartmentSceneEnv):
     def __init__(self, *args, layout: int = 0, task: str = "set_table", target: int = 0, init: str = "standard",
                  mp_reward: bool = True, goal_mode: str = "region", n_spawns: int = 8, spawn_seed: int = 0,
                  path_dir: str | None = None, region_dir: str | None = None, spawn_dir: str | None = None,
-                 planner=None, robot_uids: str = "fetch", **kwargs):
+                 planner=None, region_config=None, robot_uids: str = "fetch", **kwargs):
         from sims.scenes.layout import N_LAYOUTS
         from sims.scenes.spawns import check_init_mode
         from sims.scenes.task_gen import load_embedded_task
@@ -87,7 +89,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         self.init_mode, self.mp_reward, self.goal_mode = init, bool(mp_reward), goal_mode
         self.n_spawns, self.spawn_seed = int(n_spawns), int(spawn_seed)
         self.path_dir, self.region_dir, self.spawn_dir = path_dir, region_dir, spawn_dir
-        self.planner_config = planner
+        self.planner_config, self.region_config = planner, region_config
         self.fetch_spec = load_fetch_spec()
         self.episodes_without_mp = 0
         self.episodes = 0
@@ -106,7 +108,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         sub0 = self.scene.sub_scenes[0]
         self.ctx = SubtaskContext.from_scene(sub0, self.agent.robot._objs[0], self.layout_index, self.task_name)
         self.sub = self.ctx.resolve(self.chain_index)
-        self.region = self.ctx.region(self.sub, self.region_dir)
+        self.region = self.ctx.region(self.sub, self.region_dir, cfg=self.region_config)
         if self.region.empty:
             raise ConfigurationError(f"the region goal of {self.sub.type} #{self.sub.index} is empty ({self.region.reason}); "
                                      "this subtask cannot be solved on this layout")

@@ -1,0 +1,156 @@
+"""Subtask environments: every env runs without NaN and random actions do not succeed, the
+challenging init faces exactly away, driving into furniture ends in a force-limit failure,
+bad kwargs fail clearly, and R_MP is maximal on zeta and cannot be farmed by oscillating."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mpahrl.errors import ConfigurationError
+from mpahrl.region_goal.builder import RegionBuildConfig
+
+COARSE = RegionBuildConfig(res=0.1, n_yaw=18)
+CASES = [("Pick", {}), ("Place", {"target": 1}), ("Open", {}), ("Close", {"target": 1, "init": "door_compartment"}),
+         ("Navigate", {}), ("Pick", {"init": "challenging", "task": "tidy_house"})]
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("env_cache")
+
+
+def make(name, cache, **kw):
+    import sims.envs  # noqa: F401
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+
+    kw = {"region_dir": str(cache / "regions"), "spawn_dir": str(cache / "spawns"), "region_config": COARSE, "n_spawns": 4, **kw}
+    return make_maniskill_env(f"mpahrl/{name}Subtask-v0", obs_mode="state", sim_backend="cpu", render_backend="none",
+                              reward_mode="normalized_dense", **kw)
+
+
+@pytest.mark.parametrize("name,kw", CASES, ids=[f"{n}-{k.get('init', 'standard')}-{k.get('task', 'set_table')}" for n, k in CASES])
+def test_env_runs_200_random_steps_without_nan_and_does_not_succeed(cache, name, kw):
+    env = make(name, cache, **kw)
+    try:
+        obs, info = env.reset(seed=1)
+        assert obs.shape == (1, 42)
+        assert bool(info["mp_has_path"][0]), "the reference path is planned at reset"
+        env.action_space.seed(1)
+        succeeded = False
+        for _ in range(200):
+            obs, r, term, trunc, info = env.step(env.action_space.sample())
+            assert torch.isfinite(obs).all() and torch.isfinite(r).all()
+            succeeded |= bool(info["success"][0])
+            if bool(term[0] | trunc[0]):
+                env.reset()
+        assert not succeeded
+        assert env.action_space.shape == (13,)
+    finally:
+        env.close()
+
+
+def test_challenging_init_faces_exactly_away(cache):
+    env = make("Pick", cache, init="challenging")
+    try:
+        u = env.unwrapped
+        t = np.asarray(u.sub.target.target.position[:2])
+        for seed in range(4):
+            env.reset(seed=seed)
+            x, y, yaw = u.agent.robot.get_qpos()[0, :3].tolist()
+            bearing = math.atan2(t[1] - y, t[0] - x)
+            err = abs((yaw - bearing + math.pi) % (2 * math.pi) - math.pi)
+            assert abs(math.degrees(err) - 180.0) < 1.0
+    finally:
+        env.close()
+
+
+def test_driving_into_furniture_fails_on_the_force_limit(cache):
+    env = make("Pick", cache, mp_reward=False)
+    try:
+        env.reset(seed=0)
+        a = torch.zeros(13)
+        a[11] = 1.0  # full speed forward: the standard spawn faces the table
+        failed = False
+        for _ in range(300):
+            _, _, term, trunc, info = env.step(a)
+            if bool(info["fail"][0]):
+                failed = True
+                break
+        assert failed and float(info["cumulative_force"][0]) >= 5000.0
+        assert not bool(info["success"][0])
+    finally:
+        env.close()
+
+
+def test_mp_reward_switch(cache):
+    on, off = make("Navigate", cache), make("Navigate", cache, mp_reward=False)
+    try:
+        _, i_on = on.reset(seed=2)
+        _, i_off = off.reset(seed=2)
+        a = torch.zeros(13)
+        _, r_on, _, _, i_on = on.step(a)
+        _, r_off, _, _, i_off = off.step(a)
+        assert float(i_on["r_mp"][0]) > 1.0 and float(i_off["r_mp"][0]) == 0.0
+        assert not bool(i_off["mp_has_path"][0])
+        assert float(r_on[0]) != float(r_off[0])
+    finally:
+        on.close()
+        off.close()
+
+
+@pytest.mark.parametrize("kw,match", [({"layout": 12}, "unknown layout"), ({"task": "cook"}, "unknown task"),
+                                      ({"init": "sideways"}, "unknown init mode"), ({"target": 7}, "target must be"),
+                                      ({"goal_mode": "circle"}, "goal_mode")])
+def test_bad_env_kwargs_fail_clearly(cache, kw, match):
+    with pytest.raises(ConfigurationError, match=match):
+        make("Pick", cache, **kw)
+
+
+def test_door_compartment_only_for_closing_the_fridge(cache):
+    with pytest.raises(Exception, match="door_compartment"):
+        make("Pick", cache, init="door_compartment")
+
+
+# --- R_MP -------------------------------------------------------------------------------------
+def _tracker(spec):
+    from mpahrl.planning.reference_path import ReferencePath
+    from mpahrl.reward.mp_reward import PathTracker
+    from mpahrl.robot.fetch_spec import PLANNING_JOINTS
+
+    q = np.repeat(spec.rest_qpos[None], 3, axis=0)
+    q[1, 0], q[2, 0], q[2, 1] = 1.0, 1.0, 1.0  # an L in the plane
+    path = ReferencePath(q, spec.indices(PLANNING_JOINTS))
+    t = PathTracker(1, "cpu")
+    t.set_paths(torch.tensor([0]), [path])
+    return t, torch.as_tensor(path.densify(0.05).planning_q, dtype=torch.float32)
+
+
+def test_r_mp_is_maximal_on_the_path_and_decreases_away(spec):
+    t, w = _tracker(spec)
+    rng = np.random.default_rng(0)
+    for k in range(len(w)):  # follow zeta; at every waypoint, any deviation scores lower
+        on = float(t.peek(w[k : k + 1])[0])
+        for scale in (0.05, 0.2, 0.5):
+            off = w[k : k + 1].clone()
+            off[0] += torch.as_tensor(rng.normal(0, scale, 11), dtype=torch.float32)
+            assert float(t.peek(off)[0]) < on
+        t.step(w[k : k + 1])
+    assert float(t.peek(w[-1:])[0]) == pytest.approx(2.5, abs=1e-5)  # at the goal: R_IK = 2 and full progress
+
+
+def test_progress_cannot_be_farmed_by_oscillating(spec):
+    t, w = _tracker(spec)
+    for k in range(0, 10):
+        t.step(w[k : k + 1])
+    reached = int(t.progress[0])
+    best = float(t.s_traj()[0])
+    for _ in range(50):  # back and forth over what was already covered
+        t.step(w[0:1])
+        t.step(w[reached : reached + 1])
+    assert int(t.progress[0]) == reached and float(t.s_traj()[0]) == best
+    t.step(w[reached + 3 : reached + 4])
+    assert int(t.progress[0]) > reached  # only new waypoints count
