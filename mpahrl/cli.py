@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -74,10 +73,8 @@ def cmd_build_regions(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from mpahrl.apps.regions import build_regions
-    from mpahrl.apps.scenes import layouts_from_args
 
-    layouts = layouts_from_args(args.layout, args.all) if args.layouts is None else [
-        l for x in args.layouts for l in layouts_from_args(x, False)]
+    layouts = _selected_layouts(args)
     results = build_regions(layouts, tuple(args.tasks), Path(args.out), args.jobs, not args.no_png, args.only, args.force,
                             progress=sys.stderr.isatty())
     built = sum(len(r.built) for r in results)
@@ -112,10 +109,8 @@ def cmd_build_paths(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from mpahrl.apps.planning import build_paths
-    from mpahrl.apps.scenes import layouts_from_args
 
-    layouts = layouts_from_args(args.layout, args.all) if args.layouts is None else [
-        l for x in args.layouts for l in layouts_from_args(x, False)]
+    layouts = _selected_layouts(args)
     results = build_paths(layouts, tuple(args.tasks), tuple(args.inits), args.per, Path(args.out), _planner_config(args),
                           args.jobs, tuple(args.subtasks) if args.subtasks else None, progress=sys.stderr.isatty(),
                           seed=args.seed or 0)
@@ -128,6 +123,40 @@ def cmd_build_paths(args: argparse.Namespace) -> int:
     for f in failed:
         print(f"  failed: {f}")
     return 0
+
+
+def cmd_build_spawns(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mpahrl.apps.planning import build_spawn_sets
+
+    layouts = _selected_layouts(args)
+    n, problems = build_spawn_sets(layouts, tuple(args.tasks), tuple(args.inits), args.n, Path(args.out) if args.out else None,
+                                   args.seed, progress=sys.stderr.isatty())
+    print(f"{n} spawn sets current" + (f"; {len(problems)} could not be drawn:" if problems else ""))
+    for p in problems:
+        print(f"  {p}")
+    return 0
+
+
+INIT_CHOICES = ("standard", "challenging", "door_compartment")
+
+
+def _layout_args(p: argparse.ArgumentParser) -> None:
+    """--layout N | --layouts N.. | --all, and --tasks."""
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--layout", type=int)
+    g.add_argument("--layouts", type=int, nargs="+")
+    g.add_argument("--all", action="store_true")
+    p.add_argument("--tasks", nargs="+", default=["tidy_house", "set_table"], choices=["tidy_house", "set_table"])
+
+
+def _selected_layouts(args: argparse.Namespace) -> list[int]:
+    from mpahrl.apps.scenes import layouts_from_args
+
+    if args.layouts is None:
+        return layouts_from_args(args.layout, args.all)
+    return [l for x in args.layouts for l in layouts_from_args(x, False)]
 
 
 def _planner_args(p: argparse.ArgumentParser) -> None:
@@ -171,11 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_build_tasks)
 
     p = sub.add_parser("build-regions", help="build region-goal maps G_r offline (parallel, resumable, atomic)")
-    g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--layout", type=int)
-    g.add_argument("--layouts", type=int, nargs="+")
-    g.add_argument("--all", action="store_true")
-    p.add_argument("--tasks", nargs="+", default=["tidy_house", "set_table"], choices=["tidy_house", "set_table"])
+    _layout_args(p)
     p.add_argument("--out", default="outputs/region_maps")
     p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes (one layout each)")
     p.add_argument("--no-png", action="store_true")
@@ -187,26 +212,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", type=int, required=True)
     p.add_argument("--task", choices=["tidy_house", "set_table"], default="set_table")
     p.add_argument("--subtask", required=True, help="chain index (e.g. 3) or type[:k] (e.g. pick, open:1)")
-    p.add_argument("--init", choices=["standard", "challenging", "door_compartment"], default="standard")
+    p.add_argument("--init", choices=INIT_CHOICES, default="standard")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, help="folder for the path (.npz), picture (.png) and 3-D page (.html)")
     _planner_args(p)
     p.set_defaults(func=cmd_plan)
 
     p = sub.add_parser("build-paths", help="plan reference paths for a spawn set offline (parallel, resumable, atomic)")
-    g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--layout", type=int)
-    g.add_argument("--layouts", type=int, nargs="+")
-    g.add_argument("--all", action="store_true")
-    p.add_argument("--tasks", nargs="+", default=["tidy_house", "set_table"], choices=["tidy_house", "set_table"])
+    _layout_args(p)
     p.add_argument("--subtasks", nargs="+", default=None, help="only these (chain index or type[:k]); default: all")
-    p.add_argument("--inits", nargs="+", default=["standard", "challenging", "door_compartment"],
-                   choices=["standard", "challenging", "door_compartment"])
+    p.add_argument("--inits", nargs="+", default=list(INIT_CHOICES), choices=INIT_CHOICES)
     p.add_argument("--per", type=_positive_int, default=8, help="spawns per (subtask, init mode)")
     p.add_argument("--out", default="outputs/reference_paths")
     p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes (one layout each)")
     _planner_args(p)
     p.set_defaults(func=cmd_build_paths)
+
+    p = sub.add_parser("build-spawns", help="draw and store the validated spawn sets of the subtask envs")
+    _layout_args(p)
+    p.add_argument("--inits", nargs="+", default=list(INIT_CHOICES), choices=INIT_CHOICES)
+    p.add_argument("--n", type=_positive_int, default=8, help="spawns per set (the envs' n_spawns; default: %(default)s)")
+    p.add_argument("--out", default=None, help="folder (default: outputs/spawns or $MPAHRL_SPAWN_DIR)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_build_spawns)
 
     p = sub.add_parser("demo", help="the main job on the embedded default (currently: consistency check + scripted Fetch demo)")
     p.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")

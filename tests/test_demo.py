@@ -44,5 +44,6 @@ def test_demo_command_writes_its_outputs(tmp_path):
     assert summary["passed"] and summary["kinematics"]["passed"]
     assert summary["scene"]["passed"]
     assert summary["region_goal"]["n_poses"] > 1000
-    for name in ("scripted_fetch.png", "camera.png", "layout00.png", "layout00_camera.png", "layout00_region_drawer.png"):
+    for name in ("scripted_fetch.png", "camera.png", "layout00.png", "layout00_camera.png", "layout00_region_drawer.png",
+                 "layout00_open_path.png"):
         assert (tmp_path / name).stat().st_size > 10_000

@@ -6,7 +6,9 @@ action the RL policies use: lower the torso, drive forward, turn around, raise t
 the gripper, checking that each phase did what it should, and (3) builds an embedded
 apartment, draws its map and a camera image and checks its Drake twin against SAPIEN, and
 (4) builds the region goal G_r of the kitchen drawer's handle with the paper's 16 ring
-candidates. It writes plots, images and a JSON summary. Later stages grow this into the long-horizon demo.
+candidates, and (5) opens the Open-drawer subtask environment from the challenging start:
+the reference path zeta is planned at reset and drawn, and R_MP is reported. It writes
+plots, images and a JSON summary. Later stages grow this into the long-horizon demo.
 """
 
 from __future__ import annotations
@@ -173,37 +175,60 @@ def plot_routine(log: dict, path: Path) -> None:
 
 
 def demo_region_goal(layout: int, png: Path) -> dict:
-    """Build G_r of the drawer handle (SetTable's first Open) and draw it with the ring candidates."""
+    """G_r of the drawer handle (SetTable's first Open), from the region cache or built now,
+    drawn with the ring candidates."""
     import time
 
-    from mpahrl.apps.scenes import open_apartment_env
-    from mpahrl.region_goal.builder import build_region
+    from mpahrl.apps.planning import open_context
     from mpahrl.region_goal.plot import save_region_png
     from mpahrl.region_goal.ring import select_ring_target
-    from mpahrl.scene.drake_twin import DrakeSceneTwin
-    from sims.scenes.layout import make_layout
     from sims.scenes.map_plot import draw_layout
-    from sims.scenes.subtask_targets import apply_start_state, subtask_targets
-    from sims.scenes.task_gen import load_embedded_task
 
-    L = make_layout(layout)
-    env = open_apartment_env(layout)
+    env, ctx = open_context(layout, "set_table")
     try:
-        u = env.unwrapped
-        twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
-        sub = next(s for s in subtask_targets(twin, L, load_embedded_task(layout, "set_table")) if s.type == "open")
-        apply_start_state(twin, sub)
+        sub = ctx.resolve("open")
         t0 = time.perf_counter()
-        region = build_region(twin, sub.target)
+        region = ctx.region(sub)
         secs = time.perf_counter() - t0
-        start = u.agent.robot.get_qpos()[0].numpy()[:3]
-        ring = select_ring_target(twin, sub.target, start, region=region)
-        save_region_png(region, png, lambda ax: draw_layout(ax, L, navigable=False, labels=False), ring)
+        ctx.set_state(sub)
+        start = env.unwrapped.agent.robot.get_qpos()[0].numpy()[:3]
+        ring = select_ring_target(ctx.twin, sub.target.target, start, region=region)
+        save_region_png(region, png, lambda ax: draw_layout(ax, ctx.layout, navigable=False, labels=False), ring)
     finally:
         env.close()
-    return {"target": sub.target.name, "n_poses": region.n_poses, "seconds": secs,
+    return {"target": sub.target.target.name, "n_poses": region.n_poses, "seconds": secs,
             "ring_feasible": sum(c.feasible for c in ring.candidates),
             "best_ring_in_region": None if ring.best is None else ring.best.in_region}
+
+
+def demo_subtask_env(layout: int, png: Path, steps: int = 40) -> dict:
+    """The Open (drawer) subtask env with the challenging start: the reference path zeta
+    planned at reset, drawn, and R_MP over a few zero-action steps."""
+    import torch
+
+    import sims.envs  # noqa: F401
+    from mpahrl.planning.plot import save_path_png
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+    from sims.scenes.map_plot import draw_layout
+
+    env = make_maniskill_env("mpahrl/OpenSubtask-v0", layout=layout, init="challenging", obs_mode="state", sim_backend="cpu",
+                             render_backend="none", reward_mode="normalized_dense")
+    try:
+        obs, info = env.reset(seed=0)
+        u = env.unwrapped
+        path = u._reference_path(int(u._spawn_index[0]))
+        r_mp = []
+        for _ in range(steps):
+            obs, r, term, trunc, info = env.step(torch.zeros(13))
+            r_mp.append(float(info["r_mp"][0]))
+        ok = path is not None and bool(torch.isfinite(obs).all())
+        if path is not None:
+            save_path_png(path, png, lambda ax: draw_layout(ax, u.ctx.layout, navigable=False, labels=False), u.region,
+                          f"Open drawer, challenging start: zeta planned at reset in {path.stats.total_s * 1e3:.0f} ms")
+        return {"ok": ok, "obs_dim": int(obs.shape[-1]), "path_length": None if path is None else path.length,
+                "plan_ms": None if path is None else path.stats.total_s * 1e3, "r_mp_first": r_mp[0], "r_mp_last": r_mp[-1]}
+    finally:
+        env.close()
 
 
 def run_demo(cfg: DemoConfig) -> int:
@@ -211,11 +236,11 @@ def run_demo(cfg: DemoConfig) -> int:
 
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"[demo] 1/4 kinematics consistency on {cfg.n_check} random configurations", flush=True)
+    print(f"[demo] 1/5 kinematics consistency on {cfg.n_check} random configurations", flush=True)
     report = check_kinematics(KinematicsCheckConfig(n=cfg.n_check, seed=cfg.seed), progress=sys.stderr.isatty())
     print(report.to_table(), flush=True)
 
-    print(f"[demo] 2/4 scripted Fetch in ManiSkill ({cfg.steps} control steps at 20 Hz)", flush=True)
+    print(f"[demo] 2/5 scripted Fetch in ManiSkill ({cfg.steps} control steps at 20 Hz)", flush=True)
     log = run_scripted_fetch(cfg.steps, cfg.seed)
     results = evaluate_routine(log)
     for name, r in results.items():
@@ -228,22 +253,28 @@ def run_demo(cfg: DemoConfig) -> int:
             plt.imsave(tmp, log["frame"], format="png")
     from mpahrl.apps.scenes import format_scene_summary, run_check_scene, run_show_scene
 
-    print(f"[demo] 3/4 embedded apartment layout {cfg.layout}: map, camera image, Drake-twin consistency", flush=True)
+    print(f"[demo] 3/5 embedded apartment layout {cfg.layout}: map, camera image, Drake-twin consistency", flush=True)
     scene_pngs = run_show_scene(cfg.layout, out / f"layout{cfg.layout:02d}.png", camera=True)
     scene = run_check_scene([cfg.layout], cfg.n_check, cfg.seed, progress=False)
     print(format_scene_summary(scene), flush=True)
-    print(f"[demo] 4/4 region goal G_r of the kitchen drawer handle (SetTable Open) in layout {cfg.layout}", flush=True)
+    print(f"[demo] 4/5 region goal G_r of the kitchen drawer handle (SetTable Open) in layout {cfg.layout}", flush=True)
     region = demo_region_goal(cfg.layout, out / f"layout{cfg.layout:02d}_region_drawer.png")
-    print(f"  {region['n_poses']} confirmed base poses in {region['seconds']:.1f} s; ring candidates feasible: "
+    print(f"  {region['n_poses']} confirmed base poses ({region['seconds']:.1f} s: built, or read from the region cache when current); ring candidates feasible: "
           f"{region['ring_feasible']}/16; best ring pose in G_r: {region['best_ring_in_region']}", flush=True)
-    ok = report.passed and all(r["ok"] for r in results.values()) and scene["passed"] and region["n_poses"] > 0
+    print("[demo] 5/5 Open subtask env (drawer, challenging start): reference path planned at reset, R_MP", flush=True)
+    sub_env = demo_subtask_env(cfg.layout, out / f"layout{cfg.layout:02d}_open_path.png")
+    print(f"  zeta: length {sub_env['path_length']:.2f}, planned in {sub_env['plan_ms']:.0f} ms; state obs {sub_env['obs_dim']}-D; "
+          f"R_MP standing still: {sub_env['r_mp_first']:.3f} -> {sub_env['r_mp_last']:.3f}", flush=True)
+    ok = (report.passed and all(r["ok"] for r in results.values()) and scene["passed"] and region["n_poses"] > 0
+          and sub_env["ok"])
     atomic_io.write_json(
         out / "summary.json",
         {"kinematics": {k: v for k, v in report.to_dict().items() if k != "disagreements"}, "routine": results,
-         "scene": {k: v for k, v in scene.items() if k != "disagreements"}, "region_goal": region, "passed": ok},
+         "scene": {k: v for k, v in scene.items() if k != "disagreements"}, "region_goal": region, "subtask_env": sub_env, "passed": ok},
     )
     names = ", ".join(p.name for p in [out / "scripted_fetch.png", out / "camera.png", *scene_pngs,
-                                       out / f"layout{cfg.layout:02d}_region_drawer.png", out / "summary.json"])
+                                       out / f"layout{cfg.layout:02d}_region_drawer.png",
+                                       out / f"layout{cfg.layout:02d}_open_path.png", out / "summary.json"])
     print(f"[demo] wrote {out}/: {names}", flush=True)
     print("[demo] PASS" if ok else "[demo] FAIL", flush=True)
     return 0 if ok else 1

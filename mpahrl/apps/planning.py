@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass, field
@@ -185,23 +184,44 @@ def build_layout_paths(job: PathJob) -> PathJobResult:
 
 def build_paths(layouts: list[int], tasks: tuple[str, ...], inits: tuple[str, ...], per: int, out: Path, cfg, jobs: int = 1,
                 subtasks: tuple[str, ...] | None = None, progress: bool = True, seed: int = 0) -> list[PathJobResult]:
-    from tqdm import tqdm
-
+    from mpahrl.apps.jobs import run_layout_jobs
     from mpahrl.atomic_io import remove_partials
 
     if Path(out).is_dir():
         remove_partials(out)
     work = [PathJob(l, tasks, inits, per, str(out), cfg.to_dict(), seed, subtasks) for l in layouts]
-    results = []
-    bar = tqdm(total=len(work), desc="build-paths", unit="layout", disable=not progress)
-    if jobs <= 1:
-        for j in work:
-            results.append(build_layout_paths(j))
+    return run_layout_jobs(build_layout_paths, work, jobs, "build-paths", progress)
+
+
+def build_spawn_sets(layouts: list[int], tasks: tuple[str, ...], inits: tuple[str, ...], n: int, out: Path | None,
+                     seed: int = 0, progress: bool = True) -> tuple[int, list[str]]:
+    """Draw (or keep, when current) the spawn set of every subtask and init mode; returns
+    (number of sets, problems)."""
+    from tqdm import tqdm
+
+    from sims.scenes.spawn_sets import load_or_build_spawns
+    from sims.scenes.spawns import SpawnError, check_init_mode
+
+    count, problems = 0, []
+    bar = tqdm(total=len(layouts) * len(tasks), desc="build-spawns", unit="task", disable=not progress)
+    for layout in layouts:
+        for task in tasks:
+            env, ctx = open_context(layout, task)
+            try:
+                for i in range(len(ctx.task.subtasks)):
+                    sub = ctx.resolve(i)
+                    for init in inits:
+                        try:
+                            check_init_mode(init, sub.type, sub.articulation)
+                        except SpawnError:
+                            continue
+                        try:
+                            load_or_build_spawns(ctx, sub, init, n, ctx.region(sub), out, seed)
+                            count += 1
+                        except SpawnError as e:
+                            problems.append(f"layout{layout:02d}/{task}/{i:02d}_{sub.type}/{init}: {e}")
+            finally:
+                env.close()
             bar.update()
-    else:
-        with mp.get_context("spawn").Pool(min(jobs, len(work))) as pool:
-            for r in pool.imap_unordered(build_layout_paths, work):
-                results.append(r)
-                bar.update()
     bar.close()
-    return sorted(results, key=lambda r: r.layout)
+    return count, problems

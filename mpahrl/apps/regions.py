@@ -9,7 +9,6 @@ and written atomically, so a killed build leaves only complete maps and resumes 
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass, field
@@ -98,23 +97,10 @@ def build_layout(job: BuildJob) -> BuildResult:
 
 def build_regions(layouts: list[int], tasks: tuple[str, ...], out: Path, jobs: int = 1, png: bool = True,
                   only: str | None = None, force: bool = False, progress: bool = True) -> list[BuildResult]:
-    from tqdm import tqdm
-
+    from mpahrl.apps.jobs import run_layout_jobs
     from mpahrl.atomic_io import remove_partials
 
     if Path(out).is_dir():
         remove_partials(out)  # leftovers of a killed build; complete maps are kept
     work = [BuildJob(l, tasks, str(out), png, only, force) for l in layouts]
-    results = []
-    bar = tqdm(total=len(work), desc="build-regions", unit="layout", disable=not progress)
-    if jobs <= 1:
-        for job in work:
-            results.append(build_layout(job))
-            bar.update()
-    else:
-        with mp.get_context("spawn").Pool(min(jobs, len(work))) as pool:
-            for r in pool.imap_unordered(build_layout, work):
-                results.append(r)
-                bar.update()
-    bar.close()
-    return sorted(results, key=lambda r: r.layout)
+    return run_layout_jobs(build_layout, work, jobs, "build-regions", progress)

@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import sapien
 import torch
 
 from mani_skill.utils.registration import register_env
@@ -274,7 +273,7 @@ class SubtaskEnv(ApartmentSceneEnv):
 
     # --- evaluation -----------------------------------------------------------------------------
     def evaluate(self):
-        qpos, qvel = self.agent.robot.get_qpos(), self.agent.robot.get_qvel()
+        qpos = self.agent.robot.get_qpos()
         carrying = self.sub.held_object is not None
         self._step_force, grasped = self._contacts()
         self._cum_force = self._cum_force + self._step_force
