@@ -13,7 +13,10 @@ the same problems, one core, ``--budget`` seconds each.
 * ``median_s`` / ``p95_s``: wall time of ``plan`` (target selection, both stages,
   shortcutting and verification), over all feasible problems;
 * ``mean_path_length_ratio``: path length / straight-line C-space length start -> goal;
-* ``verify_median_s``: time of the fine verification (1 cm / 1 deg).
+* ``verify_median_s``: time of the fine verification (1 cm / 1 deg);
+* ``mean_raw_path_length_ratio``: the same ratio before shortcutting (what shortcutting
+  buys), ``simplify_median_s`` its cost, ``share_direct`` the share of plans whose two stages
+  were both straight edges.
 
 Last line: one JSON object; the top-level figures are those of the default planner.
 
@@ -87,7 +90,9 @@ def main() -> None:
                 dt = time.perf_counter() - t
                 row = {"label": label, "init": init, "ok": r.ok, "s": dt, "feasible": True}
                 if r.ok:
-                    row.update(ratio=r.length / max(r.stats.straight_length, 1e-9), verify_s=r.stats.verify_s)
+                    row.update(ratio=r.length / max(r.stats.straight_length, 1e-9), verify_s=r.stats.verify_s,
+                               raw_ratio=r.stats.raw_length / max(r.stats.straight_length, 1e-9),
+                               simplify_s=r.stats.simplify_s, direct=r.stats.base_direct and r.stats.arm_direct)
                 else:
                     row.update(reason=r.reason)
                     row["feasible"] = r.reason not in ("invalid_start",) and not region.empty
@@ -112,6 +117,9 @@ def main() -> None:
             "p95_s": float(np.percentile(times, 95)) if times else None,
             "mean_path_length_ratio": statistics.fmean(r["ratio"] for r in ok) if ok else None,
             "verify_median_s": statistics.median(r["verify_s"] for r in ok) if ok else None,
+            "mean_raw_path_length_ratio": statistics.fmean(r["raw_ratio"] for r in ok) if ok else None,
+            "simplify_median_s": statistics.median(r["simplify_s"] for r in ok) if ok else None,
+            "share_direct": sum(r["direct"] for r in ok) / max(len(ok), 1),
             "failures": sorted({f"{r['label']}: {r['reason']}" for r in feas if not r["ok"]})[:10],
         }
         for init in ("standard", "challenging"):

@@ -4,7 +4,9 @@
    G_r, or the paper's ring candidates) take the best score s = d + w * ||dq_arm||^2 whose goal
    configuration and stage-2 start (goal base, start arm) are both collision-free;
 2. **stage 1**, base in SE(2): (x, y, yaw) from the start to the selected base pose, torso and
-   arm held at the start configuration (a 2-D clearance field proves most states free);
+   arm held at the start configuration (a 2-D clearance field proves most states free); the
+   path is then rewritten as turn-in-place / straight-drive edges a differential drive can
+   execute (kept holonomic, and flagged, where that rewrite would collide);
 3. **stage 2**, torso + arm: from the start arm to the goal arm with the base at the goal;
 4. the concatenated path is **verified** by Drake at fine resolution (1 cm / 1 deg by
    default); a stage whose verification fails is re-planned once at the verification
@@ -25,7 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mpahrl.planning.config import PlannerConfig
-from mpahrl.planning.ompl_stage import ANYTIME, plan_stage
+from mpahrl.planning.base_motion import turn_drive_turn
+from mpahrl.planning.ompl_stage import ANYTIME, edge_valid, plan_stage
 from mpahrl.planning.reference_path import PlannerStats, PlanningFailure, ReferencePath, planning_distance
 from mpahrl.planning.validity import ConfigValidity
 from mpahrl.planning.verify import verify_path
@@ -144,11 +147,15 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
                 s1 = plan_stage(v1, lo, hi, start[base_i], goal[base_i], c, now + share * (deadline - now), cfg.seed)
                 stats.base_s += s1.seconds
                 stats.base_direct = s1.direct
+                if s1.path is None:
+                    return fail("timeout", f"base stage found no path within the {cfg.time_budget:g} s budget")
+                dd = turn_drive_turn(s1.path)
+                stats.base_executable = all(edge_valid(v1, a, b, c.resolution) for a, b in zip(dd[:-1], dd[1:]))
+                if stats.base_executable:  # else: keep the holonomic path (still collision-free, reward-only)
+                    s1.path = dd
                 stats.checks += v1.n_drake
                 stats.prefilter_free += v1.n_prefilter
                 stats.prefilter_blocked += v1.n_blocked
-                if s1.path is None:
-                    return fail("timeout", f"base stage found no path within the {cfg.time_budget:g} s budget")
                 # --- stage 2: torso + arm -----------------------------------------------------------
                 mid = start.copy()
                 mid[base_i] = goal[base_i]

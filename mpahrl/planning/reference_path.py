@@ -41,6 +41,8 @@ class PlannerStats:
     prefilter_blocked: int = 0
     verify_checks: int = 0
     base_direct: bool = False
+    base_executable: bool = False
+    """The base path is turn-in-place / straight-drive edges (executable by the Fetch's base)."""
     arm_direct: bool = False
     raw_length: float = 0.0
     straight_length: float = 0.0

@@ -1,0 +1,68 @@
+#!/usr/bin/env python
+"""Scripted-expert success rates per subtask (standard init, cpu, R_MP on so that each episode's
+reference path is planned at reset; the expert tracks it, see sims/envs/scripted_expert.py).
+
+Last line: one JSON object with ``success_once`` and ``success_at_end`` per subtask case and
+``min_success_once`` over the supported cases; unsupported cases are listed, not scored.
+
+    .venv/bin/python bench/expert.py [--json] [--seeds 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+CASES = {
+    "navigate": ("Navigate", {}),
+    "pick_tidy": ("Pick", {"task": "tidy_house"}),
+    "pick_apple_fridge": ("Pick", {"target": 1}),
+    "place_tidy": ("Place", {"task": "tidy_house"}),
+    "place_apple": ("Place", {"target": 1}),
+    "open_drawer": ("Open", {}),
+    "close_drawer": ("Close", {}),
+    "open_fridge": ("Open", {"target": 1}),
+    "close_fridge": ("Close", {"target": 1}),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--cases", nargs="+", default=list(CASES))
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    import sims.envs  # noqa: F401
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+    from sims.envs.scripted_expert import ScriptedExpert, run_expert
+
+    out, unsupported = {}, []
+    for case in args.cases:
+        name, kw = CASES[case]
+        env = make_maniskill_env(f"mpahrl/{name}Subtask-v0", obs_mode="state", sim_backend="cpu", render_backend="none",
+                                 reward_mode="normalized_dense", **kw)
+        try:
+            if not ScriptedExpert.supports(env):
+                unsupported.append(case)
+                print(f"{case}: not scripted", flush=True)
+                continue
+            rows = [run_expert(env, seed) for seed in range(args.seeds)]
+        finally:
+            env.close()
+        once = sum(r["success_once"] for r in rows) / len(rows)
+        end = sum(r["success_at_end"] for r in rows) / len(rows)
+        out[case] = {"success_once": once, "success_at_end": end, "n": len(rows)}
+        print(f"{case}: success_once {once:.2f}, success_at_end {end:.2f} over {len(rows)} seeds", flush=True)
+    res = {"per_subtask": out, "unsupported": unsupported,
+           "min_success_once": min((v["success_once"] for v in out.values()), default=None)}
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()

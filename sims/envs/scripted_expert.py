@@ -1,0 +1,223 @@
+"""A scripted expert for the subtask envs: it tracks the episode's reference path zeta with the
+RL action space (base: turn in place / drive along the differential-drive edges of zeta; torso
+and arm: joint deltas towards the next arm waypoint), then runs a scripted phase per subtask:
+
+* Pick: open the gripper on the way in, close it at the goal, retract the arm back along zeta;
+* Place: release at the goal, retract;
+* Open / Close of the drawer: grasp the handle, then drive the base back (open) or forward
+  (close) along the drawer's axis, release and retract;
+* Navigate: stop at the end of zeta (a pose of G_r) with the arm at rest.
+
+It proves that the success conditions can be reached and gives learning an upper reference.
+Opening and closing the fridge door (an arc) is not scripted: the expert reports it as
+unsupported instead of pretending.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from mpahrl.robot.fetch_spec import ACTION_LAYOUT, ARM_JOINTS, TORSO_JOINT
+
+ARM_STEP, BODY_STEP = 0.1, 0.1
+"""Largest joint delta per control step of the arm and body controllers (rad / m)."""
+V_MAX, W_MAX = 1.0, 3.14
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class ScriptedExpert:
+    """``act(env) -> (13,) action`` for one cpu env; call ``reset(env)`` after every env reset."""
+
+    def __init__(self, spec) -> None:
+        from mpahrl.ik.arm_kinematics import ArmChain
+
+        self.spec = spec
+        self.arm_i = spec.indices(ARM_JOINTS)
+        self.torso_i = spec.index(TORSO_JOINT)
+        self.chain = ArmChain(spec)
+
+    @staticmethod
+    def supports(env) -> bool:
+        u = env.unwrapped
+        return not (u.sub.type in ("open", "close") and u.art_name == "fridge")
+
+    def reset(self, env) -> None:
+        u = env.unwrapped
+        self.path = u._reference_path(int(u._spawn_index[0]))
+        if self.path is None:
+            raise RuntimeError("the episode has no reference path; the expert tracks zeta")
+        wp = self.path.waypoints
+        moving = np.flatnonzero(np.any(np.abs(np.diff(wp[:, :3], axis=0)) > 1e-9, axis=1))
+        n_base = int(moving[-1]) + 2 if len(moving) else 1
+        self.base_wp = wp[:n_base, :3]
+        cols = np.r_[self.torso_i, self.arm_i]
+        arm = self.path.densify(0.08).waypoints[:, cols]
+        arm = arm[np.any(np.abs(arm - wp[n_base - 1, cols]) > 1e-9, axis=1) | (np.arange(len(arm)) == len(arm) - 1)]
+        # stop tracking zeta's arm part 10 cm short of the target, then approach along the
+        # gripper axis (pre-grasp, grasp) so that the fingers do not push the object over
+        p, R = self.chain.forward(arm)
+        a_goal = R[-1, :, 0]
+        near = np.flatnonzero(np.linalg.norm(p - p[-1], axis=1) < 0.10)
+        cut = int(near[0]) if len(near) else len(arm) - 1
+        self.arm_wp = arm[: max(cut, 1)] if u.sub.type != "navigate" else arm
+        self.approach_axis = a_goal
+        self.bi, self.ai = 1, 0
+        self.phase, self.count = "base", 0
+        self.sub = u.sub.type
+        self.grip = -1.0 if u.sub.held_object else 1.0
+        self.push_start = None
+
+    # --- primitives ---------------------------------------------------------------------------
+    def _base_action(self, q: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(v, w) normalised towards the current base waypoint; True when the last is reached."""
+        if self.bi >= len(self.base_wp):
+            return np.zeros(2), True
+        tgt, prev = self.base_wp[self.bi], self.base_wp[self.bi - 1]
+        x, y, yaw = q[:3]
+        d = tgt[:2] - np.array([x, y])
+        if float(np.hypot(*(tgt[:2] - prev[:2]))) < 1e-6:  # rotation edge
+            e = _wrap(tgt[2] - yaw)
+            if abs(e) < 0.02:
+                self.bi += 1
+                return self._base_action(q)
+            return np.array([0.0, np.clip(4.0 * e, -W_MAX, W_MAX) / W_MAX]), False
+        h = tgt[2]
+        along = float(d @ np.array([math.cos(h), math.sin(h)]))
+        if abs(along) < 0.02:
+            self.bi += 1
+            return self._base_action(q)
+        lateral = float(d @ np.array([-math.sin(h), math.cos(h)]))
+        w = 3.0 * _wrap(h - yaw) + 2.0 * lateral * np.sign(along)
+        return np.array([np.clip(3.0 * along, -0.8, 0.8) / V_MAX, np.clip(w, -W_MAX, W_MAX) / W_MAX]), False
+
+    def _joint_action(self, q: np.ndarray, target: np.ndarray) -> np.ndarray:
+        a = np.zeros(ACTION_LAYOUT.dim)
+        # gain 2: the delta controllers aim at qpos + delta, so gravity leaves an offset at gain 1
+        a[ACTION_LAYOUT.arm] = np.clip(2.0 * (target[1:] - q[self.arm_i]) / ARM_STEP, -1, 1)
+        a[ACTION_LAYOUT.body.stop - 1] = np.clip(2.0 * (target[0] - q[self.torso_i]) / BODY_STEP, -1, 1)
+        return a
+
+    def _arm_reached(self, q: np.ndarray, target: np.ndarray, tol: float = 0.03) -> bool:
+        return float(np.max(np.abs(np.r_[q[self.torso_i], q[self.arm_i]] - target))) < tol
+
+    # --- policy -------------------------------------------------------------------------------
+    def act(self, env) -> torch.Tensor:
+        u = env.unwrapped
+        q = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        a = np.zeros(ACTION_LAYOUT.dim)
+        g = ACTION_LAYOUT.gripper.start
+        if self.phase == "base":
+            a[ACTION_LAYOUT.base], done = self._base_action(q)
+            if done:
+                self.phase = "arm" if self.sub != "navigate" else "hold"
+        elif self.phase == "arm":
+            tgt = self.arm_wp[min(self.ai, len(self.arm_wp) - 1)]
+            a = self._joint_action(q, tgt)
+            self.count += 1
+            last = self.ai >= len(self.arm_wp) - 1
+            if self._arm_reached(q, tgt, 0.015 if last else 0.04) or self.count > (20 if last else 10):
+                self.ai, self.count = self.ai + 1, 0  # stalled (contact, limits): go on
+                if self.ai >= len(self.arm_wp):
+                    self.phase, self.count = "pre", 0
+                    self.aligned = self._corrected(env, q, back=0.07)
+        elif self.phase in ("pre", "align"):  # the base stops ~2 cm off zeta's end: fix the TCP with the arm
+            a = self._joint_action(q, self.aligned)
+            self.count += 1
+            if self._arm_reached(q, self.aligned, 0.01) or self.count > 20:
+                if self.phase == "pre":
+                    self.phase, self.count = "align", 0
+                    self.aligned = self._corrected(env, q, back=0.0)
+                else:
+                    self.phase, self.count = "grip", 0
+                    self.arm_wp = np.concatenate([self.arm_wp, self.aligned[None]])
+        elif self.phase == "grip":
+            a = self._joint_action(q, self.arm_wp[-1])
+            self.grip = 1.0 if self.sub == "place" else -1.0
+            self.count += 1
+            if self.count >= 15:
+                self.phase, self.count = ("push" if self.sub in ("open", "close") else "retract"), 0
+                self.push_start = q[:3].copy()
+                self.ai = len(self.arm_wp) - 1
+        elif self.phase == "push":
+            travel = 0.38 if self.sub == "open" else 0.42
+            dist = float(np.hypot(*(q[:2] - self.push_start[:2])))
+            a = self._joint_action(q, self.arm_wp[-1])
+            a[ACTION_LAYOUT.base.start] = (-0.3 if self.sub == "open" else 0.3) / V_MAX
+            if dist >= travel or self.count > 80:
+                self.phase, self.count = "release", 0
+            self.count += 1
+        elif self.phase == "release":
+            self.grip = 1.0
+            self.count += 1
+            if self.count >= 10:
+                self.phase, self.count = "retract", 0
+                self.ai = len(self.arm_wp) - 1
+        elif self.phase == "retract":
+            tgt = self.arm_wp[max(self.ai, 0)] if self.sub not in ("open", "close") else np.r_[
+                self.path.start[self.torso_i], self.path.start[self.arm_i]]
+            if self.sub in ("open", "close"):
+                tgt = self._retreat_target(q)
+            a = self._joint_action(q, tgt)
+            self.count += 1
+            if self._arm_reached(q, tgt, 0.04) or self.count > 10:
+                self.ai, self.count = self.ai - 1, 0
+                if self.ai < 0 or self.sub in ("open", "close"):
+                    self.phase = "hold"
+        if self.phase == "hold":
+            rest = np.r_[self.path.start[self.torso_i], self.path.start[self.arm_i]]
+            a = self._joint_action(q, rest) * 0.5
+        a[g] = self.grip
+        return torch.as_tensor(a, dtype=torch.float32)
+
+    def _corrected(self, env, q: np.ndarray, back: float = 0.0) -> np.ndarray:
+        """Torso + arm that put the TCP on the target point from where the base actually is
+        (position-only damped least squares on the arm chain, from the current configuration)."""
+        u = env.unwrapped
+        if u.sub.type == "place":
+            goal = u.goal_position()[0].cpu().numpy() + (u.agent.tcp.pose.p[0] - u.obj.pose.p[0]).cpu().numpy()
+        elif u.sub.type in ("open", "close"):
+            goal = u._handle_point()[0].cpu().numpy()
+        else:
+            goal = u.obj.pose.p[0].cpu().numpy()
+        X = u.agent.base_link.pose.to_transformation_matrix()[0].cpu().numpy()
+        p_b = X[:3, :3].T @ (goal - X[:3, 3]) - back * self.approach_axis
+        qa = np.r_[q[self.torso_i], q[self.arm_i]][None]
+        for _ in range(30):
+            p, _, J = self.chain.forward(qa, with_jacobian=True)
+            e = p_b - p[0]
+            if np.linalg.norm(e) < 1e-3:
+                break
+            Jp = J[0, :3]
+            qa = qa + (Jp.T @ np.linalg.solve(Jp @ Jp.T + 0.05**2 * np.eye(3), e))[None]
+            qa = np.clip(qa, np.where(np.isfinite(self.chain.lower), self.chain.lower, -np.inf),
+                         np.where(np.isfinite(self.chain.upper), self.chain.upper, np.inf))
+        return qa[0]
+
+    def _retreat_target(self, q: np.ndarray) -> np.ndarray:
+        """After a handle: straight back to the start (rest) arm configuration."""
+        return np.r_[self.path.start[self.torso_i], self.path.start[self.arm_i]]
+
+
+def run_expert(env, seed: int, max_steps: int | None = None) -> dict:
+    """One episode of the expert; returns success_once, success_at_end, steps and the phase reached."""
+    env.reset(seed=seed)
+    from mpahrl.robot.fetch_spec import load_fetch_spec
+
+    ex = ScriptedExpert(load_fetch_spec())
+    ex.reset(env)
+    u = env.unwrapped
+    horizon = max_steps or env.spec.max_episode_steps or 200
+    success_once, info = False, {}
+    for t in range(horizon):
+        _, _, term, trunc, info = env.step(ex.act(env))
+        success_once |= bool(info["success"][0])
+        if bool(trunc[0]):
+            break
+    return {"success_once": success_once, "success_at_end": bool(info["success"][0]), "steps": t + 1, "phase": ex.phase,
+            "fail": bool(info["fail"][0]), "grasped": bool(info["grasped"][0])}
