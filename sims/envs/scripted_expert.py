@@ -4,13 +4,12 @@ and arm: joint deltas towards the next arm waypoint), then runs a scripted phase
 
 * Pick: open the gripper on the way in, close it at the goal, retract the arm back along zeta;
 * Place: release at the goal, retract;
-* Open / Close of the drawer: grasp the handle, then drive the base back (open) or forward
-  (close) along the drawer's axis, release and retract;
+* Open / Close: grasp the handle, then move it along its joint's path (the drawer's axis, the
+  door's arc about the hinge) a few centimetres ahead per step with position-only arm IK, the
+  base driving along with the handle's motion; release and retract;
 * Navigate: stop at the end of zeta (a pose of G_r) with the arm at rest.
 
 It proves that the success conditions can be reached and gives learning an upper reference.
-Opening and closing the fridge door (an arc) is not scripted: the expert reports it as
-unsupported instead of pretending.
 """
 
 from __future__ import annotations
@@ -44,8 +43,7 @@ class ScriptedExpert:
 
     @staticmethod
     def supports(env) -> bool:
-        u = env.unwrapped
-        return not (u.sub.type in ("open", "close") and u.art_name == "fridge")
+        return True
 
     def reset(self, env) -> None:
         u = env.unwrapped
@@ -121,7 +119,7 @@ class ScriptedExpert:
             a = self._joint_action(q, tgt)
             self.count += 1
             last = self.ai >= len(self.arm_wp) - 1
-            if self._arm_reached(q, tgt, 0.015 if last else 0.04) or self.count > (20 if last else 10):
+            if self._arm_reached(q, tgt, 0.015 if last else 0.04) or self.count > (15 if last else 6):
                 self.ai, self.count = self.ai + 1, 0  # stalled (contact, limits): go on
                 if self.ai >= len(self.arm_wp):
                     self.phase, self.count = "pre", 0
@@ -129,7 +127,7 @@ class ScriptedExpert:
         elif self.phase in ("pre", "align"):  # the base stops ~2 cm off zeta's end: fix the TCP with the arm
             a = self._joint_action(q, self.aligned)
             self.count += 1
-            if self._arm_reached(q, self.aligned, 0.01) or self.count > 20:
+            if self._arm_reached(q, self.aligned, 0.01) or self.count > 12:
                 if self.phase == "pre":
                     self.phase, self.count = "align", 0
                     self.aligned = self._corrected(env, q, back=0.0)
@@ -140,22 +138,26 @@ class ScriptedExpert:
             a = self._joint_action(q, self.arm_wp[-1])
             self.grip = 1.0 if self.sub == "place" else -1.0
             self.count += 1
-            if self.count >= 15:
+            if self.count >= 10:
                 self.phase, self.count = ("push" if self.sub in ("open", "close") else "retract"), 0
                 self.push_start = q[:3].copy()
                 self.ai = len(self.arm_wp) - 1
-        elif self.phase == "push":
-            travel = 0.38 if self.sub == "open" else 0.42
-            dist = float(np.hypot(*(q[:2] - self.push_start[:2])))
-            a = self._joint_action(q, self.arm_wp[-1])
-            a[ACTION_LAYOUT.base.start] = (-0.3 if self.sub == "open" else 0.3) / V_MAX
-            if dist >= travel or self.count > 80:
-                self.phase, self.count = "release", 0
+        elif self.phase == "push":  # move the handle along its joint's path: arm IK per step, base along
+            u = env.unwrapped
+            q_art = float(u.art.get_qpos()[0, 0])
+            done = q_art > u.art_target + 0.02 if self.sub == "open" else q_art < u.art_target * 0.5
+            lead = self._handle_lead(env, +1.0 if self.sub == "open" else -1.0)
+            a = self._joint_action(q, self._ik_to(env, q, lead))
+            h = q[2]
+            step = lead - u._handle_point()[0].cpu().numpy()
+            a[ACTION_LAYOUT.base.start] = np.clip(4.0 * float(step[:2] @ np.array([math.cos(h), math.sin(h)])), -0.3, 0.3) / V_MAX
             self.count += 1
+            if done or self.count > 120:
+                self.phase, self.count = "release", 0
         elif self.phase == "release":
             self.grip = 1.0
             self.count += 1
-            if self.count >= 10:
+            if self.count >= 6:
                 self.phase, self.count = "retract", 0
                 self.ai = len(self.arm_wp) - 1
         elif self.phase == "retract":
@@ -175,6 +177,40 @@ class ScriptedExpert:
         a[g] = self.grip
         return torch.as_tensor(a, dtype=torch.float32)
 
+    def _handle_lead(self, env, direction: float, lead: float = 0.03) -> np.ndarray:
+        """Where the handle should be a little further along its joint's path (world)."""
+        u = env.unwrapped
+        H = u._handle_point()[0].cpu().numpy()
+        fix = u.ctx.layout.fixture(u.art_name)
+        j = fix.links[0].joint
+        axis = fix.to_world(np.asarray(j.axis, dtype=np.float64)) - fix.to_world(np.zeros(3))
+        if j.type == "prismatic":
+            return H + direction * lead * axis
+        hinge = fix.to_world(np.asarray(j.origin, dtype=np.float64))
+        r = H - hinge
+        dth = direction * lead / max(float(np.hypot(r[0], r[1])), 0.1) * np.sign(axis[2])
+        c, s_ = math.cos(dth), math.sin(dth)
+        return hinge + np.array([c * r[0] - s_ * r[1], s_ * r[0] + c * r[1], r[2]])
+
+    def _ik_to(self, env, q: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Torso + arm putting the TCP at world point ``goal`` from the current base (position-only DLS)."""
+        u = env.unwrapped
+        X = u.agent.base_link.pose.to_transformation_matrix()[0].cpu().numpy()
+        return self._dls(np.r_[q[self.torso_i], q[self.arm_i]], X[:3, :3].T @ (goal - X[:3, 3]))
+
+    def _dls(self, qa: np.ndarray, p_b: np.ndarray, iters: int = 30) -> np.ndarray:
+        qa = qa[None].astype(np.float64)
+        lo = np.where(np.isfinite(self.chain.lower), self.chain.lower, -np.inf)
+        hi = np.where(np.isfinite(self.chain.upper), self.chain.upper, np.inf)
+        for _ in range(iters):
+            p, _, J = self.chain.forward(qa, with_jacobian=True)
+            e = p_b - p[0]
+            if np.linalg.norm(e) < 1e-3:
+                break
+            Jp = J[0, :3]
+            qa = np.clip(qa + (Jp.T @ np.linalg.solve(Jp @ Jp.T + 0.05**2 * np.eye(3), e))[None], lo, hi)
+        return qa[0]
+
     def _corrected(self, env, q: np.ndarray, back: float = 0.0) -> np.ndarray:
         """Torso + arm that put the TCP on the target point from where the base actually is
         (position-only damped least squares on the arm chain, from the current configuration)."""
@@ -187,17 +223,7 @@ class ScriptedExpert:
             goal = u.obj.pose.p[0].cpu().numpy()
         X = u.agent.base_link.pose.to_transformation_matrix()[0].cpu().numpy()
         p_b = X[:3, :3].T @ (goal - X[:3, 3]) - back * self.approach_axis
-        qa = np.r_[q[self.torso_i], q[self.arm_i]][None]
-        for _ in range(30):
-            p, _, J = self.chain.forward(qa, with_jacobian=True)
-            e = p_b - p[0]
-            if np.linalg.norm(e) < 1e-3:
-                break
-            Jp = J[0, :3]
-            qa = qa + (Jp.T @ np.linalg.solve(Jp @ Jp.T + 0.05**2 * np.eye(3), e))[None]
-            qa = np.clip(qa, np.where(np.isfinite(self.chain.lower), self.chain.lower, -np.inf),
-                         np.where(np.isfinite(self.chain.upper), self.chain.upper, np.inf))
-        return qa[0]
+        return self._dls(np.r_[q[self.torso_i], q[self.arm_i]], p_b)
 
     def _retreat_target(self, q: np.ndarray) -> np.ndarray:
         """After a handle: straight back to the start (rest) arm configuration."""
