@@ -53,7 +53,10 @@ class ScriptedExpert:
         wp = self.path.waypoints
         moving = np.flatnonzero(np.any(np.abs(np.diff(wp[:, :3], axis=0)) > 1e-9, axis=1))
         n_base = int(moving[-1]) + 2 if len(moving) else 1
-        self.base_wp = wp[:n_base, :3]
+        base = wp[:n_base, :3]
+        # turns in place are implied by driving to the next position: keep the positions and the final yaw
+        keep = [0] + [i for i in range(1, len(base)) if np.hypot(*(base[i, :2] - base[i - 1, :2])) > 1e-6 or i == len(base) - 1]
+        self.base_wp = base[keep]
         cols = np.r_[self.torso_i, self.arm_i]
         arm = self.path.densify(0.08).waypoints[:, cols]
         arm = arm[np.any(np.abs(arm - wp[n_base - 1, cols]) > 1e-9, axis=1) | (np.arange(len(arm)) == len(arm) - 1)]
@@ -73,26 +76,31 @@ class ScriptedExpert:
 
     # --- primitives ---------------------------------------------------------------------------
     def _base_action(self, q: np.ndarray) -> tuple[np.ndarray, bool]:
-        """(v, w) normalised towards the current base waypoint; True when the last is reached."""
+        """(v, w) normalised towards the current base waypoint; True when the last is reached.
+
+        Drive to the waypoint's position along the line to it (forwards or backwards, whichever
+        needs the smaller turn; turn in place first when far off), then turn to its yaw. On
+        zeta's differential-drive edges this is exactly the planned motion."""
         if self.bi >= len(self.base_wp):
             return np.zeros(2), True
-        tgt, prev = self.base_wp[self.bi], self.base_wp[self.bi - 1]
+        tgt = self.base_wp[self.bi]
         x, y, yaw = q[:3]
         d = tgt[:2] - np.array([x, y])
-        if float(np.hypot(*(tgt[:2] - prev[:2]))) < 1e-6:  # rotation edge
-            e = _wrap(tgt[2] - yaw)
-            if abs(e) < 0.02:
-                self.bi += 1
-                return self._base_action(q)
+        dist = float(np.hypot(*d))
+        last = self.bi == len(self.base_wp) - 1
+        if dist > (0.01 if last else 0.025):
+            heading = math.atan2(d[1], d[0])
+            e_f, e_b = _wrap(heading - yaw), _wrap(heading + math.pi - yaw)
+            sign, e = (1.0, e_f) if abs(e_f) <= abs(e_b) else (-1.0, e_b)
+            if abs(e) > 0.5:
+                return np.array([0.0, np.clip(4.0 * e, -W_MAX, W_MAX) / W_MAX]), False
+            v = sign * min(3.0 * dist, 1.0) * math.cos(e)
+            return np.array([v / V_MAX, np.clip(4.0 * e, -W_MAX, W_MAX) / W_MAX]), False
+        e = _wrap(tgt[2] - yaw)
+        if abs(e) > (0.01 if last else 0.03):
             return np.array([0.0, np.clip(4.0 * e, -W_MAX, W_MAX) / W_MAX]), False
-        h = tgt[2]
-        along = float(d @ np.array([math.cos(h), math.sin(h)]))
-        if abs(along) < 0.02:
-            self.bi += 1
-            return self._base_action(q)
-        lateral = float(d @ np.array([-math.sin(h), math.cos(h)]))
-        w = 3.0 * _wrap(h - yaw) + 2.0 * lateral * np.sign(along)
-        return np.array([np.clip(3.0 * along, -0.8, 0.8) / V_MAX, np.clip(w, -W_MAX, W_MAX) / W_MAX]), False
+        self.bi += 1
+        return self._base_action(q)
 
     def _joint_action(self, q: np.ndarray, target: np.ndarray) -> np.ndarray:
         a = np.zeros(ACTION_LAYOUT.dim)
@@ -130,7 +138,7 @@ class ScriptedExpert:
             if self._arm_reached(q, self.aligned, 0.01) or self.count > 12:
                 if self.phase == "pre":
                     self.phase, self.count = "align", 0
-                    self.aligned = self._corrected(env, q, back=0.0)
+                    self.aligned = self._corrected(env, q, back=0.015)  # keep the palm off the object
                 else:
                     self.phase, self.count = "grip", 0
                     self.arm_wp = np.concatenate([self.arm_wp, self.aligned[None]])
@@ -145,8 +153,8 @@ class ScriptedExpert:
         elif self.phase == "push":  # move the handle along its joint's path: arm IK per step, base along
             u = env.unwrapped
             q_art = float(u.art.get_qpos()[0, 0])
-            done = q_art > u.art_target + 0.02 if self.sub == "open" else q_art < u.art_target * 0.5
-            lead = self._handle_lead(env, +1.0 if self.sub == "open" else -1.0)
+            done = q_art > u.art_target + 0.02 if self.sub == "open" else q_art < u.art_target
+            lead = self._handle_lead(env, +1.0 if self.sub == "open" else -1.0, 0.03 if self.sub == "open" else 0.05)
             a = self._joint_action(q, self._ik_to(env, q, lead))
             h = q[2]
             step = lead - u._handle_point()[0].cpu().numpy()
