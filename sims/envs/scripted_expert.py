@@ -138,6 +138,7 @@ class ScriptedExpert:
             if self._arm_reached(q, self.aligned, 0.01) or self.count > 12:
                 if self.phase == "pre":
                     self.phase, self.count = "align", 0
+                    self.pre_q = self.aligned
                     self.aligned = self._corrected(env, q, back=0.015)  # keep the palm off the object
                 else:
                     self.phase, self.count = "grip", 0
@@ -147,7 +148,7 @@ class ScriptedExpert:
             self.grip = 1.0 if self.sub == "place" else -1.0
             self.count += 1
             if self.count >= 10:
-                self.phase, self.count = ("push" if self.sub in ("open", "close") else "retract"), 0
+                self.phase, self.count = ("push" if self.sub in ("open", "close") else ("release" if self.sub == "place" else "lift")), 0
                 self.push_start = q[:3].copy()
                 self.ai = len(self.arm_wp) - 1
         elif self.phase == "push":  # move the handle along its joint's path: arm IK per step, base along
@@ -166,8 +167,14 @@ class ScriptedExpert:
             self.grip = 1.0
             self.count += 1
             if self.count >= 6:
-                self.phase, self.count = "retract", 0
+                self.phase, self.count = ("retract" if self.sub in ("open", "close") else "lift"), 0
                 self.ai = len(self.arm_wp) - 1
+        elif self.phase == "lift":  # back out along the gripper axis before retracting along zeta
+            a = self._joint_action(q, self.pre_q)
+            self.count += 1
+            if self._arm_reached(q, self.pre_q, 0.02) or self.count > 12:
+                self.phase, self.count = "retract", 0
+                self.ai = len(self.arm_wp) - 2  # the last entry is the grasp itself
         elif self.phase == "retract":
             tgt = self.arm_wp[max(self.ai, 0)] if self.sub not in ("open", "close") else np.r_[
                 self.path.start[self.torso_i], self.path.start[self.arm_i]]
