@@ -2,7 +2,9 @@
 """Benchmark: steps/s of every subtask env with R_MP on and off, side by side in one run with
 ManiSkill's ``PickCube-v1`` for the Fetch (state obs, cpu backend, one env, random actions).
 
-Each env is stepped ``--steps`` times after a warm-up (resets at episode ends are included;
+Each env is stepped ``--steps`` times after a warm-up, in interleaved blocks of 50 steps
+with PickCube and with its R_MP on/off twin so that machine noise hits all alike (resets at
+episode ends are included;
 with R_MP on, the reference path of each spawn comes from the offline cache when
 ``--path-dir`` holds it, else it is planned online at reset, as the env does).
 
@@ -24,9 +26,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 SUBTASKS = {"Pick": {}, "Place": {"target": 1}, "Open": {}, "Close": {"target": 1}, "Navigate": {}}
 
 
-def rate(env_id: str, steps: int, seed: int = 0, **kw) -> float:
-    import torch
-
+def _make(env_id: str, seed: int, **kw):
     from mpahrl.robot.sapien_fetch import make_maniskill_env
 
     env = make_maniskill_env(env_id, obs_mode="state", sim_backend="cpu", render_backend="none", **kw)
@@ -34,14 +34,33 @@ def rate(env_id: str, steps: int, seed: int = 0, **kw) -> float:
     env.action_space.seed(seed)
     for _ in range(20):
         env.step(env.action_space.sample())
+    return env
+
+
+def _run(env, steps: int) -> float:
+    import torch
+
     t = time.perf_counter()
     for _ in range(steps):
         _, _, term, trunc, _ = env.step(env.action_space.sample())
         if bool(torch.as_tensor(term | trunc).any()):
             env.reset()
-    dt = time.perf_counter() - t
-    env.close()
-    return steps / dt
+    return time.perf_counter() - t
+
+
+def rates(env_ids_kw: list[tuple[str, dict]], steps: int, block: int = 50, seed: int = 0) -> list[float]:
+    """steps/s of several envs measured side by side: blocks of ``block`` steps, interleaved,
+    so that machine noise hits all of them alike."""
+    envs = [_make(e, seed, **kw) for e, kw in env_ids_kw]
+    spent = [0.0] * len(envs)
+    try:
+        for _ in range(max(1, steps // block)):
+            for i, env in enumerate(envs):
+                spent[i] += _run(env, block)
+    finally:
+        for env in envs:
+            env.close()
+    return [max(1, steps // block) * block / s for s in spent]
 
 
 def main() -> None:
@@ -57,17 +76,17 @@ def main() -> None:
     import sims.envs  # noqa: F401
 
     out = {"steps": args.steps, "path_source": "cache" if args.path_dir else "online"}
-    out["pickcube_fetch"] = rate("PickCube-v1", args.steps, robot_uids="fetch", reward_mode="normalized_dense")
-    print(f"PickCube-v1 (fetch): {out['pickcube_fetch']:.0f} steps/s", flush=True)
     on_off, over_pc = {}, {}
     for name, kw in SUBTASKS.items():
         env_id = f"mpahrl/{name}Subtask-v0"
-        off = rate(env_id, args.steps, mp_reward=False, reward_mode="normalized_dense", **kw)
-        on = rate(env_id, args.steps, mp_reward=True, path_dir=args.path_dir, reward_mode="normalized_dense", **kw)
-        out[f"{name.lower()}_mp_off"], out[f"{name.lower()}_mp_on"] = off, on
-        on_off[name], over_pc[name] = on / off, off / out["pickcube_fetch"]
-        print(f"{env_id}: {off:.0f} steps/s R_MP off, {on:.0f} on (x{on / off:.3f}); x{off / out['pickcube_fetch']:.2f} PickCube",
-              flush=True)
+        pc, off, on = rates([("PickCube-v1", {"robot_uids": "fetch", "reward_mode": "normalized_dense"}),
+                             (env_id, {"mp_reward": False, "reward_mode": "normalized_dense", **kw}),
+                             (env_id, {"mp_reward": True, "path_dir": args.path_dir, "reward_mode": "normalized_dense", **kw})],
+                            args.steps)
+        out[f"{name.lower()}_pickcube"], out[f"{name.lower()}_mp_off"], out[f"{name.lower()}_mp_on"] = pc, off, on
+        on_off[name], over_pc[name] = on / off, off / pc
+        print(f"{env_id}: {off:.0f} steps/s R_MP off, {on:.0f} on (x{on / off:.3f}); PickCube-v1 (fetch) {pc:.0f} "
+              f"(x{off / pc:.2f})", flush=True)
     out["mp_on_over_off"] = min(on_off.values())
     out["env_over_pickcube"] = min(over_pc.values())
     out["mp_on_over_off_per_subtask"] = on_off

@@ -40,12 +40,20 @@ class PathTracker:
         self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.has_path = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
         self._rows = torch.arange(num_envs, device=self.device)
-        self._window = torch.arange(lookahead + 1, device=self.device)[None]
+        self._window = torch.arange(lookahead + 2, device=self.device)[None]  # + 1: the target after the window's last
 
     def set_paths(self, env_idx: torch.Tensor, paths: list) -> None:
         """Install one ReferencePath (or None: no path) per env in ``env_idx``."""
-        dense = [None if p is None else p.densify(self.spacing) for p in paths]
-        k_max = max([self.waypoints.shape[1]] + [len(d.waypoints) for d in dense if d is not None])
+        cache = self.__dict__.setdefault("_dense", {})  # densified once per path object (paths repeat across resets)
+        dense = []
+        for p in paths:
+            if p is not None and id(p) not in cache:
+                d = p.densify(self.spacing)
+                w = torch.as_tensor(d.planning_q, dtype=torch.float32, device=self.device)
+                a = torch.as_tensor(d.arc_length, dtype=torch.float32, device=self.device)
+                cache[id(p)] = (p, w, a)  # the path is kept so that its id stays unique
+            dense.append(None if p is None else cache[id(p)][1:])
+        k_max = max([self.waypoints.shape[1]] + [len(d[0]) for d in dense if d is not None])
         if k_max > self.waypoints.shape[1]:  # grow the padded buffers
             pad = k_max - self.waypoints.shape[1]
             self.waypoints = torch.cat([self.waypoints, self.waypoints[:, -1:].repeat(1, pad, 1)], dim=1)
@@ -55,8 +63,7 @@ class PathTracker:
             if d is None:
                 self.has_path[e] = False
                 continue
-            w = torch.as_tensor(d.planning_q, dtype=torch.float32, device=self.device)
-            a = torch.as_tensor(d.arc_length, dtype=torch.float32, device=self.device)
+            w, a = d
             K = len(w)
             self.waypoints[e, :K], self.waypoints[e, K:] = w, w[-1]
             self.arc[e, :K], self.arc[e, K:] = a, a[-1]
@@ -64,32 +71,14 @@ class PathTracker:
             self.length[e] = max(float(a[-1]), 1e-6)
             self.has_path[e] = True
 
-    def _wrapped(self, d: torch.Tensor) -> torch.Tensor:
-        d[..., 2] = torch.remainder(d[..., 2] + math.pi, 2 * math.pi) - math.pi
-        return d
-
-    def _window_nearest(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(index j_t of the nearest waypoint in the look-ahead window, its distance)."""
-        idx = torch.minimum(self.progress[:, None] + self._window, self.last[:, None])  # (N, W)
-        d = torch.linalg.norm(self._wrapped(self.waypoints[self._rows[:, None], idx] - q[:, None]), dim=-1)
-        dmin, arg = d.min(dim=1)
-        return idx[self._rows, arg], dmin
-
-    def target(self, nearest: torch.Tensor) -> torch.Tensor:
-        """q*_t: (N, 11) the waypoint after the nearest one."""
-        return self.waypoints[self._rows, torch.minimum(nearest + 1, self.last)]
+    def step(self, q: torch.Tensor) -> torch.Tensor:
+        """Update progress with (N, 11) ``q`` and return R_MP (0 where there is no path)."""
+        r, self.progress = _mp_step(self.waypoints, self.arc, self.last, self.length, self.progress, self.has_path,
+                                    q.to(self.waypoints.dtype), self._window, self._rows, float(self.tolerance))
+        return r
 
     def s_traj(self) -> torch.Tensor:
         return self.arc[self._rows, self.progress]
-
-    def step(self, q: torch.Tensor) -> torch.Tensor:
-        """Update progress with (N, 11) ``q`` and return R_MP (0 where there is no path)."""
-        q = q.to(self.waypoints.dtype)
-        j, dj = self._window_nearest(q)
-        self.progress = torch.where(dj <= self.tolerance, torch.maximum(self.progress, j), self.progress)
-        d = torch.linalg.norm(self._wrapped(self.target(j) - q), dim=-1)
-        r = 2.0 * (1.0 - torch.tanh(2.0 * d)) + 0.5 * self.s_traj() / self.length
-        return r * self.has_path
 
     def peek(self, q: torch.Tensor) -> torch.Tensor:
         """R_MP for ``q`` as if stepped now, without changing progress (for tests and plots)."""
@@ -98,3 +87,21 @@ class PathTracker:
             return self.step(q)
         finally:
             self.progress = saved
+
+
+def _mp_step(wp: torch.Tensor, arc: torch.Tensor, last: torch.Tensor, length: torch.Tensor, progress: torch.Tensor,
+             has_path: torch.Tensor, q: torch.Tensor, window: torch.Tensor, rows: torch.Tensor, tol: float):
+    """One batched R_MP step (see the module docstring); returns (R_MP, new progress).
+
+    ``window`` holds lookahead + 2 offsets: the nearest waypoint is searched among the first
+    lookahead + 1, and the entry after the nearest is its target w_{min(j+1, K)}."""
+    idx = torch.minimum(progress[:, None] + window, last[:, None])  # (N, W + 2)
+    d = wp[rows[:, None], idx] - q[:, None]
+    d[..., 2] = torch.remainder(d[..., 2] + math.pi, 2 * math.pi) - math.pi
+    dist = torch.linalg.norm(d, dim=-1)
+    dmin, arg = dist[:, :-1].min(dim=1)
+    j = idx[rows, arg]
+    progress = torch.where(dmin <= tol, torch.maximum(progress, j), progress)
+    d_t = dist[rows, arg + 1]
+    r = 2.0 * (1.0 - torch.tanh(2.0 * d_t)) + 0.5 * arc[rows, progress] / length
+    return r * has_path, progress

@@ -215,7 +215,10 @@ class SubtaskEnv(ApartmentSceneEnv):
         from mpahrl.region_goal.storage import robot_model_hash
         from sims.scenes.path_cache import load_cached_path
 
-        return load_cached_path(self.path_dir, self.ctx, self.sub, self.init_mode, k, self.spawn_poses[k], robot_model_hash())
+        if not hasattr(self, "_hashes"):  # once per env: the robot model and the subtask's start state
+            self.ctx.set_state(self.sub)
+            self._hashes = (robot_model_hash(), self.ctx.twin.scene_fingerprint())
+        return load_cached_path(self.path_dir, self.ctx, self.sub, self.init_mode, k, self.spawn_poses[k], *self._hashes)
 
     # --- state ----------------------------------------------------------------------------------
     def _base_pose(self) -> torch.Tensor:

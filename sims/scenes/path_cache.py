@@ -33,8 +33,9 @@ def check_path_meta(meta: dict, robot_hash: str, scene_hash: str, spawn) -> None
         raise StalePathError("reference path starts from another spawn; rebuild with `mpahrl build-paths`")
 
 
-def load_cached_path(out: Path | str, ctx, sub, init: str, k: int, spawn, robot_hash: str):
-    """The stored ReferencePath of spawn k when it exists and is current, else None."""
+def load_cached_path(out: Path | str, ctx, sub, init: str, k: int, spawn, robot_hash: str, scene_hash: str):
+    """The stored ReferencePath of spawn k when it exists and is current, else None.
+    ``scene_hash``: the twin's fingerprint at the subtask's start state."""
     from mpahrl.planning.reference_path import PlanningError, ReferencePath
 
     f = path_file(out, ctx.layout_index, ctx.task_name, sub, init, k)
@@ -42,8 +43,7 @@ def load_cached_path(out: Path | str, ctx, sub, init: str, k: int, spawn, robot_
         return None
     try:
         p = ReferencePath.load(f)
-        ctx.set_state(sub)
-        check_path_meta(p.meta, robot_hash, ctx.twin.scene_fingerprint(), spawn)
+        check_path_meta(p.meta, robot_hash, scene_hash, spawn)
         return p
     except (StalePathError, PlanningError, OSError, ValueError):
         return None
