@@ -155,7 +155,8 @@ class ScriptedExpert:
             u = env.unwrapped
             q_art = float(u.art.get_qpos()[0, 0])
             done = q_art > u.art_target + 0.02 if self.sub == "open" else q_art < u.art_target
-            lead = self._handle_lead(env, +1.0 if self.sub == "open" else -1.0, 0.03 if self.sub == "open" else 0.05)
+            lead = self._handle_lead(env, +1.0 if self.sub == "open" else -1.0,
+                                     0.03 if self.sub == "open" else (0.05 if q_art > 0.1 * u.art_range[1] else 0.10))
             a = self._joint_action(q, self._ik_to(env, q, lead))
             h = q[2]
             step = lead - u._handle_point()[0].cpu().numpy()
@@ -167,8 +168,12 @@ class ScriptedExpert:
             self.grip = 1.0
             self.count += 1
             if self.count >= 6:
-                self.phase, self.count = ("retract" if self.sub in ("open", "close") else "lift"), 0
+                self.phase, self.count = "lift", 0
                 self.ai = len(self.arm_wp) - 1
+                if self.sub in ("open", "close"):  # the handle has moved: back off along the gripper axis from here
+                    u = env.unwrapped
+                    T = u.agent.tcp.pose.to_transformation_matrix()[0].cpu().numpy()
+                    self.pre_q = self._ik_to(env, q, T[:3, 3] - 0.10 * T[:3, 0])
         elif self.phase == "lift":  # back out along the gripper axis before retracting along zeta
             a = self._joint_action(q, self.pre_q)
             self.count += 1

@@ -151,6 +151,7 @@ class SubtaskEnv(ApartmentSceneEnv):
                 art = self.scene_builder.articulations[name]
                 art.set_qpos(torch.full((b, 1), float(q)))
                 art.set_qvel(torch.zeros((b, 1)))
+            self._place_done_objects(env_idx)
             if tgt.type == "pick" and self.obj is not None and self.sub.type == "pick":
                 p = torch.as_tensor(tgt.target.position, dtype=torch.float32).repeat(b, 1)
                 self.obj.set_pose(Pose.create_from_pq(p=p, q=self.obj.pose.q[env_idx]))
@@ -166,6 +167,19 @@ class SubtaskEnv(ApartmentSceneEnv):
             self._cum_force[env_idx] = 0.0
             self._closed_near[env_idx] = False
             self._install_paths(env_idx, k)
+
+    def _place_done_objects(self, env_idx: torch.Tensor) -> None:
+        """Objects that the chain has already placed stand on their goals (the bowl is out of the
+        drawer when the drawer is closed), as the previous subtasks left them."""
+        chain = self.ctx.task.subtasks[: self.chain_index]
+        for s in chain:
+            if s.type != "place" or s.object == self.sub.held_object:
+                continue
+            obj = self.scene_builder.movable_objects[s.object]
+            p = torch.as_tensor(self.ctx.task.object(s.object).goal_position, dtype=torch.float32).repeat(len(env_idx), 1)
+            obj.set_pose(Pose.create_from_pq(p=p, q=obj.pose.q[env_idx]))
+            obj.set_linear_velocity(torch.zeros((len(env_idx), 3)))
+            obj.set_angular_velocity(torch.zeros((len(env_idx), 3)))
 
     def _place_held_object(self, env_idx: torch.Tensor) -> None:
         """Object upright with its origin at the TCP (the grasp the planner assumed), fingers
