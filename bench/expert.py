@@ -3,7 +3,7 @@
 reference path is planned at reset; the expert tracks it, see sims/envs/scripted_expert.py).
 
 Last line: one JSON object with ``success_once`` and ``success_at_end`` per subtask case and
-``min_success_once`` over the supported cases; unsupported cases are listed, not scored.
+``min_success_once`` over the cases.
 
     .venv/bin/python bench/expert.py [--json] [--seeds 10]
 """
@@ -40,18 +40,14 @@ def main() -> None:
     torch.set_num_threads(1)
     import sims.envs  # noqa: F401
     from mpahrl.robot.sapien_fetch import make_maniskill_env
-    from sims.envs.scripted_expert import ScriptedExpert, run_expert
+    from sims.envs.scripted_expert import run_expert
 
-    out, unsupported = {}, []
+    out = {}
     for case in args.cases:
         name, kw = CASES[case]
         env = make_maniskill_env(f"mpahrl/{name}Subtask-v0", obs_mode="state", sim_backend="cpu", render_backend="none",
                                  reward_mode="normalized_dense", **kw)
         try:
-            if not ScriptedExpert.supports(env):
-                unsupported.append(case)
-                print(f"{case}: not scripted", flush=True)
-                continue
             rows = [run_expert(env, seed) for seed in range(args.seeds)]
         finally:
             env.close()
@@ -59,7 +55,7 @@ def main() -> None:
         end = sum(r["success_at_end"] for r in rows) / len(rows)
         out[case] = {"success_once": once, "success_at_end": end, "n": len(rows)}
         print(f"{case}: success_once {once:.2f}, success_at_end {end:.2f} over {len(rows)} seeds", flush=True)
-    res = {"per_subtask": out, "unsupported": unsupported,
+    res = {"per_subtask": out,
            "min_success_once": min((v["success_once"] for v in out.values()), default=None)}
     print(json.dumps(res))
 

@@ -177,7 +177,7 @@ def test_verification_rejects_a_path_through_an_obstacle(planning0):
 def test_two_d_prefilters_are_sound(planning0):
     """States proven free are free in Drake; states proven blocked collide in Drake."""
     from mpahrl.planning.validity import ConfigValidity
-    from mpahrl.region_goal.builder import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z
+    from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z
     from mpahrl.scene.footprint import robot_discs
 
     env, ctx, subs, regions = planning0

@@ -62,7 +62,7 @@ def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, ou
             result.save(stem.with_suffix(".npz"), {"spawn": report["spawn"], "init": init})
             save_path_png(result, stem.with_suffix(".png"), lambda ax: draw_layout(ax, ctx.layout, navigable=False, labels=False),
                           region, f"{problem.name} ({init}): {result.stats.total_s * 1e3:.0f} ms, L = {result.length:.2f}")
-            with _carry(ctx, sub, result.start):
+            with ctx.carrying(sub, result.start, None):  # the held object, attached as the plan had it
                 save_path_html(ctx.twin, meshcat, result, stem.with_suffix(".html"))
             report["files"] = [str(stem.with_suffix(s)) for s in (".npz", ".png", ".html")]
         if as_json:
@@ -72,11 +72,6 @@ def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, ou
         return 0 if result.ok else 1
     finally:
         env.close()
-
-
-def _carry(ctx, sub, q0):
-    """Attach the held object (as the plan did) so that the HTML shows it carried."""
-    return ctx.carrying(sub, q0, None)
 
 
 def _print_report(r: dict) -> None:

@@ -58,7 +58,7 @@ class ClearanceField:
         """(nx, ny) True where a disc of ``radius`` anywhere in the cell surely meets one of the
         upright ``boxes`` (rows cx, cy, hx, hy, yaw): the cell centre's disc is shrunk by the
         distance to the cell's corners."""
-        from mpahrl.region_goal.builder import base_blocked
+        from mpahrl.scene.footprint import base_blocked
 
         key = (radius, boxes.tobytes())
         cache = self.__dict__.setdefault("_blocked", {})

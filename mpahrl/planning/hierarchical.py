@@ -60,7 +60,7 @@ def _wrap(a):
 
 def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), clearance=None) -> ReferencePath | PlanningFailure:
     """Plan zeta for ``problem`` in ``twin`` (which must be at the subtask's scene state)."""
-    from mpahrl.region_goal.builder import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z
+    from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z
     from mpahrl.scene.footprint import robot_discs, scene_footprints
 
     t_start = time.perf_counter()
@@ -94,39 +94,16 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
             if problem.X_GO is not None or held is None:
                 if not drake(start):
                     return fail("invalid_start", "the start configuration is in collision (robot-scene or self)")
-            start_ok = 0
 
             # --- target selection -----------------------------------------------------------------
             t0 = time.perf_counter()
-            cand = goals.copy()
-            keep = [i for i in range(spec.nq) if i not in set(pidx)]
-            cand[:, keep] = start[keep]  # head and fingers keep their start values
-            if problem.base_only:
-                cand[:, arm_i] = start[arm_i]
-            cand[:, 2] = start[2] + _wrap(cand[:, 2] - start[2])
-            d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
-            dq = np.linalg.norm(_wrap(cand[:, arm_i] - spec.rest_qpos[arm_i]), axis=1)
-            order = np.argsort(d + cfg.score_weight * dq**2, kind="stable")
-            goal = None
-            for k in order[: cfg.goal_candidates]:
-                mid = cand[k].copy()
-                mid[arm_i] = start[arm_i]
-                if held is not None and problem.X_GO is None:
-                    _attach_upright_at(twin, held, cand[k])
-                    if not drake(start):
-                        continue
-                    start_ok += 1
-                if drake(cand[k]) and drake(mid):
-                    goal = cand[k]
-                    break
-                if time.perf_counter() > deadline:
-                    break
+            goal, start_ok = _select_goal(twin, problem, cfg, start, goals, drake, deadline)
             stats.select_s = time.perf_counter() - t0
             if goal is None:
-                if held is not None and problem.X_GO is None and start_ok == 0:
+                if start_ok == 0:
                     return fail("invalid_start", "the start configuration is in collision with the held object in every "
                                 "grasp tried (robot-scene or self)")
-                return fail("infeasible_goal", f"none of the {min(len(cand), cfg.goal_candidates)} best goal configurations "
+                return fail("infeasible_goal", f"none of the {min(len(goals), cfg.goal_candidates)} best goal configurations "
                             "is collision-free with the start arm and at the goal (empty or blocked region goal)")
             stats.straight_length = float(planning_distance(start[pidx], goal[pidx]))
 
@@ -134,7 +111,7 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
             discs = robot_discs(twin)
             blocked = twin.upright_box_slices(BASE_SLICE_Z)
             res = cfg.resolution
-            for attempt in range(2):
+            for _ in range(2):  # plan; on a verification failure re-plan once at the verification resolution
                 c = dataclasses.replace(cfg, resolution=res)
                 # --- stage 1: base ------------------------------------------------------------------
                 v1 = ConfigValidity(twin, start, base_i, clearance, discs, blocked, BASE_INSCRIBED_RADIUS)
@@ -178,10 +155,7 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
                 stats.simplify_s += s1.simplify_s
                 stats.raw_length += s1.raw_length
 
-                wp = np.repeat(start[None], len(s1.path) + len(s2p) - 1, axis=0)
-                wp[: len(s1.path), base_i] = s1.path
-                wp[len(s1.path) :, base_i] = goal[base_i]
-                wp[len(s1.path) :, arm_i] = s2p[1:]
+                wp = _concatenate(start, goal, base_i, arm_i, s1.path, s2p)
                 # --- verification -------------------------------------------------------------------
                 t0 = time.perf_counter()
                 vr = verify_path(twin, wp, cfg.verify_step, cfg.verify_step_angle, deadline)
@@ -201,14 +175,54 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
             twin.detach()
 
 
+def _select_goal(twin, problem: PlanningProblem, cfg: PlannerConfig, start: np.ndarray, goals: np.ndarray, drake,
+                 deadline: float) -> tuple[np.ndarray | None, int | None]:
+    """The best-scoring goal (s = d + w * ||dq_arm||^2) whose configuration and stage-2 start
+    (goal base, start arm) are collision-free; head and fingers keep their start values, the
+    goal yaw is moved to within pi of the start. Also returns, when the grasp is chosen per
+    candidate (held object, X_GO None), how many candidates had a collision-free start."""
+    spec = twin.spec
+    pidx = spec.indices(PLANNING_JOINTS)
+    arm_i = spec.indices((TORSO_JOINT,) + ARM_JOINTS)
+    per_grasp = problem.held_object is not None and problem.X_GO is None
+    cand = goals.copy()
+    keep = np.setdiff1d(np.arange(spec.nq), pidx)
+    cand[:, keep] = start[keep]
+    if problem.base_only:
+        cand[:, arm_i] = start[arm_i]
+    cand[:, 2] = start[2] + _wrap(cand[:, 2] - start[2])
+    d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
+    dq = np.linalg.norm(_wrap(cand[:, arm_i] - spec.rest_qpos[arm_i]), axis=1)
+    start_ok = 0 if per_grasp else None
+    for k in np.argsort(d + cfg.score_weight * dq**2, kind="stable")[: cfg.goal_candidates]:
+        mid = cand[k].copy()
+        mid[arm_i] = start[arm_i]
+        if per_grasp:
+            _attach_upright_at(twin, problem.held_object, cand[k])
+            if not drake(start):
+                continue
+            start_ok += 1
+        if drake(cand[k]) and drake(mid):
+            return cand[k], start_ok
+        if time.perf_counter() > deadline:
+            break
+    return None, start_ok
+
+
+def _concatenate(start, goal, base_i, arm_i, base_path: np.ndarray, arm_path: np.ndarray) -> np.ndarray:
+    """Full waypoints: the base path with the start arm, then the arm path at the goal base."""
+    wp = np.repeat(start[None], len(base_path) + len(arm_path) - 1, axis=0)
+    wp[: len(base_path), base_i] = base_path
+    wp[len(base_path) :, base_i] = goal[base_i]
+    wp[len(base_path) :, arm_i] = arm_path[1:]
+    return wp
+
+
 def _attach_upright_at(twin, name: str, q_goal: np.ndarray) -> None:
     """Attach ``name`` so that at ``q_goal`` it stands upright with its origin at the TCP."""
-    from pydrake.math import RigidTransform
-
     twin.detach()
     twin.set_robot_q(q_goal, validate=False)
-    X_WG = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin.plant.GetBodyByName("gripper_link", twin.robot))
-    twin.attach(name, X_WG.inverse() @ RigidTransform(X_WG.translation()))
+    twin.attach_upright(name)
 
 
 def _arm_bounds(spec, arm_i, start, goal) -> tuple[np.ndarray, np.ndarray]:

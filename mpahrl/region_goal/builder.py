@@ -25,31 +25,16 @@ from mpahrl.ik import batched_ik
 from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.targets import ApproachFamily, GraspTarget
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
+from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked  # noqa: F401  (re-exported)
 
 PAN = "shoulder_pan_joint"
 ROLL = "wrist_roll_joint"
 HANDLE_BETAS = np.deg2rad([-60.0, -30.0, 0.0, 30.0, 60.0])
+"""Approach azimuths (relative to the arm's pan direction) tabulated for handle families."""
 BEARING_STEPS = np.deg2rad([8.0, 16.0, 24.0, 36.0, 50.0, 65.0])
 """Target bearings (about the pan axis, relative to the arm's pan direction) tabulated: the
 arm can reach sideways (upper-arm roll + elbow), which matters near the pan limits and when
 the straight-ahead solution collides."""
-BASE_SLICE_Z = 0.2
-BASE_INSCRIBED_RADIUS = 0.25
-"""A disc of this radius lies inside the Fetch base hull's cross-section at BASE_SLICE_Z
-(tested against drake_models): if it meets an obstacle there, the base collides at any yaw."""
-
-
-def base_blocked(xy: np.ndarray, boxes: np.ndarray, radius: float = BASE_INSCRIBED_RADIUS) -> np.ndarray:
-    """True where a disc of ``radius`` at ``xy`` (N, 2) overlaps one of the upright ``boxes``."""
-    out = np.zeros(len(xy), dtype=bool)
-    for cx, cy, hx, hy, yaw in boxes:
-        c, s = math.cos(yaw), math.sin(yaw)
-        dx, dy = xy[:, 0] - cx, xy[:, 1] - cy
-        lx, ly = np.abs(c * dx + s * dy) - hx, np.abs(-s * dx + c * dy) - hy
-        d = np.hypot(np.maximum(lx, 0), np.maximum(ly, 0)) + np.minimum(np.maximum(lx, ly), 0)
-        out |= d < radius
-    return out
-"""Approach azimuths (relative to the arm's pan direction) tabulated for handle families."""
 
 
 @dataclass(frozen=True)

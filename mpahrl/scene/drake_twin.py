@@ -285,6 +285,14 @@ class DrakeSceneTwin:
         self._attached = (name, X_GO)
         self._owner.update({g: ("held", name) for g in tb.geometries})
 
+    def attach_upright(self, name: str) -> None:
+        """Attach ``name`` upright (world-aligned) with its origin at the TCP of the current
+        configuration: the grasp that sets an object straight down on a goal under the TCP."""
+        from pydrake.math import RigidTransform
+
+        X_WG = self.plant.EvalBodyPoseInWorld(self.plant_context, self._robot_bodies[TCP_LINK])
+        self.attach(name, X_WG.inverse() @ RigidTransform(X_WG.translation()))
+
     def detach(self) -> None:
         if self._attached is None:
             return

@@ -12,6 +12,25 @@ import math
 
 import numpy as np
 
+BASE_SLICE_Z = 0.2
+BASE_INSCRIBED_RADIUS = 0.25
+"""A disc of this radius lies inside the Fetch base hull's cross-section at BASE_SLICE_Z
+(tested against drake_models): if it meets an obstacle there, the base collides at any yaw."""
+
+
+def base_blocked(xy: np.ndarray, boxes: np.ndarray, radius: float = BASE_INSCRIBED_RADIUS) -> np.ndarray:
+    """True where a disc of ``radius`` at ``xy`` (N, 2) overlaps one of the upright ``boxes``
+    (rows of ``DrakeSceneTwin.upright_box_slices``)."""
+    out = np.zeros(len(xy), dtype=bool)
+    for cx, cy, hx, hy, yaw in boxes:
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy = xy[:, 0] - cx, xy[:, 1] - cy
+        lx, ly = np.abs(c * dx + s * dy) - hx, np.abs(-s * dx + c * dy) - hy
+        d = np.hypot(np.maximum(lx, 0), np.maximum(ly, 0)) + np.minimum(np.maximum(lx, ly), 0)
+        out |= d < radius
+    return out
+
+
 _N_GON = 16
 _GON = np.stack([np.cos(np.arange(_N_GON) * 2 * math.pi / _N_GON), np.sin(np.arange(_N_GON) * 2 * math.pi / _N_GON)], 1)
 _GON_SCALE = 1.0 / math.cos(math.pi / _N_GON)  # circumscribed polygon of the unit circle

@@ -41,10 +41,6 @@ class ScriptedExpert:
         self.torso_i = spec.index(TORSO_JOINT)
         self.chain = ArmChain(spec)
 
-    @staticmethod
-    def supports(env) -> bool:
-        return True
-
     def reset(self, env) -> None:
         u = env.unwrapped
         self.path = u._reference_path(int(u._spawn_index[0]))
@@ -58,6 +54,7 @@ class ScriptedExpert:
         keep = [0] + [i for i in range(1, len(base)) if np.hypot(*(base[i, :2] - base[i - 1, :2])) > 1e-6 or i == len(base) - 1]
         self.base_wp = base[keep]
         cols = np.r_[self.torso_i, self.arm_i]
+        self.rest_arm = self.path.start[cols]  # torso + arm at the start (the rest pose)
         arm = self.path.densify(0.08).waypoints[:, cols]
         arm = arm[np.any(np.abs(arm - wp[n_base - 1, cols]) > 1e-9, axis=1) | (np.arange(len(arm)) == len(arm) - 1)]
         # stop tracking zeta's arm part 10 cm short of the target, then approach along the
@@ -180,11 +177,8 @@ class ScriptedExpert:
             if self._arm_reached(q, self.pre_q, 0.02) or self.count > 12:
                 self.phase, self.count = "retract", 0
                 self.ai = len(self.arm_wp) - 2  # the last entry is the grasp itself
-        elif self.phase == "retract":
-            tgt = self.arm_wp[max(self.ai, 0)] if self.sub not in ("open", "close") else np.r_[
-                self.path.start[self.torso_i], self.path.start[self.arm_i]]
-            if self.sub in ("open", "close"):
-                tgt = self._retreat_target(q)
+        elif self.phase == "retract":  # back along zeta's arm waypoints; after a handle, straight to rest
+            tgt = self.rest_arm if self.sub in ("open", "close") else self.arm_wp[max(self.ai, 0)]
             a = self._joint_action(q, tgt)
             self.count += 1
             if self._arm_reached(q, tgt, 0.04) or self.count > 10:
@@ -192,8 +186,7 @@ class ScriptedExpert:
                 if self.ai < 0 or self.sub in ("open", "close"):
                     self.phase = "hold"
         if self.phase == "hold":
-            rest = np.r_[self.path.start[self.torso_i], self.path.start[self.arm_i]]
-            a = self._joint_action(q, rest) * 0.5
+            a = self._joint_action(q, self.rest_arm) * 0.5
         a[g] = self.grip
         return torch.as_tensor(a, dtype=torch.float32)
 
@@ -241,13 +234,8 @@ class ScriptedExpert:
             goal = u._handle_point()[0].cpu().numpy()
         else:
             goal = u.obj.pose.p[0].cpu().numpy()
-        X = u.agent.base_link.pose.to_transformation_matrix()[0].cpu().numpy()
-        p_b = X[:3, :3].T @ (goal - X[:3, 3]) - back * self.approach_axis
-        return self._dls(np.r_[q[self.torso_i], q[self.arm_i]], p_b)
-
-    def _retreat_target(self, q: np.ndarray) -> np.ndarray:
-        """After a handle: straight back to the start (rest) arm configuration."""
-        return np.r_[self.path.start[self.torso_i], self.path.start[self.arm_i]]
+        R_WB = u.agent.base_link.pose.to_transformation_matrix()[0, :3, :3].cpu().numpy()
+        return self._ik_to(env, q, goal - back * (R_WB @ self.approach_axis))
 
 
 def run_expert(env, seed: int, max_steps: int | None = None) -> dict:
@@ -257,7 +245,6 @@ def run_expert(env, seed: int, max_steps: int | None = None) -> dict:
 
     ex = ScriptedExpert(load_fetch_spec())
     ex.reset(env)
-    u = env.unwrapped
     horizon = max_steps or env.spec.max_episode_steps or 200
     success_once, info = False, {}
     for t in range(horizon):

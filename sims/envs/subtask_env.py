@@ -36,7 +36,7 @@ from mani_skill.utils.structs.types import SimConfig
 from mpahrl.errors import ConfigurationError
 from mpahrl.reward.mp_reward import R_MP_MAX, PathTracker
 from mpahrl.reward.subtask_rewards import REWARDS, SubtaskState
-from mpahrl.robot.fetch_spec import ACTION_LAYOUT, PLANNING_JOINTS, load_fetch_spec
+from mpahrl.robot.fetch_spec import ACTION_LAYOUT, FINGER_JOINTS, PLANNING_JOINTS, TORSO_JOINT, load_fetch_spec
 from sims.envs.apartment_env import ApartmentSceneEnv
 from sims.scenes.spawns import INIT_MODES
 
@@ -51,6 +51,14 @@ PLACE_GOAL_THRESH = 0.15
 POINT_TOL = (0.15, 0.25)
 """Navigate point mode: position (m) and heading (rad) tolerances."""
 TASKS = ("set_table", "tidy_house")
+
+
+def _put(obj, env_idx: torch.Tensor, p: torch.Tensor, q: torch.Tensor) -> None:
+    """Set a rigid object's pose (position (3,) or (b, 3), quaternion wxyz) at rest in envs ``env_idx``."""
+    b = len(env_idx)
+    obj.set_pose(Pose.create_from_pq(p=p.expand(b, 3), q=q.expand(b, 4)))
+    obj.set_linear_velocity(torch.zeros((b, 3)))
+    obj.set_angular_velocity(torch.zeros((b, 3)))
 
 
 class SubtaskEnv(ApartmentSceneEnv):
@@ -116,16 +124,22 @@ class SubtaskEnv(ApartmentSceneEnv):
         self.spawn_poses = load_or_build_spawns(self.ctx, self.sub, self.init_mode, self.n_spawns, self.region,
                                                 self.spawn_dir, self.spawn_seed)
         tgt = self.sub.target
-        self.obj_name = tgt.held_object if self.sub.type in ("place", "navigate") else (
-            tgt.target.ignore_bodies[0] if tgt.type == "pick" else None)
-        if self.sub.type == "navigate" and tgt.type == "pick":
-            self.obj_name = None
+        # the subtask's object: the one carried (Place, Navigate to a Place) or the one picked
+        self.obj_name = self.sub.held_object or (tgt.target.ignore_bodies[0] if self.sub.type == "pick" else None)
         self.obj = self.scene_builder.movable_objects.get(self.obj_name) if self.obj_name else None
         self.art_name = self.sub.articulation if self.sub.type in ("open", "close") else None
         self.art = self.scene_builder.articulations.get(self.art_name) if self.art_name else None
         self.handle_link = None
         if self.art is not None:
-            self.handle_link = next(l for l in self.art.get_links() if l.name.endswith(self.ctx.layout.fixture(self.art_name).links[0].name))
+            fixture = self.ctx.layout.fixture(self.art_name)
+            self.handle_link = next(l for l in self.art.get_links() if l.name.endswith(fixture.links[0].name))
+            # the link is built in the fixture frame at q = 0: the handle's fixture point is its link point
+            self._handle_offset = torch.as_tensor(fixture.handle.center, dtype=torch.float32, device=self.device)
+        self._finger_i = torch.as_tensor(self.fetch_spec.indices(FINGER_JOINTS), device=self.device)
+        self._path_cache: dict = {}
+        self._hashes: tuple[str, str] | None = None
+        self._pgoal: np.ndarray | None = None
+        self._rest = torch.as_tensor(self.fetch_spec.rest_qpos, dtype=torch.float32, device=self.device)
         self._planning_idx = torch.as_tensor(self.fetch_spec.indices(PLANNING_JOINTS), device=self.device)
         self.tracker = PathTracker(self.num_envs, self.device)
         self._cum_force = torch.zeros(self.num_envs, device=self.device)
@@ -152,18 +166,21 @@ class SubtaskEnv(ApartmentSceneEnv):
                 art.set_qpos(torch.full((b, 1), float(q)))
                 art.set_qvel(torch.zeros((b, 1)))
             self._place_done_objects(env_idx)
-            if tgt.type == "pick" and self.obj is not None and self.sub.type == "pick":
-                p = torch.as_tensor(tgt.target.position, dtype=torch.float32).repeat(b, 1)
-                self.obj.set_pose(Pose.create_from_pq(p=p, q=self.obj.pose.q[env_idx]))
+            if self.sub.type == "pick":  # at its pick position (carried out with an opened drawer)
+                _put(self.obj, env_idx, torch.as_tensor(tgt.target.position, dtype=torch.float32), self.obj.pose.q[env_idx])
             k = torch.as_tensor(self._batched_episode_rng[env_idx].randint(0, len(self.spawn_poses)), device=self.device)
             self._spawn_index[env_idx] = k
             q = torch.as_tensor(self.fetch_spec.rest_qpos, dtype=torch.float32).repeat(b, 1)
             q[:, :3] = torch.as_tensor(self.spawn_poses, dtype=torch.float32)[k.cpu()]
-            if self.sub.held_object:
-                q[:, 13:15] = 0.0  # fingers start closed around the object placed below
+            if self.sub.held_object:  # fingers closed on the held object, which is placed after the reset
+                from sims.scenes.layout import OBJECTS
+
+                half = next(o for o in OBJECTS if o.name == self.sub.held_object).radius_xy
+                q[:, self._finger_i] = float(np.clip(half, 0.0, self.fetch_spec.upper[self._finger_i.cpu()].min()))
             self.agent.reset(q)
             if self.sub.held_object:
-                self._place_held_object(env_idx)
+                # upright with its origin at the TCP: the grasp the planner assumed
+                _put(self.obj, env_idx, self.agent.tcp.pose.p[env_idx], torch.tensor([1.0, 0.0, 0.0, 0.0]))
             self._cum_force[env_idx] = 0.0
             self._closed_near[env_idx] = False
             self._install_paths(env_idx, k)
@@ -171,31 +188,11 @@ class SubtaskEnv(ApartmentSceneEnv):
     def _place_done_objects(self, env_idx: torch.Tensor) -> None:
         """Objects that the chain has already placed stand on their goals (the bowl is out of the
         drawer when the drawer is closed), as the previous subtasks left them."""
-        chain = self.ctx.task.subtasks[: self.chain_index]
-        for s in chain:
-            if s.type != "place" or s.object == self.sub.held_object:
-                continue
-            obj = self.scene_builder.movable_objects[s.object]
-            p = torch.as_tensor(self.ctx.task.object(s.object).goal_position, dtype=torch.float32).repeat(len(env_idx), 1)
-            obj.set_pose(Pose.create_from_pq(p=p, q=obj.pose.q[env_idx]))
-            obj.set_linear_velocity(torch.zeros((len(env_idx), 3)))
-            obj.set_angular_velocity(torch.zeros((len(env_idx), 3)))
-
-    def _place_held_object(self, env_idx: torch.Tensor) -> None:
-        """Object upright with its origin at the TCP (the grasp the planner assumed), fingers
-        closing on it; one physics settle step is left to the first control step."""
-        from sims.scenes.layout import OBJECTS
-
-        tcp = self.agent.tcp.pose
-        obj = self.scene_builder.movable_objects[self.sub.held_object]
-        p = tcp.p[env_idx]
-        obj.set_pose(Pose.create_from_pq(p=p, q=torch.tensor([1.0, 0, 0, 0]).repeat(len(env_idx), 1)))
-        obj.set_linear_velocity(torch.zeros((len(env_idx), 3)))
-        obj.set_angular_velocity(torch.zeros((len(env_idx), 3)))
-        half = float(next(o for o in OBJECTS if o.name == self.sub.held_object).radius_xy)
-        q = self.agent.robot.get_qpos()[env_idx].clone()
-        q[:, 13:15] = min(max(half, 0.0), 0.05)
-        self.agent.robot.set_qpos(q)
+        for s in self.ctx.task.subtasks[: self.chain_index]:
+            if s.type == "place" and s.object != self.sub.held_object:
+                obj = self.scene_builder.movable_objects[s.object]
+                _put(obj, env_idx, torch.as_tensor(self.ctx.task.object(s.object).goal_position, dtype=torch.float32),
+                     obj.pose.q[env_idx])
 
     def _install_paths(self, env_idx: torch.Tensor, spawn_idx: torch.Tensor) -> None:
         self.episodes += len(env_idx)
@@ -211,7 +208,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         from mpahrl.planning.config import PlannerConfig
         from mpahrl.planning.hierarchical import plan
 
-        cache = self.__dict__.setdefault("_path_cache", {})
+        cache = self._path_cache
         if k in cache:
             return cache[k]
         path = None
@@ -229,7 +226,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         from mpahrl.region_goal.storage import robot_model_hash
         from sims.scenes.path_cache import load_cached_path
 
-        if not hasattr(self, "_hashes"):  # once per env: the robot model and the subtask's start state
+        if self._hashes is None:  # once per env: the robot model and the subtask's start state
             self.ctx.set_state(self.sub)
             self._hashes = (robot_model_hash(), self.ctx.twin.scene_fingerprint())
         return load_cached_path(self.path_dir, self.ctx, self.sub, self.init_mode, k, self.spawn_poses[k], *self._hashes)
@@ -239,11 +236,11 @@ class SubtaskEnv(ApartmentSceneEnv):
         return self.agent.robot.get_qpos()[:, :3]
 
     def _ee_rest_world(self) -> torch.Tensor:
+        """(N, 3) MS-HAB's ee-rest point (EE_REST_BASE in the planar base frame, which lies on the floor)."""
         xyyaw = self._base_pose()
         c, s = torch.cos(xyyaw[:, 2]), torch.sin(xyyaw[:, 2])
         bx, by, bz = EE_REST_BASE
-        base_z = self.agent.base_link.pose.p[:, 2]
-        return torch.stack([xyyaw[:, 0] + c * bx - s * by, xyyaw[:, 1] + s * bx + c * by, base_z * 0 + bz], dim=1)
+        return torch.stack([xyyaw[:, 0] + c * bx - s * by, xyyaw[:, 1] + s * bx + c * by, torch.full_like(c, bz)], dim=1)
 
     def _grasp_body(self):
         return self.handle_link if self.sub.type in ("open", "close") else self.obj
@@ -266,27 +263,24 @@ class SubtaskEnv(ApartmentSceneEnv):
         return torch.tensor([total], device=self.device, dtype=torch.float32), g.to(self.device)
 
     def _robot_rest(self, qpos: torch.Tensor, carrying: bool) -> torch.Tensor:
-        rest = torch.as_tensor(self.fetch_spec.rest_qpos, dtype=qpos.dtype, device=qpos.device)
+        """MS-HAB's two forms (its qpos index ranges: 3..12 torso + head + arm, 4..12 without the torso)."""
+        rest = self._rest
         if self.sub.type == "pick" or (self.sub.type == "navigate" and carrying):
             return torch.all(torch.abs(qpos[:, 3:13] - rest[3:13]) <= 0.6, dim=1)
         return torch.all(torch.abs(qpos[:, 4:13] - rest[4:13]) <= 0.2, dim=1) & (torch.abs(qpos[:, 3] - rest[3]) <= 0.01)
 
     def goal_position(self) -> torch.Tensor:
-        """(N, 3) the goal point of the observation: place goal, handle, or navigation target."""
-        tgt = self.sub.target
+        """(N, 3) the goal point of the observation: the handle (Open/Close), the place goal or
+        the next target (Place, Navigate), zeros for Pick."""
         if self.sub.type in ("open", "close"):
             return self._handle_point()
-        if self.sub.type == "place":
-            return torch.as_tensor(tgt.target.position, dtype=torch.float32, device=self.device).repeat(self.num_envs, 1)
-        if self.sub.type == "navigate":
-            return torch.as_tensor(tgt.target.position, dtype=torch.float32, device=self.device).repeat(self.num_envs, 1)
+        if self.sub.type in ("place", "navigate"):
+            return torch.as_tensor(self.sub.target.target.position, dtype=torch.float32, device=self.device).repeat(self.num_envs, 1)
         return torch.zeros((self.num_envs, 3), device=self.device)
 
     def _handle_point(self) -> torch.Tensor:
-        """(N, 3) world handle point: the link is built in the fixture frame at q = 0, so the
-        handle's fixture-frame point is its link-frame point."""
-        off = torch.as_tensor(self.ctx.layout.fixture(self.art_name).handle.center, dtype=torch.float32, device=self.device)
-        return (self.handle_link.pose * Pose.create_from_pq(p=off[None].repeat(self.num_envs, 1))).p
+        """(N, 3) world position of the handle point."""
+        return (self.handle_link.pose * Pose.create_from_pq(p=self._handle_offset.expand(self.num_envs, 3))).p
 
     # --- evaluation -----------------------------------------------------------------------------
     def evaluate(self):
@@ -295,17 +289,18 @@ class SubtaskEnv(ApartmentSceneEnv):
         self._step_force, grasped = self._contacts()
         self._cum_force = self._cum_force + self._step_force
         tcp = self.agent.tcp_pos
-        ee_rest = torch.linalg.norm(tcp - self._ee_rest_world(), dim=1) <= EE_REST_THRESH
+        ee_rest_pos, goal_pos = self._ee_rest_world(), self.goal_position()  # once per step; obs and rewards reuse them
+        ee_rest = torch.linalg.norm(tcp - ee_rest_pos, dim=1) <= EE_REST_THRESH
         robot_rest = self._robot_rest(qpos, carrying)
         static = self.agent.is_static(0.2, 0.05)
         under = self._cum_force < FORCE_LIMIT[self.sub.type]
         info = dict(grasped=grasped, ee_rest=ee_rest, robot_rest=robot_rest, static=static,
-                    cumulative_force=self._cum_force.clone(), force_ok=under)
+                    cumulative_force=self._cum_force.clone(), force_ok=under, ee_rest_pos=ee_rest_pos, goal_pos=goal_pos)
         t = self.sub.type
         if t == "pick":
             success = grasped & ee_rest & robot_rest & static & under
         elif t == "place":
-            d = torch.linalg.norm(self.obj.pose.p - self.goal_position(), dim=1)
+            d = torch.linalg.norm(self.obj.pose.p - goal_pos, dim=1)
             info["obj_at_goal"] = d <= PLACE_GOAL_THRESH
             success = ~grasped & info["obj_at_goal"] & ee_rest & robot_rest & static & under
         elif t in ("open", "close"):
@@ -313,7 +308,7 @@ class SubtaskEnv(ApartmentSceneEnv):
             done = q > self.art_target if t == "open" else q < self.art_target
             info["articulation_done"] = done
             if t == "close":
-                d_h = torch.linalg.norm(tcp - self._handle_point(), dim=1)
+                d_h = torch.linalg.norm(tcp - goal_pos, dim=1)
                 self._closed_near = done & (self._closed_near | (d_h <= 0.3))
                 info["closed_near"] = self._closed_near.clone()
             success = done & ee_rest & robot_rest & static & under
@@ -337,8 +332,8 @@ class SubtaskEnv(ApartmentSceneEnv):
         return info
 
     def _point_goal(self) -> np.ndarray:
-        """Navigate point mode: the base pose of the best-scoring region member (the paper's 16-ring idea, densified)."""
-        if not hasattr(self, "_pgoal"):
+        """Navigate point mode: the region member whose base is nearest the target."""
+        if self._pgoal is None:
             poses = self.region.member_poses()
             t = np.asarray(self.sub.target.target.position[:2])
             self._pgoal = poses[np.argmin(np.hypot(poses[:, 0] - t[0], poses[:, 1] - t[1]))]
@@ -356,9 +351,9 @@ class SubtaskEnv(ApartmentSceneEnv):
             obj = (inv * self.obj.pose).raw_pose
         else:
             obj = torch.zeros((self.num_envs, 7), device=self.device)
-        g = self.goal_position()
+        g = info["goal_pos"]
         goal = (inv * Pose.create_from_pq(p=g)).p if self.sub.type != "pick" else torch.zeros_like(g)
-        grasped = info.get("grasped", torch.zeros(self.num_envs, dtype=torch.bool, device=self.device))
+        grasped = info["grasped"]
         return dict(tcp_pose_wrt_base=tcp, obj_pose_wrt_base=obj, goal_pos_wrt_base=goal, is_grasped=grasped[:, None].float())
 
     # --- actions --------------------------------------------------------------------------------
@@ -371,20 +366,20 @@ class SubtaskEnv(ApartmentSceneEnv):
     # --- rewards --------------------------------------------------------------------------------
     def _reward_state(self, info: dict) -> SubtaskState:
         qpos, qvel = self.agent.robot.get_qpos(), self.agent.robot.get_qvel()
-        lo, hi = self.fetch_spec.lower[3], self.fetch_spec.upper[3]
+        torso = self.fetch_spec.index(TORSO_JOINT)
         st = SubtaskState(
-            qpos=qpos, qvel=qvel, rest=torch.as_tensor(self.fetch_spec.rest_qpos, dtype=qpos.dtype, device=qpos.device),
-            torso_range=(float(lo), float(hi)), tcp=self.agent.tcp_pos, tcp_vel=self.agent.tcp.linear_velocity,
-            ee_rest=self._ee_rest_world(), grasped=info["grasped"], success=info["success"], step_force=self._step_force,
+            qpos=qpos, qvel=qvel, rest=self._rest,
+            torso_range=(float(self.fetch_spec.lower[torso]), float(self.fetch_spec.upper[torso])), tcp=self.agent.tcp_pos,
+            tcp_vel=self.agent.tcp.linear_velocity, ee_rest=info["ee_rest_pos"], grasped=info["grasped"], success=info["success"], step_force=self._step_force,
             cum_force=self._cum_force, force_limit=FORCE_LIMIT[self.sub.type], ee_at_rest=info["ee_rest"],
             robot_at_rest=info["robot_rest"], carrying=self.sub.held_object is not None)
         if self.obj is not None:
             st.obj = self.obj.pose.p
             st.obj_vel = torch.linalg.norm(self.obj.linear_velocity, dim=1) + torch.linalg.norm(self.obj.angular_velocity, dim=1)
         if self.sub.type == "place":
-            st.goal, st.obj_at_goal = self.goal_position(), info["obj_at_goal"]
+            st.goal, st.obj_at_goal = info["goal_pos"], info["obj_at_goal"]
         if self.sub.type in ("open", "close"):
-            st.goal = self._handle_point()
+            st.goal = info["goal_pos"]
             st.art_q, st.art_qvel = self.art.get_qpos()[:, 0], self.art.get_qvel()[:, 0]
             st.art_range, st.art_target = self.art_range, self.art_target
             st.ideal_speed = IDEAL_SPEED[self.art_name]

@@ -51,15 +51,6 @@ def door_sector(layout: Layout, name: str, q_open: float) -> tuple[np.ndarray, f
     return hinge, radius, a0, a0 + sign * q_open
 
 
-def _in_sector(xy: np.ndarray, hinge, radius, a0, a1) -> np.ndarray:
-    d = xy - hinge
-    r = np.hypot(d[:, 0], d[:, 1])
-    ang = np.arctan2(d[:, 1], d[:, 0])
-    lo, hi = min(a0, a1), max(a0, a1)
-    rel = (ang - lo) % (2 * math.pi)
-    return (r <= radius) & (rel <= hi - lo)
-
-
 def sample_spawns(twin, layout: Layout, target_xy, init: str, n: int, rng: np.random.Generator, start_q: np.ndarray,
                   clearance, region=None, door: tuple[str, float] | None = None, max_tries: int = 4000,
                   radius: tuple[float, float] | None = None) -> np.ndarray:
@@ -79,14 +70,15 @@ def sample_spawns(twin, layout: Layout, target_xy, init: str, n: int, rng: np.ra
     goal_comps = None
     if region is not None and not region.empty:
         goal_comps = set(np.unique(cell(region.member_poses()[:, :2]))) - {0}
+    if init == "door_compartment":
+        if door is None:
+            raise SpawnError("door_compartment needs the door (articulation name, opening)")
+        hinge, radius, a0, a1 = door_sector(layout, *door)
     out = []
     for _ in range(max_tries):
         if len(out) == n:
             break
         if init == "door_compartment":
-            if door is None:
-                raise SpawnError("door_compartment needs the door (articulation name, opening)")
-            hinge, radius, a0, a1 = door_sector(layout, *door)
             ang = rng.uniform(min(a0, a1), max(a0, a1))
             r = radius * math.sqrt(rng.uniform(0.0, 1.0))
             xy = hinge + r * np.array([math.cos(ang), math.sin(ang)])

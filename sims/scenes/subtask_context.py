@@ -87,7 +87,7 @@ class SubtaskContext:
 
     def clearance(self, sub: ResolvedSubtask):
         from mpahrl.planning.clearance import ClearanceField
-        from mpahrl.region_goal.builder import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z
+        from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z
         from mpahrl.scene.footprint import scene_footprints
 
         held = tuple(sub.target.target.ignore_bodies) if sub.target.type == "place" else ()
@@ -152,15 +152,11 @@ class _Carry:
 
     def __enter__(self):
         if self.name:
-            from pydrake.math import RigidTransform
-
             self.twin.set_robot_q(self.q0, validate=False)
-            X_GO = self.X_GO
-            if X_GO is None:  # upright at the TCP, as held at the start configuration
-                X_WG = self.twin.plant.EvalBodyPoseInWorld(self.twin.plant_context,
-                                                           self.twin.plant.GetBodyByName("gripper_link", self.twin.robot))
-                X_GO = X_WG.inverse() @ RigidTransform(X_WG.translation())
-            self.twin.attach(self.name, X_GO)
+            if self.X_GO is None:  # upright at the TCP, as held at the start configuration
+                self.twin.attach_upright(self.name)
+            else:
+                self.twin.attach(self.name, self.X_GO)
         return self
 
     def __exit__(self, *exc) -> None:
