@@ -14,6 +14,12 @@ from collections.abc import Callable, Sequence
 from mpahrl.errors import MpahrlError
 
 
+def _ray_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="run the layouts as Ray tasks (optional extra `.[ray]`): 'local' for a one-machine instance "
+                        "(--jobs CPUs), 'auto' or ray://host:port for a cluster")
+
+
 def _positive_int(text: str) -> int:
     try:
         v = int(text)
@@ -76,7 +82,7 @@ def cmd_build_regions(args: argparse.Namespace) -> int:
 
     layouts = _selected_layouts(args)
     results = build_regions(layouts, tuple(args.tasks), Path(args.out), args.jobs, not args.no_png, args.only, args.force,
-                            progress=sys.stderr.isatty())
+                            progress=sys.stderr.isatty(), ray_address=args.ray_address)
     built = sum(len(r.built) for r in results)
     skipped = sum(len(r.skipped) for r in results)
     secs = [s for r in results for s in r.seconds.values()]
@@ -113,7 +119,7 @@ def cmd_build_paths(args: argparse.Namespace) -> int:
     layouts = _selected_layouts(args)
     results = build_paths(layouts, tuple(args.tasks), tuple(args.inits), args.per, Path(args.out), _planner_config(args),
                           args.jobs, tuple(args.subtasks) if args.subtasks else None, progress=sys.stderr.isatty(),
-                          seed=args.seed or 0)
+                          seed=args.seed or 0, ray_address=args.ray_address)
     built = sum(r.built for r in results)
     skipped = sum(r.skipped for r in results)
     secs = sorted(s for r in results for s in r.seconds)
@@ -203,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     _layout_args(p)
     p.add_argument("--out", default="outputs/region_maps")
     p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes (one layout each)")
+    _ray_arg(p)
     p.add_argument("--no-png", action="store_true")
     p.add_argument("--only", default=None, help="only maps whose path contains this text")
     p.add_argument("--force", action="store_true", help="rebuild valid maps too")
@@ -225,6 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--per", type=_positive_int, default=8, help="spawns per (subtask, init mode)")
     p.add_argument("--out", default="outputs/reference_paths")
     p.add_argument("--jobs", type=_positive_int, default=1, help="worker processes (one layout each)")
+    _ray_arg(p)
     _planner_args(p)
     p.set_defaults(func=cmd_build_paths)
 

@@ -158,10 +158,22 @@ def _arrays(path: Path):
         return z["mask"].copy(), z["q"].copy()
 
 
+def test_ray_backend_missing_is_a_clear_error(monkeypatch):
+    from mpahrl.apps import jobs
+    from mpahrl.errors import EnvironmentSetupError
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if the optional extra were not installed
+    with pytest.raises(EnvironmentSetupError, match=r"pip install -e \.\[ray\]"):
+        jobs.run_layout_jobs(str, [0], 1, "x", progress=False, ray_address="local")
+
+
 def test_builds_are_bit_identical_and_a_killed_build_resumes(tmp_path):
+    """Build A runs as Ray tasks on a local Ray instance, build B in a plain process that is
+    killed after its first map and resumed: both give the same bits."""
     args = ["build-regions", "--layout", "2", "--tasks", "set_table", "--no-png", "--only", "open"]
     a, b = tmp_path / "a", tmp_path / "b"
-    out = subprocess.run([*MPAHRL, *args, "--out", str(a)], capture_output=True, text=True, timeout=900)
+    out = subprocess.run([*MPAHRL, *args, "--out", str(a), "--ray-address", "local"], capture_output=True, text=True,
+                         timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
     maps = sorted(a.rglob("*.npz"))
     assert len(maps) == 2  # open drawer, open fridge

@@ -178,14 +178,15 @@ def build_layout_paths(job: PathJob) -> PathJobResult:
 
 
 def build_paths(layouts: list[int], tasks: tuple[str, ...], inits: tuple[str, ...], per: int, out: Path, cfg, jobs: int = 1,
-                subtasks: tuple[str, ...] | None = None, progress: bool = True, seed: int = 0) -> list[PathJobResult]:
+                subtasks: tuple[str, ...] | None = None, progress: bool = True, seed: int = 0,
+                ray_address: str | None = None) -> list[PathJobResult]:
     from mpahrl.apps.jobs import run_layout_jobs
     from mpahrl.atomic_io import remove_partials
 
     if Path(out).is_dir():
         remove_partials(out)
     work = [PathJob(l, tasks, inits, per, str(out), cfg.to_dict(), seed, subtasks) for l in layouts]
-    return run_layout_jobs(build_layout_paths, work, jobs, "build-paths", progress)
+    return run_layout_jobs(build_layout_paths, work, jobs, "build-paths", progress, ray_address)
 
 
 def build_spawn_sets(layouts: list[int], tasks: tuple[str, ...], inits: tuple[str, ...], n: int, out: Path | None,

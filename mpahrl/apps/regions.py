@@ -1,5 +1,5 @@
 """``mpahrl build-regions`` / tools/build_region_goals.py: build every region-goal map of a set
-of layouts and tasks, in parallel local processes, resumable and atomic.
+of layouts and tasks, in parallel local processes (or on a Ray cluster), resumable and atomic.
 
 One map per (layout, task, subtask, target) at
 ``<out>/layoutNN/<task>/<subtask index>_<type>_<target>.npz`` (+ ``.png``). A map that exists
@@ -96,11 +96,14 @@ def build_layout(job: BuildJob) -> BuildResult:
 
 
 def build_regions(layouts: list[int], tasks: tuple[str, ...], out: Path, jobs: int = 1, png: bool = True,
-                  only: str | None = None, force: bool = False, progress: bool = True) -> list[BuildResult]:
+                  only: str | None = None, force: bool = False, progress: bool = True,
+                  ray_address: str | None = None) -> list[BuildResult]:
+    """Build every map of ``layouts`` x ``tasks`` under ``out``: ``jobs`` local worker processes,
+    or Ray tasks on the cluster at ``ray_address`` (``"local"``: a one-machine Ray instance)."""
     from mpahrl.apps.jobs import run_layout_jobs
     from mpahrl.atomic_io import remove_partials
 
     if Path(out).is_dir():
         remove_partials(out)  # leftovers of a killed build; complete maps are kept
     work = [BuildJob(l, tasks, str(out), png, only, force) for l in layouts]
-    return run_layout_jobs(build_layout, work, jobs, "build-regions", progress)
+    return run_layout_jobs(build_layout, work, jobs, "build-regions", progress, ray_address)
