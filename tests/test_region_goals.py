@@ -106,6 +106,50 @@ def test_reachable_target_gives_a_region_confirmed_by_independent_drake_ik(scene
         assert solve_ik_at_base(fresh, sub.target, p) is not None
 
 
+def test_arm_ball_prefilter_is_sound_against_drake(scene0):
+    """Balls sit exactly where the Drake bodies put them, and every configuration the ball test
+    calls colliding is in collision in Drake (no counterexample in 1500 random states near the
+    open fridge, where the arm meets shelves, walls and the door)."""
+    from mpahrl.ik.arm_spheres import ArmSpheres
+    from mpahrl.scene.obstacle_grid import ObstacleDistanceGrid
+    from sims.scenes.subtask_targets import apply_start_state, reset_state, subtask_targets
+    from sims.scenes.task_gen import load_embedded_task
+
+    env, twin, L = scene0
+    sub = next(s for s in subtask_targets(twin, L, load_embedded_task(0, "set_table")) if s.type == "pick" and s.target.name == "apple")
+    reset_state(twin, L)
+    apply_start_state(twin, sub)
+    chain, spec = ArmChain(twin.spec), twin.spec
+    balls = ArmSpheres.from_twin(twin, chain)
+    assert len(balls.radius) >= 20 and set(balls.link.tolist()) == set(range(9))
+    grid = ObstacleDistanceGrid.from_twin(twin, sub.target.position[:2], 1.7, exclude_bodies=sub.target.ignore_bodies,
+                                          robot_geometries=balls.geometries)
+    rng = np.random.default_rng(11)
+    n = 1500
+    tp = sub.target.p
+    base = np.stack([tp[0] + rng.uniform(-1.3, 1.3, n), tp[1] + rng.uniform(-1.3, 1.3, n), rng.uniform(-math.pi, math.pi, n)], 1)
+    lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
+    hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
+    qa = rng.uniform(lo, hi, (n, 8))
+    hit = balls.proven_colliding(grid, base, qa, chain)
+    assert 0.2 < hit.mean() < 0.95  # the test has teeth, and is not "everything collides"
+    W = balls.world_centers(base[:10], qa[:10], chain)
+    names = [spec.joints[j.name].child for j in chain.moving] + ["gripper_link"]
+    for i in range(n):
+        q = spec.rest_qpos.copy()
+        q[:3], q[chain.index_in_q] = base[i], qa[i]
+        twin.set_robot_q(q, validate=False)
+        if i < 10:
+            for k, name in enumerate(names):
+                X = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin.plant.GetBodyByName(name, twin.robot))
+                sel = balls.link == k
+                np.testing.assert_allclose(balls.center[sel] @ X.rotation().matrix().T + X.translation(), W[i, sel], atol=1e-9)
+        if hit[i]:
+            with twin.allow_gripper_contact(sub.target.ignore_bodies):
+                assert twin.has_collisions(), f"state {i}: proven colliding but Drake finds no collision"
+    reset_state(twin, L)
+
+
 def test_membership_and_distance_numpy_and_torch(drawer_region):
     import torch
 

@@ -24,12 +24,15 @@ def _rpy_matrix(r: float, p: float, y: float) -> np.ndarray:
     ])
 
 
-def _axis_angle(axis: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """(B, 3, 3) rotations about the fixed unit ``axis`` by angles ``q`` (B,)."""
+def _skew(axis: np.ndarray) -> np.ndarray:
     x, y, z = axis
-    K = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
-    s, c = np.sin(q)[:, None, None], np.cos(q)[:, None, None]
-    return np.eye(3) + s * K + (1 - c) * (K @ K)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (B, 3) arrays (np.cross is several times slower on small batches)."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,9 @@ class ArmChain:
         self.index_in_q = self.spec.indices(self.names)  # positions in the 15-D SAPIEN vector
         self.lower = self.spec.lower[self.index_in_q]
         self.upper = self.spec.upper[self.index_in_q]
+        self._kinds = [j.type for j in self.moving]
+        self._K = [_skew(j.axis) for j in self.joints]
+        self._R_origin = [None if np.array_equal(j.origin[:3, :3], np.eye(3)) else j.origin[:3, :3] for j in self.joints]
 
     def forward(self, qa: np.ndarray, with_jacobian: bool = False):
         """TCP pose in the base_link frame for arm configurations ``qa`` (B, 8).
@@ -72,36 +78,48 @@ class ArmChain:
         Returns ``(p (B,3), R (B,3,3))`` and, with ``with_jacobian``, the geometric Jacobian
         ``J (B, 6, 8)`` (linear rows first) in the base_link frame.
         """
-        qa = np.atleast_2d(qa)
-        B = qa.shape[0]
-        R = np.repeat(np.eye(3)[None], B, axis=0)
-        p = np.zeros((B, 3))
-        axes, origins, kinds = [], [], []
-        k = 0
-        for j in self.joints:
-            p = p + np.einsum("bij,j->bi", R, j.origin[:3, 3])
-            R = R @ j.origin[:3, :3]
-            if j.type == "fixed":
-                continue
-            a = np.einsum("bij,j->bi", R, j.axis)
-            axes.append(a)
-            origins.append(p.copy())
-            kinds.append(j.type)
-            if j.type == "prismatic":
-                p = p + a * qa[:, k : k + 1]
-            else:
-                R = R @ _axis_angle(j.axis, qa[:, k])
-            k += 1
+        p, R, axes, origins, _ = self._sweep(np.atleast_2d(qa), want_links=False)
         if not with_jacobian:
             return p, R
-        J = np.zeros((B, 6, len(self.moving)))
-        for i, (a, o, t) in enumerate(zip(axes, origins, kinds)):
+        J = np.zeros((p.shape[0], 6, len(self.moving)))
+        for i, (a, o, t) in enumerate(zip(axes, origins, self._kinds)):
             if t == "prismatic":
                 J[:, :3, i] = a
             else:
-                J[:, :3, i] = np.cross(a, p - o)
+                J[:, :3, i] = cross(a, p - o)
                 J[:, 3:, i] = a
         return p, R, J
+
+    def link_frames(self, qa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Frames of the moving joints' child links in base_link: ``(p (B, 8, 3), R (B, 8, 3, 3))``
+        (torso_lift_link ... wrist_roll_link), for geometric prefilters on the arm."""
+        _, _, _, _, links = self._sweep(np.atleast_2d(qa), want_links=True)
+        return np.stack([l[0] for l in links], axis=1), np.stack([l[1] for l in links], axis=1)
+
+    def _sweep(self, qa: np.ndarray, want_links: bool):
+        B = qa.shape[0]
+        R = np.broadcast_to(np.eye(3), (B, 3, 3)).copy()
+        p = np.zeros((B, 3))
+        axes, origins, links = [], [], []
+        k = 0
+        for j, K, R0 in zip(self.joints, self._K, self._R_origin):
+            p = p + R @ j.origin[:3, 3]
+            if R0 is not None:
+                R = R @ R0
+            if j.type == "fixed":
+                continue
+            a = R @ j.axis
+            axes.append(a)
+            origins.append(p)
+            if j.type == "prismatic":
+                p = p + a * qa[:, k : k + 1]
+            else:
+                RK = R @ K
+                R = R + np.sin(qa[:, k])[:, None, None] * RK + (1.0 - np.cos(qa[:, k]))[:, None, None] * (RK @ K)
+            if want_links:
+                links.append((p, R))
+            k += 1
+        return p, R, axes, origins, links
 
     def pan_axis_xy(self) -> np.ndarray:
         """xy of the shoulder-pan axis in base_link (vertical, independent of the torso)."""

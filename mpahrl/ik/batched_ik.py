@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpahrl.ik.arm_kinematics import ArmChain
+from mpahrl.ik.arm_kinematics import ArmChain, cross
 
 DOWN = np.array([0.0, 0.0, -1.0])
 
@@ -37,7 +37,7 @@ def approach_error(a: np.ndarray, mode: str, target_dir: np.ndarray | None):
     else:
         tgt = np.broadcast_to(target_dir, a.shape)
         ang = np.arccos(np.clip(np.sum(a * tgt, axis=1), -1, 1))
-    w = np.cross(a, tgt)  # rotation axis * sin(angle): rotates a towards tgt
+    w = cross(a, np.ascontiguousarray(tgt))  # rotation axis * sin(angle): rotates a towards tgt
     return ang, w
 
 

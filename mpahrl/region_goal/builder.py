@@ -11,6 +11,11 @@ within the allowed range"). The table is solved once per target height by batche
 pose is then confirmed by Drake: the full 15-D configuration is set in the scene twin, the
 TCP must be within ``tol_pos`` / ``tol_ang`` of the target and the robot collision-free (the
 gripper may touch the target body). Only confirmed poses enter G_r.
+
+Before Drake, a sound batched test drops the (pose, solution) pairs whose arm certainly
+collides (balls inside the link hulls vs an upper bound on the distance to the obstacles,
+:class:`_BallTest`): most candidate pairs drive the arm through furniture, and without the test
+they used up the Drake queries and the per-pose budget of ``max_solutions`` tries.
 """
 
 from __future__ import annotations
@@ -23,8 +28,10 @@ import numpy as np
 
 from mpahrl.ik import batched_ik
 from mpahrl.ik.arm_kinematics import ArmChain
+from mpahrl.ik.arm_spheres import ArmSpheres
 from mpahrl.ik.targets import ApproachFamily, GraspTarget
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
+from mpahrl.scene.obstacle_grid import ObstacleDistanceGrid
 from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked  # noqa: F401  (re-exported)
 
 PAN = "shoulder_pan_joint"
@@ -52,6 +59,8 @@ class RegionBuildConfig:
     tol_ang: float = math.radians(5.0)
     max_solutions: int = 4
     finger_opening: float = 0.045
+    collision_prefilter: bool = True
+    prefilter_res: float = 0.025
     seed: int = 0
 
     def grid(self, center) -> RegionGrid:
@@ -111,11 +120,13 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
     nr, nb = len(rho), len(betas)
     mode = {"down": "down", "horizontal": "horizontal", "azimuth": "dir"}[family.mode]
 
-    def problems(delta: float, cells: np.ndarray, n_per_cell: int):
+    def problems(delta, cells: np.ndarray, n_per_cell: int):
+        """Targets at bearing ``delta`` (scalar or one per cell) for every (rho, beta) cell."""
         r, b = cells[:, 0], cells[:, 1]
+        delta = np.broadcast_to(np.asarray(delta, dtype=np.float64), (len(cells),))
         P = np.zeros((len(cells), 3))
-        P[:, 0] = sx + rho[r] * math.cos(delta)
-        P[:, 1] = sy + rho[r] * math.sin(delta)
+        P[:, 0] = sx + rho[r] * np.cos(delta)
+        P[:, 1] = sy + rho[r] * np.sin(delta)
         P[:, 2] = z
         P = np.repeat(P, n_per_cell, axis=0)
         if family.mode == "down":
@@ -152,20 +163,26 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
             if k:
                 q0[r, b, 0], ok0[r, b, 0] = qq, True
     # continuation in the bearing offset: reach sideways, step by step from straight ahead
+    # (both sides in one batch)
     slots_q, slots_ok, slots_delta = [q0], [ok0], [np.zeros(S0)]
-    for sign in (1.0, -1.0):
-        prev_q, prev_ok = q0, ok0
-        for d in BEARING_STEPS:
-            best = np.argmax(prev_ok, axis=2)
-            seed_q = np.take_along_axis(prev_q, best[:, :, None, None], axis=2)[:, :, 0]
-            has = prev_ok.any(axis=2)
-            r = solve(sign * d, cells, seed_q.reshape(-1, seed_q.shape[-1]), 1)
-            qd = r.q.reshape(nr, nb, 1, -1)
-            okd = (r.ok.reshape(nr, nb) & has.reshape(nr, nb))[:, :, None]
-            slots_q.append(qd)
-            slots_ok.append(okd)
-            slots_delta.append(np.array([sign * d]))
-            prev_q, prev_ok = qd, okd
+    side_q, side_ok = {}, {}
+    prev_q, prev_ok = np.concatenate([q0, q0]), np.concatenate([ok0, ok0])  # rows: +side cells, then -side cells
+    two = np.concatenate([cells, cells])
+    for d in BEARING_STEPS:
+        best = np.argmax(prev_ok, axis=2)
+        seed_q = np.take_along_axis(prev_q, best[:, :, None, None], axis=2)[:, :, 0]
+        has = prev_ok.any(axis=2)
+        deltas = np.repeat([d, -d], len(cells))
+        r = solve(deltas, two, seed_q.reshape(-1, seed_q.shape[-1]), 1)
+        prev_q = r.q.reshape(2 * nr, nb, 1, -1)
+        prev_ok = (r.ok.reshape(2 * nr, nb) & has.reshape(2 * nr, nb))[:, :, None]
+        for sgn, half in ((1.0, slice(0, nr)), (-1.0, slice(nr, 2 * nr))):
+            side_q.setdefault(sgn, []).append(prev_q[half])
+            side_ok.setdefault(sgn, []).append(prev_ok[half])
+    for sgn in (1.0, -1.0):
+        slots_q += side_q[sgn]
+        slots_ok += side_ok[sgn]
+        slots_delta += [np.array([sgn * d]) for d in BEARING_STEPS]
     return _Table(family, rho, np.concatenate(slots_q, axis=2), np.concatenate(slots_ok, axis=2), betas,
                   np.concatenate(slots_delta))
 
@@ -197,8 +214,12 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
 
     # the base cannot stand where its inscribed disc meets an obstacle (exact, conservative)
     free_base = ~base_blocked(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
-    # candidate (pose, table entry) pairs: rho in range, pan within limits, approach allowed
+    # candidate (pose, table entry) pairs: rho in range, pan within limits, approach allowed,
+    # and not proven in collision by the balls inside the arm links (see _BallTest)
+    balls = _BallTest(twin, chain, target, cfg, base_height) if cfg.collision_prefilter else None
     cand_pose, cand_q = [], []
+    n_pre = {"collision": 0}
+    reachable = np.zeros(len(poses), dtype=bool)  # some table solution reaches the target from there
     for tab in tables:
         ir = np.rint((rho - tab.rho[0]) / (tab.rho[1] - tab.rho[0])).astype(np.int64)
         in_range = (ir >= 0) & (ir < len(tab.rho))
@@ -214,9 +235,17 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
                 idx = np.flatnonzero(okk)
                 if idx.size == 0:
                     continue
-                qa = tab.q[irc[idx], ib, k].copy()
+                reachable[idx] = True
+                qc = tab.q[:, ib, k].copy()  # canonical (pan of the table) solutions of every rho cell
+                qc[:, iroll] = _wrap(qc[:, iroll] + _closing_roll(chain, tab.q[:, ib, k], tab.family.closing))
+                if balls is not None:
+                    hit = balls.blocked(qc, irc[idx], pan[idx] - tab.q[irc[idx], ib, k, ipan], poses[idx])
+                    n_pre["collision"] += int(hit.sum())
+                    idx = idx[~hit]
+                    if idx.size == 0:
+                        continue
+                qa = qc[irc[idx]]
                 qa[:, ipan] = pan[idx]
-                qa[:, iroll] = _wrap(qa[:, iroll] + _closing_roll(chain, tab.q[irc[idx], ib, k], tab.family.closing))
                 cand_pose.append(idx)
                 cand_q.append(qa)
     mask = np.zeros(len(poses), dtype=bool)
@@ -261,22 +290,72 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
     q_arr = np.stack([q_members[i] for i in members]).astype(np.float32) if len(members) else np.zeros((0, spec.nq), np.float32)
     reason = ""
     if not len(members):
-        if not cand_pose:
+        if not reachable.any():
             reason = (f"target {target.name} at {np.round(target.p, 3).tolist()} is out of the arm's reach from every base "
                       f"pose in the {2 * cfg.half_size:.0f} m window (no IK solution at height {z:.2f} m)")
         else:
-            reason = (f"target {target.name}: {n_checked} kinematically reachable base poses were all in collision "
-                      "(target inside or behind an obstacle?)")
+            reason = (f"target {target.name}: all {int(reachable.sum())} kinematically reachable base poses are in collision "
+                      f"({n_pre['collision']} arm configurations proven colliding by the link balls, {n_checked} checked by Drake; "
+                      "target inside or behind an obstacle?)")
     meta = {
         "seconds": {"table": t_table, "total": time.perf_counter() - t0},
-        "n_candidates": int(len(np.unique(np.concatenate(cand_pose)))) if cand_pose else 0,
+        "n_candidates": int(reachable.sum()),
         "n_drake_checks": n_checked,
+        "n_proven_colliding": n_pre["collision"],
         "config": asdict(cfg),
     }
     return RegionGoal(grid, mask.reshape(grid.n_xy, grid.n_xy, grid.n_yaw), q_arr,
                       {"name": target.name, "kind": target.kind, "position": list(target.position),
                        "families": [asdict(f) for f in target.families], "ignore_bodies": list(target.ignore_bodies)},
                       reason, meta)
+
+
+_SPHERES: dict[int, ArmSpheres] = {}
+
+
+class _BallTest:
+    """Sound "proven in collision" test for candidate (pose, table entry) pairs.
+
+    The balls inside the arm links (:mod:`mpahrl.ik.arm_spheres`) are placed once per table
+    slot at its canonical solutions; a candidate only turns them about the vertical pan axis by
+    its pan angle (every link after the pan joint) and then by the base pose, so the test costs
+    a rotation and a distance-grid lookup per ball, no forward kinematics. A ball that certainly
+    meets an obstacle means Drake would reject the configuration too: G_r is unchanged, the
+    Drake queries are spent on candidates that can succeed.
+    """
+
+    def __init__(self, twin, chain: ArmChain, target: GraspTarget, cfg: RegionBuildConfig, base_height: float) -> None:
+        key = id(twin)
+        if key not in _SPHERES:
+            _SPHERES[key] = ArmSpheres.from_twin(twin, chain)
+        self.spheres, self.chain, self.base_height = _SPHERES[key], chain, base_height
+        self.grid = ObstacleDistanceGrid.from_twin(twin, target.position[:2], cfg.rho_max + 0.5, res=cfg.prefilter_res,
+                                                   exclude_bodies=target.ignore_bodies, robot_geometries=self.spheres.geometries)
+        self.pan_xy = chain.pan_axis_xy()
+
+    def blocked(self, q_canon: np.ndarray, cell: np.ndarray, dpan: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        C0 = self.spheres.world_centers(np.zeros((len(q_canon), 3)), q_canon, self.chain, self.base_height)
+        hit = np.zeros(len(cell), dtype=bool)
+        live = np.arange(len(cell))
+        # link by link from the gripper down: most candidates are settled by the first links
+        for link in np.unique(self.spheres.link)[::-1]:
+            if live.size == 0:
+                break
+            sel = np.flatnonzero(self.spheres.link == link)
+            C = C0[cell[live]][:, sel]
+            x, y = C[..., 0], C[..., 1]
+            if link >= 1:  # every link but torso_lift_link turns with the pan joint
+                px, py = self.pan_xy
+                c, s = np.cos(dpan[live])[:, None], np.sin(dpan[live])[:, None]
+                x, y = c * (x - px) - s * (y - py) + px, s * (x - px) + c * (y - py) + py
+            yaw = poses[live, 2]
+            c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+            W = np.stack([poses[live, 0:1] + c * x - s * y, poses[live, 1:2] + s * x + c * y, C[..., 2]], axis=-1)
+            d = self.grid.distance_upper_bound(W.reshape(-1, 3)).reshape(W.shape[:2])
+            h = np.any(d < self.spheres.radius[sel][None] - 2e-3, axis=1)
+            hit[live[h]] = True
+            live = live[~h]
+        return hit
 
 
 def _approach_ok(x_axis: np.ndarray, target: GraspTarget, tol: float) -> bool:

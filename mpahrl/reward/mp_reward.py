@@ -28,13 +28,22 @@ R_MP_MAX = 2.5
 
 
 class PathTracker:
-    """Per-env reference paths and progress; ``step(q)`` returns R_MP for (N, 11) configurations."""
+    """Per-env reference paths and progress; ``step(q)`` returns R_MP for (N, 11) configurations.
+
+    Buffers (set at reset, so that the per-step function is a dozen tensor ops): waypoints
+    padded past each path's end with ``lookahead + 2`` copies of its last one (the window never
+    needs clamping: a padded waypoint is the goal again), the yaw column stored shifted by +pi
+    (the wrapped yaw difference is then one in-place remainder), and 0.5 * s_k / L_path per
+    waypoint (the progress term is one lookup).
+    """
 
     def __init__(self, num_envs: int, device, spacing: float = 0.05, tolerance: float = 0.15, lookahead: int = 20) -> None:
         self.n, self.device = num_envs, torch.device(device)
         self.spacing, self.tolerance, self.lookahead = spacing, tolerance, lookahead
-        self.waypoints = torch.zeros((num_envs, 2, 11), device=self.device)
-        self.arc = torch.zeros((num_envs, 2), device=self.device)
+        self._pad = lookahead + 2
+        self.waypoints = torch.zeros((num_envs, 1 + self._pad, 11), device=self.device)  # yaw column + pi
+        self.arc = torch.zeros((num_envs, 1 + self._pad), device=self.device)
+        self._progress_term = torch.zeros((num_envs, 1 + self._pad), device=self.device)  # 0.5 * arc / length
         self.last = torch.zeros(num_envs, dtype=torch.long, device=self.device)  # K per env
         self.length = torch.ones(num_envs, device=self.device)
         self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
@@ -53,11 +62,12 @@ class PathTracker:
                 a = torch.as_tensor(d.arc_length, dtype=torch.float32, device=self.device)
                 cache[id(p)] = (p, w, a)  # the path is kept so that its id stays unique
             dense.append(None if p is None else cache[id(p)][1:])
-        k_max = max([self.waypoints.shape[1]] + [len(d[0]) for d in dense if d is not None])
+        k_max = max([self.waypoints.shape[1]] + [len(d[0]) + self._pad for d in dense if d is not None])
         if k_max > self.waypoints.shape[1]:  # grow the padded buffers
             pad = k_max - self.waypoints.shape[1]
             self.waypoints = torch.cat([self.waypoints, self.waypoints[:, -1:].repeat(1, pad, 1)], dim=1)
             self.arc = torch.cat([self.arc, self.arc[:, -1:].repeat(1, pad)], dim=1)
+            self._progress_term = torch.cat([self._progress_term, self._progress_term[:, -1:].repeat(1, pad)], dim=1)
         for e, d in zip(env_idx.tolist(), dense):
             self.progress[e] = 0
             if d is None:
@@ -66,15 +76,17 @@ class PathTracker:
             w, a = d
             K = len(w)
             self.waypoints[e, :K], self.waypoints[e, K:] = w, w[-1]
+            self.waypoints[e, :, 2] += math.pi
             self.arc[e, :K], self.arc[e, K:] = a, a[-1]
             self.last[e] = K - 1
             self.length[e] = max(float(a[-1]), 1e-6)
+            self._progress_term[e] = 0.5 * self.arc[e] / self.length[e]
             self.has_path[e] = True
 
     def step(self, q: torch.Tensor) -> torch.Tensor:
         """Update progress with (N, 11) ``q`` and return R_MP (0 where there is no path)."""
-        r, self.progress = _mp_step(self.waypoints, self.arc, self.last, self.length, self.progress, self.has_path,
-                                    q.to(self.waypoints.dtype), self._window, self._rows, float(self.tolerance))
+        r, self.progress = _mp_step(self.waypoints, self._progress_term, self.progress, self.has_path,
+                                    q.to(self.waypoints.dtype), self._window, float(self.tolerance))
         return r
 
     def s_traj(self) -> torch.Tensor:
@@ -89,19 +101,22 @@ class PathTracker:
             self.progress = saved
 
 
-def _mp_step(wp: torch.Tensor, arc: torch.Tensor, last: torch.Tensor, length: torch.Tensor, progress: torch.Tensor,
-             has_path: torch.Tensor, q: torch.Tensor, window: torch.Tensor, rows: torch.Tensor, tol: float):
+_TWO_PI = 2.0 * math.pi
+
+
+def _mp_step(wp: torch.Tensor, progress_term: torch.Tensor, progress: torch.Tensor, has_path: torch.Tensor,
+             q: torch.Tensor, window: torch.Tensor, tol: float):
     """One batched R_MP step (see the module docstring); returns (R_MP, new progress).
 
-    ``window`` holds lookahead + 2 offsets: the nearest waypoint is searched among the first
-    lookahead + 1, and the entry after the nearest is its target w_{min(j+1, K)}."""
-    idx = torch.minimum(progress[:, None] + window, last[:, None])  # (N, W + 2)
-    d = wp[rows[:, None], idx] - q[:, None]
-    d[..., 2] = torch.remainder(d[..., 2] + math.pi, 2 * math.pi) - math.pi
-    dist = torch.linalg.norm(d, dim=-1)
-    dmin, arg = dist[:, :-1].min(dim=1)
-    j = idx[rows, arg]
-    progress = torch.where(dmin <= tol, torch.maximum(progress, j), progress)
-    d_t = dist[rows, arg + 1]
-    r = 2.0 * (1.0 - torch.tanh(2.0 * d_t)) + 0.5 * arc[rows, progress] / length
-    return r * has_path, progress
+    ``window`` holds lookahead + 2 offsets: the nearest waypoint j is searched among the first
+    lookahead + 1 (never behind the progress, so j >= k_{t-1}), and the entry after it is the
+    target w_{j+1} (past the end, a padded copy of the goal). ``wp``'s yaw column is stored
+    +pi, so ``remainder(w_yaw + pi - q_yaw, 2 pi) - pi`` is the wrapped yaw difference."""
+    idx = progress[:, None] + window  # (N, W + 2)
+    d = torch.gather(wp, 1, idx.unsqueeze(-1).expand(-1, -1, wp.shape[-1])).sub_(q[:, None])
+    d[..., 2].remainder_(_TWO_PI).sub_(math.pi)
+    dist = torch.linalg.vector_norm(d, dim=-1)
+    dmin, arg = dist[:, :-1].min(dim=1, keepdim=True)
+    progress = torch.where(dmin <= tol, idx.gather(1, arg), progress[:, None])  # a running maximum: j >= progress
+    r = torch.tanh(dist.gather(1, arg + 1).mul_(2.0)).mul_(-2.0).add_(progress_term.gather(1, progress)).add_(2.0)
+    return r.squeeze(1).mul_(has_path), progress.squeeze(1)

@@ -185,8 +185,9 @@ class ScriptedExpert:
                 self.ai, self.count = self.ai - 1, 0
                 if self.ai < 0 or self.sub in ("open", "close"):
                     self.phase = "hold"
-        if self.phase == "hold":
-            a = self._joint_action(q, self.rest_arm) * 0.5
+        if self.phase == "hold":  # full speed back to rest, gently at the end (static needs |qvel| <= 0.2)
+            far = not self._arm_reached(q, self.rest_arm, 0.05)
+            a = self._joint_action(q, self.rest_arm) * (1.0 if far else 0.5)
         a[g] = self.grip
         return torch.as_tensor(a, dtype=torch.float32)
 

@@ -1,0 +1,119 @@
+"""A 3-D voxel grid that bounds the distance from any point to the scene's obstacles from
+above, for sound "proven in collision" prefilters.
+
+Voxel centres that lie inside an obstacle geometry (exact point-in-shape tests on the Drake
+twin's boxes, spheres, cylinders, capsules and convex hulls) are *obstacle points*. A Euclidean
+distance transform gives, for every voxel centre c, the distance to the nearest obstacle point.
+For a query point p snapped to its nearest centre c, ``|p - c| + edt(c)`` is the length of a
+path from p to a point inside an obstacle, hence an upper bound on p's true distance to the
+obstacles. A ball of radius r around p therefore certainly meets an obstacle when that bound
+is below r. Shapes of other types are left out, which only weakens the bound's use, never its
+soundness.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class ObstacleDistanceGrid:
+    origin: np.ndarray  # (3,) centre of voxel (0, 0, 0)
+    res: float
+    edt: np.ndarray  # (nx, ny, nz) float32, distance (m) to the nearest obstacle point; inf where none
+
+    @classmethod
+    def from_twin(cls, twin, center_xy, half_xy: float, z_range: tuple[float, float] = (-0.05, 2.0), res: float = 0.025,
+                  exclude_bodies: tuple[str, ...] = (), robot_geometries=()) -> "ObstacleDistanceGrid":
+        """Grid over ``center_xy`` +- ``half_xy`` and ``z_range`` of the twin's scene at its current
+        state. ``exclude_bodies`` (e.g. the object to grasp) are left out, and so is every scene
+        geometry that a collision filter exempts from any of ``robot_geometries``."""
+        from scipy.ndimage import distance_transform_edt
+
+        origin = np.array([center_xy[0] - half_xy, center_xy[1] - half_xy, z_range[0]], dtype=np.float64)
+        n = np.array([int(math.ceil(2 * half_xy / res)) + 1] * 2 + [int(math.ceil((z_range[1] - z_range[0]) / res)) + 1])
+        occ = np.zeros(tuple(n), dtype=bool)
+        insp = twin.scene_graph.model_inspector()
+        qo = twin.query_object()
+        skip = {g for b in exclude_bodies for g in twin.entities[b].geometries}
+        robot_geometries = list(robot_geometries)
+        for g in twin.scene_geometries():
+            if g in skip or any(insp.CollisionFiltered(g, r) for r in robot_geometries):
+                continue
+            X = qo.GetPoseInWorld(g)
+            inside = _inside_fn(insp.GetShape(g))
+            if inside is None:
+                continue
+            R, t = X.rotation().matrix(), X.translation()
+            lo, hi = _world_aabb(insp.GetShape(g), R, t)
+            i0 = np.maximum(np.floor((lo - origin) / res).astype(int), 0)
+            i1 = np.minimum(np.ceil((hi - origin) / res).astype(int) + 1, n)
+            if np.any(i1 <= i0):
+                continue
+            axes = [origin[k] + res * np.arange(i0[k], i1[k]) for k in range(3)]
+            P = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+            local = (P - t) @ R  # world -> geometry frame
+            block = occ[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]]
+            block |= inside(local).reshape(block.shape)
+        if occ.any():
+            edt = distance_transform_edt(~occ, sampling=res).astype(np.float32)
+        else:
+            edt = np.full(occ.shape, np.inf, dtype=np.float32)
+        return cls(origin, float(res), edt)
+
+    def distance_upper_bound(self, points: np.ndarray) -> np.ndarray:
+        """(N,) upper bounds on the distance from ``points`` (N, 3) to the obstacles (inf outside the grid)."""
+        f = (points - self.origin) * (1.0 / self.res)
+        idx = np.rint(f)
+        snap = np.sqrt(np.einsum("ij,ij->i", f - idx, f - idx)) * self.res
+        idx = idx.astype(np.int64)
+        n = self.edt.shape
+        ok = (idx[:, 0] >= 0) & (idx[:, 0] < n[0]) & (idx[:, 1] >= 0) & (idx[:, 1] < n[1]) & (idx[:, 2] >= 0) & (idx[:, 2] < n[2])
+        flat = np.where(ok, (idx[:, 0] * n[1] + idx[:, 1]) * n[2] + idx[:, 2], 0)
+        d = self.edt.reshape(-1)[flat].astype(np.float64) * (1.0 + 1e-6) + snap
+        return np.where(ok, d, np.inf)
+
+
+_EPS = 1e-9
+
+
+def _inside_fn(shape):
+    """Strict point-in-shape test in the geometry frame, or None for shapes not handled."""
+    name = type(shape).__name__
+    if name == "Box":
+        h = np.array([shape.width(), shape.depth(), shape.height()]) / 2 - _EPS
+        return lambda P: np.all(np.abs(P) < h, axis=1)
+    if name == "Sphere":
+        r = shape.radius() - _EPS
+        return lambda P: np.einsum("ij,ij->i", P, P) < r * r
+    if name == "Cylinder":
+        r, hl = shape.radius() - _EPS, shape.length() / 2 - _EPS
+        return lambda P: (P[:, 0] ** 2 + P[:, 1] ** 2 < r * r) & (np.abs(P[:, 2]) < hl)
+    if name == "Capsule":
+        r, hl = shape.radius() - _EPS, shape.length() / 2
+
+        def capsule(P):
+            z = np.clip(P[:, 2], -hl, hl)
+            return P[:, 0] ** 2 + P[:, 1] ** 2 + (P[:, 2] - z) ** 2 < r * r
+        return capsule
+    if name == "Convex":
+        from scipy.spatial import ConvexHull
+
+        hull = shape.GetConvexHull()
+        V = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
+        try:
+            eq = ConvexHull(V).equations  # n . x + d <= 0 inside, |n| = 1
+        except Exception:  # degenerate (flat) hull: no interior points
+            return None
+        return lambda P: np.all(P @ eq[:, :3].T + eq[:, 3] < -_EPS, axis=1)
+    return None
+
+
+def _world_aabb(shape, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    from mpahrl.scene.footprint import _local_points
+
+    W = _local_points(shape) @ R.T + t
+    return W.min(axis=0), W.max(axis=0)
