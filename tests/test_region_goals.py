@@ -52,6 +52,19 @@ def test_batched_ik_reaches_reachable_targets(spec):
     assert np.all(res.q[:, lim] >= lo[lim] - 1e-9) and np.all(res.q[:, lim] <= hi[lim] + 1e-9)
 
 
+def test_batched_ik_tilted_side_approach(spec):
+    """The region tables' tilted side grasps: any azimuth, approach axis 3.5 deg below the horizontal."""
+    chain = ArmChain(spec)
+    sx, sy = chain.pan_axis_xy()
+    P = np.array([[sx + r, sy, 0.8] for r in np.linspace(0.45, 0.7, 6)])
+    rest = np.repeat(spec.rest_qpos[chain.index_in_q][None], len(P), axis=0)
+    e = -math.radians(3.5)
+    res = batched_ik.solve(chain, P, "horizontal", rest, iters=150, elevation=np.full(len(P), e))
+    assert res.ok.mean() >= 0.5  # one seed (rest); the tables add seeds and continuation
+    _, R = chain.forward(res.q[res.ok])
+    np.testing.assert_allclose(np.arcsin(R[:, 2, 0]), e, atol=math.radians(2.0))
+
+
 def test_base_inscribed_disc_is_inside_the_base_hull():
     import trimesh
     from scipy.spatial import ConvexHull

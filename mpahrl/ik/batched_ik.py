@@ -25,15 +25,19 @@ class IKResult:
     ok: np.ndarray  # (B,) bool: within tolerance and limits
 
 
-def approach_error(a: np.ndarray, mode: str, target_dir: np.ndarray | None):
-    """Angle error (B,) and a rotation-vector residual (B, 3) for the approach axis ``a``."""
+def approach_error(a: np.ndarray, mode: str, target_dir: np.ndarray | None, elevation=0.0):
+    """Angle error (B,) and a rotation-vector residual (B, 3) for the approach axis ``a``
+    (``"horizontal"``: any azimuth at ``elevation`` rad above the horizontal, scalar or (B,))."""
     if mode == "horizontal":
         z = np.array([0.0, 0.0, 1.0])
         s = a @ z  # sin of elevation
-        ang = np.abs(np.arcsin(np.clip(s, -1, 1)))
+        ang = np.abs(np.arcsin(np.clip(s, -1, 1)) - elevation)
         horiz = a - s[:, None] * z
         n = np.linalg.norm(horiz, axis=1, keepdims=True)
         tgt = np.where(n > 1e-9, horiz / np.maximum(n, 1e-12), np.array([1.0, 0.0, 0.0]))
+        if np.any(elevation):
+            e = np.asarray(elevation, dtype=np.float64).reshape(-1, 1) if np.ndim(elevation) else elevation
+            tgt = tgt * np.cos(e) + z * np.sin(e)
     else:
         tgt = np.broadcast_to(target_dir, a.shape)
         ang = np.arccos(np.clip(np.sum(a * tgt, axis=1), -1, 1))
@@ -43,7 +47,8 @@ def approach_error(a: np.ndarray, mode: str, target_dir: np.ndarray | None):
 
 def solve(chain: ArmChain, target_pos: np.ndarray, mode: str, q0: np.ndarray, target_dir: np.ndarray | None = None,
           free: np.ndarray | None = None, iters: int = 60, lam: float = 0.05, w_ang: float = 0.5,
-          tol_pos: float = 2e-3, tol_ang: float = np.deg2rad(2.0), max_step: float = 0.25) -> IKResult:
+          tol_pos: float = 2e-3, tol_ang: float = np.deg2rad(2.0), max_step: float = 0.25,
+          elevation=0.0) -> IKResult:
     """Solve B problems at once. ``target_pos`` (B,3) and ``target_dir`` (B,3) or (3,) are in the
     base_link frame; ``free`` (8,) masks the joints IK may move (others stay at ``q0``)."""
     q = np.array(q0, dtype=np.float64, copy=True)
@@ -59,7 +64,8 @@ def solve(chain: ArmChain, target_pos: np.ndarray, mode: str, q0: np.ndarray, ta
         p, R, J = chain.forward(q[idx], with_jacobian=True)
         a = R[:, :, 0]
         ep = target_pos[idx] - p
-        ang, w = approach_error(a, mode, None if target_dir is None else (target_dir[idx] if np.ndim(target_dir) == 2 else target_dir))
+        ang, w = approach_error(a, mode, None if target_dir is None else (target_dir[idx] if np.ndim(target_dir) == 2 else target_dir),
+                                elevation[idx] if np.ndim(elevation) else elevation)
         P = np.eye(3)[None] - a[:, :, None] * a[:, None, :]  # roll about the approach axis is free
         Jw = P @ J[:, 3:, :]
         Jf = np.concatenate([J[:, :3, :], w_ang * Jw], axis=1)[:, :, free]
@@ -75,7 +81,7 @@ def solve(chain: ArmChain, target_pos: np.ndarray, mode: str, q0: np.ndarray, ta
         q[idx] = np.where(done[:, None], q[idx], qn)
         active[idx[done]] = False
     p, R = chain.forward(q)
-    ang, _ = approach_error(R[:, :, 0], mode, target_dir)
+    ang, _ = approach_error(R[:, :, 0], mode, target_dir, elevation)
     pos_err = np.linalg.norm(target_pos - p, axis=1)
     ok = (pos_err < tol_pos) & (ang < tol_ang)
     q[:, cont] = (q[:, cont] + np.pi) % (2 * np.pi) - np.pi

@@ -52,15 +52,24 @@ class RegionBuildConfig:
     rho_step: float = 0.01
     rho_min: float = 0.05
     rho_max: float = 1.25
-    n_seeds: int = 8
+    n_seeds: int = 4
     fill_rounds: int = 3
     ik_iters: int = 80
     tol_pos: float = 0.01
     tol_ang: float = math.radians(5.0)
     max_solutions: int = 4
     finger_opening: float = 0.045
+    approach_tilt_deg: float = 3.5
+    """Top-down and side solutions are tabulated twice: exact, and with the approach tilted this
+    far (top-down: outwards, side: downwards); the table's 1 deg plus the tilt stays inside
+    ``tol_ang`` (5 deg). Near the edge of the reach the tilt is what makes a grasp possible,
+    and brute force finds those."""
+    table_tol_pos: float = 0.004
+    """Largest TCP error of a table solution: with the rho lookup's <= rho_step / 2 it stays
+    inside ``tol_pos``; solutions converge to 1 mm wherever the target is reachable, the slack
+    matters only at the edge of the reach."""
     collision_prefilter: bool = True
-    prefilter_res: float = 0.025
+    prefilter_res: float = 0.015
     seed: int = 0
 
     def grid(self, center) -> RegionGrid:
@@ -69,7 +78,8 @@ class RegionBuildConfig:
 
 @dataclass
 class _Table:
-    """Canonical solutions: q[cell, k] (8,) with pan = 0, ok[cell, k]; beta[k] approach azimuth."""
+    """Canonical solutions: q[rho, beta, k] (8,) with pan = 0, ok[rho, beta, k]; beta: the handle
+    approach azimuth (handles) or the approach tilt (top-down, side); delta[k]: bearing offset."""
 
     family: ApproachFamily
     rho: np.ndarray
@@ -97,13 +107,15 @@ def build_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBu
     """The canonical reachability table of ``family`` at height ``z`` (base frame), memoised
     per process: targets at the same height (objects on one table) share it."""
     key = (family, round(z, 4), cfg.rho_step, cfg.rho_min, cfg.rho_max, cfg.n_seeds, cfg.fill_rounds,
-           cfg.ik_iters, cfg.seed)
+           cfg.ik_iters, cfg.seed, cfg.approach_tilt_deg, cfg.table_tol_pos)
     if key not in _TABLES:
         _TABLES[key] = _solve_table(chain, family, z, cfg)
     return _TABLES[key]
 
 
 def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> _Table:
+    """Cells (rho, beta): for handles beta is the approach azimuth relative to the arm's
+    direction, for top-down and side grasps the approach tilt (0 and ``approach_tilt_deg``)."""
     rng = np.random.default_rng([cfg.seed, int(round(z * 1000))])
     rest = chain.spec.rest_qpos[chain.index_in_q]
     lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
@@ -115,10 +127,13 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
     free = np.ones(len(chain.names), dtype=bool)
     free[[ipan, iroll]] = False
     rho = np.arange(cfg.rho_min, cfg.rho_max + 1e-9, cfg.rho_step)
-    betas = HANDLE_BETAS if family.mode == "azimuth" else np.zeros(1)
+    if family.mode == "azimuth":
+        betas = HANDLE_BETAS
+    else:
+        betas = np.radians([0.0, cfg.approach_tilt_deg]) if cfg.approach_tilt_deg else np.zeros(1)
     sx, sy = chain.pan_axis_xy()
     nr, nb = len(rho), len(betas)
-    mode = {"down": "down", "horizontal": "horizontal", "azimuth": "dir"}[family.mode]
+    mode = {"down": "dir", "horizontal": "horizontal", "azimuth": "dir"}[family.mode]
 
     def problems(delta, cells: np.ndarray, n_per_cell: int):
         """Targets at bearing ``delta`` (scalar or one per cell) for every (rho, beta) cell."""
@@ -129,16 +144,18 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
         P[:, 1] = sy + rho[r] * np.sin(delta)
         P[:, 2] = z
         P = np.repeat(P, n_per_cell, axis=0)
-        if family.mode == "down":
-            return P, batched_ik.DOWN
-        if family.mode == "horizontal":
-            return P, None
-        ang = np.repeat(betas[b] + delta, n_per_cell)
-        return P, np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1)
+        d, tb = np.repeat(delta, n_per_cell), np.repeat(betas[b], n_per_cell)
+        if family.mode == "down":  # tilted outwards (away from the pan axis) by the cell's tilt
+            return P, np.stack([np.sin(tb) * np.cos(d), np.sin(tb) * np.sin(d), -np.cos(tb)], axis=1), 0.0
+        if family.mode == "horizontal":  # pointing down by the cell's tilt
+            return P, None, -tb
+        ang = tb + d
+        return P, np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1), 0.0
 
     def solve(delta, cells, Q0, n_per_cell):
-        P, D = problems(delta, cells, n_per_cell)
-        return batched_ik.solve(chain, P, mode, Q0, D, free=free, iters=cfg.ik_iters, tol_pos=2e-3, tol_ang=math.radians(1.0))
+        P, D, elevation = problems(delta, cells, n_per_cell)
+        return batched_ik.solve(chain, P, mode, Q0, D, free=free, iters=cfg.ik_iters, tol_pos=cfg.table_tol_pos,
+                                tol_ang=math.radians(1.0), elevation=elevation)
 
     cells = np.array([(r, b) for r in range(nr) for b in range(nb)])
     S0 = len(seeds)
@@ -334,7 +351,17 @@ class _BallTest:
         self.pan_xy = chain.pan_axis_xy()
 
     def blocked(self, q_canon: np.ndarray, cell: np.ndarray, dpan: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """(n,) True where candidate i (table cell ``cell[i]`` of a slot whose canonical
+        solutions are ``q_canon``, turned by ``dpan[i]`` at base pose ``poses[i]``) certainly collides."""
         C0 = self.spheres.world_centers(np.zeros((len(q_canon), 3)), q_canon, self.chain, self.base_height)
+        px, py = self.pan_xy
+        C0[..., 0] -= np.where(self.spheres.link >= 1, px, 0.0)  # arm balls relative to the pan axis
+        C0[..., 1] -= np.where(self.spheres.link >= 1, py, 0.0)
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        # arm balls: W = base + R(yaw) pan_xy + R(yaw + dpan) c'; torso balls: W = base + R(yaw) c
+        tx, ty = poses[:, 0] + c * px - s * py, poses[:, 1] + s * px + c * py
+        phi = poses[:, 2] + dpan
+        cp, sp = np.cos(phi), np.sin(phi)
         hit = np.zeros(len(cell), dtype=bool)
         live = np.arange(len(cell))
         # link by link from the gripper down: most candidates are settled by the first links
@@ -342,15 +369,12 @@ class _BallTest:
             if live.size == 0:
                 break
             sel = np.flatnonzero(self.spheres.link == link)
-            C = C0[cell[live]][:, sel]
-            x, y = C[..., 0], C[..., 1]
-            if link >= 1:  # every link but torso_lift_link turns with the pan joint
-                px, py = self.pan_xy
-                c, s = np.cos(dpan[live])[:, None], np.sin(dpan[live])[:, None]
-                x, y = c * (x - px) - s * (y - py) + px, s * (x - px) + c * (y - py) + py
-            yaw = poses[live, 2]
-            c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-            W = np.stack([poses[live, 0:1] + c * x - s * y, poses[live, 1:2] + s * x + c * y, C[..., 2]], axis=-1)
+            C = C0[cell[live][:, None], sel[None, :]]  # (n, k, 3)
+            if link >= 1:
+                ox, oy, cc, ss = tx[live, None], ty[live, None], cp[live, None], sp[live, None]
+            else:
+                ox, oy, cc, ss = poses[live, 0:1], poses[live, 1:2], c[live, None], s[live, None]
+            W = np.stack([ox + cc * C[..., 0] - ss * C[..., 1], oy + ss * C[..., 0] + cc * C[..., 1], C[..., 2]], axis=-1)
             d = self.grid.distance_upper_bound(W.reshape(-1, 3)).reshape(W.shape[:2])
             h = np.any(d < self.spheres.radius[sel][None] - 2e-3, axis=1)
             hit[live[h]] = True
