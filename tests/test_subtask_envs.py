@@ -142,6 +142,14 @@ def test_r_mp_is_maximal_on_the_path_and_decreases_away(spec):
     assert float(t.peek(w[-1:])[0]) == pytest.approx(2.5, abs=1e-5)  # at the goal: R_IK = 2 and full progress
 
 
+def test_r_mp_is_zero_without_a_path(spec):
+    t, w = _tracker(spec)
+    t.set_paths(torch.tensor([0]), [None])  # e.g. planning failed for this episode
+    for k in (0, len(w) // 2, len(w) - 1):
+        assert float(t.step(w[k : k + 1])[0]) == 0.0
+    assert int(t.progress[0]) == 0 and not bool(t.has_path[0])
+
+
 def test_progress_cannot_be_farmed_by_oscillating(spec):
     t, w = _tracker(spec)
     for k in range(0, 10):

@@ -23,6 +23,8 @@ import math
 
 import torch
 
+_FAR = 1.0e6
+"""Waypoint coordinate of envs without a path (see PathTracker)."""
 R_MP_MAX = 2.5
 """Upper bound of R_MP (R_IK <= 2, progress term <= 0.5): used to normalise rewards."""
 
@@ -33,17 +35,19 @@ class PathTracker:
     Buffers (set at reset, so that the per-step function is a dozen tensor ops): waypoints
     padded past each path's end with ``lookahead + 2`` copies of its last one (the window never
     needs clamping: a padded waypoint is the goal again), the yaw column stored shifted by +pi
-    (the wrapped yaw difference is then one in-place remainder), and 0.5 * s_k / L_path per
-    waypoint (the progress term is one lookup).
+    (the wrapped yaw difference is then one in-place remainder), and 2 + 0.5 * s_k / L_path per
+    waypoint (so R_MP = that - 2 tanh(2 d_t) is one lookup and one fused op). An env without a
+    path gets waypoints at ``_FAR`` and the constant 2: its d_t is huge, tanh is 1, R_MP is 0
+    and progress never moves, with no per-step masking.
     """
 
     def __init__(self, num_envs: int, device, spacing: float = 0.05, tolerance: float = 0.15, lookahead: int = 20) -> None:
         self.n, self.device = num_envs, torch.device(device)
         self.spacing, self.tolerance, self.lookahead = spacing, tolerance, lookahead
         self._pad = lookahead + 2
-        self.waypoints = torch.zeros((num_envs, 1 + self._pad, 11), device=self.device)  # yaw column + pi
+        self.waypoints = torch.full((num_envs, 1 + self._pad, 11), _FAR, device=self.device)  # yaw column + pi
         self.arc = torch.zeros((num_envs, 1 + self._pad), device=self.device)
-        self._progress_term = torch.zeros((num_envs, 1 + self._pad), device=self.device)  # 0.5 * arc / length
+        self._progress_term = torch.full((num_envs, 1 + self._pad), 2.0, device=self.device)  # 2 + 0.5 * arc / length
         self.last = torch.zeros(num_envs, dtype=torch.long, device=self.device)  # K per env
         self.length = torch.ones(num_envs, device=self.device)
         self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
@@ -72,6 +76,7 @@ class PathTracker:
             self.progress[e] = 0
             if d is None:
                 self.has_path[e] = False
+                self.waypoints[e], self._progress_term[e] = _FAR, 2.0
                 continue
             w, a = d
             K = len(w)
@@ -80,13 +85,13 @@ class PathTracker:
             self.arc[e, :K], self.arc[e, K:] = a, a[-1]
             self.last[e] = K - 1
             self.length[e] = max(float(a[-1]), 1e-6)
-            self._progress_term[e] = 0.5 * self.arc[e] / self.length[e]
+            self._progress_term[e] = 2.0 + 0.5 * self.arc[e] / self.length[e]
             self.has_path[e] = True
 
     def step(self, q: torch.Tensor) -> torch.Tensor:
         """Update progress with (N, 11) ``q`` and return R_MP (0 where there is no path)."""
-        r, self.progress = _mp_step(self.waypoints, self._progress_term, self.progress, self.has_path,
-                                    q.to(self.waypoints.dtype), self._window, float(self.tolerance))
+        r, self.progress = _mp_step(self.waypoints, self._progress_term, self.progress, q.to(self.waypoints.dtype),
+                                    self._window, float(self.tolerance))
         return r
 
     def s_traj(self) -> torch.Tensor:
@@ -104,8 +109,8 @@ class PathTracker:
 _TWO_PI = 2.0 * math.pi
 
 
-def _mp_step(wp: torch.Tensor, progress_term: torch.Tensor, progress: torch.Tensor, has_path: torch.Tensor,
-             q: torch.Tensor, window: torch.Tensor, tol: float):
+def _mp_step(wp: torch.Tensor, progress_term: torch.Tensor, progress: torch.Tensor, q: torch.Tensor,
+             window: torch.Tensor, tol: float):
     """One batched R_MP step (see the module docstring); returns (R_MP, new progress).
 
     ``window`` holds lookahead + 2 offsets: the nearest waypoint j is searched among the first
@@ -118,5 +123,5 @@ def _mp_step(wp: torch.Tensor, progress_term: torch.Tensor, progress: torch.Tens
     dist = torch.linalg.vector_norm(d, dim=-1)
     dmin, arg = dist[:, :-1].min(dim=1, keepdim=True)
     progress = torch.where(dmin <= tol, idx.gather(1, arg), progress[:, None])  # a running maximum: j >= progress
-    r = torch.tanh(dist.gather(1, arg + 1).mul_(2.0)).mul_(-2.0).add_(progress_term.gather(1, progress)).add_(2.0)
-    return r.squeeze(1).mul_(has_path), progress.squeeze(1)
+    r = torch.add(progress_term.gather(1, progress), torch.tanh(dist.gather(1, arg + 1).mul_(2.0)), alpha=-2.0)
+    return r.squeeze(1), progress.squeeze(1)
