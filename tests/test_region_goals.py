@@ -205,6 +205,11 @@ def test_storage_round_trip_and_hash_mismatch(tmp_path, drawer_region):
         load_region(path, rh, "0" * 64)
     with pytest.raises(StaleRegionMapError, match="different robot model"):
         load_region(path, "f" * 64, scene_hash)
+    from dataclasses import asdict
+
+    load_region(path, rh, scene_hash, asdict(RegionBuildConfig()))  # built with the defaults
+    with pytest.raises(StaleRegionMapError, match=r"other region-builder parameters \(max_solutions\)"):
+        load_region(path, rh, scene_hash, asdict(RegionBuildConfig(max_solutions=2)))
     path.write_bytes(b"not a map")
     with pytest.raises(StaleRegionMapError, match="not a readable region map"):
         load_region(path)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 
@@ -69,7 +69,7 @@ def build_layout(job: BuildJob) -> BuildResult:
                 scene_hash = twin.scene_fingerprint()
                 if path.is_file() and not job.force:
                     try:
-                        load_region(path, robot_hash, scene_hash)
+                        load_region(path, robot_hash, scene_hash, asdict(cfg))
                         res.skipped.append(label)
                         continue
                     except StaleRegionMapError:

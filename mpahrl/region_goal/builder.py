@@ -59,11 +59,14 @@ class RegionBuildConfig:
     tol_ang: float = math.radians(5.0)
     max_solutions: int = 4
     finger_opening: float = 0.045
-    approach_tilt_deg: float = 3.5
-    """Top-down and side solutions are tabulated twice: exact, and with the approach tilted this
-    far (top-down: outwards, side: downwards); the table's 1 deg plus the tilt stays inside
-    ``tol_ang`` (5 deg). Near the edge of the reach the tilt is what makes a grasp possible,
-    and brute force finds those."""
+    approach_tilts_deg: tuple[float, ...] = (0.0, 4.0)
+    """Top-down and side solutions are tabulated at each of these approach tilts (top-down:
+    outwards > 0, inwards < 0; side: downwards > 0, upwards < 0); a tilt plus the table's
+    ``table_tol_ang_deg`` stays inside ``tol_ang`` (5 deg). Near the edges of the workspace the
+    tilt is what makes a grasp possible, and brute force finds those. (Inward / upward tilts
+    were tried: they found no extra poses on the benchmark targets and, by spending the
+    per-pose tries, lost some.)"""
+    table_tol_ang_deg: float = 0.75
     table_tol_pos: float = 0.004
     """Largest TCP error of a table solution: with the rho lookup's <= rho_step / 2 it stays
     inside ``tol_pos``; solutions converge to 1 mm wherever the target is reachable, the slack
@@ -107,7 +110,8 @@ def build_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBu
     """The canonical reachability table of ``family`` at height ``z`` (base frame), memoised
     per process: targets at the same height (objects on one table) share it."""
     key = (family, round(z, 4), cfg.rho_step, cfg.rho_min, cfg.rho_max, cfg.n_seeds, cfg.fill_rounds,
-           cfg.ik_iters, cfg.seed, cfg.approach_tilt_deg, cfg.table_tol_pos)
+           cfg.ik_iters, cfg.seed, cfg.approach_tilts_deg, cfg.table_tol_ang_deg,
+           cfg.table_tol_pos)
     if key not in _TABLES:
         _TABLES[key] = _solve_table(chain, family, z, cfg)
     return _TABLES[key]
@@ -115,7 +119,7 @@ def build_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBu
 
 def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> _Table:
     """Cells (rho, beta): for handles beta is the approach azimuth relative to the arm's
-    direction, for top-down and side grasps the approach tilt (0 and ``approach_tilt_deg``)."""
+    direction, for top-down and side grasps the approach tilt (``cfg.approach_tilts_deg``)."""
     rng = np.random.default_rng([cfg.seed, int(round(z * 1000))])
     rest = chain.spec.rest_qpos[chain.index_in_q]
     lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
@@ -130,7 +134,7 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
     if family.mode == "azimuth":
         betas = HANDLE_BETAS
     else:
-        betas = np.radians([0.0, cfg.approach_tilt_deg]) if cfg.approach_tilt_deg else np.zeros(1)
+        betas = np.radians(np.asarray(cfg.approach_tilts_deg, dtype=np.float64))
     sx, sy = chain.pan_axis_xy()
     nr, nb = len(rho), len(betas)
     mode = {"down": "dir", "horizontal": "horizontal", "azimuth": "dir"}[family.mode]
@@ -145,9 +149,9 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
         P[:, 2] = z
         P = np.repeat(P, n_per_cell, axis=0)
         d, tb = np.repeat(delta, n_per_cell), np.repeat(betas[b], n_per_cell)
-        if family.mode == "down":  # tilted outwards (away from the pan axis) by the cell's tilt
+        if family.mode == "down":  # tilted by the cell's tilt: outwards (> 0) or inwards (< 0)
             return P, np.stack([np.sin(tb) * np.cos(d), np.sin(tb) * np.sin(d), -np.cos(tb)], axis=1), 0.0
-        if family.mode == "horizontal":  # pointing down by the cell's tilt
+        if family.mode == "horizontal":  # pointing down (> 0) or up (< 0) by the cell's tilt
             return P, None, -tb
         ang = tb + d
         return P, np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1), 0.0
@@ -155,7 +159,7 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
     def solve(delta, cells, Q0, n_per_cell):
         P, D, elevation = problems(delta, cells, n_per_cell)
         return batched_ik.solve(chain, P, mode, Q0, D, free=free, iters=cfg.ik_iters, tol_pos=cfg.table_tol_pos,
-                                tol_ang=math.radians(1.0), elevation=elevation)
+                                tol_ang=math.radians(cfg.table_tol_ang_deg), elevation=elevation)
 
     cells = np.array([(r, b) for r in range(nr) for b in range(nb)])
     S0 = len(seeds)

@@ -74,8 +74,10 @@ def read_meta(path: Path | str) -> dict[str, Any]:
         raise StaleRegionMapError(f"{path}: not a readable region map ({type(e).__name__}: {e}); rebuild it") from None
 
 
-def load_region(path: Path | str, robot_hash: str | None = None, scene_hash: str | None = None) -> RegionGoal:
-    """Load a map; with hashes given, refuse one built for another robot model or scene."""
+def load_region(path: Path | str, robot_hash: str | None = None, scene_hash: str | None = None,
+                build_config: dict[str, Any] | None = None) -> RegionGoal:
+    """Load a map; with hashes given, refuse one built for another robot model or scene, and
+    with ``build_config`` (``asdict(RegionBuildConfig)``) one built with other parameters."""
     path = Path(path)
     if not path.is_file():
         raise StaleRegionMapError(f"region map not found: {path}; build it with `mpahrl build-regions`")
@@ -88,6 +90,12 @@ def load_region(path: Path | str, robot_hash: str | None = None, scene_hash: str
                 f"{path} was built for a different {'robot model' if name == 'robot_hash' else 'scene or articulation state'} "
                 f"({name} {str(meta.get(name))[:12]}... != current {want[:12]}...); rebuild it with `mpahrl build-regions`"
             )
+    if build_config is not None:
+        want = json.loads(json.dumps(build_config, sort_keys=True))
+        if meta.get("build") != want:
+            diff = sorted(k for k in set(want) | set(meta.get("build", {})) if meta.get("build", {}).get(k) != want.get(k))
+            raise StaleRegionMapError(f"{path} was built with other region-builder parameters ({', '.join(diff)}); "
+                                      "rebuild it with `mpahrl build-regions`")
     g = meta["grid"]
     grid = RegionGrid(tuple(g["center"]), g["half_size"], g["res"], g["n_yaw"])
     with np.load(path) as z:

@@ -4,6 +4,7 @@ it is current (robot and scene hashes match), else build it and store it atomica
 from __future__ import annotations
 
 import os
+from dataclasses import asdict
 from pathlib import Path
 
 from mpahrl.paths import REPO_ROOT
@@ -35,14 +36,15 @@ def load_or_build_region(twin, layout_obj, layout: int, task: str, sub, out: Pat
     reset_state(twin, layout_obj)
     apply_start_state(twin, sub)
     robot_hash, scene_hash = robot_model_hash(), twin.scene_fingerprint()
+    cfg = cfg or RegionBuildConfig()
     if path.is_file():
         try:
-            return load_region(path, robot_hash, scene_hash)
+            return load_region(path, robot_hash, scene_hash, asdict(cfg))
         except StaleRegionMapError:
             if not build:
                 raise
     elif not build:
         raise FileNotFoundError(f"no region map at {path}; build it with `mpahrl build-regions --layout {layout}`")
-    region = build_region(twin, sub.target, cfg or RegionBuildConfig())
+    region = build_region(twin, sub.target, cfg)
     save_region(path, region, robot_hash, scene_hash, region_key(layout, task, sub))
     return region
