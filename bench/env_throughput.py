@@ -3,7 +3,8 @@
 ManiSkill's ``PickCube-v1`` for the Fetch (state obs, cpu backend, one env, random actions).
 
 Each env is stepped ``--steps`` times after a warm-up, in interleaved blocks of 50 steps
-with PickCube and with its R_MP on/off twin so that machine noise hits all alike (resets at
+with PickCube and with its R_MP on/off twin so that machine noise hits all alike, the order
+reversed every other round (resets at
 episode ends are included;
 with R_MP on, the reference path of each spawn comes from the offline cache when
 ``--path-dir`` holds it, else it is planned online at reset, as the env does).
@@ -50,13 +51,15 @@ def _run(env, steps: int) -> float:
 
 def rates(env_ids_kw: list[tuple[str, dict]], steps: int, block: int = 50, seed: int = 0) -> list[float]:
     """steps/s of several envs measured side by side: blocks of ``block`` steps, interleaved,
-    so that machine noise hits all of them alike."""
+    so that machine noise hits all of them alike; the order of the envs is reversed every
+    other round (A B C C B A ...), so that no env always runs right after the same one."""
     envs = [_make(e, seed, **kw) for e, kw in env_ids_kw]
     spent = [0.0] * len(envs)
     try:
-        for _ in range(max(1, steps // block)):
-            for i, env in enumerate(envs):
-                spent[i] += _run(env, block)
+        for r in range(max(1, steps // block)):
+            order = range(len(envs)) if r % 2 == 0 else reversed(range(len(envs)))
+            for i in order:
+                spent[i] += _run(envs[i], block)
     finally:
         for env in envs:
             env.close()
