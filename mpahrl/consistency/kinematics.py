@@ -188,7 +188,6 @@ def check_kinematics(cfg: KinematicsCheckConfig = KinematicsCheckConfig(), drake
     worst_pos = worst_rot = ""
     n_coll_s = n_coll_d = verdict_agree = verdict_agree_outside = 0
     pair_total = pair_agree = 0
-    t1 = time.perf_counter()
     fk_time = coll_time = 0.0
     for k, q in enumerate(tqdm(Q, desc="check-kinematics", disable=not progress, unit="cfg")):
         tf = time.perf_counter()

@@ -91,9 +91,11 @@ class ArmChain:
         return p, R, J
 
     def link_frames(self, qa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Frames of the moving joints' child links in base_link: ``(p (B, 8, 3), R (B, 8, 3, 3))``
-        (torso_lift_link ... wrist_roll_link), for geometric prefilters on the arm."""
-        _, _, _, _, links = self._sweep(np.atleast_2d(qa), want_links=True)
+        """Frames in base_link of the moving joints' child links, then of the TCP link:
+        ``(p (B, 9, 3), R (B, 9, 3, 3))`` (torso_lift_link ... wrist_roll_link, gripper_link),
+        for geometric prefilters on the arm."""
+        p, R, _, _, links = self._sweep(np.atleast_2d(qa), want_links=True)
+        links.append((p, R))
         return np.stack([l[0] for l in links], axis=1), np.stack([l[1] for l in links], axis=1)
 
     def _sweep(self, qa: np.ndarray, want_links: bool):

@@ -20,11 +20,13 @@ from mpahrl.robot.fetch_spec import TCP_LINK
 
 MIN_RADIUS = 0.015
 BALLS_PER_LINK = 7
+MARGIN = 2e-3
+"""A ball counts as meeting an obstacle only when the distance bound is this far below its radius."""
 
 
 @dataclass
 class ArmSpheres:
-    link: np.ndarray  # (S,) index into the chain's link frames (0..7 moving links, 8 = gripper_link)
+    link: np.ndarray  # (S,) index into ArmChain.link_frames (0..7 moving links, 8 = gripper_link)
     center: np.ndarray  # (S, 3) in the link frame
     radius: np.ndarray  # (S,)
     geometries: tuple  # the Drake collision geometry ids the balls were drawn from
@@ -32,8 +34,7 @@ class ArmSpheres:
     @classmethod
     def from_twin(cls, twin, chain: ArmChain) -> "ArmSpheres":
         insp = twin.scene_graph.model_inspector()
-        links = [j.name for j in chain.moving]
-        names = [_child_link(twin.spec, n) for n in links] + [TCP_LINK]
+        names = [twin.spec.joints[j.name].child for j in chain.moving] + [TCP_LINK]
         li, cs, rs, geoms = [], [], [], []
         for k, lname in enumerate(names):
             body = twin.plant.GetBodyByName(lname, twin.robot)
@@ -55,29 +56,27 @@ class ArmSpheres:
     def world_centers(self, base_poses: np.ndarray, qa: np.ndarray, chain: ArmChain, base_height: float = 0.0) -> np.ndarray:
         """(N, S, 3) ball centres for base poses (N, 3: x, y, yaw; base_link at ``base_height``)
         and arm configurations (N, 8)."""
-        pl, Rl = chain.link_frames(qa)  # (N, 8, 3), (N, 8, 3, 3)
-        pt, Rt = chain.forward(qa)
-        P = np.concatenate([pl, pt[:, None]], axis=1)[:, self.link]  # (N, S, 3)
-        R = np.concatenate([Rl, Rt[:, None]], axis=1)[:, self.link]  # (N, S, 3, 3)
-        cb = P + np.einsum("nsij,sj->nsi", R, self.center)  # base frame
+        P, R = chain.link_frames(qa)  # (N, 9, 3), (N, 9, 3, 3)
+        cb = P[:, self.link] + np.einsum("nsij,sj->nsi", R[:, self.link], self.center)  # base frame
         c, s = np.cos(base_poses[:, 2])[:, None], np.sin(base_poses[:, 2])[:, None]
         x = base_poses[:, 0:1] + c * cb[..., 0] - s * cb[..., 1]
         y = base_poses[:, 1:2] + s * cb[..., 0] + c * cb[..., 1]
         return np.stack([x, y, cb[..., 2] + base_height], axis=-1)
 
-    def proven_colliding(self, grid, base_poses: np.ndarray, qa: np.ndarray, chain: ArmChain, margin: float = 2e-3,
+    def proven_colliding(self, grid, base_poses: np.ndarray, qa: np.ndarray, chain: ArmChain,
                          base_height: float = 0.0, chunk: int = 4096) -> np.ndarray:
         """(N,) True where some ball certainly meets an obstacle of ``grid`` (so the robot is in collision)."""
         out = np.zeros(len(qa), dtype=bool)
         for a in range(0, len(qa), chunk):
-            W = self.world_centers(base_poses[a:a + chunk], qa[a:a + chunk], chain, base_height)
-            d = grid.distance_upper_bound(W.reshape(-1, 3)).reshape(W.shape[:2])
-            out[a:a + chunk] = np.any(d < self.radius[None] - margin, axis=1)
+            out[a:a + chunk] = self.any_hit(grid, self.world_centers(base_poses[a:a + chunk], qa[a:a + chunk], chain, base_height))
         return out
 
-
-def _child_link(spec, joint: str) -> str:
-    return spec.joints[joint].child
+    def any_hit(self, grid, W: np.ndarray, balls: np.ndarray | None = None) -> np.ndarray:
+        """(N,) True where one of the balls (all, or the indices ``balls``) at world centres
+        ``W`` (N, k, 3) certainly meets an obstacle of ``grid``."""
+        r = self.radius if balls is None else self.radius[balls]
+        d = grid.distance_upper_bound(W.reshape(-1, 3)).reshape(W.shape[:2])
+        return np.any(d < r[None] - MARGIN, axis=1)
 
 
 def _inscribed_balls(V: np.ndarray) -> list[tuple[np.ndarray, float]]:

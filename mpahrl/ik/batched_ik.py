@@ -41,7 +41,7 @@ def approach_error(a: np.ndarray, mode: str, target_dir: np.ndarray | None, elev
     else:
         tgt = np.broadcast_to(target_dir, a.shape)
         ang = np.arccos(np.clip(np.sum(a * tgt, axis=1), -1, 1))
-    w = cross(a, np.ascontiguousarray(tgt))  # rotation axis * sin(angle): rotates a towards tgt
+    w = cross(a, tgt)  # rotation axis * sin(angle): rotates a towards tgt
     return ang, w
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -31,8 +32,8 @@ from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.arm_spheres import ArmSpheres
 from mpahrl.ik.targets import ApproachFamily, GraspTarget
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
-from mpahrl.scene.obstacle_grid import ObstacleDistanceGrid
 from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked  # noqa: F401  (re-exported)
+from mpahrl.scene.obstacle_grid import ObstacleDistanceGrid
 
 PAN = "shoulder_pan_joint"
 ROLL = "wrist_roll_joint"
@@ -185,25 +186,20 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
                 q0[r, b, 0], ok0[r, b, 0] = qq, True
     # continuation in the bearing offset: reach sideways, step by step from straight ahead
     # (both sides in one batch)
-    slots_q, slots_ok, slots_delta = [q0], [ok0], [np.zeros(S0)]
-    side_q, side_ok = {}, {}
-    prev_q, prev_ok = np.concatenate([q0, q0]), np.concatenate([ok0, ok0])  # rows: +side cells, then -side cells
+    steps = []  # per bearing step: (q, ok) with rows = the +d cells, then the -d cells
+    prev_q, prev_ok = np.concatenate([q0, q0]), np.concatenate([ok0, ok0])
     two = np.concatenate([cells, cells])
     for d in BEARING_STEPS:
         best = np.argmax(prev_ok, axis=2)
         seed_q = np.take_along_axis(prev_q, best[:, :, None, None], axis=2)[:, :, 0]
         has = prev_ok.any(axis=2)
-        deltas = np.repeat([d, -d], len(cells))
-        r = solve(deltas, two, seed_q.reshape(-1, seed_q.shape[-1]), 1)
+        r = solve(np.repeat([d, -d], len(cells)), two, seed_q.reshape(-1, seed_q.shape[-1]), 1)
         prev_q = r.q.reshape(2 * nr, nb, 1, -1)
         prev_ok = (r.ok.reshape(2 * nr, nb) & has.reshape(2 * nr, nb))[:, :, None]
-        for sgn, half in ((1.0, slice(0, nr)), (-1.0, slice(nr, 2 * nr))):
-            side_q.setdefault(sgn, []).append(prev_q[half])
-            side_ok.setdefault(sgn, []).append(prev_ok[half])
-    for sgn in (1.0, -1.0):
-        slots_q += side_q[sgn]
-        slots_ok += side_ok[sgn]
-        slots_delta += [np.array([sgn * d]) for d in BEARING_STEPS]
+        steps.append((prev_q, prev_ok))
+    slots_q = [q0] + [q[:nr] for q, _ in steps] + [q[nr:] for q, _ in steps]
+    slots_ok = [ok0] + [ok[:nr] for _, ok in steps] + [ok[nr:] for _, ok in steps]
+    slots_delta = [np.zeros(S0), BEARING_STEPS, -BEARING_STEPS]
     return _Table(family, rho, np.concatenate(slots_q, axis=2), np.concatenate(slots_ok, axis=2), betas,
                   np.concatenate(slots_delta))
 
@@ -239,7 +235,7 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
     # and not proven in collision by the balls inside the arm links (see _BallTest)
     balls = _BallTest(twin, chain, target, cfg, base_height) if cfg.collision_prefilter else None
     cand_pose, cand_q = [], []
-    n_pre = {"collision": 0}
+    n_proven = 0  # candidate pairs dropped by the ball test
     reachable = np.zeros(len(poses), dtype=bool)  # some table solution reaches the target from there
     for tab in tables:
         ir = np.rint((rho - tab.rho[0]) / (tab.rho[1] - tab.rho[0])).astype(np.int64)
@@ -261,7 +257,7 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
                 qc[:, iroll] = _wrap(qc[:, iroll] + _closing_roll(chain, tab.q[:, ib, k], tab.family.closing))
                 if balls is not None:
                     hit = balls.blocked(qc, irc[idx], pan[idx] - tab.q[irc[idx], ib, k, ipan], poses[idx])
-                    n_pre["collision"] += int(hit.sum())
+                    n_proven += int(hit.sum())
                     idx = idx[~hit]
                     if idx.size == 0:
                         continue
@@ -316,13 +312,13 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
                       f"pose in the {2 * cfg.half_size:.0f} m window (no IK solution at height {z:.2f} m)")
         else:
             reason = (f"target {target.name}: all {int(reachable.sum())} kinematically reachable base poses are in collision "
-                      f"({n_pre['collision']} arm configurations proven colliding by the link balls, {n_checked} checked by Drake; "
+                      f"({n_proven} arm configurations proven colliding by the link balls, {n_checked} checked by Drake; "
                       "target inside or behind an obstacle?)")
     meta = {
         "seconds": {"table": t_table, "total": time.perf_counter() - t0},
         "n_candidates": int(reachable.sum()),
         "n_drake_checks": n_checked,
-        "n_proven_colliding": n_pre["collision"],
+        "n_proven_colliding": n_proven,
         "config": asdict(cfg),
     }
     return RegionGoal(grid, mask.reshape(grid.n_xy, grid.n_xy, grid.n_yaw), q_arr,
@@ -331,7 +327,8 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
                       reason, meta)
 
 
-_SPHERES: dict[int, ArmSpheres] = {}
+_SPHERES: "weakref.WeakKeyDictionary[object, ArmSpheres]" = weakref.WeakKeyDictionary()
+"""Balls per scene twin (they carry that twin's Drake geometry ids, so they are never shared)."""
 
 
 class _BallTest:
@@ -346,10 +343,9 @@ class _BallTest:
     """
 
     def __init__(self, twin, chain: ArmChain, target: GraspTarget, cfg: RegionBuildConfig, base_height: float) -> None:
-        key = id(twin)
-        if key not in _SPHERES:
-            _SPHERES[key] = ArmSpheres.from_twin(twin, chain)
-        self.spheres, self.chain, self.base_height = _SPHERES[key], chain, base_height
+        if twin not in _SPHERES:
+            _SPHERES[twin] = ArmSpheres.from_twin(twin, chain)
+        self.spheres, self.chain, self.base_height = _SPHERES[twin], chain, base_height
         self.grid = ObstacleDistanceGrid.from_twin(twin, target.position[:2], cfg.rho_max + 0.5, res=cfg.prefilter_res,
                                                    exclude_bodies=target.ignore_bodies, robot_geometries=self.spheres.geometries)
         self.pan_xy = chain.pan_axis_xy()
@@ -379,8 +375,7 @@ class _BallTest:
             else:
                 ox, oy, cc, ss = poses[live, 0:1], poses[live, 1:2], c[live, None], s[live, None]
             W = np.stack([ox + cc * C[..., 0] - ss * C[..., 1], oy + ss * C[..., 0] + cc * C[..., 1], C[..., 2]], axis=-1)
-            d = self.grid.distance_upper_bound(W.reshape(-1, 3)).reshape(W.shape[:2])
-            h = np.any(d < self.spheres.radius[sel][None] - 2e-3, axis=1)
+            h = self.spheres.any_hit(self.grid, W, sel)
             hit[live[h]] = True
             live = live[~h]
         return hit

@@ -48,16 +48,15 @@ class PathTracker:
         self.waypoints = torch.full((num_envs, 1 + self._pad, 11), _FAR, device=self.device)  # yaw column + pi
         self.arc = torch.zeros((num_envs, 1 + self._pad), device=self.device)
         self._progress_term = torch.full((num_envs, 1 + self._pad), 2.0, device=self.device)  # 2 + 0.5 * arc / length
-        self.last = torch.zeros(num_envs, dtype=torch.long, device=self.device)  # K per env
-        self.length = torch.ones(num_envs, device=self.device)
         self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.has_path = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
         self._rows = torch.arange(num_envs, device=self.device)
         self._window = torch.arange(lookahead + 2, device=self.device)[None]  # + 1: the target after the window's last
+        self._dense: dict[int, tuple] = {}  # id(path) -> (path, waypoints, arc): densified once per path (paths repeat across resets)
 
     def set_paths(self, env_idx: torch.Tensor, paths: list) -> None:
         """Install one ReferencePath (or None: no path) per env in ``env_idx``."""
-        cache = self.__dict__.setdefault("_dense", {})  # densified once per path object (paths repeat across resets)
+        cache = self._dense
         dense = []
         for p in paths:
             if p is not None and id(p) not in cache:
@@ -83,9 +82,7 @@ class PathTracker:
             self.waypoints[e, :K], self.waypoints[e, K:] = w, w[-1]
             self.waypoints[e, :, 2] += math.pi
             self.arc[e, :K], self.arc[e, K:] = a, a[-1]
-            self.last[e] = K - 1
-            self.length[e] = max(float(a[-1]), 1e-6)
-            self._progress_term[e] = 2.0 + 0.5 * self.arc[e] / self.length[e]
+            self._progress_term[e] = 2.0 + 0.5 * self.arc[e] / max(float(a[-1]), 1e-6)
             self.has_path[e] = True
 
     def step(self, q: torch.Tensor) -> torch.Tensor:

@@ -36,7 +36,7 @@ _GON = np.stack([np.cos(np.arange(_N_GON) * 2 * math.pi / _N_GON), np.sin(np.ara
 _GON_SCALE = 1.0 / math.cos(math.pi / _N_GON)  # circumscribed polygon of the unit circle
 
 
-def _local_points(shape) -> np.ndarray:
+def local_points(shape) -> np.ndarray:
     """(n, 3) points in the geometry frame whose hull contains the shape."""
     name = type(shape).__name__
     if name == "Box":
@@ -71,7 +71,7 @@ class FootprintSet:
         insp = twin.scene_graph.model_inspector()
         self.twin = twin
         self.ids = list(geometry_ids)
-        self.local = [_local_points(insp.GetShape(g)) for g in self.ids]
+        self.local = [local_points(insp.GetShape(g)) for g in self.ids]
 
     def world_points(self) -> list[np.ndarray]:
         """World (n, 3) points per geometry at the twin's current state."""

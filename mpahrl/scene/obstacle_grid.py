@@ -113,7 +113,7 @@ def _inside_fn(shape):
 
 
 def _world_aabb(shape, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    from mpahrl.scene.footprint import _local_points
+    from mpahrl.scene.footprint import local_points
 
-    W = _local_points(shape) @ R.T + t
+    W = local_points(shape) @ R.T + t
     return W.min(axis=0), W.max(axis=0)

@@ -13,7 +13,7 @@ from sims.scenes.layout import GRID_RES, Layout, check_navigable, occupancy_grid
 
 def draw_layout(ax, layout: Layout, navigable: bool = True, labels: bool = True) -> None:
     """Draw ``layout`` on a matplotlib axes (world metres)."""
-    from matplotlib.patches import Circle, Polygon, Rectangle, Wedge
+    from matplotlib.patches import Circle, Rectangle, Wedge
 
     W, H = layout.size
     if navigable:
