@@ -162,3 +162,26 @@ def test_progress_cannot_be_farmed_by_oscillating(spec):
     assert int(t.progress[0]) == reached and float(t.s_traj()[0]) == best
     t.step(w[reached + 3 : reached + 4])
     assert int(t.progress[0]) > reached  # only new waypoints count
+
+
+def test_longer_path_keeps_other_envs_progress(spec):
+    """Installing a longer path grows the padded buffers; the other envs' paths and progress stay."""
+    from mpahrl.planning.reference_path import ReferencePath
+    from mpahrl.reward.mp_reward import PathTracker
+    from mpahrl.robot.fetch_spec import PLANNING_JOINTS
+
+    short_q = np.repeat(spec.rest_qpos[None], 2, axis=0)
+    short_q[1, 0] = 1.0
+    long_q = np.repeat(spec.rest_qpos[None], 2, axis=0)
+    long_q[1, 1] = 6.0
+    short, long = (ReferencePath(q, spec.indices(PLANNING_JOINTS)) for q in (short_q, long_q))
+    w = torch.as_tensor(short.densify(0.05).planning_q, dtype=torch.float32)
+    t = PathTracker(2, "cpu")
+    t.set_paths(torch.tensor([0, 1]), [short, short])
+    for k in range(8):
+        t.step(w[[k, k]])
+    before = (t.progress.clone(), t.s_traj().clone(), t.peek(w[[9, 9]]))
+    t.set_paths(torch.tensor([0]), [long])  # env 0 resets with a path longer than the buffers
+    assert int(t.progress[0]) == 0 and int(t.progress[1]) == int(before[0][1]) > 0
+    assert float(t.s_traj()[1]) == float(before[1][1])
+    assert float(t.peek(w[[9, 9]])[1]) == pytest.approx(float(before[2][1]), abs=1e-6)

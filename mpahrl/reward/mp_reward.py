@@ -25,6 +25,7 @@ import torch
 
 _FAR = 1.0e6
 """Waypoint coordinate of envs without a path (see PathTracker)."""
+_TWO_PI = 2.0 * math.pi
 R_MP_MAX = 2.5
 """Upper bound of R_MP (R_IK <= 2, progress term <= 0.5): used to normalise rewards."""
 
@@ -32,12 +33,16 @@ R_MP_MAX = 2.5
 class PathTracker:
     """Per-env reference paths and progress; ``step(q)`` returns R_MP for (N, 11) configurations.
 
-    Buffers (set at reset, so that the per-step function is a dozen tensor ops): waypoints
-    padded past each path's end with ``lookahead + 2`` copies of its last one (the window never
-    needs clamping: a padded waypoint is the goal again), the yaw column stored shifted by +pi
-    (the wrapped yaw difference is then one in-place remainder), and 2 + 0.5 * s_k / L_path per
-    waypoint (so R_MP = that - 2 tanh(2 d_t) is one lookup and one fused op). An env without a
-    path gets waypoints at ``_FAR`` and the constant 2: its d_t is huge, tanh is 1, R_MP is 0
+    Buffers (set at reset, so that the per-step function is about fifteen tensor ops: on the cpu
+    backend their count, not their size, sets its cost): waypoints padded past each path's end
+    with ``lookahead + 2`` copies of its last one (a window never needs clamping and never
+    reaches the next env's rows: a padded waypoint is the goal again), the yaw column stored
+    shifted by +pi (the wrapped yaw difference is then one in-place remainder), and
+    2 + 0.5 * s_k / L_path per waypoint (R_MP = that - 2 tanh(2 d_t)). Progress is held as a
+    flat index into the N * K waypoint rows, so that each env's look-ahead window is one row of
+    an overlapping, zero-copy ``unfold`` view, fetched by one ``index_select``. Constants are 0-d
+    tensors on the env's device (a Python scalar is converted again at every op). An env without
+    a path gets waypoints at ``_FAR`` and the constant 2: its d_t is huge, tanh is 1, R_MP is 0
     and progress never moves, with no per-step masking.
     """
 
@@ -45,14 +50,34 @@ class PathTracker:
         self.n, self.device = num_envs, torch.device(device)
         self.spacing, self.tolerance, self.lookahead = spacing, tolerance, lookahead
         self._pad = lookahead + 2
-        self.waypoints = torch.full((num_envs, 1 + self._pad, 11), _FAR, device=self.device)  # yaw column + pi
-        self.arc = torch.zeros((num_envs, 1 + self._pad), device=self.device)
-        self._progress_term = torch.full((num_envs, 1 + self._pad), 2.0, device=self.device)  # 2 + 0.5 * arc / length
-        self.progress = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.has_path = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
         self._rows = torch.arange(num_envs, device=self.device)
-        self._window = torch.arange(lookahead + 2, device=self.device)[None]  # + 1: the target after the window's last
+        self._dist_rows = self._rows * (lookahead + 2) + 1  # flat index of w_{j+1} in the (N, W + 2) distances, minus j
+        self._const = tuple(torch.tensor(v, device=self.device) for v in (_TWO_PI, math.pi, float(tolerance), 2.0))
+        self._k = 0
+        self._resize(1 + self._pad)
         self._dense: dict[int, tuple] = {}  # id(path) -> (path, waypoints, arc): densified once per path (paths repeat across resets)
+
+    def _resize(self, k: int) -> None:
+        """Give every env ``k`` padded waypoint rows, keeping paths and progress."""
+        wp = torch.full((self.n, k, 11), _FAR, device=self.device)  # yaw column + pi
+        arc = torch.zeros((self.n, k), device=self.device)
+        pt = torch.full((self.n, k), 2.0, device=self.device)  # 2 + 0.5 * arc / length
+        progress = torch.zeros(self.n, dtype=torch.long, device=self.device)
+        if self._k:  # growing: the padding repeats each env's last waypoint
+            k0, progress = self._k, self.progress
+            wp[:, :k0], wp[:, k0:] = self.waypoints, self.waypoints[:, -1:]
+            arc[:, :k0], arc[:, k0:] = self.arc, self.arc[:, -1:]
+            pt[:, :k0], pt[:, k0:] = self._progress_term, self._progress_term[:, -1:]
+        self.waypoints, self.arc, self._progress_term, self._k = wp, arc, pt, k
+        self._flat = progress + self._rows * k
+        self._windows = wp.view(self.n * k, 11).unfold(0, self.lookahead + 2, 1)  # (N K - W - 1, 11, W + 2), a view
+        self._pt_flat, self._arc_flat = pt.view(-1), arc.view(-1)
+
+    @property
+    def progress(self) -> torch.Tensor:
+        """(N,) index k_t of the furthest waypoint reached."""
+        return self._flat - self._rows * self._k
 
     def set_paths(self, env_idx: torch.Tensor, paths: list) -> None:
         """Install one ReferencePath (or None: no path) per env in ``env_idx``."""
@@ -65,14 +90,11 @@ class PathTracker:
                 a = torch.as_tensor(d.arc_length, dtype=torch.float32, device=self.device)
                 cache[id(p)] = (p, w, a)  # the path is kept so that its id stays unique
             dense.append(None if p is None else cache[id(p)][1:])
-        k_max = max([self.waypoints.shape[1]] + [len(d[0]) + self._pad for d in dense if d is not None])
-        if k_max > self.waypoints.shape[1]:  # grow the padded buffers
-            pad = k_max - self.waypoints.shape[1]
-            self.waypoints = torch.cat([self.waypoints, self.waypoints[:, -1:].repeat(1, pad, 1)], dim=1)
-            self.arc = torch.cat([self.arc, self.arc[:, -1:].repeat(1, pad)], dim=1)
-            self._progress_term = torch.cat([self._progress_term, self._progress_term[:, -1:].repeat(1, pad)], dim=1)
+        k_max = max([self._k] + [len(d[0]) + self._pad for d in dense if d is not None])
+        if k_max > self._k:
+            self._resize(k_max)
         for e, d in zip(env_idx.tolist(), dense):
-            self.progress[e] = 0
+            self._flat[e] = e * self._k
             if d is None:
                 self.has_path[e] = False
                 self.waypoints[e], self._progress_term[e] = _FAR, 2.0
@@ -87,38 +109,37 @@ class PathTracker:
 
     def step(self, q: torch.Tensor) -> torch.Tensor:
         """Update progress with (N, 11) ``q`` and return R_MP (0 where there is no path)."""
-        r, self.progress = _mp_step(self.waypoints, self._progress_term, self.progress, q.to(self.waypoints.dtype),
-                                    self._window, float(self.tolerance))
+        r, self._flat = _mp_step(self._windows, self._pt_flat, self._flat, q.to(self.waypoints.dtype),
+                                 self._dist_rows, self._const)
         return r
 
     def s_traj(self) -> torch.Tensor:
-        return self.arc[self._rows, self.progress]
+        return self._arc_flat[self._flat]
 
     def peek(self, q: torch.Tensor) -> torch.Tensor:
         """R_MP for ``q`` as if stepped now, without changing progress (for tests and plots)."""
-        saved = self.progress.clone()
+        saved = self._flat.clone()
         try:
             return self.step(q)
         finally:
-            self.progress = saved
+            self._flat = saved
 
 
-_TWO_PI = 2.0 * math.pi
 
+def _mp_step(windows: torch.Tensor, progress_term: torch.Tensor, flat: torch.Tensor, q: torch.Tensor,
+             dist_rows: torch.Tensor, const: tuple):
+    """One batched R_MP step (see the module docstring); returns (R_MP, new flat progress).
 
-def _mp_step(wp: torch.Tensor, progress_term: torch.Tensor, progress: torch.Tensor, q: torch.Tensor,
-             window: torch.Tensor, tol: float):
-    """One batched R_MP step (see the module docstring); returns (R_MP, new progress).
-
-    ``window`` holds lookahead + 2 offsets: the nearest waypoint j is searched among the first
-    lookahead + 1 (never behind the progress, so j >= k_{t-1}), and the entry after it is the
-    target w_{j+1} (past the end, a padded copy of the goal). ``wp``'s yaw column is stored
-    +pi, so ``remainder(w_yaw + pi - q_yaw, 2 pi) - pi`` is the wrapped yaw difference."""
-    idx = progress[:, None] + window  # (N, W + 2)
-    d = torch.gather(wp, 1, idx.unsqueeze(-1).expand(-1, -1, wp.shape[-1])).sub_(q[:, None])
-    d[..., 2].remainder_(_TWO_PI).sub_(math.pi)
-    dist = torch.linalg.vector_norm(d, dim=-1)
-    dmin, arg = dist[:, :-1].min(dim=1, keepdim=True)
-    progress = torch.where(dmin <= tol, idx.gather(1, arg), progress[:, None])  # a running maximum: j >= progress
-    r = torch.add(progress_term.gather(1, progress), torch.tanh(dist.gather(1, arg + 1).mul_(2.0)), alpha=-2.0)
-    return r.squeeze(1), progress.squeeze(1)
+    ``windows[f]`` holds the lookahead + 2 waypoints from flat waypoint index f: the nearest
+    waypoint j is searched among the first lookahead + 1 (never behind the progress, so
+    j >= k_{t-1}), and the entry after it is the target w_{j+1} (past the end, a padded copy of
+    the goal). The yaw row is stored +pi, so ``remainder(w_yaw + pi - q_yaw, 2 pi) - pi`` is the
+    wrapped yaw difference."""
+    two_pi, pi, tol, two = const
+    d = windows.index_select(0, flat).sub_(q.unsqueeze(-1))  # (N, 11, W + 2)
+    d[:, 2].remainder_(two_pi).sub_(pi)
+    dist = torch.linalg.vector_norm(d, dim=1)  # (N, W + 2)
+    dmin, arg = dist[:, :-1].min(dim=1)
+    flat = torch.where(dmin <= tol, flat + arg, flat)  # a running maximum: j >= progress
+    d_t = dist.view(-1).index_select(0, arg + dist_rows)
+    return progress_term.index_select(0, flat).sub_(d_t.mul_(two).tanh_(), alpha=2.0), flat
