@@ -1,12 +1,14 @@
 """A scripted expert for the subtask envs: it tracks the episode's reference path zeta with the
 RL action space (base: turn in place / drive along the differential-drive edges of zeta; torso
-and arm: joint deltas towards the next arm waypoint), then runs a scripted phase per subtask:
+and arm: joint deltas pursuing zeta's arm waypoints), then runs a scripted phase per subtask:
 
 * Pick: open the gripper on the way in, close it at the goal, retract the arm back along zeta;
 * Place: release at the goal, retract;
-* Open / Close: grasp the handle, then move it along its joint's path (the drawer's axis, the
-  door's arc about the hinge) a few centimetres ahead per step with position-only arm IK, the
-  base driving along with the handle's motion; release and retract;
+* Open / Close: grasp the handle bar (a pose across the bar, from zeta's approach), then move the
+  handle link along its joint's path (the drawer's axis, the door's arc about the hinge) a few
+  centimetres ahead per step with pose IK that holds the grasp, the base keeping the handle
+  where it was at the grasp (backing up, following, turning with a door); when opening, fingers
+  that slip off grasp again; release and retract;
 * Navigate: stop at the end of zeta (a pose of G_r) with the arm at rest.
 
 It proves that the success conditions can be reached and gives learning an upper reference.
@@ -24,10 +26,40 @@ from mpahrl.robot.fetch_spec import ACTION_LAYOUT, ARM_JOINTS, TORSO_JOINT
 ARM_STEP, BODY_STEP = 0.1, 0.1
 """Largest joint delta per control step of the arm and body controllers (rad / m)."""
 V_MAX, W_MAX = 1.0, 3.14
+BASE_NEAR = 0.05
+"""Within this distance (m) of a base waypoint the base stops turning towards it (see _base_action)."""
+ARM_LOOKAHEAD = 0.2
+"""Largest joint difference (rad, max over joints) from the arm to the waypoint it pursues."""
 
 
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _world(pose) -> np.ndarray:
+    """4x4 world transform of a one-env ManiSkill pose."""
+    return pose.to_transformation_matrix()[0].cpu().numpy().astype(np.float64)
+
+
+def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix about unit ``axis`` by ``angle`` (Rodrigues)."""
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis * angle) of rotation matrix ``R``."""
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    th = math.acos(c)
+    if th < 1e-6:
+        return 0.5 * v
+    if th > math.pi - 1e-4:  # near pi: the axis from the symmetric part
+        ax = np.sqrt(np.clip((np.diag(R) + 1.0) / 2.0, 0.0, None))
+        i = int(np.argmax(ax))
+        ax = (R[:, i] + np.eye(3)[i]) / max(np.linalg.norm(R[:, i] + np.eye(3)[i]), 1e-12)
+        return th * ax
+    return th / (2.0 * math.sin(th)) * v
 
 
 class ScriptedExpert:
@@ -70,13 +102,19 @@ class ScriptedExpert:
         self.sub = u.sub.type
         self.grip = -1.0 if u.sub.held_object else 1.0
         self.push_start = None
+        self.regrasps = 0
+        self._joint_type = u.ctx.layout.fixture(u.art_name).links[0].joint.type if u.art_name else None
 
     # --- primitives ---------------------------------------------------------------------------
     def _base_action(self, q: np.ndarray) -> tuple[np.ndarray, bool]:
         """(v, w) normalised towards the current base waypoint; True when the last is reached.
 
-        Drive to the waypoint's position along the line to it (forwards or backwards, whichever
-        needs the smaller turn; turn in place first when far off), then turn to its yaw. On
+        Far from the waypoint: drive to its position along the line to it (forwards or
+        backwards, whichever needs the smaller turn; turn in place first when far off). Within
+        ``NEAR`` of it: no more turning towards the point (a few centimetres off, its bearing is
+        arbitrary and chasing it makes the base circle): drive along the current heading to the
+        point's projection while turning to the waypoint's yaw; the sideways rest is left to the
+        arm (the pre-grasp phases put the TCP on the target from where the base stands). On
         zeta's differential-drive edges this is exactly the planned motion."""
         if self.bi >= len(self.base_wp):
             return np.zeros(2), True
@@ -85,25 +123,36 @@ class ScriptedExpert:
         d = tgt[:2] - np.array([x, y])
         dist = float(np.hypot(*d))
         last = self.bi == len(self.base_wp) - 1
-        if dist > (0.01 if last else 0.025):
+        if dist > BASE_NEAR:
             heading = math.atan2(d[1], d[0])
             e_f, e_b = _wrap(heading - yaw), _wrap(heading + math.pi - yaw)
             sign, e = (1.0, e_f) if abs(e_f) <= abs(e_b) else (-1.0, e_b)
             if abs(e) > 0.5:
-                return np.array([0.0, np.clip(4.0 * e, -W_MAX, W_MAX) / W_MAX]), False
+                return np.array([0.0, self._turn(e)]), False
             v = sign * min(3.0 * dist, 1.0) * math.cos(e)
-            return np.array([v / V_MAX, np.clip(4.0 * e, -W_MAX, W_MAX) / W_MAX]), False
+            return np.array([v / V_MAX, self._turn(e)]), False
+        along = float(d @ np.array([math.cos(yaw), math.sin(yaw)]))
         e = _wrap(tgt[2] - yaw)
-        if abs(e) > (0.01 if last else 0.03):
-            return np.array([0.0, np.clip(4.0 * e, -W_MAX, W_MAX) / W_MAX]), False
+        if abs(along) > (0.01 if last else 0.025) or abs(e) > (0.015 if last else 0.05):
+            return np.array([np.clip(3.0 * along, -0.3, 0.3) / V_MAX, self._turn(e)]), False
         self.bi += 1
         return self._base_action(q)
 
+    @staticmethod
+    def _turn(e: float) -> float:
+        """Normalised yaw rate for heading error ``e``: the base's rotation follows its command
+        within a control step, so gain 8 removes ~40 % of the error per step without overshoot."""
+        return float(np.clip(8.0 * e, -W_MAX, W_MAX) / W_MAX)
+
     def _joint_action(self, q: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """Torso + arm deltas towards ``target`` (torso first), scaled as one vector so that the
+        joints move along the straight line to it (per-joint clipping would bend the motion off
+        the planned path)."""
         a = np.zeros(ACTION_LAYOUT.dim)
         # gain 2: the delta controllers aim at qpos + delta, so gravity leaves an offset at gain 1
-        a[ACTION_LAYOUT.arm] = np.clip(2.0 * (target[1:] - q[self.arm_i]) / ARM_STEP, -1, 1)
-        a[ACTION_LAYOUT.body.stop - 1] = np.clip(2.0 * (target[0] - q[self.torso_i]) / BODY_STEP, -1, 1)
+        u = np.r_[2.0 * (target[0] - q[self.torso_i]) / BODY_STEP, 2.0 * (target[1:] - q[self.arm_i]) / ARM_STEP]
+        u /= max(1.0, float(np.max(np.abs(u))))
+        a[ACTION_LAYOUT.body.stop - 1], a[ACTION_LAYOUT.arm] = u[0], u[1:]
         return a
 
     def _arm_reached(self, q: np.ndarray, target: np.ndarray, tol: float = 0.03) -> bool:
@@ -119,16 +168,20 @@ class ScriptedExpert:
             a[ACTION_LAYOUT.base], done = self._base_action(q)
             if done:
                 self.phase = "arm" if self.sub != "navigate" else "hold"
-        elif self.phase == "arm":
-            tgt = self.arm_wp[min(self.ai, len(self.arm_wp) - 1)]
+        elif self.phase == "arm":  # pursue the furthest arm waypoint within ARM_LOOKAHEAD of the joints
+            cur = np.r_[q[self.torso_i], q[self.arm_i]]
+            n = len(self.arm_wp)
+            while self.ai < n - 1 and float(np.max(np.abs(self.arm_wp[self.ai + 1] - cur))) <= ARM_LOOKAHEAD:
+                self.ai, self.count = self.ai + 1, 0
+            tgt = self.arm_wp[self.ai]
             a = self._joint_action(q, tgt)
             self.count += 1
-            last = self.ai >= len(self.arm_wp) - 1
-            if self._arm_reached(q, tgt, 0.015 if last else 0.04) or self.count > (15 if last else 6):
-                self.ai, self.count = self.ai + 1, 0  # stalled (contact, limits): go on
-                if self.ai >= len(self.arm_wp):
-                    self.phase, self.count = "pre", 0
-                    self.aligned = self._corrected(env, q, back=0.07)
+            last = self.ai >= n - 1
+            if last and (self._arm_reached(q, tgt, 0.015) or self.count > 15):
+                self.phase, self.count = "pre", 0
+                self.aligned = self._corrected(env, q, back=0.07)
+            elif not last and self.count > 8:  # stalled (contact, limits): go on
+                self.ai, self.count = self.ai + 1, 0
         elif self.phase in ("pre", "align"):  # the base stops ~2 cm off zeta's end: fix the TCP with the arm
             a = self._joint_action(q, self.aligned)
             self.count += 1
@@ -148,19 +201,28 @@ class ScriptedExpert:
                 self.phase, self.count = ("push" if self.sub in ("open", "close") else ("release" if self.sub == "place" else "lift")), 0
                 self.push_start = q[:3].copy()
                 self.ai = len(self.arm_wp) - 1
-        elif self.phase == "push":  # move the handle along its joint's path: arm IK per step, base along
+                if self.sub in ("open", "close"):  # the grasp, held fixed on the moving handle link
+                    self.grasp_in_link = np.linalg.inv(_world(env.unwrapped.handle_link.pose)) @ _world(env.unwrapped.agent.tcp.pose)
+                    self.handle_in_base = self._handle_polar(env, q)
+                    self.slipped = 0
+        elif self.phase == "push":  # move the handle along its joint's path, holding the grasp: pose IK per step
             u = env.unwrapped
             q_art = float(u.art.get_qpos()[0, 0])
             done = q_art > u.art_target + 0.02 if self.sub == "open" else q_art < u.art_target
-            lead = self._handle_lead(env, +1.0 if self.sub == "open" else -1.0,
-                                     0.03 if self.sub == "open" else (0.05 if q_art > 0.1 * u.art_range[1] else 0.10))
-            a = self._joint_action(q, self._ik_to(env, q, lead))
-            h = q[2]
-            step = lead - u._handle_point()[0].cpu().numpy()
-            a[ACTION_LAYOUT.base.start] = np.clip(4.0 * float(step[:2] @ np.array([math.cos(h), math.sin(h)])), -0.3, 0.3) / V_MAX
+            M = self._joint_motion(env, +1.0 if self.sub == "open" else -1.0,
+                                   (0.02 if self._revolute else 0.03) if self.sub == "open"
+                                   else (0.05 if q_art > 0.1 * u.art_range[1] else 0.10))
+            T_goal = M @ _world(u.handle_link.pose) @ self.grasp_in_link  # the TCP where the grasp will be
+            a = self._joint_action(q, self._ik_pose(env, q, T_goal))
+            a[ACTION_LAYOUT.base] = self._follow_handle(env, q)
             self.count += 1
+            self.slipped = 0 if bool(u._contacts()[1][0]) else self.slipped + 1
             if done or self.count > 120:
                 self.phase, self.count = "release", 0
+            elif self.sub == "open" and self.slipped >= 3 and self.regrasps < 2:  # slipped off: grasp again (closing can push)
+                self.regrasps += 1
+                self.grip, self.phase, self.count = 1.0, "pre", 0
+                self.aligned = self._corrected(env, q, back=0.07)
         elif self.phase == "release":
             self.grip = 1.0
             self.count += 1
@@ -191,20 +253,91 @@ class ScriptedExpert:
         a[g] = self.grip
         return torch.as_tensor(a, dtype=torch.float32)
 
-    def _handle_lead(self, env, direction: float, lead: float = 0.03) -> np.ndarray:
-        """Where the handle should be a little further along its joint's path (world)."""
+    def _handle_polar(self, env, q: np.ndarray) -> np.ndarray:
+        """(distance, bearing) of the handle from the base, in the base's heading frame."""
+        d = env.unwrapped._handle_point()[0].cpu().numpy()[:2] - q[:2]
+        return np.array([float(np.hypot(*d)), _wrap(math.atan2(d[1], d[0]) - q[2])])
+
+    def _follow_handle(self, env, q: np.ndarray) -> np.ndarray:
+        """(v, w) keeping the handle where it was from the base at the grasp: back up as a drawer
+        or door comes out, follow it in when closing, turn with a door's swing. The arm then works
+        near its grasp configuration instead of running out of reach."""
+        (r0, b0), (r, b) = self.handle_in_base, self._handle_polar(env, q)
+        v = np.clip(3.0 * (r - r0) * math.cos(b), -0.4, 0.4)
+        return np.array([v / V_MAX, self._turn(0.25 * _wrap(b - b0)) if self._revolute else 0.0])
+
+    def _joint_frame(self, env) -> tuple[np.ndarray, np.ndarray, str]:
+        """The fixture joint's world axis, its origin (world) and its type."""
         u = env.unwrapped
-        H = u._handle_point()[0].cpu().numpy()
         fix = u.ctx.layout.fixture(u.art_name)
         j = fix.links[0].joint
         axis = fix.to_world(np.asarray(j.axis, dtype=np.float64)) - fix.to_world(np.zeros(3))
-        if j.type == "prismatic":
-            return H + direction * lead * axis
-        hinge = fix.to_world(np.asarray(j.origin, dtype=np.float64))
-        r = H - hinge
-        dth = direction * lead / max(float(np.hypot(r[0], r[1])), 0.1) * np.sign(axis[2])
-        c, s_ = math.cos(dth), math.sin(dth)
-        return hinge + np.array([c * r[0] - s_ * r[1], s_ * r[0] + c * r[1], r[2]])
+        return axis, fix.to_world(np.asarray(j.origin, dtype=np.float64)), j.type
+
+    def _joint_motion(self, env, direction: float, lead: float) -> np.ndarray:
+        """4x4 world motion of the handle link a little further (``lead`` metres at the handle)
+        along its joint's path: a translation along the drawer's axis, or a rotation about the
+        door's hinge."""
+        axis, hinge, kind = self._joint_frame(env)
+        M = np.eye(4)
+        if kind == "prismatic":
+            M[:3, 3] = direction * lead * axis
+            return M
+        r = env.unwrapped._handle_point()[0].cpu().numpy() - hinge
+        R = _axis_angle(axis, direction * lead / max(float(np.hypot(r[0], r[1])), 0.1))
+        M[:3, :3], M[:3, 3] = R, hinge - R @ hinge
+        return M
+
+    def _handle_grasp(self, env, back: float) -> np.ndarray:
+        """World TCP pose grasping the handle bar ``back`` metres before it: the approach is zeta's,
+        made horizontal and perpendicular to the bar, and the fingers close across the bar (the
+        roll nearer the current one). Zeta's own final orientation is only as exact as the region
+        tolerances, and a few degrees of roll or tilt make the fingers slip off a 2 cm bar."""
+        u = env.unwrapped
+        fix = u.ctx.layout.fixture(u.art_name)
+        axis, _, kind = self._joint_frame(env)
+        e_bar = np.eye(3)[int(np.argmax(fix.handle.half_size))]
+        bar = fix.to_world(e_bar) - fix.to_world(np.zeros(3))
+        if kind == "revolute":
+            bar = _axis_angle(axis, float(u.art.get_qpos()[0, 0])) @ bar
+        T = _world(u.agent.tcp.pose)
+        R_WB = u.agent.base_link.pose.to_transformation_matrix()[0, :3, :3].cpu().numpy()
+        a = R_WB @ self.approach_axis
+        a = a - (a @ bar) * bar
+        a[2] = 0.0 if abs(bar[2]) > 0.5 else a[2]  # a vertical bar: approach horizontally
+        a /= np.linalg.norm(a)
+        y = np.cross(bar, a)
+        y /= np.linalg.norm(y)
+        if y @ T[:3, 1] < 0:
+            y = -y
+        G = np.eye(4)
+        G[:3, :3] = np.stack([a, y, np.cross(a, y)], axis=1)
+        G[:3, 3] = u._handle_point()[0].cpu().numpy() - back * a
+        return G
+
+    @property
+    def _revolute(self) -> bool:
+        return self._joint_type == "revolute"
+
+    def _ik_pose(self, env, q: np.ndarray, T_goal: np.ndarray) -> np.ndarray:
+        """Torso + arm putting the TCP at world pose ``T_goal`` from the current base (damped least
+        squares on position and orientation, orientation weighted 0.3 m/rad)."""
+        u = env.unwrapped
+        X = u.agent.base_link.pose.to_transformation_matrix()[0].cpu().numpy()
+        p_b = X[:3, :3].T @ (T_goal[:3, 3] - X[:3, 3])
+        R_b = X[:3, :3].T @ T_goal[:3, :3]
+        qa = np.r_[q[self.torso_i], q[self.arm_i]][None].astype(np.float64)
+        lo = np.where(np.isfinite(self.chain.lower), self.chain.lower, -np.inf)
+        hi = np.where(np.isfinite(self.chain.upper), self.chain.upper, np.inf)
+        w = np.r_[np.ones(3), np.full(3, 0.3)]
+        for _ in range(30):
+            p, R, J = self.chain.forward(qa, with_jacobian=True)
+            e = np.r_[p_b - p[0], _rotvec(R_b @ R[0].T)] * w
+            if np.linalg.norm(e) < 1e-3:
+                break
+            Jw = J[0] * w[:, None]
+            qa = np.clip(qa + (Jw.T @ np.linalg.solve(Jw @ Jw.T + 0.05**2 * np.eye(6), e))[None], lo, hi)
+        return qa[0]
 
     def _ik_to(self, env, q: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Torso + arm putting the TCP at world point ``goal`` from the current base (position-only DLS)."""
@@ -227,8 +360,11 @@ class ScriptedExpert:
 
     def _corrected(self, env, q: np.ndarray, back: float = 0.0) -> np.ndarray:
         """Torso + arm that put the TCP on the target point from where the base actually is
-        (position-only damped least squares on the arm chain, from the current configuration)."""
+        (damped least squares on the arm chain, from the current configuration: position only,
+        and for a handle the full grasp pose, see _handle_grasp)."""
         u = env.unwrapped
+        if u.sub.type in ("open", "close"):
+            return self._ik_pose(env, q, self._handle_grasp(env, back))
         if u.sub.type == "place":
             goal = u.goal_position()[0].cpu().numpy() + (u.agent.tcp.pose.p[0] - u.obj.pose.p[0]).cpu().numpy()
         elif u.sub.type in ("open", "close"):
