@@ -30,6 +30,8 @@ BASE_NEAR = 0.05
 """Within this distance (m) of a base waypoint the base stops turning towards it (see _base_action)."""
 ARM_LOOKAHEAD = 0.2
 """Largest joint difference (rad, max over joints) from the arm to the waypoint it pursues."""
+SERVO_STEP = 0.02
+"""Largest TCP move (m) per control step in the pre-grasp and grasp approaches."""
 
 
 def _wrap(a: float) -> float:
@@ -85,6 +87,14 @@ class ScriptedExpert:
         # turns in place are implied by driving to the next position: keep the positions and the final yaw
         keep = [0] + [i for i in range(1, len(base)) if np.hypot(*(base[i, :2] - base[i - 1, :2])) > 1e-6 or i == len(base) - 1]
         self.base_wp = base[keep]
+        # distance the base may carry its speed past each waypoint: the next edge's length where
+        # the path bends by less than 0.5 rad there, 0 at a sharp bend or a cusp (stop and turn)
+        seg = np.diff(self.base_wp[:, :2], axis=0)
+        self.base_carry = np.zeros(len(self.base_wp))
+        for i in range(1, len(seg)):
+            n0, n1 = np.linalg.norm(seg[i - 1]), np.linalg.norm(seg[i])
+            if n0 > 1e-6 and n1 > 1e-6 and float(seg[i - 1] @ seg[i]) / (n0 * n1) > math.cos(0.5):
+                self.base_carry[i] = n1
         cols = np.r_[self.torso_i, self.arm_i]
         self.rest_arm = self.path.start[cols]  # torso + arm at the start (the rest pose)
         arm = self.path.densify(0.08).waypoints[:, cols]
@@ -97,12 +107,22 @@ class ScriptedExpert:
         cut = int(near[0]) if len(near) else len(arm) - 1
         self.arm_wp = arm[: max(cut, 1)] if u.sub.type != "navigate" else arm
         self.approach_axis = a_goal
+        self.approach_R = R[-1]  # zeta's final TCP orientation in the base frame
         self.bi, self.ai = 1, 0
         self.phase, self.count = "base", 0
         self.sub = u.sub.type
         self.grip = -1.0 if u.sub.held_object else 1.0
         self.push_start = None
         self.regrasps = 0
+        # pre-grasp stand-off: the finger pads reach ~3 cm past the TCP, so it stays clear of the
+        # object's extent along the approach (a rolled-away apple is lost)
+        self.pre_back = 0.07
+        if u.sub.type == "pick":
+            from sims.scenes.layout import OBJECTS
+
+            o = next(o for o in OBJECTS if o.name == u.sub.target.target.name)
+            top_down = abs(float(self.approach_R[2, 0])) > 0.7
+            self.pre_back = max(0.07, (o.half_height if top_down else o.radius_xy) + 0.05)
         self._joint_type = u.ctx.layout.fixture(u.art_name).links[0].joint.type if u.art_name else None
 
     # --- primitives ---------------------------------------------------------------------------
@@ -110,8 +130,9 @@ class ScriptedExpert:
         """(v, w) normalised towards the current base waypoint; True when the last is reached.
 
         Far from the waypoint: drive to its position along the line to it (forwards or
-        backwards, whichever needs the smaller turn; turn in place first when far off). Within
-        ``NEAR`` of it: no more turning towards the point (a few centimetres off, its bearing is
+        backwards, whichever needs the smaller turn; turn in place first when far off), braking
+        only where the path bends sharply. An intermediate waypoint is passed within
+        ``BASE_NEAR``. Within ``BASE_NEAR`` of the last: no more turning towards the point (a few centimetres off, its bearing is
         arbitrary and chasing it makes the base circle): drive along the current heading to the
         point's projection while turning to the waypoint's yaw; the sideways rest is left to the
         arm (the pre-grasp phases put the TCP on the target from where the base stands). On
@@ -123,17 +144,22 @@ class ScriptedExpert:
         d = tgt[:2] - np.array([x, y])
         dist = float(np.hypot(*d))
         last = self.bi == len(self.base_wp) - 1
+        if not last and dist <= BASE_NEAR:  # an intermediate waypoint: pass it, its yaw is the next edge's business
+            self.bi += 1
+            return self._base_action(q)
         if dist > BASE_NEAR:
             heading = math.atan2(d[1], d[0])
             e_f, e_b = _wrap(heading - yaw), _wrap(heading + math.pi - yaw)
             sign, e = (1.0, e_f) if abs(e_f) <= abs(e_b) else (-1.0, e_b)
             if abs(e) > 0.5:
                 return np.array([0.0, self._turn(e)]), False
-            v = sign * min(3.0 * dist, 1.0) * math.cos(e)
+            # no braking before a gentle bend; slower the further off the line (the forward
+            # velocity lags its command by ~3 steps, so full speed while turning drifts off zeta)
+            v = sign * min(3.0 * (dist + self.base_carry[self.bi]), 1.0) * math.cos(e) * (1.0 - abs(e))
             return np.array([v / V_MAX, self._turn(e)]), False
         along = float(d @ np.array([math.cos(yaw), math.sin(yaw)]))
         e = _wrap(tgt[2] - yaw)
-        if abs(along) > (0.01 if last else 0.025) or abs(e) > (0.015 if last else 0.05):
+        if abs(along) > 0.01 or abs(e) > 0.015:
             return np.array([np.clip(3.0 * along, -0.3, 0.3) / V_MAX, self._turn(e)]), False
         self.bi += 1
         return self._base_action(q)
@@ -179,20 +205,28 @@ class ScriptedExpert:
             last = self.ai >= n - 1
             if last and (self._arm_reached(q, tgt, 0.015) or self.count > 15):
                 self.phase, self.count = "pre", 0
-                self.aligned = self._corrected(env, q, back=0.07)
             elif not last and self.count > 8:  # stalled (contact, limits): go on
                 self.ai, self.count = self.ai + 1, 0
-        elif self.phase in ("pre", "align"):  # the base stops ~2 cm off zeta's end: fix the TCP with the arm
-            a = self._joint_action(q, self.aligned)
+        elif self.phase in ("pre", "align"):  # the base stops ~2 cm off zeta's end: servo the TCP onto the target
+            back = self.pre_back if self.phase == "pre" else 0.015  # align: keep the palm off the object
+            G = self._grasp_target(env, back)
+            S = G
+            if self.phase == "pre":  # below the stand-off (zeta's arm ends ~10 cm off, maybe low): back off first
+                p = u.agent.tcp.pose.p[0].cpu().numpy().astype(np.float64)
+                h = float((G[:3, 3] + back * G[:3, 0] - p) @ G[:3, 0])  # the TCP's stand-off from the target
+                if h < back - 0.01:
+                    S = G.copy()
+                    S[:3, 3] = p - (back - h) * G[:3, 0]
+            a = self._joint_action(q, self._servo(env, q, S))
             self.count += 1
-            if self._arm_reached(q, self.aligned, 0.01) or self.count > 12:
+            off = float(np.linalg.norm(G[:3, 3] - u.agent.tcp.pose.p[0].cpu().numpy()))
+            if off < 0.008 or self.count > 15:
                 if self.phase == "pre":
                     self.phase, self.count = "align", 0
-                    self.pre_q = self.aligned
-                    self.aligned = self._corrected(env, q, back=0.015)  # keep the palm off the object
+                    self.pre_q = self._ik_pose(env, q, G)
                 else:
                     self.phase, self.count = "grip", 0
-                    self.arm_wp = np.concatenate([self.arm_wp, self.aligned[None]])
+                    self.arm_wp = np.concatenate([self.arm_wp, self._ik_pose(env, q, G)[None]])
         elif self.phase == "grip":
             a = self._joint_action(q, self.arm_wp[-1])
             self.grip = 1.0 if self.sub == "place" else -1.0
@@ -222,7 +256,6 @@ class ScriptedExpert:
             elif self.sub == "open" and self.slipped >= 3 and self.regrasps < 2:  # slipped off: grasp again (closing can push)
                 self.regrasps += 1
                 self.grip, self.phase, self.count = 1.0, "pre", 0
-                self.aligned = self._corrected(env, q, back=0.07)
         elif self.phase == "release":
             self.grip = 1.0
             self.count += 1
@@ -358,21 +391,34 @@ class ScriptedExpert:
             qa = np.clip(qa + (Jp.T @ np.linalg.solve(Jp @ Jp.T + 0.05**2 * np.eye(3), e))[None], lo, hi)
         return qa[0]
 
-    def _corrected(self, env, q: np.ndarray, back: float = 0.0) -> np.ndarray:
-        """Torso + arm that put the TCP on the target point from where the base actually is
-        (damped least squares on the arm chain, from the current configuration: position only,
-        and for a handle the full grasp pose, see _handle_grasp)."""
+    def _grasp_target(self, env, back: float = 0.0) -> np.ndarray:
+        """World TCP pose on the target from where the base actually is, ``back`` metres before it
+        along the approach, orientation included: zeta's final gripper orientation in the base
+        frame, or for a handle the grasp across the bar (see _handle_grasp)."""
         u = env.unwrapped
         if u.sub.type in ("open", "close"):
-            return self._ik_pose(env, q, self._handle_grasp(env, back))
+            return self._handle_grasp(env, back)
         if u.sub.type == "place":
             goal = u.goal_position()[0].cpu().numpy() + (u.agent.tcp.pose.p[0] - u.obj.pose.p[0]).cpu().numpy()
-        elif u.sub.type in ("open", "close"):
-            goal = u._handle_point()[0].cpu().numpy()
         else:
             goal = u.obj.pose.p[0].cpu().numpy()
         R_WB = u.agent.base_link.pose.to_transformation_matrix()[0, :3, :3].cpu().numpy()
-        return self._ik_to(env, q, goal - back * (R_WB @ self.approach_axis))
+        G = np.eye(4)
+        G[:3, :3] = R_WB @ self.approach_R
+        G[:3, 3] = goal - back * G[:3, 0]
+        return G
+
+    def _servo(self, env, q: np.ndarray, G: np.ndarray) -> np.ndarray:
+        """Torso + arm for a TCP pose at most ``SERVO_STEP`` from the current TCP on the straight
+        line to ``G`` (orientation: G's). A joint-space move to the final pose would bend the TCP
+        path and let the fingers sweep into a round object and roll it away."""
+        p = env.unwrapped.agent.tcp.pose.p[0].cpu().numpy().astype(np.float64)
+        d = G[:3, 3] - p
+        n = float(np.linalg.norm(d))
+        T = G.copy()
+        if n > SERVO_STEP:
+            T[:3, 3] = p + d * (SERVO_STEP / n)
+        return self._ik_pose(env, q, T)
 
 
 def run_expert(env, seed: int, max_steps: int | None = None) -> dict:
