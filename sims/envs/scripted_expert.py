@@ -114,6 +114,7 @@ class ScriptedExpert:
         self.grip = -1.0 if u.sub.held_object else 1.0
         self.push_start = None
         self.regrasps = 0
+        self.grasp_in_link = None  # the handle grasp in the handle link's frame, once made
         # pre-grasp stand-off: the finger pads reach ~3 cm past the TCP, so it stays clear of the
         # object's extent along the approach (a rolled-away apple is lost)
         self.pre_back = 0.07
@@ -247,7 +248,8 @@ class ScriptedExpert:
                                    (0.02 if self._revolute else 0.03) if self.sub == "open"
                                    else (0.05 if q_art > 0.1 * u.art_range[1] else 0.10))
             T_goal = M @ _world(u.handle_link.pose) @ self.grasp_in_link  # the TCP where the grasp will be
-            a = self._joint_action(q, self._ik_pose(env, q, T_goal))
+            # a door turns the handle about its bar: that rotation may lag (a drawer's handle does not turn)
+            a = self._joint_action(q, self._ik_pose(env, q, T_goal, soft_axis=self._bar_axis(env) if self._revolute else None))
             a[ACTION_LAYOUT.base] = self._follow_handle(env, q)
             self.count += 1
             self.slipped = 0 if bool(u._contacts()[1][0]) else self.slipped + 1
@@ -321,18 +323,25 @@ class ScriptedExpert:
         M[:3, :3], M[:3, 3] = R, hinge - R @ hinge
         return M
 
+    def _bar_axis(self, env) -> np.ndarray:
+        """World direction of the handle bar (its longest side), as the joint has moved it."""
+        u = env.unwrapped
+        fix = u.ctx.layout.fixture(u.art_name)
+        axis, _, kind = self._joint_frame(env)
+        bar = fix.to_world(np.eye(3)[int(np.argmax(fix.handle.half_size))]) - fix.to_world(np.zeros(3))
+        return _axis_angle(axis, float(u.art.get_qpos()[0, 0])) @ bar if kind == "revolute" else bar
+
     def _handle_grasp(self, env, back: float) -> np.ndarray:
         """World TCP pose grasping the handle bar ``back`` metres before it: the approach is zeta's,
         made horizontal and perpendicular to the bar, and the fingers close across the bar (the
         roll nearer the current one). Zeta's own final orientation is only as exact as the region
         tolerances, and a few degrees of roll or tilt make the fingers slip off a 2 cm bar."""
         u = env.unwrapped
-        fix = u.ctx.layout.fixture(u.art_name)
-        axis, _, kind = self._joint_frame(env)
-        e_bar = np.eye(3)[int(np.argmax(fix.handle.half_size))]
-        bar = fix.to_world(e_bar) - fix.to_world(np.zeros(3))
-        if kind == "revolute":
-            bar = _axis_angle(axis, float(u.art.get_qpos()[0, 0])) @ bar
+        if self.grasp_in_link is not None and self._revolute:  # again on a turned door: the first grasp, turned with it
+            G = _world(u.handle_link.pose) @ self.grasp_in_link
+            G[:3, 3] -= back * G[:3, 0]
+            return G
+        bar = self._bar_axis(env)
         T = _world(u.agent.tcp.pose)
         R_WB = u.agent.base_link.pose.to_transformation_matrix()[0, :3, :3].cpu().numpy()
         a = R_WB @ self.approach_axis
@@ -352,9 +361,11 @@ class ScriptedExpert:
     def _revolute(self) -> bool:
         return self._joint_type == "revolute"
 
-    def _ik_pose(self, env, q: np.ndarray, T_goal: np.ndarray) -> np.ndarray:
+    def _ik_pose(self, env, q: np.ndarray, T_goal: np.ndarray, soft_axis: np.ndarray | None = None) -> np.ndarray:
         """Torso + arm putting the TCP at world pose ``T_goal`` from the current base (damped least
-        squares on position and orientation, orientation weighted 0.3 m/rad)."""
+        squares on position and orientation, orientation weighted 0.3 m/rad; rotation about the
+        world ``soft_axis``, e.g. a handle bar's, only 0.05 m/rad: it is followed where the arm
+        can, and given up first where it cannot)."""
         u = env.unwrapped
         X = u.agent.base_link.pose.to_transformation_matrix()[0].cpu().numpy()
         p_b = X[:3, :3].T @ (T_goal[:3, 3] - X[:3, 3])
@@ -362,13 +373,16 @@ class ScriptedExpert:
         qa = np.r_[q[self.torso_i], q[self.arm_i]][None].astype(np.float64)
         lo = np.where(np.isfinite(self.chain.lower), self.chain.lower, -np.inf)
         hi = np.where(np.isfinite(self.chain.upper), self.chain.upper, np.inf)
-        w = np.r_[np.ones(3), np.full(3, 0.3)]
+        W = np.diag(np.r_[np.ones(3), np.full(3, 0.3)])  # task weights (rows mix the rotation axes)
+        if soft_axis is not None:
+            b = X[:3, :3].T @ soft_axis
+            W[3:, 3:] = 0.3 * (np.eye(3) - np.outer(b, b)) + 0.05 * np.outer(b, b)
         for _ in range(30):
             p, R, J = self.chain.forward(qa, with_jacobian=True)
-            e = np.r_[p_b - p[0], _rotvec(R_b @ R[0].T)] * w
+            e = W @ np.r_[p_b - p[0], _rotvec(R_b @ R[0].T)]
             if np.linalg.norm(e) < 1e-3:
                 break
-            Jw = J[0] * w[:, None]
+            Jw = W @ J[0]
             qa = np.clip(qa + (Jw.T @ np.linalg.solve(Jw @ Jw.T + 0.05**2 * np.eye(6), e))[None], lo, hi)
         return qa[0]
 
