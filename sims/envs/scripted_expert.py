@@ -56,11 +56,10 @@ def _rotvec(R: np.ndarray) -> np.ndarray:
     th = math.acos(c)
     if th < 1e-6:
         return 0.5 * v
-    if th > math.pi - 1e-4:  # near pi: the axis from the symmetric part
-        ax = np.sqrt(np.clip((np.diag(R) + 1.0) / 2.0, 0.0, None))
-        i = int(np.argmax(ax))
-        ax = (R[:, i] + np.eye(3)[i]) / max(np.linalg.norm(R[:, i] + np.eye(3)[i]), 1e-12)
-        return th * ax
+    if th > math.pi - 1e-4:  # near pi, (R + I) / 2 = a a^T: the axis from its largest column
+        B = (R + np.eye(3)) / 2.0
+        i = int(np.argmax(np.diag(B)))
+        return th * B[:, i] / math.sqrt(max(B[i, i], 1e-12))
     return th / (2.0 * math.sin(th)) * v
 
 
@@ -112,7 +111,6 @@ class ScriptedExpert:
         self.phase, self.count = "base", 0
         self.sub = u.sub.type
         self.grip = -1.0 if u.sub.held_object else 1.0
-        self.push_start = None
         self.regrasps = 0
         self.grasp_in_link = None  # the handle grasp in the handle link's frame, once made
         # pre-grasp stand-off: the finger pads reach ~3 cm past the TCP, so it stays clear of the
@@ -234,7 +232,6 @@ class ScriptedExpert:
             self.count += 1
             if self.count >= 10:
                 self.phase, self.count = ("push" if self.sub in ("open", "close") else ("release" if self.sub == "place" else "lift")), 0
-                self.push_start = q[:3].copy()
                 self.ai = len(self.arm_wp) - 1
                 if self.sub in ("open", "close"):  # the grasp, held fixed on the moving handle link
                     self.grasp_in_link = np.linalg.inv(_world(env.unwrapped.handle_link.pose)) @ _world(env.unwrapped.agent.tcp.pose)
