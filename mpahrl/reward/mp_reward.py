@@ -125,7 +125,6 @@ class PathTracker:
             self._flat = saved
 
 
-
 def _mp_step(windows: torch.Tensor, progress_term: torch.Tensor, flat: torch.Tensor, q: torch.Tensor,
              dist_rows: torch.Tensor, const: tuple):
     """One batched R_MP step (see the module docstring); returns (R_MP, new flat progress).

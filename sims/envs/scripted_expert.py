@@ -73,6 +73,8 @@ class ScriptedExpert:
         self.arm_i = spec.indices(ARM_JOINTS)
         self.torso_i = spec.index(TORSO_JOINT)
         self.chain = ArmChain(spec)
+        self._lo = np.where(np.isfinite(self.chain.lower), self.chain.lower, -np.inf)
+        self._hi = np.where(np.isfinite(self.chain.upper), self.chain.upper, np.inf)
 
     def reset(self, env) -> None:
         u = env.unwrapped
@@ -101,12 +103,10 @@ class ScriptedExpert:
         # stop tracking zeta's arm part 10 cm short of the target, then approach along the
         # gripper axis (pre-grasp, grasp) so that the fingers do not push the object over
         p, R = self.chain.forward(arm)
-        a_goal = R[-1, :, 0]
         near = np.flatnonzero(np.linalg.norm(p - p[-1], axis=1) < 0.10)
         cut = int(near[0]) if len(near) else len(arm) - 1
         self.arm_wp = arm[: max(cut, 1)] if u.sub.type != "navigate" else arm
-        self.approach_axis = a_goal
-        self.approach_R = R[-1]  # zeta's final TCP orientation in the base frame
+        self.approach_R = R[-1]  # zeta's final TCP orientation in the base frame (x: the approach)
         self.bi, self.ai = 1, 0
         self.phase, self.count = "base", 0
         self.sub = u.sub.type
@@ -131,11 +131,12 @@ class ScriptedExpert:
         Far from the waypoint: drive to its position along the line to it (forwards or
         backwards, whichever needs the smaller turn; turn in place first when far off), braking
         only where the path bends sharply. An intermediate waypoint is passed within
-        ``BASE_NEAR``. Within ``BASE_NEAR`` of the last: no more turning towards the point (a few centimetres off, its bearing is
-        arbitrary and chasing it makes the base circle): drive along the current heading to the
-        point's projection while turning to the waypoint's yaw; the sideways rest is left to the
-        arm (the pre-grasp phases put the TCP on the target from where the base stands). On
-        zeta's differential-drive edges this is exactly the planned motion."""
+        ``BASE_NEAR``. Within ``BASE_NEAR`` of the last: no more turning towards the point (a few
+        centimetres off, its bearing is arbitrary and chasing it makes the base circle): drive
+        along the current heading to the point's projection while turning to the waypoint's yaw;
+        the sideways rest is left to the arm (the pre-grasp phases put the TCP on the target from
+        where the base stands). On zeta's differential-drive edges this is exactly the planned
+        motion."""
         if self.bi >= len(self.base_wp):
             return np.zeros(2), True
         tgt = self.base_wp[self.bi]
@@ -210,15 +211,15 @@ class ScriptedExpert:
             back = self.pre_back if self.phase == "pre" else 0.015  # align: keep the palm off the object
             G = self._grasp_target(env, back)
             S = G
+            p = _world(u.agent.tcp.pose)[:3, 3]
             if self.phase == "pre":  # below the stand-off (zeta's arm ends ~10 cm off, maybe low): back off first
-                p = u.agent.tcp.pose.p[0].cpu().numpy().astype(np.float64)
                 h = float((G[:3, 3] + back * G[:3, 0] - p) @ G[:3, 0])  # the TCP's stand-off from the target
                 if h < back - 0.01:
                     S = G.copy()
                     S[:3, 3] = p - (back - h) * G[:3, 0]
-            a = self._joint_action(q, self._servo(env, q, S))
+            a = self._joint_action(q, self._servo(env, q, S, p))
             self.count += 1
-            off = float(np.linalg.norm(G[:3, 3] - u.agent.tcp.pose.p[0].cpu().numpy()))
+            off = float(np.linalg.norm(G[:3, 3] - p))
             if off < 0.008 or self.count > 15:
                 if self.phase == "pre":
                     self.phase, self.count = "align", 0
@@ -232,13 +233,11 @@ class ScriptedExpert:
             self.count += 1
             if self.count >= 10:
                 self.phase, self.count = ("push" if self.sub in ("open", "close") else ("release" if self.sub == "place" else "lift")), 0
-                self.ai = len(self.arm_wp) - 1
                 if self.sub in ("open", "close"):  # the grasp, held fixed on the moving handle link
-                    self.grasp_in_link = np.linalg.inv(_world(env.unwrapped.handle_link.pose)) @ _world(env.unwrapped.agent.tcp.pose)
+                    self.grasp_in_link = np.linalg.inv(_world(u.handle_link.pose)) @ _world(u.agent.tcp.pose)
                     self.handle_in_base = self._handle_polar(env, q)
                     self.slipped = 0
         elif self.phase == "push":  # move the handle along its joint's path, holding the grasp: pose IK per step
-            u = env.unwrapped
             q_art = float(u.art.get_qpos()[0, 0])
             done = q_art > u.art_target + 0.02 if self.sub == "open" else q_art < u.art_target
             M = self._joint_motion(env, +1.0 if self.sub == "open" else -1.0,
@@ -260,11 +259,10 @@ class ScriptedExpert:
             self.count += 1
             if self.count >= 6:
                 self.phase, self.count = "lift", 0
-                self.ai = len(self.arm_wp) - 1
                 if self.sub in ("open", "close"):  # the handle has moved: back off along the gripper axis from here
-                    u = env.unwrapped
-                    T = u.agent.tcp.pose.to_transformation_matrix()[0].cpu().numpy()
-                    self.pre_q = self._ik_to(env, q, T[:3, 3] - 0.10 * T[:3, 0])
+                    T = _world(u.agent.tcp.pose)
+                    T[:3, 3] -= 0.10 * T[:3, 0]
+                    self.pre_q = self._ik_pose(env, q, T, orientation_weight=0.0)
         elif self.phase == "lift":  # back out along the gripper axis before retracting along zeta
             a = self._joint_action(q, self.pre_q)
             self.count += 1
@@ -340,8 +338,8 @@ class ScriptedExpert:
             return G
         bar = self._bar_axis(env)
         T = _world(u.agent.tcp.pose)
-        R_WB = u.agent.base_link.pose.to_transformation_matrix()[0, :3, :3].cpu().numpy()
-        a = R_WB @ self.approach_axis
+        R_WB = _world(u.agent.base_link.pose)[:3, :3]
+        a = R_WB @ self.approach_R[:, 0]
         a = a - (a @ bar) * bar
         a[2] = 0.0 if abs(bar[2]) > 0.5 else a[2]  # a vertical bar: approach horizontally
         a /= np.linalg.norm(a)
@@ -358,48 +356,27 @@ class ScriptedExpert:
     def _revolute(self) -> bool:
         return self._joint_type == "revolute"
 
-    def _ik_pose(self, env, q: np.ndarray, T_goal: np.ndarray, soft_axis: np.ndarray | None = None) -> np.ndarray:
+    def _ik_pose(self, env, q: np.ndarray, T_goal: np.ndarray, soft_axis: np.ndarray | None = None,
+                 orientation_weight: float = 0.3) -> np.ndarray:
         """Torso + arm putting the TCP at world pose ``T_goal`` from the current base (damped least
-        squares on position and orientation, orientation weighted 0.3 m/rad; rotation about the
-        world ``soft_axis``, e.g. a handle bar's, only 0.05 m/rad: it is followed where the arm
-        can, and given up first where it cannot)."""
-        u = env.unwrapped
-        X = u.agent.base_link.pose.to_transformation_matrix()[0].cpu().numpy()
+        squares from the current configuration; orientation weighted ``orientation_weight`` m/rad,
+        0 for position only; rotation about the world ``soft_axis``, e.g. a handle bar's, only
+        0.05 m/rad: it is followed where the arm can, and given up first where it cannot)."""
+        X = _world(env.unwrapped.agent.base_link.pose)
         p_b = X[:3, :3].T @ (T_goal[:3, 3] - X[:3, 3])
         R_b = X[:3, :3].T @ T_goal[:3, :3]
         qa = np.r_[q[self.torso_i], q[self.arm_i]][None].astype(np.float64)
-        lo = np.where(np.isfinite(self.chain.lower), self.chain.lower, -np.inf)
-        hi = np.where(np.isfinite(self.chain.upper), self.chain.upper, np.inf)
-        W = np.diag(np.r_[np.ones(3), np.full(3, 0.3)])  # task weights (rows mix the rotation axes)
+        W = np.diag(np.r_[np.ones(3), np.full(3, orientation_weight)])  # task weights (rows mix the rotation axes)
         if soft_axis is not None:
             b = X[:3, :3].T @ soft_axis
-            W[3:, 3:] = 0.3 * (np.eye(3) - np.outer(b, b)) + 0.05 * np.outer(b, b)
+            W[3:, 3:] = orientation_weight * (np.eye(3) - np.outer(b, b)) + 0.05 * np.outer(b, b)
         for _ in range(30):
             p, R, J = self.chain.forward(qa, with_jacobian=True)
             e = W @ np.r_[p_b - p[0], _rotvec(R_b @ R[0].T)]
             if np.linalg.norm(e) < 1e-3:
                 break
             Jw = W @ J[0]
-            qa = np.clip(qa + (Jw.T @ np.linalg.solve(Jw @ Jw.T + 0.05**2 * np.eye(6), e))[None], lo, hi)
-        return qa[0]
-
-    def _ik_to(self, env, q: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """Torso + arm putting the TCP at world point ``goal`` from the current base (position-only DLS)."""
-        u = env.unwrapped
-        X = u.agent.base_link.pose.to_transformation_matrix()[0].cpu().numpy()
-        return self._dls(np.r_[q[self.torso_i], q[self.arm_i]], X[:3, :3].T @ (goal - X[:3, 3]))
-
-    def _dls(self, qa: np.ndarray, p_b: np.ndarray, iters: int = 30) -> np.ndarray:
-        qa = qa[None].astype(np.float64)
-        lo = np.where(np.isfinite(self.chain.lower), self.chain.lower, -np.inf)
-        hi = np.where(np.isfinite(self.chain.upper), self.chain.upper, np.inf)
-        for _ in range(iters):
-            p, _, J = self.chain.forward(qa, with_jacobian=True)
-            e = p_b - p[0]
-            if np.linalg.norm(e) < 1e-3:
-                break
-            Jp = J[0, :3]
-            qa = np.clip(qa + (Jp.T @ np.linalg.solve(Jp @ Jp.T + 0.05**2 * np.eye(3), e))[None], lo, hi)
+            qa = np.clip(qa + (Jw.T @ np.linalg.solve(Jw @ Jw.T + 0.05**2 * np.eye(6), e))[None], self._lo, self._hi)
         return qa[0]
 
     def _grasp_target(self, env, back: float = 0.0) -> np.ndarray:
@@ -413,17 +390,16 @@ class ScriptedExpert:
             goal = u.goal_position()[0].cpu().numpy() + (u.agent.tcp.pose.p[0] - u.obj.pose.p[0]).cpu().numpy()
         else:
             goal = u.obj.pose.p[0].cpu().numpy()
-        R_WB = u.agent.base_link.pose.to_transformation_matrix()[0, :3, :3].cpu().numpy()
+        R_WB = _world(u.agent.base_link.pose)[:3, :3]
         G = np.eye(4)
         G[:3, :3] = R_WB @ self.approach_R
         G[:3, 3] = goal - back * G[:3, 0]
         return G
 
-    def _servo(self, env, q: np.ndarray, G: np.ndarray) -> np.ndarray:
-        """Torso + arm for a TCP pose at most ``SERVO_STEP`` from the current TCP on the straight
-        line to ``G`` (orientation: G's). A joint-space move to the final pose would bend the TCP
-        path and let the fingers sweep into a round object and roll it away."""
-        p = env.unwrapped.agent.tcp.pose.p[0].cpu().numpy().astype(np.float64)
+    def _servo(self, env, q: np.ndarray, G: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Torso + arm for a TCP pose at most ``SERVO_STEP`` from the current TCP (world ``p``) on
+        the straight line to ``G`` (orientation: G's). A joint-space move to the final pose would
+        bend the TCP path and let the fingers sweep into a round object and roll it away."""
         d = G[:3, 3] - p
         n = float(np.linalg.norm(d))
         T = G.copy()
