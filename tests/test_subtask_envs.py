@@ -116,7 +116,13 @@ def test_door_compartment_only_for_closing_the_fridge(cache):
 
 
 # --- R_MP -------------------------------------------------------------------------------------
-def _tracker(spec):
+@pytest.fixture(params=[True, False], ids=["native", "torch"])
+def native(request):
+    """R_MP tests run on both implementations of the step: the fused cpu kernel and the torch ops."""
+    return request.param
+
+
+def _tracker(spec, native=None):
     from mpahrl.planning.reference_path import ReferencePath
     from mpahrl.reward.mp_reward import PathTracker
     from mpahrl.robot.fetch_spec import PLANNING_JOINTS
@@ -124,13 +130,13 @@ def _tracker(spec):
     q = np.repeat(spec.rest_qpos[None], 3, axis=0)
     q[1, 0], q[2, 0], q[2, 1] = 1.0, 1.0, 1.0  # an L in the plane
     path = ReferencePath(q, spec.indices(PLANNING_JOINTS))
-    t = PathTracker(1, "cpu")
+    t = PathTracker(1, "cpu", native=native)
     t.set_paths(torch.tensor([0]), [path])
     return t, torch.as_tensor(path.densify(0.05).planning_q, dtype=torch.float32)
 
 
-def test_r_mp_is_maximal_on_the_path_and_decreases_away(spec):
-    t, w = _tracker(spec)
+def test_r_mp_is_maximal_on_the_path_and_decreases_away(spec, native):
+    t, w = _tracker(spec, native)
     rng = np.random.default_rng(0)
     for k in range(len(w)):  # follow zeta; at every waypoint, any deviation scores lower
         on = float(t.peek(w[k : k + 1])[0])
@@ -142,16 +148,16 @@ def test_r_mp_is_maximal_on_the_path_and_decreases_away(spec):
     assert float(t.peek(w[-1:])[0]) == pytest.approx(2.5, abs=1e-5)  # at the goal: R_IK = 2 and full progress
 
 
-def test_r_mp_is_zero_without_a_path(spec):
-    t, w = _tracker(spec)
+def test_r_mp_is_zero_without_a_path(spec, native):
+    t, w = _tracker(spec, native)
     t.set_paths(torch.tensor([0]), [None])  # e.g. planning failed for this episode
     for k in (0, len(w) // 2, len(w) - 1):
         assert float(t.step(w[k : k + 1])[0]) == 0.0
     assert int(t.progress[0]) == 0 and not bool(t.has_path[0])
 
 
-def test_progress_cannot_be_farmed_by_oscillating(spec):
-    t, w = _tracker(spec)
+def test_progress_cannot_be_farmed_by_oscillating(spec, native):
+    t, w = _tracker(spec, native)
     for k in range(0, 10):
         t.step(w[k : k + 1])
     reached = int(t.progress[0])
@@ -164,7 +170,7 @@ def test_progress_cannot_be_farmed_by_oscillating(spec):
     assert int(t.progress[0]) > reached  # only new waypoints count
 
 
-def test_longer_path_keeps_other_envs_progress(spec):
+def test_longer_path_keeps_other_envs_progress(spec, native):
     """Installing a longer path grows the padded buffers; the other envs' paths and progress stay."""
     from mpahrl.planning.reference_path import ReferencePath
     from mpahrl.reward.mp_reward import PathTracker
@@ -176,7 +182,7 @@ def test_longer_path_keeps_other_envs_progress(spec):
     long_q[1, 1] = 6.0
     short, long = (ReferencePath(q, spec.indices(PLANNING_JOINTS)) for q in (short_q, long_q))
     w = torch.as_tensor(short.densify(0.05).planning_q, dtype=torch.float32)
-    t = PathTracker(2, "cpu")
+    t = PathTracker(2, "cpu", native=native)
     t.set_paths(torch.tensor([0, 1]), [short, short])
     for k in range(8):
         t.step(w[[k, k]])
@@ -185,3 +191,44 @@ def test_longer_path_keeps_other_envs_progress(spec):
     assert int(t.progress[0]) == 0 and int(t.progress[1]) == int(before[0][1]) > 0
     assert float(t.s_traj()[1]) == float(before[1][1])
     assert float(t.peek(w[[9, 9]])[1]) == pytest.approx(float(before[2][1]), abs=1e-6)
+
+
+def test_native_step_equals_the_torch_ops():
+    """The fused cpu kernel computes the same R_MP and progress as the torch ops: random walks
+    in the 11 planning joints, yaw off by whole turns, an env without a path that later gets
+    one (the buffers grow), and noisy configurations around the paths."""
+    from mpahrl.planning.reference_path import ReferencePath
+    from mpahrl.reward.mp_reward import PathTracker
+
+    rng = np.random.default_rng(0)
+    paths = [ReferencePath(np.cumsum(rng.normal(0, 0.03, (k, 11)), axis=0) + np.eye(11)[2] * 3.0, list(range(11)))
+             for k in (40, 90, 260)]
+    dense = [torch.as_tensor(p.densify(0.05).planning_q, dtype=torch.float32) for p in paths]
+    fast, ref = PathTracker(3, "cpu", native=True), PathTracker(3, "cpu", native=False)
+    for t in (fast, ref):
+        t.set_paths(torch.arange(3), [paths[0], None, paths[2]])
+    for i in range(300):
+        if i == 100:
+            for t in (fast, ref):
+                t.set_paths(torch.tensor([1]), [paths[1]])
+        q = torch.stack([d[min(i // 2, len(d) - 1)] for d in dense]) + torch.as_tensor(rng.normal(0, 0.05, (3, 11)), dtype=torch.float32)
+        q[:, 2] += float(rng.choice([0.0, 2 * np.pi, -2 * np.pi]))
+        a, b = fast.step(q), ref.step(q)
+        assert torch.allclose(a, b, atol=1e-5) and torch.equal(fast.progress, ref.progress), i
+    assert int(fast.progress[0]) > 0 and int(fast.progress[2]) > 0
+
+
+def test_native_kernel_falls_back_to_torch_without_a_compiler(tmp_path, monkeypatch):
+    from mpahrl.reward import native_kernel
+    from mpahrl.reward.mp_reward import PathTracker
+
+    monkeypatch.setenv("MPAHRL_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    native_kernel.mp_step_kernel.cache_clear()
+    try:
+        with pytest.warns(RuntimeWarning, match="fused cpu kernel is unavailable"):
+            assert PathTracker(1, "cpu")._native is None
+        with pytest.raises(ValueError, match="C compiler"):
+            PathTracker(1, "cpu", native=True)
+    finally:
+        native_kernel.mp_step_kernel.cache_clear()

@@ -44,10 +44,22 @@ class PathTracker:
     tensors on the env's device (a Python scalar is converted again at every op). An env without
     a path gets waypoints at ``_FAR`` and the constant 2: its d_t is huge, tanh is 1, R_MP is 0
     and progress never moves, with no per-step masking.
+
+    On the cpu backend the step runs the same function fused in C (native_kernel.py), one call
+    instead of the ops; ``native=False`` forces the torch ops (the reference, and the gpu path),
+    ``native=True`` requires the kernel.
     """
 
-    def __init__(self, num_envs: int, device, spacing: float = 0.05, tolerance: float = 0.15, lookahead: int = 20) -> None:
+    def __init__(self, num_envs: int, device, spacing: float = 0.05, tolerance: float = 0.15, lookahead: int = 20,
+                 native: bool | None = None) -> None:
         self.n, self.device = num_envs, torch.device(device)
+        self._native = None
+        if native is not False and self.device.type == "cpu":
+            from mpahrl.reward.native_kernel import mp_step_kernel
+
+            self._native = mp_step_kernel()
+        if native and self._native is None:
+            raise ValueError("PathTracker(native=True) needs the cpu backend and a C compiler for the fused kernel")
         self.spacing, self.tolerance, self.lookahead = spacing, tolerance, lookahead
         self._pad = lookahead + 2
         self.has_path = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
@@ -109,6 +121,12 @@ class PathTracker:
 
     def step(self, q: torch.Tensor) -> torch.Tensor:
         """Update progress with (N, 11) ``q`` and return R_MP (0 where there is no path)."""
+        if self._native is not None:
+            q = q.to(torch.float32).contiguous()
+            r = torch.empty(self.n)
+            self._native(self.waypoints.data_ptr(), self._pt_flat.data_ptr(), self._flat.data_ptr(), q.data_ptr(),
+                         r.data_ptr(), self.n, self._pad, self.tolerance)
+            return r
         r, self._flat = _mp_step(self._windows, self._pt_flat, self._flat, q.to(self.waypoints.dtype),
                                  self._dist_rows, self._const)
         return r

@@ -328,7 +328,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         info["success"] = success
         info["fail"] = ~under
         info["mp_has_path"] = self.tracker.has_path.clone()
-        info["r_mp"] = self.tracker.step(qpos[:, self._planning_idx]) if self.mp_reward else torch.zeros_like(self._cum_force)
+        info["r_mp"] = self.tracker.step(qpos.index_select(1, self._planning_idx)) if self.mp_reward else torch.zeros_like(self._cum_force)
         return info
 
     def _point_goal(self) -> np.ndarray:
