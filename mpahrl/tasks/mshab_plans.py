@@ -15,10 +15,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from mpahrl.tasks.schema import TaskFileError, TaskSpec, parse_task
+from mpahrl.tasks.schema import DEFAULT_OPEN_FRACTION, OPEN_FRACTION, TaskFileError, TaskSpec, parse_task
 
 _DATASET_TASK = {"TidyHouse": "tidy_house", "PrepareGroceries": "prepare_groceries", "SetTable": "set_table"}
-OPEN_FRACTION = {"fridge": 0.75, "kitchen_counter": 0.9}
 
 
 def _task_of(dataset: str) -> str:
@@ -61,7 +60,7 @@ def from_mshab_plan(plan: dict[str, Any], dataset: str, index: int = 0) -> TaskS
                 "name": art,
                 "joint": int(s.get("articulation_handle_active_joint_idx", 0)),
                 "handle_link": int(s.get("articulation_handle_link_idx", 0)),
-                "open_fraction": OPEN_FRACTION.get(kind, 0.9),
+                "open_fraction": OPEN_FRACTION.get(kind, DEFAULT_OPEN_FRACTION),
             })
             subtasks += [{"type": "navigate", "target": {"articulation": art}}, {"type": t, "articulation": art}]
         else:

@@ -61,6 +61,13 @@ class ObjectGoal:
     """Receptacles may be ``None`` for ReplicaCAD plans, which only give the goal position."""
 
 
+OPEN_FRACTION: dict[str, float] = {"fridge": 0.75, "kitchen_counter": 0.9}
+"""MS-HAB's Open success fraction of the joint range, per articulation kind (others: DEFAULT_OPEN_FRACTION)."""
+DEFAULT_OPEN_FRACTION = 0.9
+CLOSE_FRACTION = 0.01
+"""MS-HAB's Close success: the joint below lower + CLOSE_FRACTION * range."""
+
+
 @dataclass(frozen=True)
 class ArticulationRef:
     """An articulation a task opens/closes. Its handle link and joint are named, or (as in
@@ -69,7 +76,7 @@ class ArticulationRef:
     name: str
     joint: str | int
     handle_link: str | int
-    open_fraction: float = 0.9
+    open_fraction: float = DEFAULT_OPEN_FRACTION
 
 
 @dataclass(frozen=True)
@@ -212,7 +219,7 @@ def parse_task(data: Any, source: str = "<task>", known_objects: Iterable[str] |
         aname = _str(ctx, a["name"], f"{w}.name")
         if known_a is not None and aname not in known_a:
             raise ctx.fail(f"{w}.name", f"unknown articulation {aname!r} (the scene has: {', '.join(sorted(known_a))})")
-        frac = a.get("open_fraction", 0.9)
+        frac = a.get("open_fraction", DEFAULT_OPEN_FRACTION)
         if isinstance(frac, bool) or not isinstance(frac, (int, float)) or not 0.0 < frac <= 1.0:
             raise ctx.fail(f"{w}.open_fraction", f"expected a number in (0, 1], got {frac!r}")
         refs = []

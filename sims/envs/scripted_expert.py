@@ -113,6 +113,7 @@ class ScriptedExpert:
         self.grip = -1.0 if u.sub.held_object else 1.0
         self.regrasps = 0
         self.grasp_in_link = None  # the handle grasp in the handle link's frame, once made
+        self.lift_T = None  # after a handle: the TCP pose to back off to (see the lift phase)
         # pre-grasp stand-off: the finger pads reach ~3 cm past the TCP, so it stays clear of the
         # object's extent along the approach (a rolled-away apple is lost)
         self.pre_back = 0.07
@@ -220,23 +221,27 @@ class ScriptedExpert:
             a = self._joint_action(q, self._servo(env, q, S, p))
             self.count += 1
             off = float(np.linalg.norm(G[:3, 3] - p))
-            if off < 0.008 or self.count > 15:
-                if self.phase == "pre":
+            # closing pushes with open fingers: the bar between them is enough (and the handle
+            # moves away as soon as they touch it)
+            tol = 0.02 if self.sub == "close" else 0.008
+            if off < tol or self.count > 15:
+                if self.phase == "pre" and self.sub == "close":  # push at once, the open fingers around the bar
+                    self._start_push(env, q, self._grasp_target(env, 0.015))
+                elif self.phase == "pre":
                     self.phase, self.count = "align", 0
                     self.pre_q = self._ik_pose(env, q, G)
                 else:
                     self.phase, self.count = "grip", 0
                     self.arm_wp = np.concatenate([self.arm_wp, self._ik_pose(env, q, G)[None]])
-        elif self.phase == "grip":
+        elif self.phase == "grip":  # close the fingers (Pick, Open), open them (Place)
             a = self._joint_action(q, self.arm_wp[-1])
             self.grip = 1.0 if self.sub == "place" else -1.0
             self.count += 1
             if self.count >= 10:
-                self.phase, self.count = ("push" if self.sub in ("open", "close") else ("release" if self.sub == "place" else "lift")), 0
-                if self.sub in ("open", "close"):  # the grasp, held fixed on the moving handle link
-                    self.grasp_in_link = np.linalg.inv(_world(u.handle_link.pose)) @ _world(u.agent.tcp.pose)
-                    self.handle_in_base = self._handle_polar(env, q)
-                    self.slipped = 0
+                if self.sub == "open":
+                    self._start_push(env, q, _world(u.agent.tcp.pose))
+                else:
+                    self.phase, self.count = ("release" if self.sub == "place" else "lift"), 0
         elif self.phase == "push":  # move the handle along its joint's path, holding the grasp: pose IK per step
             q_art = float(u.art.get_qpos()[0, 0])
             done = q_art > u.art_target + 0.02 if self.sub == "open" else q_art < u.art_target
@@ -249,8 +254,8 @@ class ScriptedExpert:
             a[ACTION_LAYOUT.base] = self._follow_handle(env, q)
             self.count += 1
             self.slipped = 0 if bool(u._contacts()[1][0]) else self.slipped + 1
-            if done or self.count > 120:
-                self.phase, self.count = "release", 0
+            if done or self.count > 120:  # release; closing pushed with open fingers (a closed grasp drags the door back)
+                self.phase, self.count = "release", (6 if self.sub == "close" else 0)
             elif self.sub == "open" and self.slipped >= 3 and self.regrasps < 2:  # slipped off: grasp again (closing can push)
                 self.regrasps += 1
                 self.grip, self.phase, self.count = 1.0, "pre", 0
@@ -259,14 +264,20 @@ class ScriptedExpert:
             self.count += 1
             if self.count >= 6:
                 self.phase, self.count = "lift", 0
-                if self.sub in ("open", "close"):  # the handle has moved: back off along the gripper axis from here
-                    T = _world(u.agent.tcp.pose)
-                    T[:3, 3] -= 0.10 * T[:3, 0]
-                    self.pre_q = self._ik_pose(env, q, T, orientation_weight=0.0)
+                if self.sub in ("open", "close"):  # the handle has moved: back off along the gripper axis from here,
+                    T = _world(u.agent.tcp.pose)  # on a straight line with the orientation held (a twist hooks the bar)
+                    T[:3, 3] -= (0.05 if self.sub == "close" else 0.10) * T[:3, 0]  # open fingers clear the bar sooner
+                    self.lift_T = T
         elif self.phase == "lift":  # back out along the gripper axis before retracting along zeta
-            a = self._joint_action(q, self.pre_q)
+            if self.lift_T is not None:
+                p = _world(u.agent.tcp.pose)[:3, 3]
+                a = self._joint_action(q, self._servo(env, q, self.lift_T, p))
+                reached = float(np.linalg.norm(self.lift_T[:3, 3] - p)) < 0.01
+            else:
+                a = self._joint_action(q, self.pre_q)
+                reached = self._arm_reached(q, self.pre_q, 0.02)
             self.count += 1
-            if self._arm_reached(q, self.pre_q, 0.02) or self.count > 12:
+            if reached or self.count > (6 if self.sub == "close" else 12):
                 self.phase, self.count = "retract", 0
                 self.ai = len(self.arm_wp) - 2  # the last entry is the grasp itself
         elif self.phase == "retract":  # back along zeta's arm waypoints; after a handle, straight to rest
@@ -283,18 +294,36 @@ class ScriptedExpert:
         a[g] = self.grip
         return torch.as_tensor(a, dtype=torch.float32)
 
+    def _start_push(self, env, q: np.ndarray, T_grasp: np.ndarray) -> None:
+        """Enter the push phase with the TCP pose ``T_grasp`` held fixed on the moving handle link
+        (Open: the grasp just made; Close: the open fingers around the bar, which they reach while
+        the link moves), and the handle's place from the base kept (see _follow_handle)."""
+        u = env.unwrapped
+        self.grasp_in_link = np.linalg.inv(_world(u.handle_link.pose)) @ T_grasp
+        self.handle_in_base = self._handle_polar(env, q)
+        self.slipped = 0
+        self.phase, self.count = "push", 0
+
     def _handle_polar(self, env, q: np.ndarray) -> np.ndarray:
         """(distance, bearing) of the handle from the base, in the base's heading frame."""
         d = env.unwrapped._handle_point()[0].cpu().numpy()[:2] - q[:2]
         return np.array([float(np.hypot(*d)), _wrap(math.atan2(d[1], d[0]) - q[2])])
 
     def _follow_handle(self, env, q: np.ndarray) -> np.ndarray:
-        """(v, w) keeping the handle where it was from the base at the grasp: back up as a drawer
-        or door comes out, follow it in when closing, turn with a door's swing. The arm then works
-        near its grasp configuration instead of running out of reach."""
+        """(v, w) keeping the handle where it was from the base at the grasp (backing up as a
+        drawer or door comes out, following it in when closing, turning with a door's swing), so
+        that the arm works near its grasp configuration instead of running out of reach.
+
+        The handle at (hx, hy) in the base frame moves as d(hx)/dt = -v + w hy and
+        d(hy)/dt = -w hx when the base drives: both coordinates are steerable while hx != 0, so
+        (v, w) are solved for a proportional return to the grasp-time (hx0, hy0). Controlling
+        the distance alone stalls with the handle beside the base (driving does not change it)."""
         (r0, b0), (r, b) = self.handle_in_base, self._handle_polar(env, q)
-        v = np.clip(3.0 * (r - r0) * math.cos(b), -0.4, 0.4)
-        return np.array([v / V_MAX, self._turn(0.25 * _wrap(b - b0)) if self._revolute else 0.0])
+        hx0, hy0, hx, hy = r0 * math.cos(b0), r0 * math.sin(b0), r * math.cos(b), r * math.sin(b)
+        k = 3.0  # 1/s
+        w = float(np.clip(-k * (hy0 - hy) / math.copysign(max(abs(hx), 0.15), hx), -1.0, 1.0))
+        v = float(np.clip(w * hy - k * (hx0 - hx), -0.4, 0.4))
+        return np.array([v / V_MAX, w / W_MAX])
 
     def _joint_frame(self, env) -> tuple[np.ndarray, np.ndarray, str]:
         """The fixture joint's world axis, its origin (world) and its type."""

@@ -37,6 +37,7 @@ from mpahrl.errors import ConfigurationError
 from mpahrl.reward.mp_reward import R_MP_MAX, PathTracker
 from mpahrl.reward.subtask_rewards import REWARDS, SubtaskState
 from mpahrl.robot.fetch_spec import ACTION_LAYOUT, FINGER_JOINTS, PLANNING_JOINTS, TORSO_JOINT, load_fetch_spec
+from mpahrl.tasks.schema import CLOSE_FRACTION
 from sims.envs.apartment_env import ApartmentSceneEnv
 from sims.scenes.spawns import INIT_MODES
 
@@ -44,8 +45,6 @@ FORCE_LIMIT = {"pick": 5000.0, "place": 7500.0, "open": 10000.0, "close": 10000.
 HORIZON = {"pick": 200, "place": 200, "open": 200, "close": 200, "navigate": 500}
 EE_REST_BASE = (0.5, 0.0, 1.25)
 EE_REST_THRESH = 0.05
-OPEN_FRACTION = {"fridge": 0.75, "kitchen_counter": 0.9}
-CLOSE_FRACTION = 0.01
 IDEAL_SPEED = {"fridge": 2.0, "kitchen_counter": 1.0}
 PLACE_GOAL_THRESH = 0.15
 POINT_TOL = (0.15, 0.25)
@@ -153,7 +152,8 @@ class SubtaskEnv(ApartmentSceneEnv):
             j = fix.links[0].joint
             self.art_range = (float(j.lower), float(j.upper))
             rng = j.upper - j.lower
-            self.art_target = j.lower + (OPEN_FRACTION[self.art_name] if self.sub.type == "open" else CLOSE_FRACTION) * rng
+            frac = next(a.open_fraction for a in self.ctx.task.articulations if a.name == self.art_name)
+            self.art_target = j.lower + (frac if self.sub.type == "open" else CLOSE_FRACTION) * rng
 
     # --- episodes -------------------------------------------------------------------------------
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):

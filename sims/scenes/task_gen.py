@@ -13,11 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mpahrl.tasks.schema import ArticulationRef, ObjectGoal, SceneRef, Subtask, TaskSpec, load_task_file
+from mpahrl.tasks.schema import OPEN_FRACTION, ArticulationRef, ObjectGoal, SceneRef, Subtask, TaskSpec, load_task_file
 from sims.scenes.layout import N_LAYOUTS, TIDY_ITEMS, Layout, make_layout
 
 TASK_DIR = Path(__file__).resolve().parent / "tasks"
-OPEN_FRACTION = {"kitchen_counter": 0.9, "fridge": 0.75}  # MS-HAB's success fractions
 
 
 def _free_spot(rng, layout: Layout, rec: str, radius: float, taken: list[tuple[float, float, float]]) -> tuple[float, float, float]:
