@@ -244,10 +244,12 @@ class ScriptedExpert:
                     self.phase, self.count = ("release" if self.sub == "place" else "lift"), 0
         elif self.phase == "push":  # move the handle along its joint's path, holding the grasp: pose IK per step
             q_art = float(u.art.get_qpos()[0, 0])
-            done = q_art > u.art_target + 0.02 if self.sub == "open" else q_art < u.art_target
-            M = self._joint_motion(env, +1.0 if self.sub == "open" else -1.0,
-                                   (0.02 if self._revolute else 0.03) if self.sub == "open"
-                                   else (0.05 if q_art > 0.1 * u.art_range[1] else 0.10))
+            if self.sub == "open":
+                done, lead = q_art > u.art_target + 0.02, (0.02 if self._revolute else 0.03)
+            else:  # shut and at rest: a door still swinging bounces off its stop, so slow down near it
+                done = q_art < u.art_target and abs(float(u.art.get_qvel()[0, 0])) < 0.05
+                lead = 0.10 if q_art > 0.08 * (u.art_range[1] - u.art_range[0]) else 0.04
+            M = self._joint_motion(env, +1.0 if self.sub == "open" else -1.0, lead)
             T_goal = M @ _world(u.handle_link.pose) @ self.grasp_in_link  # the TCP where the grasp will be
             # a door turns the handle about its bar: that rotation may lag (a drawer's handle does not turn)
             a = self._joint_action(q, self._ik_pose(env, q, T_goal, soft_axis=self._bar_axis(env) if self._revolute else None))
@@ -321,8 +323,8 @@ class ScriptedExpert:
         (r0, b0), (r, b) = self.handle_in_base, self._handle_polar(env, q)
         hx0, hy0, hx, hy = r0 * math.cos(b0), r0 * math.sin(b0), r * math.cos(b), r * math.sin(b)
         k = 3.0  # 1/s
-        w = float(np.clip(-k * (hy0 - hy) / math.copysign(max(abs(hx), 0.15), hx), -1.0, 1.0))
-        v = float(np.clip(w * hy - k * (hx0 - hx), -0.4, 0.4))
+        w = float(np.clip(-k * (hy0 - hy) / math.copysign(max(abs(hx), 0.15), hx), -1.5, 1.5))
+        v = float(np.clip(w * hy - k * (hx0 - hx), -0.8, 0.8))
         return np.array([v / V_MAX, w / W_MAX])
 
     def _joint_frame(self, env) -> tuple[np.ndarray, np.ndarray, str]:
