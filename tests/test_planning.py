@@ -314,3 +314,33 @@ def test_build_paths_resumes_and_rejects_stale_paths(tmp_path):
     assert "planned 1 paths, skipped 3" in p.stdout
     assert ReferencePath.load(files[0]).meta["scene_hash"] != "0" * 64
     assert not list(out.rglob("*.partial"))
+
+
+def test_turn_drive_turn_is_differential_and_avoids_a_blocked_turn():
+    """The base rewrite gives turn-in-place / straight-drive edges with the same start and goal,
+    and where the smallest turn is blocked (here: sweeping through yaw 0.5 rad) it turns the
+    other way round or drives the other way."""
+    from mpahrl.planning.base_motion import is_differential, turn_drive_turn
+
+    holonomic = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.3], [2.0, 1.0, 1.0]])
+    dd, ok = turn_drive_turn(holonomic)
+    assert ok and is_differential(dd)
+    assert np.allclose(dd[0], holonomic[0]) and np.allclose(dd[-1], holonomic[-1])
+    smallest = dd
+
+    def sweeps_blocked_yaw(a, b):  # a turn in place through yaw 0.5 (mod 2 pi) collides
+        if np.allclose(a[:2], b[:2]):
+            lo, hi = sorted((a[2], b[2]))
+            k = math.ceil((lo - 0.5) / (2 * math.pi))
+            return not 0.5 + 2 * math.pi * k <= hi
+        return True
+
+    assert not all(sweeps_blocked_yaw(a, b) for a, b in zip(smallest[:-1], smallest[1:]))  # the smallest turns collide
+    dd, ok = turn_drive_turn(holonomic, edge_ok=sweeps_blocked_yaw)
+    assert ok and is_differential(dd)
+    assert all(sweeps_blocked_yaw(a, b) for a, b in zip(dd[:-1], dd[1:]))
+    assert np.allclose(dd[-1][:2], holonomic[-1][:2])
+    assert math.isclose((dd[-1][2] - holonomic[-1][2]) % (2 * math.pi), 0.0, abs_tol=1e-9) or \
+        math.isclose((dd[-1][2] - holonomic[-1][2]) % (2 * math.pi), 2 * math.pi, abs_tol=1e-9)
+    _, ok = turn_drive_turn(holonomic, edge_ok=lambda a, b: False)  # nothing passes: flagged
+    assert not ok

@@ -2,14 +2,15 @@
 
 The Fetch base takes a forward velocity (either sign) and a yaw rate, so it cannot slide
 sideways; the base stage's straight edges in (x, y, yaw) generally ask for that. Every edge is
-rewritten as a turn in place onto the edge's direction (or its reverse, whichever turn is
-smaller: the base may drive backwards), a straight drive, and, at the end, a turn onto the goal
-yaw. Yaw stays unwrapped and continuous.
+rewritten as a turn in place onto the edge's direction (or its reverse: the base may drive
+backwards), a straight drive, and, at the end, a turn onto the goal yaw; the smallest turn that
+is collision-free is taken. Yaw stays unwrapped and continuous.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -19,27 +20,53 @@ def _near(angle: float, ref: float) -> float:
     return ref + (angle - ref + math.pi) % (2 * math.pi) - math.pi
 
 
-def turn_drive_turn(path: np.ndarray, min_move: float = 1e-4) -> np.ndarray:
-    """(n, 3) base path -> (m, 3) path whose every edge is a pure rotation or a straight drive
-    along the current heading; same start and goal."""
+def _turns(cur: float, target: float) -> list[float]:
+    """Yaws equivalent to ``target`` reached from ``cur`` turning either way, smaller turn first."""
+    near = _near(target, cur)
+    other = near - math.copysign(2 * math.pi, near - cur) if abs(near - cur) > 1e-9 else near
+    return [near, other] if other != near else [near]
+
+
+def turn_drive_turn(path: np.ndarray, min_move: float = 1e-4,
+                    edge_ok: Callable[[np.ndarray, np.ndarray], bool] | None = None) -> tuple[np.ndarray, bool]:
+    """(n, 3) base path -> ((m, 3) path whose every edge is a pure rotation or a straight drive
+    along the current heading, True when every new edge passes ``edge_ok``); same start and goal.
+
+    For each edge the candidates are: drive forwards or backwards, reaching that heading by
+    turning either way, smallest turn first. With ``edge_ok`` (a collision check of one edge),
+    the first candidate whose turn and drive both pass is taken: near furniture the smallest
+    turn can sweep the arm into it where the other way round, or driving the other way, does
+    not. Without it (or when no candidate passes) the smallest turn is taken."""
     path = np.asarray(path, dtype=np.float64)
     out = [path[0].copy()]
+    ok = True
+
+    def first_valid(options: list[list[np.ndarray]]) -> list[np.ndarray]:
+        nonlocal ok
+        if edge_ok is not None:
+            for seq in options:
+                pts = [out[-1]] + seq
+                if all(edge_ok(a, b) for a, b in zip(pts[:-1], pts[1:])):
+                    return seq
+            ok = False
+        return options[0]
+
     for b in path[1:]:
         cur = out[-1]
         d = b[:2] - cur[:2]
         if float(np.hypot(*d)) > min_move:
             heading = math.atan2(d[1], d[0])
-            fwd, bwd = _near(heading, cur[2]), _near(heading + math.pi, cur[2])
-            h = fwd if abs(fwd - cur[2]) <= abs(bwd - cur[2]) else bwd
-            if abs(h - cur[2]) > 1e-9:
-                out.append(np.array([cur[0], cur[1], h]))
-            out.append(np.array([b[0], b[1], h]))
-    goal_yaw = _near(float(path[-1, 2]), float(out[-1][2]))
-    if abs(goal_yaw - out[-1][2]) > 1e-9:
-        out.append(np.array([out[-1][0], out[-1][1], goal_yaw]))
+            hs = sorted(_turns(cur[2], heading) + _turns(cur[2], heading + math.pi), key=lambda h: abs(h - cur[2]))
+            options = [([np.array([cur[0], cur[1], h])] if abs(h - cur[2]) > 1e-9 else []) + [np.array([b[0], b[1], h])]
+                       for h in hs]
+            out += first_valid(options)
+    last = out[-1]
+    goal_turns = [np.array([last[0], last[1], h]) for h in _turns(last[2], float(path[-1, 2]))]
+    if abs(goal_turns[0][2] - last[2]) > 1e-9:
+        out += first_valid([[g] for g in goal_turns])
     res = np.asarray(out)
-    res[-1, 2] = path[-1, 2] + round((res[-1, 2] - path[-1, 2]) / (2 * math.pi)) * 2 * math.pi
-    return res
+    res[-1, 2] = path[-1, 2] + round((res[-1, 2] - path[-1, 2]) / (2 * math.pi)) * 2 * math.pi  # the goal yaw exactly
+    return res, ok
 
 
 def is_differential(path: np.ndarray, tol: float = 1e-6) -> bool:

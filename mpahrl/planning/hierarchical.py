@@ -126,8 +126,7 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
                 stats.base_direct = s1.direct
                 if s1.path is None:
                     return fail("timeout", f"base stage found no path within the {cfg.time_budget:g} s budget")
-                dd = turn_drive_turn(s1.path)
-                stats.base_executable = all(edge_valid(v1, a, b, c.resolution) for a, b in zip(dd[:-1], dd[1:]))
+                dd, stats.base_executable = turn_drive_turn(s1.path, edge_ok=lambda a, b: edge_valid(v1, a, b, c.resolution))
                 if stats.base_executable:  # else: keep the holonomic path (still collision-free, reward-only)
                     s1.path = dd
                 stats.checks += v1.n_drake

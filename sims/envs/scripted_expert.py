@@ -87,7 +87,10 @@ class ScriptedExpert:
         base = wp[:n_base, :3]
         # turns in place are implied by driving to the next position: keep the positions and the final yaw
         keep = [0] + [i for i in range(1, len(base)) if np.hypot(*(base[i, :2] - base[i - 1, :2])) > 1e-6 or i == len(base) - 1]
-        self.base_wp = base[keep]
+        self.base_wp = base[keep]  # the yaw of a drive's end is its heading (zeta keeps yaw continuous)
+        # zeta's turn before each kept waypoint (unwrapped, signed): the planner picks the turn
+        # direction and the drive direction that clear the furniture, not always the smallest turn
+        self.base_turn = np.r_[0.0, np.diff(self.base_wp[:, 2])]
         # distance the base may carry its speed past each waypoint: the next edge's length where
         # the path bends by less than 0.5 rad there, 0 at a sharp bend or a cusp (stop and turn)
         seg = np.diff(self.base_wp[:, :2], axis=0)
@@ -117,6 +120,10 @@ class ScriptedExpert:
         # pre-grasp stand-off: the finger pads reach ~3 cm past the TCP, so it stays clear of the
         # object's extent along the approach (a rolled-away apple is lost)
         self.pre_back = 0.07
+        # grasp: the TCP this far before the target. The palm face is 3.2 cm behind the TCP and the
+        # finger pads span +-3 cm about it: a picked object centred 2.5 cm ahead stays in the pads
+        # and off the palm (palm contact counts against the force limit for as long as it is held)
+        self.align_back = 0.025 if u.sub.type == "pick" else 0.015
         if u.sub.type == "pick":
             from sims.scenes.layout import OBJECTS
 
@@ -130,8 +137,8 @@ class ScriptedExpert:
         """(v, w) normalised towards the current base waypoint; True when the last is reached.
 
         Far from the waypoint: drive to its position along the line to it (forwards or
-        backwards, whichever needs the smaller turn; turn in place first when far off), braking
-        only where the path bends sharply. An intermediate waypoint is passed within
+        backwards, turning in place first when far off, both as zeta does: near furniture the
+        planner may have picked the longer turn), braking only where the path bends sharply. An intermediate waypoint is passed within
         ``BASE_NEAR``. Within ``BASE_NEAR`` of the last: no more turning towards the point (a few
         centimetres off, its bearing is arbitrary and chasing it makes the base circle): drive
         along the current heading to the point's projection while turning to the waypoint's yaw;
@@ -150,20 +157,30 @@ class ScriptedExpert:
             return self._base_action(q)
         if dist > BASE_NEAR:
             heading = math.atan2(d[1], d[0])
-            e_f, e_b = _wrap(heading - yaw), _wrap(heading + math.pi - yaw)
-            sign, e = (1.0, e_f) if abs(e_f) <= abs(e_b) else (-1.0, e_b)
-            if abs(e) > 0.5:
-                return np.array([0.0, self._turn(e)]), False
+            # forwards or backwards as zeta drives this edge (its end's yaw is the heading)
+            sign = 1.0 if math.cos(heading - tgt[2]) >= 0.0 else -1.0
+            e = _wrap(heading + (0.0 if sign > 0 else math.pi) - yaw)
+            if abs(e) > 0.5:  # turn in place first, the way zeta turns
+                return np.array([0.0, self._turn(self._planned_way(e, self.base_turn[self.bi]))]), False
             # no braking before a gentle bend; slower the further off the line (the forward
             # velocity lags its command by ~3 steps, so full speed while turning drifts off zeta)
             v = sign * min(3.0 * (dist + self.base_carry[self.bi]), 1.0) * math.cos(e) * (1.0 - abs(e))
             return np.array([v / V_MAX, self._turn(e)]), False
         along = float(d @ np.array([math.cos(yaw), math.sin(yaw)]))
-        e = _wrap(tgt[2] - yaw)
+        e = self._planned_way(_wrap(tgt[2] - yaw), self.base_turn[self.bi])
         if abs(along) > 0.01 or abs(e) > 0.015:
             return np.array([np.clip(3.0 * along, -0.3, 0.3) / V_MAX, self._turn(e)]), False
         self.bi += 1
         return self._base_action(q)
+
+    @staticmethod
+    def _planned_way(e: float, planned: float) -> float:
+        """Heading error ``e`` (wrapped) as the rest of a turn the way zeta turns (``planned``, the
+        signed turn it makes): the other way round where the short way is the opposite of a turn
+        of more than pi. A small overshoot (|e| < 0.5) is corrected the short way."""
+        if abs(planned) > math.pi and abs(e) > 0.5 and e * planned < 0:
+            return e + math.copysign(2 * math.pi, planned)
+        return e
 
     @staticmethod
     def _turn(e: float) -> float:
@@ -209,7 +226,7 @@ class ScriptedExpert:
             elif not last and self.count > 8:  # stalled (contact, limits): go on
                 self.ai, self.count = self.ai + 1, 0
         elif self.phase in ("pre", "align"):  # the base stops ~2 cm off zeta's end: servo the TCP onto the target
-            back = self.pre_back if self.phase == "pre" else 0.015  # align: keep the palm off the object
+            back = self.pre_back if self.phase == "pre" else self.align_back
             G = self._grasp_target(env, back)
             S = G
             p = _world(u.agent.tcp.pose)[:3, 3]
