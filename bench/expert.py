@@ -2,6 +2,10 @@
 """Scripted-expert success rates per subtask (standard init, cpu, R_MP on so that each episode's
 reference path is planned at reset; the expert tracks it, see sims/envs/scripted_expert.py).
 
+Every episode rebuilds the scene at reset (``reconfiguration_freq=1``, ~1.5 s): on the cpu
+backend PhysX keeps contact caches across a plain reset, so without it an episode depends on
+the ones before it, and seed k here would not be the seed k of the fixed-seed tests.
+
 Last line: one JSON object with ``success_once`` and ``success_at_end`` per subtask case and
 ``min_success_once`` over the cases.
 
@@ -46,7 +50,7 @@ def main() -> None:
     for case in args.cases:
         name, kw = CASES[case]
         env = make_maniskill_env(f"mpahrl/{name}Subtask-v0", obs_mode="state", sim_backend="cpu", render_backend="none",
-                                 reward_mode="normalized_dense", **kw)
+                                 reward_mode="normalized_dense", reconfiguration_freq=1, **kw)
         try:
             rows = [run_expert(env, seed) for seed in range(args.seeds)]
         finally:

@@ -299,13 +299,23 @@ class ScriptedExpert:
             if reached or self.count > (6 if self.sub == "close" else 12):
                 self.phase, self.count = "retract", 0
                 self.ai = len(self.arm_wp) - 2  # the last entry is the grasp itself
-        elif self.phase == "retract":  # back along zeta's arm waypoints; after a handle, straight to rest
-            tgt = self.rest_arm if self.sub in ("open", "close") else self.arm_wp[max(self.ai, 0)]
+        elif self.phase == "retract" and self.sub in ("open", "close"):  # after a handle: straight to rest
+            a = self._joint_action(q, self.rest_arm)
+            self.count += 1
+            if self._arm_reached(q, self.rest_arm, 0.04) or self.count > 10:
+                self.phase = "hold"
+        elif self.phase == "retract":  # back along zeta's arm waypoints, pursued as on the way in
+            cur = np.r_[q[self.torso_i], q[self.arm_i]]
+            while self.ai > 0 and float(np.max(np.abs(self.arm_wp[self.ai - 1] - cur))) <= ARM_LOOKAHEAD:
+                self.ai, self.count = self.ai - 1, 0
+            tgt = self.arm_wp[max(self.ai, 0)]
             a = self._joint_action(q, tgt)
             self.count += 1
-            if self._arm_reached(q, tgt, 0.04) or self.count > 10:
+            if self.ai <= 0 and self._arm_reached(q, tgt, 0.04):
+                self.phase = "hold"
+            elif self.count > 8:  # stalled (contact, limits): go on
                 self.ai, self.count = self.ai - 1, 0
-                if self.ai < 0 or self.sub in ("open", "close"):
+                if self.ai < 0:
                     self.phase = "hold"
         if self.phase == "hold":  # full speed back to rest, gently at the end (static needs |qvel| <= 0.2)
             far = not self._arm_reached(q, self.rest_arm, 0.05)
