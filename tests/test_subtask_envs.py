@@ -232,3 +232,29 @@ def test_native_kernel_falls_back_to_torch_without_a_compiler(tmp_path, monkeypa
             PathTracker(1, "cpu", native=True)
     finally:
         native_kernel.mp_step_kernel.cache_clear()
+
+
+def test_a_seed_replays_exactly_with_reconfiguration(cache):
+    """With ``reconfiguration_freq=1`` an episode depends on its seed only, not on the episodes
+    before it (a plain reset keeps PhysX contact caches: see the README)."""
+    from sims.envs.scripted_expert import run_expert
+
+    env = make("Place", cache, task="tidy_house", reconfiguration_freq=1)
+    rng = np.random.default_rng(0)
+    actions = [torch.as_tensor(rng.uniform(-1, 1, 13), dtype=torch.float32) for _ in range(15)]
+
+    def episode(seed):
+        obs, _ = env.reset(seed=seed)
+        out = [obs.clone()]
+        for a in actions:
+            out.append(env.step(a)[0].clone())
+        return torch.stack(out)
+
+    try:
+        first = episode(1)
+        run_expert(env, 0)  # an episode with contacts in between
+        again = episode(1)
+    finally:
+        env.close()
+    assert torch.equal(first, again)
+
