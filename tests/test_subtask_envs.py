@@ -219,6 +219,7 @@ def test_native_step_equals_the_torch_ops():
 
 
 def test_native_kernel_falls_back_to_torch_without_a_compiler(tmp_path, monkeypatch):
+    from mpahrl.errors import EnvironmentSetupError
     from mpahrl.reward import native_kernel
     from mpahrl.reward.mp_reward import PathTracker
 
@@ -228,7 +229,7 @@ def test_native_kernel_falls_back_to_torch_without_a_compiler(tmp_path, monkeypa
     try:
         with pytest.warns(RuntimeWarning, match="fused cpu kernel is unavailable"):
             assert PathTracker(1, "cpu")._native is None
-        with pytest.raises(ValueError, match="C compiler"):
+        with pytest.raises(EnvironmentSetupError, match="C compiler"):
             PathTracker(1, "cpu", native=True)
     finally:
         native_kernel.mp_step_kernel.cache_clear()

@@ -59,7 +59,10 @@ class PathTracker:
 
             self._native = mp_step_kernel()
         if native and self._native is None:
-            raise ValueError("PathTracker(native=True) needs the cpu backend and a C compiler for the fused kernel")
+            from mpahrl.errors import EnvironmentSetupError
+
+            raise EnvironmentSetupError("PathTracker(native=True) needs the cpu backend and a C compiler (cc, or set CC) "
+                                     "for the fused kernel; use native=None to fall back to torch ops")
         self.spacing, self.tolerance, self.lookahead = spacing, tolerance, lookahead
         self._pad = lookahead + 2
         self.has_path = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
