@@ -218,6 +218,19 @@ def test_native_step_equals_the_torch_ops():
     assert int(fast.progress[0]) > 0 and int(fast.progress[2]) > 0
 
 
+def test_native_kernel_builds_from_source_into_the_cache(tmp_path, monkeypatch):
+    """A clean machine compiles the kernel at first use (here into an empty cache)."""
+    from mpahrl.reward import native_kernel
+
+    monkeypatch.setenv("MPAHRL_CACHE", str(tmp_path))
+    native_kernel.mp_step_kernel.cache_clear()
+    try:
+        assert native_kernel.mp_step_kernel() is not None
+        assert len(list((tmp_path / "native").glob("mp_step_cpu_*.so"))) == 1
+    finally:
+        native_kernel.mp_step_kernel.cache_clear()
+
+
 def test_native_kernel_falls_back_to_torch_without_a_compiler(tmp_path, monkeypatch):
     from mpahrl.errors import EnvironmentSetupError
     from mpahrl.reward import native_kernel
