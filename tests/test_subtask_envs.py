@@ -116,9 +116,18 @@ def test_door_compartment_only_for_closing_the_fridge(cache):
 
 
 # --- R_MP -------------------------------------------------------------------------------------
+def _need_kernel():
+    from mpahrl.reward.native_kernel import mp_step_kernel
+
+    if mp_step_kernel() is None:
+        pytest.skip("no C compiler for the fused R_MP kernel (tools/setup_cc.sh installs gcc)")
+
+
 @pytest.fixture(params=[True, False], ids=["native", "torch"])
 def native(request):
     """R_MP tests run on both implementations of the step: the fused cpu kernel and the torch ops."""
+    if request.param:
+        _need_kernel()
     return request.param
 
 
@@ -200,6 +209,7 @@ def test_native_step_equals_the_torch_ops():
     from mpahrl.planning.reference_path import ReferencePath
     from mpahrl.reward.mp_reward import PathTracker
 
+    _need_kernel()
     rng = np.random.default_rng(0)
     paths = [ReferencePath(np.cumsum(rng.normal(0, 0.03, (k, 11)), axis=0) + np.eye(11)[2] * 3.0, list(range(11)))
              for k in (40, 90, 260)]
@@ -222,6 +232,7 @@ def test_native_kernel_builds_from_source_into_the_cache(tmp_path, monkeypatch):
     """A clean machine compiles the kernel at first use (here into an empty cache)."""
     from mpahrl.reward import native_kernel
 
+    _need_kernel()
     monkeypatch.setenv("MPAHRL_CACHE", str(tmp_path))
     native_kernel.mp_step_kernel.cache_clear()
     try:

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One-step, idempotent set-up of a fresh machine (called by `make setup`, `make demo`, `make test`):
 #   1. a Vulkan device for SAPIEN (Mesa lavapipe >= 24.3 on GPU-less machines; tools/setup_vulkan.sh)
-#      and chromium for the HTML rendering test (tools/setup_chromium.sh)
+#      and chromium for the HTML rendering test (tools/setup_chromium.sh), a C compiler for the
+#      fused R_MP step (tools/setup_cc.sh)
 #   2. the virtualenv .venv: torch==2.13.0 first (CPU build on local disk), then this package
 #   3. the generated Drake Fetch in drake_models/fetch (regenerated only when stale)
 # A second run only checks stamps and takes a few seconds.
@@ -15,6 +16,7 @@ TORCH_SPEC="torch==2.13.0"
 
 bash tools/setup_vulkan.sh
 bash tools/setup_chromium.sh
+bash tools/setup_cc.sh
 
 if [ ! -x "$VENV/bin/python" ]; then
   echo "[setup] creating $VENV with $($PYTHON --version 2>&1)"
