@@ -139,9 +139,10 @@ class ScriptedExpert:
         Far from the waypoint: drive to its position along the line to it (forwards or
         backwards, turning in place first when far off, both as zeta does: near furniture the
         planner may have picked the longer turn), braking only where the path bends sharply. An
-        intermediate waypoint is passed within ``BASE_NEAR``. Within ``BASE_NEAR`` of the last: no more turning towards the point (a few
-        centimetres off, its bearing is arbitrary and chasing it makes the base circle): drive
-        along the current heading to the point's projection while turning to the waypoint's yaw;
+        intermediate waypoint is passed within ``BASE_NEAR``. Within ``BASE_NEAR`` of the last:
+        no more turning towards the point (a few centimetres off, its bearing is arbitrary and
+        chasing it makes the base circle): drive along the current heading to the point's
+        projection while turning to the waypoint's yaw;
         the sideways rest is left to the arm (the pre-grasp phases put the TCP on the target from
         where the base stands). On zeta's differential-drive edges this is exactly the planned
         motion."""
