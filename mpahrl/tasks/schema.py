@@ -100,6 +100,9 @@ class TaskSpec:
     def object(self, name: str) -> ObjectGoal:
         return next(o for o in self.objects if o.name == name)
 
+    def articulation(self, name: str) -> ArticulationRef:
+        return next(a for a in self.articulations if a.name == name)
+
     def to_dict(self) -> dict[str, Any]:
         scene = {k: v for k, v in asdict(self.scene).items() if v is not None}
         return {

@@ -142,10 +142,9 @@ class ScriptedExpert:
         intermediate waypoint is passed within ``BASE_NEAR``. Within ``BASE_NEAR`` of the last:
         no more turning towards the point (a few centimetres off, its bearing is arbitrary and
         chasing it makes the base circle): drive along the current heading to the point's
-        projection while turning to the waypoint's yaw;
-        the sideways rest is left to the arm (the pre-grasp phases put the TCP on the target from
-        where the base stands). On zeta's differential-drive edges this is exactly the planned
-        motion."""
+        projection while turning to the waypoint's yaw; the sideways rest is left to the arm (the
+        pre-grasp phases put the TCP on the target from where the base stands). On zeta's
+        differential-drive edges this is exactly the planned motion."""
         if self.bi >= len(self.base_wp):
             return np.zeros(2), True
         tgt = self.base_wp[self.bi]
@@ -273,16 +272,17 @@ class ScriptedExpert:
             a = self._joint_action(q, self._ik_pose(env, q, T_goal, soft_axis=self._bar_axis(env) if self._revolute else None))
             a[ACTION_LAYOUT.base] = self._follow_handle(env, q)
             self.count += 1
-            self.slipped = 0 if bool(u._contacts()[1][0]) else self.slipped + 1
-            if done or self.count > 120:  # release; closing pushed with open fingers (a closed grasp drags the door back)
-                self.phase, self.count = "release", (6 if self.sub == "close" else 0)
-            elif self.sub == "open" and self.slipped >= 3 and self.regrasps < 2:  # slipped off: grasp again (closing can push)
+            if self.sub == "open":  # closing pushes with open fingers: nothing to slip off
+                self.slipped = 0 if bool(u._contacts()[1][0]) else self.slipped + 1
+            if done or self.count > 120:
+                self.phase, self.count = "release", 0
+            elif self.sub == "open" and self.slipped >= 3 and self.regrasps < 2:  # slipped off: grasp again
                 self.regrasps += 1
                 self.grip, self.phase, self.count = 1.0, "pre", 0
-        elif self.phase == "release":
+        elif self.phase == "release":  # open the fingers (Close pushed with them open: one still step)
             self.grip = 1.0
             self.count += 1
-            if self.count >= 6:
+            if self.count >= (1 if self.sub == "close" else 6):
                 self.phase, self.count = "lift", 0
                 if self.sub in ("open", "close"):  # the handle has moved: back off along the gripper axis from here,
                     T = _world(u.agent.tcp.pose)  # on a straight line with the orientation held (a twist hooks the bar)

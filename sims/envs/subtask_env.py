@@ -152,8 +152,8 @@ class SubtaskEnv(ApartmentSceneEnv):
             j = fix.links[0].joint
             self.art_range = (float(j.lower), float(j.upper))
             rng = j.upper - j.lower
-            frac = next(a.open_fraction for a in self.ctx.task.articulations if a.name == self.art_name)
-            self.art_target = j.lower + (frac if self.sub.type == "open" else CLOSE_FRACTION) * rng
+            frac = self.ctx.task.articulation(self.art_name).open_fraction if self.sub.type == "open" else CLOSE_FRACTION
+            self.art_target = j.lower + frac * rng
 
     # --- episodes -------------------------------------------------------------------------------
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
