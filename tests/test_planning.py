@@ -152,8 +152,10 @@ def test_timeout_is_a_typed_failure_within_the_budget(planning0):
     env, ctx, subs, regions = planning0
     sub, region = subs["close:1"], regions["close:1"]
     spawn = _spawns(ctx, sub, region, "door_compartment", n=1, seed=7)[0]
+    ctx.set_state(sub)
+    problem, clearance = ctx.problem(sub, spawn, region), ctx.clearance(sub)  # set-up is not the planner's budget
     t = time.perf_counter()
-    r = _plan(ctx, sub, region, spawn, time_budget=0.05)
+    r = plan(ctx.twin, problem, PlannerConfig(time_budget=0.05), clearance)
     elapsed = time.perf_counter() - t
     assert not r.ok and r.reason == "timeout", r
     assert elapsed < 0.05 + 0.15, elapsed
@@ -245,6 +247,30 @@ def _chromium() -> str:
     return exe
 
 
+def _screenshot(html: Path, shot: Path, profile: Path, tries: int = 2, timeout: float = 150.0) -> str:
+    """Screenshot ``html`` with headless chromium; return its stderr.
+
+    Chromium runs in its own session and profile, and a run that hangs (seen
+    once in six fresh-clone runs on a loaded 2-core machine) is killed with its child processes and
+    tried once more.
+    """
+    import os
+    import signal
+
+    cmd = [_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
+           "--enable-unsafe-swiftshader", "--enable-logging=stderr", "--v=0", "--virtual-time-budget=8000",
+           "--no-first-run", f"--user-data-dir={profile}", "--window-size=640,480", f"--screenshot={shot}", html.as_uri()]
+    for _ in range(tries):
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        try:
+            _, err = p.communicate(timeout=timeout)
+            return err
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.communicate()
+    pytest.fail(f"headless chromium did not write a screenshot in {tries} tries of {timeout:g} s")
+
+
 def test_cli_plan_writes_stats_png_and_an_html_page_that_renders(tmp_path):
     import os
 
@@ -262,11 +288,8 @@ def test_cli_plan_writes_stats_png_and_an_html_page_that_renders(tmp_path):
     assert all(f.is_file() and f.stat().st_size > 1000 for f in files)
     html = next(f for f in files if f.suffix == ".html")
     shot = tmp_path / "shot.png"
-    c = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
-                        "--enable-unsafe-swiftshader", "--enable-logging=stderr", "--v=0", "--virtual-time-budget=8000",
-                        "--window-size=640,480", f"--screenshot={shot}", html.as_uri()],
-                       capture_output=True, text=True, timeout=300)
-    console = [l for l in c.stderr.splitlines() if ":CONSOLE" in l and "GPU stall" not in l]
+    stderr = _screenshot(html, shot, tmp_path / "chromium-profile")
+    console = [l for l in stderr.splitlines() if ":CONSOLE" in l and "GPU stall" not in l]
     errors = [l for l in console if any(w in l for w in ("Uncaught", "Error", "error", "blocked", "Failed"))]
     assert not errors, errors[:5]
     from PIL import Image
