@@ -136,7 +136,7 @@ def test_infeasible_goal_fails_fast_with_a_reason(planning0):
     r = plan(ctx.twin, PlanningProblem(prob.start_q, inside_wall, name="wall"), PlannerConfig(), ctx.clearance(sub))
     assert isinstance(r, PlanningFailure) and not r.ok
     assert r.reason == "infeasible_goal" and "collision-free" in r.message
-    assert time.perf_counter() - t < 0.5
+    assert time.perf_counter() - t < 0.5 * PlannerConfig().time_budget  # rejected up front, not by running out the budget
     with pytest.raises(Exception, match="infeasible_goal"):
         r.raise_error()
     bad_start = prob.start_q.copy()
