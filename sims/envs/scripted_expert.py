@@ -8,7 +8,8 @@ and arm: joint deltas pursuing zeta's arm waypoints), then runs a scripted phase
   handle link along its joint's path (the drawer's axis, the door's arc about the hinge) a few
   centimetres ahead per step with pose IK that holds the grasp, the base keeping the handle
   where it was at the grasp (backing up, following, turning with a door); when opening, fingers
-  that slip off grasp again; release and retract;
+  that slip off grasp again, or, on a door already ajar, go around its free edge as a fist and
+  push its inner face; release and retract;
 * Navigate: stop at the end of zeta (a pose of G_r) with the arm at rest.
 
 It proves that the success conditions can be reached and gives learning an upper reference.
@@ -32,6 +33,14 @@ ARM_LOOKAHEAD = 0.2
 """Largest joint difference (rad, max over joints) from the arm to the waypoint it pursues."""
 SERVO_STEP = 0.02
 """Largest TCP move (m) per control step in the pre-grasp and grasp approaches."""
+WRIST_TO_TCP = 0.305
+"""m from the wrist flex joint to the TCP (gripper_link) with the wrist straight (Fetch URDF)."""
+SWEEP_MIN_OPEN = 0.3
+"""rad: a door open this far whose handle slips out of the fingers is pushed open from its
+inner face (see _sweep_waypoints) instead of grasped again."""
+I_GAIN, I_SUM_MAX, I_BAND = 0.3, 0.1, 0.03
+"""Integral action of precise joint moves (see _joint_action): gain per step, the bound of the
+summed error (rad) per joint, and the error (rad, max over joints) below which it sums."""
 
 
 def _wrap(a: float) -> float:
@@ -112,9 +121,11 @@ class ScriptedExpert:
         self.approach_R = R[-1]  # zeta's final TCP orientation in the base frame (x: the approach)
         self.bi, self.ai = 1, 0
         self.phase, self.count = "base", 0
+        self._e_phase = None
         self.sub = u.sub.type
         self.grip = -1.0 if u.sub.held_object else 1.0
         self.regrasps = 0
+        self.sweeping = False  # Open of a door: pushing its inner face, not pulling the handle
         self.grasp_in_link = None  # the handle grasp in the handle link's frame, once made
         self.lift_T = None  # after a handle: the TCP pose to back off to (see the lift phase)
         # pre-grasp stand-off: the finger pads reach ~3 cm past the TCP, so it stays clear of the
@@ -188,13 +199,22 @@ class ScriptedExpert:
         within a control step, so gain 8 removes ~40 % of the error per step without overshoot."""
         return float(np.clip(8.0 * e, -W_MAX, W_MAX) / W_MAX)
 
-    def _joint_action(self, q: np.ndarray, target: np.ndarray) -> np.ndarray:
+    def _joint_action(self, q: np.ndarray, target: np.ndarray, precise: bool = False) -> np.ndarray:
         """Torso + arm deltas towards ``target`` (torso first), scaled as one vector so that the
         joints move along the straight line to it (per-joint clipping would bend the motion off
-        the planned path)."""
+        the planned path).
+
+        The delta controllers aim at qpos + delta and gravity is not compensated, so a
+        proportional command settles short of the target (measured: ~0.01 rad, 1-2 cm at the
+        TCP, enough to close the fingers beside a 2 cm bar). ``precise`` adds integral action
+        over the steps of the current phase, which removes that offset."""
         a = np.zeros(ACTION_LAYOUT.dim)
-        # gain 2: the delta controllers aim at qpos + delta, so gravity leaves an offset at gain 1
-        u = np.r_[2.0 * (target[0] - q[self.torso_i]) / BODY_STEP, 2.0 * (target[1:] - q[self.arm_i]) / ARM_STEP]
+        e = np.r_[target[0] - q[self.torso_i], target[1:] - q[self.arm_i]]
+        if precise and float(np.max(np.abs(e))) < I_BAND:  # near the target only: no wind-up while moving
+            self._e_sum = np.clip(self._e_sum + e, -I_SUM_MAX, I_SUM_MAX)
+        if precise:
+            e = e + I_GAIN * self._e_sum
+        u = 2.0 * e / np.r_[BODY_STEP, np.full(len(self.arm_i), ARM_STEP)]  # gain 2: see the docstring
         u /= max(1.0, float(np.max(np.abs(u))))
         a[ACTION_LAYOUT.body.stop - 1], a[ACTION_LAYOUT.arm] = u[0], u[1:]
         return a
@@ -205,6 +225,8 @@ class ScriptedExpert:
     # --- policy -------------------------------------------------------------------------------
     def act(self, env) -> torch.Tensor:
         u = env.unwrapped
+        if self.phase != self._e_phase:  # integral action is per phase
+            self._e_sum, self._e_phase = np.zeros(1 + len(self.arm_i)), self.phase
         q = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
         a = np.zeros(ACTION_LAYOUT.dim)
         g = ACTION_LAYOUT.gripper.start
@@ -235,9 +257,12 @@ class ScriptedExpert:
                 if h < back - 0.01:
                     S = G.copy()
                     S[:3, 3] = p - (back - h) * G[:3, 0]
-            a = self._joint_action(q, self._servo(env, q, S, p))
+            a = self._joint_action(q, self._servo(env, q, S, p), precise=True)
             self.count += 1
-            off = float(np.linalg.norm(G[:3, 3] - p))
+            d = G[:3, 3] - p
+            if self.sub in ("open", "close"):  # G's z is the bar: an offset along it still grasps the bar
+                d = d - (d @ G[:3, 2]) * G[:3, 2]
+            off = float(np.linalg.norm(d))
             # closing pushes with open fingers: the bar between them is enough (and the handle
             # moves away as soon as they touch it)
             tol = 0.02 if self.sub == "close" else 0.008
@@ -254,7 +279,8 @@ class ScriptedExpert:
             a = self._joint_action(q, self.arm_wp[-1])
             self.grip = 1.0 if self.sub == "place" else -1.0
             self.count += 1
-            if self.count >= 10:
+            # a handle held by both fingers for a few steps is grasped (Pick and Place wait the full 10)
+            if self.count >= 10 or (self.sub == "open" and self.count >= 5 and bool(u._contacts()[1][0])):
                 if self.sub == "open":
                     self._start_push(env, q, _world(u.agent.tcp.pose))
                 else:
@@ -272,13 +298,28 @@ class ScriptedExpert:
             a = self._joint_action(q, self._ik_pose(env, q, T_goal, soft_axis=self._bar_axis(env) if self._revolute else None))
             a[ACTION_LAYOUT.base] = self._follow_handle(env, q)
             self.count += 1
-            if self.sub == "open":  # closing pushes with open fingers: nothing to slip off
+            if self.sub == "open" and not self.sweeping:  # closing and sweeping push: nothing to slip off
                 self.slipped = 0 if bool(u._contacts()[1][0]) else self.slipped + 1
             if done or self.count > 120:
-                self.phase, self.count = "release", 0
+                self.phase, self.count = ("retract" if self.sweeping else "release"), 0
+            elif self.sub == "open" and self.slipped >= 3 and self._revolute and q_art > SWEEP_MIN_OPEN:
+                self.phase, self.count, self.sweep_i = "around", 0, 0  # ajar: push its inner face instead
             elif self.sub == "open" and self.slipped >= 3 and self.regrasps < 2:  # slipped off: grasp again
                 self.regrasps += 1
                 self.grip, self.phase, self.count = 1.0, "pre", 0
+        elif self.phase == "around":  # a fist around the door's free edge onto its inner face (see _sweep_waypoints)
+            W = self._sweep_waypoints(env)
+            p = _world(u.agent.tcp.pose)[:3, 3]
+            a = self._joint_action(q, self._servo(env, q, W[self.sweep_i], p))
+            a[ACTION_LAYOUT.base] = self._follow_handle(env, q)
+            self.count += 1
+            if float(u.art.get_qpos()[0, 0]) > u.art_target + 0.02:  # the fist swept it open on the way
+                self.phase, self.count = "retract", 0  # a fist holds nothing: straight back to rest
+            elif float(np.linalg.norm(W[self.sweep_i][:3, 3] - p)) < 0.015 or self.count > 15:
+                self.sweep_i, self.count = self.sweep_i + 1, 0
+                if self.sweep_i == len(W):
+                    self._start_push(env, q, W[-1])
+                    self.sweeping = True
         elif self.phase == "release":  # open the fingers (Close pushed with them open: one still step)
             self.grip = 1.0
             self.count += 1
@@ -335,16 +376,30 @@ class ScriptedExpert:
         self.phase, self.count = "push", 0
 
     def _handle_polar(self, env, q: np.ndarray) -> np.ndarray:
-        """(distance, bearing) of the handle from the base, in the base's heading frame."""
-        d = env.unwrapped._handle_point()[0].cpu().numpy()[:2] - q[:2]
+        """(distance, bearing) from the base, in its heading frame, of the point the base keeps
+        in place while the handle moves: for Open, the wrist of the held pose (the wrist flex
+        joint, WRIST_TO_TCP behind the TCP along the approach); for Close, the handle.
+
+        Opening, following the wrist keeps the shoulder-to-wrist reach of the grasp while a door
+        turns the approach: the handle's place alone lets the turning gripper carry the wrist
+        past the handle until the arm is straight (measured: elbow and shoulder lift at 0 after
+        ~0.8 rad, then the bar slips out). Closing pushes with open fingers that may lag the
+        door; there the wrist point made the base lose the door (measured: fridge 0/10 seeds)."""
+        u = env.unwrapped
+        if self.sub == "open":
+            G = _world(u.handle_link.pose) @ self.grasp_in_link
+            d = (G[:3, 3] - WRIST_TO_TCP * G[:3, 0])[:2] - q[:2]
+        else:
+            d = u._handle_point()[0].cpu().numpy()[:2] - q[:2]
         return np.array([float(np.hypot(*d)), _wrap(math.atan2(d[1], d[0]) - q[2])])
 
     def _follow_handle(self, env, q: np.ndarray) -> np.ndarray:
-        """(v, w) keeping the handle where it was from the base at the grasp (backing up as a
-        drawer or door comes out, following it in when closing, turning with a door's swing), so
-        that the arm works near its grasp configuration instead of running out of reach.
+        """(v, w) keeping the handle (the wrist, when opening: see _handle_polar) where it was
+        from the base at the grasp (backing up as a drawer or door comes out, following it in
+        when closing, turning with a door's swing), so that the arm works near its grasp
+        configuration instead of running out of reach.
 
-        The handle at (hx, hy) in the base frame moves as d(hx)/dt = -v + w hy and
+        The point at (hx, hy) in the base frame moves as d(hx)/dt = -v + w hy and
         d(hy)/dt = -w hx when the base drives: both coordinates are steerable while hx != 0, so
         (v, w) are solved for a proportional return to the grasp-time (hx0, hy0). Controlling
         the distance alone stalls with the handle beside the base (driving does not change it)."""
@@ -410,6 +465,47 @@ class ScriptedExpert:
         G[:3, :3] = np.stack([a, y, np.cross(a, y)], axis=1)
         G[:3, 3] = u._handle_point()[0].cpu().numpy() - back * a
         return G
+
+    def _sweep_waypoints(self, env) -> list[np.ndarray]:
+        """World TCP poses, at the door's current angle, that take a fist from the handle around
+        the door's free edge to its inner face: out from the bar, beyond the edge, behind the
+        inner face, then along it. From there the push moves the last pose with the door.
+
+        Pulling a vertical bar grasped from the front turns the gripper with the door, and past
+        ~0.4-0.9 rad the arm cannot follow and the bar slips out. Pushing the inner face needs
+        no grip: the fist lies along the panel (approach from the edge towards the hinge,
+        fingers closing across the panel) and may lag the door's rotation."""
+        u = env.unwrapped
+        fix = u.ctx.layout.fixture(u.art_name)
+        link = fix.links[0]
+        panel = next(p for p in link.parts if p.name == "panel")
+        (cx, cy, _), (hx, hy, _) = panel.center, panel.half_size
+        y_hinge = float(link.joint.origin[1])
+        sgn = 1.0 if cy > y_hinge else -1.0  # the free edge's side from the hinge, along local y
+        y_edge, x_in, x_out = cy + sgn * hy, cx - hx, cx + hx
+        z = float(fix.handle.center[2])
+        axis, hinge, _ = self._joint_frame(env)
+        R = _axis_angle(axis, float(u.art.get_qpos()[0, 0]))
+
+        def world(x: float, y: float) -> np.ndarray:
+            return hinge + R @ (fix.to_world(np.array([x, y, z])) - hinge)
+
+        def along(v) -> np.ndarray:
+            return R @ (fix.to_world(np.asarray(v, dtype=np.float64)) - fix.to_world(np.zeros(3)))
+
+        z_g = along((0.0, 0.0, 1.0))
+        z_g = z_g if z_g @ _world(u.agent.tcp.pose)[:3, 2] >= 0 else -z_g
+        a = along((0.0, -sgn, 0.0))  # from the free edge towards the hinge
+        T_sweep = np.eye(4)
+        T_sweep[:3, :3] = np.stack([a, np.cross(z_g, a), z_g], axis=1)
+        T_out = _world(u.agent.tcp.pose)
+        T_out[:3, 3] = world(x_out + 0.14, float(fix.handle.center[1]))
+        poses = [T_out]
+        for x, y in ((x_out + 0.14, y_edge + sgn * 0.10), (x_in - 0.04, y_edge + sgn * 0.10), (x_in - 0.03, y_edge - sgn * 0.06)):
+            T = T_sweep.copy()
+            T[:3, 3] = world(x, y)
+            poses.append(T)
+        return poses
 
     @property
     def _revolute(self) -> bool:
