@@ -43,8 +43,7 @@ def planning0(tmp_path_factory):
 
 
 def _plan(ctx, sub, region, spawn, **kw):
-    ctx.set_state(sub)
-    return plan(ctx.twin, ctx.problem(sub, spawn, region), PlannerConfig(**kw), ctx.clearance(sub))
+    return ctx.plan(sub, spawn, region, PlannerConfig(**kw))[0]
 
 
 def _spawns(ctx, sub, region, init, n=2, seed=0):
@@ -146,6 +145,45 @@ def test_infeasible_goal_fails_fast_with_a_reason(planning0):
     nan = prob.start_q.copy()
     nan[5] = np.nan
     assert plan(ctx.twin, PlanningProblem(nan, prob.goal_q), PlannerConfig(), ctx.clearance(sub)).reason == "invalid_start"
+
+
+def test_close_of_a_door_plans_to_goals_from_which_the_base_can_orbit_the_hinge(planning0):
+    from mpahrl.planning.clearance import ClearanceField
+    from sims.scenes.door_orbit import ORBIT_HEADING_TOL, hinge_of, orbit_ok
+
+    env, ctx, subs, regions = planning0
+    sub, region = subs["close:1"], regions["close:1"]
+    goals = ctx.goal_configurations(sub, region)
+    assert 0 < len(goals) < len(region.q)
+    hinge, sign = hinge_of(ctx.layout, sub.articulation)
+    bearing = np.arctan2(goals[:, 1] - hinge[1], goals[:, 0] - hinge[0])
+    assert np.all(np.abs((goals[:, 2] - bearing) % math.pi - math.pi / 2) < ORBIT_HEADING_TOL)  # lateral axis at the hinge
+    # other subtasks plan to every member of their region
+    assert len(ctx.goal_configurations(subs["pick"], regions["pick"])) == len(regions["pick"].q)
+    # an obstacle on a goal's arc (half way through the door's closing) rules that goal out
+    g = goals[:1, :3]
+    q_open = sub.target.articulation_qpos[sub.articulation]
+    d = sign * (0.0 - q_open) / 2
+    c, s_ = math.cos(d), math.sin(d)
+    mid = hinge + (g[0, :2] - hinge) @ np.array([[c, s_], [-s_, c]])
+    tri = np.array([[0.0, 0.0], [0.1, 0.0], [0.1, 0.1]])
+    corners = [hinge - 4.0 + tri, hinge + 4.0 + tri]  # specks that make the field cover the fridge's surroundings
+    free = ClearanceField(corners)
+    post = ClearanceField(corners + [mid + 0.05 * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])])
+    assert orbit_ok(ctx.layout, sub.articulation, g, q_open, 0.0, free, 0.3)[0]
+    assert not orbit_ok(ctx.layout, sub.articulation, g, q_open, 0.0, post, 0.3)[0]
+    turned = g.copy()
+    turned[0, 2] += math.pi / 4
+    assert not orbit_ok(ctx.layout, sub.articulation, turned, q_open, 0.0, free, 0.3)[0]
+    # a stored path of this Close planned before the orbit goals (no "goals" in its meta) is stale
+    from sims.scenes.path_cache import StalePathError, check_path_meta
+
+    meta = {"robot_hash": "r", "scene_hash": "s", "spawn": [0.0, 0.0, 0.0]}
+    with pytest.raises(StalePathError, match="goal set 'region'"):
+        check_path_meta(meta, "r", "s", [0.0, 0.0, 0.0], ctx.goal_rules(sub))
+    for goals in ctx.goal_rules(sub):
+        check_path_meta({**meta, "goals": goals}, "r", "s", [0.0, 0.0, 0.0], ctx.goal_rules(sub))
+    check_path_meta(meta, "r", "s", [0.0, 0.0, 0.0], ctx.goal_rules(subs["pick"]))
 
 
 def test_timeout_is_a_typed_failure_within_the_budget(planning0):

@@ -8,10 +8,10 @@ import pytest
 
 CASES = [("Navigate", {}, 0), ("Pick", {"task": "tidy_house"}, 1), ("Place", {"target": 1}, 0), ("Open", {}, 1),
          ("Place", {"task": "tidy_house"}, 1), ("Close", {}, 1), ("Open", {"target": 1}, 2),
-         ("Pick", {"target": 1}, 0), ("Close", {"target": 1}, 0)]
+         ("Pick", {"target": 1}, 0), ("Close", {"target": 1}, 0), ("Open", {"target": 1}, 5)]
 
 
-@pytest.mark.parametrize("name,kw,seed", CASES, ids=[f"{n}-{k.get('task', 'set_table')}-{k.get('target', 0)}" for n, k, _ in CASES])
+@pytest.mark.parametrize("name,kw,seed", CASES, ids=[f"{n}-{k.get('task', 'set_table')}-{k.get('target', 0)}-seed{s}" for n, k, s in CASES])
 def test_expert_succeeds_on_a_fixed_seed(name, kw, seed):
     import sims.envs  # noqa: F401
     from mpahrl.robot.sapien_fetch import make_maniskill_env

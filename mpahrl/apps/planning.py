@@ -27,8 +27,6 @@ def open_context(layout: int, task: str, meshcat=None):
 
 
 def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, out: Path | None, as_json: bool) -> int:
-    from mpahrl.planning.hierarchical import plan
-
     meshcat = None
     if out is not None:
         from pydrake.geometry import Meshcat
@@ -41,11 +39,9 @@ def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, ou
         from sims.scenes.spawn_sets import spawn_seed
 
         (spawn,) = ctx.spawns(sub, init, 1, np.random.default_rng(spawn_seed(layout, task, sub.index, init, seed)), region)
-        ctx.set_state(sub)
-        problem = ctx.problem(sub, spawn, region)
-        result = plan(ctx.twin, problem, cfg, ctx.clearance(sub))
-        report = {"problem": problem.name, "init": init, "spawn": [float(v) for v in spawn], "ok": result.ok,
-                  "planner": cfg.planner, "stats": result.stats.to_dict()}
+        result, goals = ctx.plan(sub, spawn, region, cfg)
+        report = {"problem": ctx.problem(sub, spawn, region).name, "init": init, "spawn": [float(v) for v in spawn],
+                  "ok": result.ok, "goals": goals, "planner": cfg.planner, "stats": result.stats.to_dict()}
         if result.ok:
             bearing = math.atan2(sub.target.target.position[1] - spawn[1], sub.target.target.position[0] - spawn[0])
             report.update(n_waypoints=len(result.waypoints), path_length=result.length,
@@ -61,7 +57,7 @@ def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, ou
             stem = out / f"layout{layout:02d}_{task}_{sub.index:02d}_{sub.type}_{init}"
             result.save(stem.with_suffix(".npz"), {"spawn": report["spawn"], "init": init})
             save_path_png(result, stem.with_suffix(".png"), lambda ax: draw_layout(ax, ctx.layout, navigable=False, labels=False),
-                          region, f"{problem.name} ({init}): {result.stats.total_s * 1e3:.0f} ms, L = {result.length:.2f}")
+                          region, f"{report['problem']} ({init}): {result.stats.total_s * 1e3:.0f} ms, L = {result.length:.2f}")
             with ctx.carrying(sub, result.start, None):  # the held object, attached as the plan had it
                 save_path_html(ctx.twin, meshcat, result, stem.with_suffix(".html"))
             report["files"] = [str(stem.with_suffix(s)) for s in (".npz", ".png", ".html")]
@@ -119,7 +115,6 @@ def build_layout_paths(job: PathJob) -> PathJobResult:
     torch.set_num_threads(1)
     from mpahrl import atomic_io
     from mpahrl.planning.config import PlannerConfig
-    from mpahrl.planning.hierarchical import plan
     from mpahrl.planning.reference_path import PlanningError, ReferencePath
     from mpahrl.region_goal.storage import robot_model_hash
     from sims.scenes.spawn_sets import load_or_build_spawns
@@ -153,18 +148,17 @@ def build_layout_paths(job: PathJob) -> PathJobResult:
                         if f.is_file() or fail_f.is_file():
                             try:
                                 meta = ReferencePath.load(f).meta if f.is_file() else json.loads(fail_f.read_text())
-                                check_path_meta(meta, robot_hash, scene_hash, spawn)
+                                check_path_meta(meta, robot_hash, scene_hash, spawn, ctx.goal_rules(sub))
                                 res.skipped += 1
                                 continue
                             except (StalePathError, PlanningError, ValueError, OSError):
                                 pass  # replan below
-                        ctx.set_state(sub)
                         t0 = time.perf_counter()
-                        r = plan(ctx.twin, ctx.problem(sub, spawn, region), cfg, ctx.clearance(sub))
+                        r, goals = ctx.plan(sub, spawn, region, cfg)
                         res.seconds.append(time.perf_counter() - t0)
                         meta = {"robot_hash": robot_hash, "scene_hash": scene_hash, "spawn": [float(v) for v in spawn],
                                 "init": init, "layout": job.layout, "task": task, "subtask_index": sub.index,
-                                "subtask": sub.type}
+                                "subtask": sub.type, "goals": goals}
                         if r.ok:
                             r.save(f, meta)
                             fail_f.unlink(missing_ok=True)

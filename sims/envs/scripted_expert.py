@@ -33,6 +33,9 @@ ARM_LOOKAHEAD = 0.2
 """Largest joint difference (rad, max over joints) from the arm to the waypoint it pursues."""
 SERVO_STEP = 0.02
 """Largest TCP move (m) per control step in the pre-grasp and grasp approaches."""
+ORBIT_TOL = math.radians(15.0)
+"""Largest deviation of the base heading from perpendicular to the hinge direction for which
+the base follows a door by orbiting its hinge (see _orbit_geometry)."""
 WRIST_TO_TCP = 0.305
 """m from the wrist flex joint to the TCP (gripper_link) with the wrist straight (Fetch URDF)."""
 SWEEP_MIN_OPEN = 0.3
@@ -126,6 +129,7 @@ class ScriptedExpert:
         self.grip = -1.0 if u.sub.held_object else 1.0
         self.regrasps = 0
         self.sweeping = False  # Open of a door: pushing its inner face, not pulling the handle
+        self.orbit = False  # the base follows the door by orbiting its hinge (see _orbit_geometry)
         self.grasp_in_link = None  # the handle grasp in the handle link's frame, once made
         self.lift_T = None  # after a handle: the TCP pose to back off to (see the lift phase)
         # pre-grasp stand-off: the finger pads reach ~3 cm past the TCP, so it stays clear of the
@@ -372,6 +376,7 @@ class ScriptedExpert:
         u = env.unwrapped
         self.grasp_in_link = np.linalg.inv(_world(u.handle_link.pose)) @ T_grasp
         self.handle_in_base = self._handle_polar(env, q)
+        self.orbit = self._revolute and self._orbit_geometry(env, q)
         self.slipped = 0
         self.phase, self.count = "push", 0
 
@@ -397,7 +402,9 @@ class ScriptedExpert:
         """(v, w) keeping the handle (the wrist, when opening: see _handle_polar) where it was
         from the base at the grasp (backing up as a drawer or door comes out, following it in
         when closing, turning with a door's swing), so that the arm works near its grasp
-        configuration instead of running out of reach.
+        configuration instead of running out of reach. A base whose lateral axis points at a
+        door's hinge (``self.orbit``) turns at the door's rate and drives at the matching orbit
+        speed, so that it moves rigidly with the door and the arm stays as it grasped.
 
         The point at (hx, hy) in the base frame moves as d(hx)/dt = -v + w hy and
         d(hy)/dt = -w hx when the base drives: both coordinates are steerable while hx != 0, so
@@ -405,6 +412,15 @@ class ScriptedExpert:
         the distance alone stalls with the handle beside the base (driving does not change it)."""
         (r0, b0), (r, b) = self.handle_in_base, self._handle_polar(env, q)
         hx0, hy0, hx, hy = r0 * math.cos(b0), r0 * math.sin(b0), r * math.cos(b), r * math.sin(b)
+        if self.orbit:  # turn with the door about its hinge (feed-forward), correcting the handle's drift
+            axis, hinge, _ = self._joint_frame(env)
+            wz = float(axis[2]) * float(env.unwrapped.art.get_qvel()[0, 0])  # the door's world yaw rate
+            rel = q[:2] - hinge[:2]
+            v_ff = float(np.array([-wz * rel[1], wz * rel[0]]) @ np.array([math.cos(q[2]), math.sin(q[2])]))
+            k = 1.0  # 1/s
+            w = float(np.clip(wz - k * (hy0 - hy) / math.copysign(max(abs(hx), 0.3), hx), -1.5, 1.5))
+            v = float(np.clip(v_ff + (w - wz) * hy - k * (hx0 - hx), -V_MAX, V_MAX))
+            return np.array([v / V_MAX, w / W_MAX])
         k = 3.0  # 1/s
         w = float(np.clip(-k * (hy0 - hy) / math.copysign(max(abs(hx), 0.15), hx), -1.5, 1.5))
         v = float(np.clip(w * hy - k * (hx0 - hx), -0.8, 0.8))
@@ -506,6 +522,15 @@ class ScriptedExpert:
             T[:3, 3] = world(x, y)
             poses.append(T)
         return poses
+
+    def _orbit_geometry(self, env, q: np.ndarray) -> bool:
+        """Whether the base's lateral axis points at the door's hinge (within ORBIT_TOL): then
+        driving while turning at the door's rate carries the base rigidly with the door, and the
+        arm can keep its grasp configuration (see sims.scenes.door_orbit, which picks such goals
+        for Close of a door)."""
+        _, hinge, _ = self._joint_frame(env)
+        bearing = math.atan2(q[1] - hinge[1], q[0] - hinge[0])
+        return abs((q[2] - bearing) % math.pi - math.pi / 2) < ORBIT_TOL
 
     @property
     def _revolute(self) -> bool:

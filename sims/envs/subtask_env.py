@@ -206,7 +206,6 @@ class SubtaskEnv(ApartmentSceneEnv):
     def _reference_path(self, k: int):
         """The cached path of spawn k when current, else planned now (None when planning fails)."""
         from mpahrl.planning.config import PlannerConfig
-        from mpahrl.planning.hierarchical import plan
 
         cache = self._path_cache
         if k in cache:
@@ -215,9 +214,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         if self.path_dir:
             path = self._load_cached_path(k)
         if path is None:
-            self.ctx.set_state(self.sub)
-            res = plan(self.ctx.twin, self.ctx.problem(self.sub, self.spawn_poses[k], self.region),
-                       self.planner_config or PlannerConfig(), self.ctx.clearance(self.sub))
+            res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self.region, self.planner_config or PlannerConfig())
             path = res if res.ok else None
         cache[k] = path
         return path

@@ -24,13 +24,19 @@ def path_file(out: Path | str, layout: int, task: str, sub, init: str, k: int) -
     return Path(out) / f"layout{layout:02d}" / task / f"{sub.index:02d}_{sub.type}" / init / f"{k:03d}.npz"
 
 
-def check_path_meta(meta: dict, robot_hash: str, scene_hash: str, spawn) -> None:
+def check_path_meta(meta: dict, robot_hash: str, scene_hash: str, spawn, goal_rules: tuple[str, ...] = ("region",)) -> None:
+    """Raise StalePathError unless the path was planned for this robot model, scene state and
+    spawn, to a goal set named in ``goal_rules`` (paths stored before goal rules existed went to
+    every region member: "region")."""
     if meta.get("robot_hash") != robot_hash:
         raise StalePathError("reference path was planned for another robot model; rebuild with `mpahrl build-paths`")
     if meta.get("scene_hash") != scene_hash:
         raise StalePathError("reference path was planned for another scene state; rebuild with `mpahrl build-paths`")
     if not np.allclose(meta.get("spawn", []), spawn, atol=1e-9):
         raise StalePathError("reference path starts from another spawn; rebuild with `mpahrl build-paths`")
+    if meta.get("goals", "region") not in goal_rules:
+        raise StalePathError(f"reference path was planned to the goal set {meta.get('goals', 'region')!r}, not to "
+                             f"{' or '.join(map(repr, goal_rules))}; rebuild with `mpahrl build-paths`")
 
 
 def load_cached_path(out: Path | str, ctx, sub, init: str, k: int, spawn, robot_hash: str, scene_hash: str):
@@ -43,7 +49,7 @@ def load_cached_path(out: Path | str, ctx, sub, init: str, k: int, spawn, robot_
         return None
     try:
         p = ReferencePath.load(f)
-        check_path_meta(p.meta, robot_hash, scene_hash, spawn)
+        check_path_meta(p.meta, robot_hash, scene_hash, spawn, ctx.goal_rules(sub))
         return p
     except (StalePathError, PlanningError, OSError, ValueError):
         return None

@@ -37,6 +37,7 @@ class SubtaskContext:
     targets: list = field(default_factory=list)
     _clearance: dict = field(default_factory=dict)
     _regions: dict = field(default_factory=dict)
+    _goals: dict = field(default_factory=dict)
 
     @classmethod
     def from_scene(cls, sapien_scene, robot_articulation, layout_index: int, task: str, meshcat=None) -> "SubtaskContext":
@@ -132,16 +133,78 @@ class SubtaskContext:
     def carrying(self, sub: ResolvedSubtask, q0, X_GO):
         return _Carry(self.twin, sub.held_object, q0, X_GO)
 
-    def problem(self, sub: ResolvedSubtask, base_pose, region) -> PlanningProblem:
+    def goal_configurations(self, sub: ResolvedSubtask, region) -> np.ndarray:
+        """(M, nq) goals of the planning problem: the region's members; for Close of a door (and
+        the Navigate before it), those from which the base can orbit the hinge while the door
+        shuts (see sims.scenes.door_orbit), when there are any.
+
+        Open keeps every member: there the base follows the wrist of the grasp instead, and
+        orbit goals measured worse (scripted expert, fridge, 10 seeds: 6 against 8 successes)."""
+        q = region.q.astype(np.float64)
+        if sub.target.type != "close" or not self._is_door(sub.articulation):
+            return q
+        from sims.scenes.door_orbit import orbit_ok
+        from sims.scenes.spawns import BASE_DISC
+
+        cached = self._goals.get(sub.target.index)
+        if cached is None or cached[0] is not region:
+            j = self.layout.fixture(sub.articulation).links[0].joint
+            q_start = sub.target.articulation_qpos.get(sub.articulation, j.lower)
+            ok = orbit_ok(self.layout, sub.articulation, q[:, :3], q_start, j.lower, self._field_without_door(sub),
+                          BASE_DISC + ORBIT_MARGIN)
+            cached = self._goals[sub.target.index] = (region, q[ok] if ok.any() else q)
+        return cached[1]
+
+    def _field_without_door(self, sub: ResolvedSubtask):
+        """Clearance field of the subtask's start state without the door's link (it moves along)."""
+        from mpahrl.planning.clearance import ClearanceField
+        from mpahrl.scene.footprint import scene_footprints
+
+        self.set_state(sub)
+        return ClearanceField(scene_footprints(self.twin, exclude=(self.layout.fixture(sub.articulation).links[0].name,)))
+
+    def _is_door(self, name: str | None) -> bool:
+        return name is not None and self.layout.fixture(name).links[0].joint.type == "revolute"
+
+    def goal_rules(self, sub: ResolvedSubtask) -> tuple[str, ...]:
+        """Names of the goal sets a reference path of ``sub`` may have been planned to (stored in
+        its meta): "orbit" then "orbit-fallback" (all members, when no orbit goal could be
+        reached) for Close of a door, else "region"."""
+        if sub.target.type == "close" and self._is_door(sub.articulation):
+            return ("orbit", "orbit-fallback")
+        return ("region",)
+
+    def plan(self, sub: ResolvedSubtask, base_pose, region, cfg=None):
+        """(zeta or the PlanningFailure, the goal rule it was planned with) from ``base_pose``:
+        to the preferred goals first (see goal_configurations), to every member of the region
+        when that fails."""
+        from mpahrl.planning.config import PlannerConfig
+        from mpahrl.planning.hierarchical import plan
+
+        cfg = cfg or PlannerConfig()
+        rules = self.goal_rules(sub)
+        self.set_state(sub)
+        res = plan(self.twin, self.problem(sub, base_pose, region), cfg, self.clearance(sub))
+        if res.ok or len(rules) == 1:
+            return res, rules[0]
+        self.set_state(sub)
+        return plan(self.twin, self.problem(sub, base_pose, region, preferred=False), cfg, self.clearance(sub)), rules[1]
+
+    def problem(self, sub: ResolvedSubtask, base_pose, region, preferred: bool = True) -> PlanningProblem:
+        """The planning problem from ``base_pose`` to the preferred goals (see goal_configurations),
+        or with ``preferred=False`` to every member of ``region``."""
         q0, X_GO = self.start_config(sub)
         q0[:3] = base_pose
         allowed = tuple(sub.target.target.ignore_bodies) if sub.type != "navigate" else ()
-        return PlanningProblem(q0, region.q.astype(np.float64), base_only=sub.type == "navigate", allowed_contact=allowed,
+        goals = self.goal_configurations(sub, region) if preferred else region.q.astype(np.float64)
+        return PlanningProblem(q0, goals, base_only=sub.type == "navigate", allowed_contact=allowed,
                                held_object=sub.held_object, X_GO=X_GO,
                                name=f"layout{self.layout_index:02d}/{self.task_name}/{sub.index:02d}_{sub.type}")
 
 
 NAV_SPAWN_RADIUS = (1.5, 3.5)
+ORBIT_MARGIN = 0.04
+"""m of clearance beyond the base disc along a door orbit (see goal_configurations)."""
 
 
 class _Carry:
