@@ -216,7 +216,7 @@ def demo_subtask_env(layout: int, png: Path, steps: int = 40) -> dict:
     try:
         obs, info = env.reset(seed=0)
         u = env.unwrapped
-        path = u._reference_path(int(u._spawn_index[0]))
+        path = u.reference_path(0)
         r_mp = []
         for _ in range(steps):
             obs, r, term, trunc, info = env.step(torch.zeros(13))

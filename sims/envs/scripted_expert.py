@@ -90,7 +90,7 @@ class ScriptedExpert:
 
     def reset(self, env) -> None:
         u = env.unwrapped
-        self.path = u._reference_path(int(u._spawn_index[0]))
+        self.path = u.reference_path(0)
         if self.path is None:
             raise RuntimeError("the episode has no reference path; the expert tracks zeta")
         wp = self.path.waypoints
@@ -261,7 +261,9 @@ class ScriptedExpert:
                 if h < back - 0.01:
                     S = G.copy()
                     S[:3, 3] = p - (back - h) * G[:3, 0]
-            a = self._joint_action(q, self._servo(env, q, S, p), precise=True)
+            # integral action only for the last servo step: while the target still moves 2 cm a
+            # step it would wind up and overshoot (measured: a placed apple arrived at 0.6 m/s and rolled off)
+            a = self._joint_action(q, self._servo(env, q, S, p), precise=float(np.linalg.norm(S[:3, 3] - p)) <= SERVO_STEP)
             self.count += 1
             d = G[:3, 3] - p
             if self.sub in ("open", "close"):  # G's z is the bar: an offset along it still grasps the bar
@@ -284,7 +286,7 @@ class ScriptedExpert:
             self.grip = 1.0 if self.sub == "place" else -1.0
             self.count += 1
             # a handle held by both fingers for a few steps is grasped (Pick and Place wait the full 10)
-            if self.count >= 10 or (self.sub == "open" and self.count >= 5 and bool(u._contacts()[1][0])):
+            if self.count >= 10 or (self.sub == "open" and self.count >= 5 and bool(u.grasped()[0])):
                 if self.sub == "open":
                     self._start_push(env, q, _world(u.agent.tcp.pose))
                 else:
@@ -303,7 +305,7 @@ class ScriptedExpert:
             a[ACTION_LAYOUT.base] = self._follow_handle(env, q)
             self.count += 1
             if self.sub == "open" and not self.sweeping:  # closing and sweeping push: nothing to slip off
-                self.slipped = 0 if bool(u._contacts()[1][0]) else self.slipped + 1
+                self.slipped = 0 if bool(u.grasped()[0]) else self.slipped + 1
             if done or self.count > 120:
                 self.phase, self.count = ("retract" if self.sweeping else "release"), 0
             elif self.sub == "open" and self.slipped >= 3 and self._revolute and q_art > SWEEP_MIN_OPEN:
@@ -395,7 +397,7 @@ class ScriptedExpert:
             G = _world(u.handle_link.pose) @ self.grasp_in_link
             d = (G[:3, 3] - WRIST_TO_TCP * G[:3, 0])[:2] - q[:2]
         else:
-            d = u._handle_point()[0].cpu().numpy()[:2] - q[:2]
+            d = u.handle_point()[0].cpu().numpy()[:2] - q[:2]
         return np.array([float(np.hypot(*d)), _wrap(math.atan2(d[1], d[0]) - q[2])])
 
     def _follow_handle(self, env, q: np.ndarray) -> np.ndarray:
@@ -443,7 +445,7 @@ class ScriptedExpert:
         if kind == "prismatic":
             M[:3, 3] = direction * lead * axis
             return M
-        r = env.unwrapped._handle_point()[0].cpu().numpy() - hinge
+        r = env.unwrapped.handle_point()[0].cpu().numpy() - hinge
         R = _axis_angle(axis, direction * lead / max(float(np.hypot(r[0], r[1])), 0.1))
         M[:3, :3], M[:3, 3] = R, hinge - R @ hinge
         return M
@@ -479,7 +481,7 @@ class ScriptedExpert:
             y = -y
         G = np.eye(4)
         G[:3, :3] = np.stack([a, y, np.cross(a, y)], axis=1)
-        G[:3, 3] = u._handle_point()[0].cpu().numpy() - back * a
+        G[:3, 3] = u.handle_point()[0].cpu().numpy() - back * a
         return G
 
     def _sweep_waypoints(self, env) -> list[np.ndarray]:

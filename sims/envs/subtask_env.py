@@ -203,6 +203,15 @@ class SubtaskEnv(ApartmentSceneEnv):
         self.episodes_without_mp += sum(p is None for p in paths)
         self.tracker.set_paths(env_idx, paths)
 
+    def reference_path(self, env_idx: int = 0):
+        """The reference path zeta of env ``env_idx``'s current episode: from its spawn, cached
+        or planned now (also with ``mp_reward=False``); None when planning failed."""
+        return self._reference_path(int(self._spawn_index[env_idx]))
+
+    def grasped(self) -> torch.Tensor:
+        """(N,) bool: the robot grasps the subtask's object (Open/Close: the handle) now."""
+        return self._contacts()[1]
+
     def _reference_path(self, k: int):
         """The cached path of spawn k when current, else planned now (None when planning fails)."""
         from mpahrl.planning.config import PlannerConfig
@@ -270,12 +279,12 @@ class SubtaskEnv(ApartmentSceneEnv):
         """(N, 3) the goal point of the observation: the handle (Open/Close), the place goal or
         the next target (Place, Navigate), zeros for Pick."""
         if self.sub.type in ("open", "close"):
-            return self._handle_point()
+            return self.handle_point()
         if self.sub.type in ("place", "navigate"):
             return torch.as_tensor(self.sub.target.target.position, dtype=torch.float32, device=self.device).repeat(self.num_envs, 1)
         return torch.zeros((self.num_envs, 3), device=self.device)
 
-    def _handle_point(self) -> torch.Tensor:
+    def handle_point(self) -> torch.Tensor:
         """(N, 3) world position of the handle point."""
         return (self.handle_link.pose * Pose.create_from_pq(p=self._handle_offset.expand(self.num_envs, 3))).p
 
