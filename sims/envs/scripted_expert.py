@@ -41,6 +41,8 @@ WRIST_TO_TCP = 0.305
 SWEEP_MIN_OPEN = 0.3
 """rad: a door open this far whose handle slips out of the fingers is pushed open from its
 inner face (see _sweep_waypoints) instead of grasped again."""
+SERVO_ROT_STEP = 0.2
+"""Largest TCP rotation (rad) per control step in the same approaches."""
 I_GAIN, I_SUM_MAX, I_BAND = 0.3, 0.1, 0.03
 """Integral action of precise joint moves (see _joint_action): gain per step, the bound of the
 summed error (rad) per joint, and the error (rad, max over joints) below which it sums."""
@@ -580,13 +582,20 @@ class ScriptedExpert:
 
     def _servo(self, env, q: np.ndarray, G: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Torso + arm for a TCP pose at most ``SERVO_STEP`` from the current TCP (world ``p``) on
-        the straight line to ``G`` (orientation: G's). A joint-space move to the final pose would
-        bend the TCP path and let the fingers sweep into a round object and roll it away."""
+        the straight line to ``G``, turned at most ``SERVO_ROT_STEP`` towards G's orientation. A
+        joint-space move to the final pose would bend the TCP path and let the fingers sweep into
+        a round object and roll it away; the whole turn at once (zeta's end can be ~1 rad of roll
+        off a handle grasp) leaves the 30-step IK centimetres off and jumping between branches."""
         d = G[:3, 3] - p
         n = float(np.linalg.norm(d))
         T = G.copy()
         if n > SERVO_STEP:
             T[:3, 3] = p + d * (SERVO_STEP / n)
+        R = _world(env.unwrapped.agent.tcp.pose)[:3, :3]
+        w = _rotvec(G[:3, :3] @ R.T)  # world rotation from the current TCP orientation to G's
+        th = float(np.linalg.norm(w))
+        if th > SERVO_ROT_STEP:
+            T[:3, :3] = _axis_angle(w / th, SERVO_ROT_STEP) @ R
         return self._ik_pose(env, q, T)
 
 
