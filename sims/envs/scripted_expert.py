@@ -3,7 +3,7 @@ RL action space (base: turn in place / drive along the differential-drive edges 
 and arm: joint deltas pursuing zeta's arm waypoints), then runs a scripted phase per subtask:
 
 * Pick: open the gripper on the way in, close it at the goal, retract the arm back along zeta;
-* Place: release at the goal, retract;
+* Place: release at the goal, rise off the object, retract;
 * Open / Close: grasp the handle bar (a pose across the bar, from zeta's approach), then move the
   handle link along its joint's path (the drawer's axis, the door's arc about the hinge) a few
   centimetres ahead per step with pose IK that holds the grasp, the base keeping the handle
@@ -41,6 +41,9 @@ WRIST_TO_TCP = 0.305
 SWEEP_MIN_OPEN = 0.3
 """rad: a door open this far whose handle slips out of the fingers is pushed open from its
 inner face (see _sweep_waypoints) instead of grasped again."""
+PLACE_LIFT = (0.08, 0.03)
+"""m the TCP rises, and backs off along the approach, after releasing a placed object (measured
+without it: the retract knocked the apple off its goal in 2 of 10 seeds)."""
 SERVO_ROT_STEP = 0.2
 """Largest TCP rotation (rad) per control step in the same approaches."""
 I_GAIN, I_SUM_MAX, I_BAND = 0.3, 0.1, 0.03
@@ -336,6 +339,10 @@ class ScriptedExpert:
                 if self.sub in ("open", "close"):  # the handle has moved: back off along the gripper axis from here,
                     T = _world(u.agent.tcp.pose)  # on a straight line with the orientation held (a twist hooks the bar)
                     T[:3, 3] -= (0.05 if self.sub == "close" else 0.10) * T[:3, 0]  # open fingers clear the bar sooner
+                    self.lift_T = T
+                if self.sub == "place":  # up and off the placed object first: zeta's arm part was planned
+                    T = _world(u.agent.tcp.pose)  # with it held, so the way back along it can sweep through it
+                    T[:3, 3] += PLACE_LIFT[0] * np.array([0.0, 0.0, 1.0]) - PLACE_LIFT[1] * T[:3, 0]
                     self.lift_T = T
         elif self.phase == "lift":  # back out along the gripper axis before retracting along zeta
             if self.lift_T is not None:
