@@ -40,7 +40,7 @@ def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, ou
 
         (spawn,) = ctx.spawns(sub, init, 1, np.random.default_rng(spawn_seed(layout, task, sub.index, init, seed)), region)
         result, goals = ctx.plan(sub, spawn, region, cfg)
-        report = {"problem": ctx.problem(sub, spawn, region).name, "init": init, "spawn": [float(v) for v in spawn],
+        report = {"problem": ctx.problem_name(sub), "init": init, "spawn": [float(v) for v in spawn],
                   "ok": result.ok, "goals": goals, "planner": cfg.planner, "stats": result.stats.to_dict()}
         if result.ok:
             bearing = math.atan2(sub.target.target.position[1] - spawn[1], sub.target.target.position[0] - spawn[0])

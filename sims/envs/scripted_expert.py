@@ -260,7 +260,8 @@ class ScriptedExpert:
             back = self.pre_back if self.phase == "pre" else self.align_back
             G = self._grasp_target(env, back)
             S = G
-            p = _world(u.agent.tcp.pose)[:3, 3]
+            T_tcp = _world(u.agent.tcp.pose)
+            p = T_tcp[:3, 3]
             if self.phase == "pre":  # below the stand-off (zeta's arm ends ~10 cm off, maybe low): back off first
                 h = float((G[:3, 3] + back * G[:3, 0] - p) @ G[:3, 0])  # the TCP's stand-off from the target
                 if h < back - 0.01:
@@ -268,7 +269,7 @@ class ScriptedExpert:
                     S[:3, 3] = p - (back - h) * G[:3, 0]
             # integral action only for the last servo step: while the target still moves 2 cm a
             # step it would wind up and overshoot (measured: a placed apple arrived at 0.6 m/s and rolled off)
-            a = self._joint_action(q, self._servo(env, q, S, p), precise=float(np.linalg.norm(S[:3, 3] - p)) <= SERVO_STEP)
+            a = self._joint_action(q, self._servo(env, q, S, T_tcp), precise=float(np.linalg.norm(S[:3, 3] - p)) <= SERVO_STEP)
             self.count += 1
             d = G[:3, 3] - p
             if self.sub in ("open", "close"):  # G's z is the bar: an offset along it still grasps the bar
@@ -320,8 +321,9 @@ class ScriptedExpert:
                 self.grip, self.phase, self.count = 1.0, "pre", 0
         elif self.phase == "around":  # a fist around the door's free edge onto its inner face (see _sweep_waypoints)
             W = self._sweep_waypoints(env)
-            p = _world(u.agent.tcp.pose)[:3, 3]
-            a = self._joint_action(q, self._servo(env, q, W[self.sweep_i], p))
+            T_tcp = _world(u.agent.tcp.pose)
+            p = T_tcp[:3, 3]
+            a = self._joint_action(q, self._servo(env, q, W[self.sweep_i], T_tcp))
             a[ACTION_LAYOUT.base] = self._follow_handle(env, q)
             self.count += 1
             if float(u.art.get_qpos()[0, 0]) > u.art_target + 0.02:  # the fist swept it open on the way
@@ -346,8 +348,9 @@ class ScriptedExpert:
                     self.lift_T = T
         elif self.phase == "lift":  # back out along the gripper axis before retracting along zeta
             if self.lift_T is not None:
-                p = _world(u.agent.tcp.pose)[:3, 3]
-                a = self._joint_action(q, self._servo(env, q, self.lift_T, p))
+                T_tcp = _world(u.agent.tcp.pose)
+                p = T_tcp[:3, 3]
+                a = self._joint_action(q, self._servo(env, q, self.lift_T, T_tcp))
                 reached = float(np.linalg.norm(self.lift_T[:3, 3] - p)) < 0.01
             else:
                 a = self._joint_action(q, self.pre_q)
@@ -539,9 +542,10 @@ class ScriptedExpert:
         driving while turning at the door's rate carries the base rigidly with the door, and the
         arm can keep its grasp configuration (see sims.scenes.door_orbit, which picks such goals
         for Close of a door)."""
+        from sims.scenes.door_orbit import off_perpendicular
+
         _, hinge, _ = self._joint_frame(env)
-        bearing = math.atan2(q[1] - hinge[1], q[0] - hinge[0])
-        return abs((q[2] - bearing) % math.pi - math.pi / 2) < ORBIT_TOL
+        return float(off_perpendicular(hinge[:2], q[None, :3])[0]) < ORBIT_TOL
 
     @property
     def _revolute(self) -> bool:
@@ -587,18 +591,18 @@ class ScriptedExpert:
         G[:3, 3] = goal - back * G[:3, 0]
         return G
 
-    def _servo(self, env, q: np.ndarray, G: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """Torso + arm for a TCP pose at most ``SERVO_STEP`` from the current TCP (world ``p``) on
+    def _servo(self, env, q: np.ndarray, G: np.ndarray, T_tcp: np.ndarray) -> np.ndarray:
+        """Torso + arm for a TCP pose at most ``SERVO_STEP`` from the current TCP (world ``T_tcp``) on
         the straight line to ``G``, turned at most ``SERVO_ROT_STEP`` towards G's orientation. A
         joint-space move to the final pose would bend the TCP path and let the fingers sweep into
         a round object and roll it away; the whole turn at once (zeta's end can be ~1 rad of roll
         off a handle grasp) leaves the 30-step IK centimetres off and jumping between branches."""
+        p, R = T_tcp[:3, 3], T_tcp[:3, :3]
         d = G[:3, 3] - p
         n = float(np.linalg.norm(d))
         T = G.copy()
         if n > SERVO_STEP:
             T[:3, 3] = p + d * (SERVO_STEP / n)
-        R = _world(env.unwrapped.agent.tcp.pose)[:3, :3]
         w = _rotvec(G[:3, :3] @ R.T)  # world rotation from the current TCP orientation to G's
         th = float(np.linalg.norm(w))
         if th > SERVO_ROT_STEP:

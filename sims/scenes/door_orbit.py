@@ -30,6 +30,14 @@ def hinge_of(layout: Layout, name: str) -> tuple[np.ndarray, float]:
     return f.to_world(np.asarray(j.origin, dtype=np.float64))[:2], (1.0 if j.axis[2] > 0 else -1.0)
 
 
+def off_perpendicular(hinge_xy: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """(M,) rad by which each base pose's heading is off perpendicular to the direction from the
+    hinge (0: its lateral axis points at the hinge, either way)."""
+    poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
+    rel = poses[:, :2] - np.asarray(hinge_xy, dtype=np.float64)[:2]
+    return np.abs((poses[:, 2] - np.arctan2(rel[:, 1], rel[:, 0])) % math.pi - math.pi / 2)
+
+
 def orbit_ok(layout: Layout, name: str, poses: np.ndarray, q_from: float, q_to: float, clearance, radius: float,
              step: float = math.radians(3.0)) -> np.ndarray:
     """(M,) True where base pose (x, y, yaw) can orbit the hinge while the door turns from
@@ -39,9 +47,7 @@ def orbit_ok(layout: Layout, name: str, poses: np.ndarray, q_from: float, q_to: 
     poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
     hinge, sign = hinge_of(layout, name)
     rel = poses[:, :2] - hinge
-    bearing = np.arctan2(rel[:, 1], rel[:, 0])
-    off = np.abs((poses[:, 2] - bearing) % math.pi - math.pi / 2)  # 0 when perpendicular (either way)
-    ok = off < ORBIT_HEADING_TOL
+    ok = off_perpendicular(hinge, poses) < ORBIT_HEADING_TOL
     n = max(2, int(math.ceil(abs(q_to - q_from) / step)) + 1)
     for d in np.linspace(0.0, sign * (q_to - q_from), n):
         c, s = math.cos(d), math.sin(d)

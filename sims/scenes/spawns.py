@@ -16,6 +16,7 @@ import math
 import numpy as np
 
 from mpahrl.errors import MpahrlError
+from sims.scenes.door_orbit import hinge_of
 from sims.scenes.layout import Layout
 
 INIT_MODES = ("standard", "challenging", "door_compartment")
@@ -43,10 +44,9 @@ def door_sector(layout: Layout, name: str, q_open: float) -> tuple[np.ndarray, f
     link = f.links[0]
     if link.joint.type != "revolute":
         raise SpawnError(f"{name} has no door (its joint is {link.joint.type})")
-    hinge = f.to_world(np.asarray(link.joint.origin)[:2])
+    hinge, sign = hinge_of(layout, name)
     ys = [c for p in link.parts if p.name == "panel" for c in (p.center[1] - p.half_size[1], p.center[1] + p.half_size[1])]
     radius = max(abs(v - link.joint.origin[1]) for v in ys)
-    sign = -1.0 if link.joint.axis[2] < 0 else 1.0
     a0 = f.yaw + math.pi / 2  # closed door runs along the fixture's local +y from the hinge
     return hinge, radius, a0, a0 + sign * q_open
 

@@ -198,8 +198,10 @@ class SubtaskContext:
         allowed = tuple(sub.target.target.ignore_bodies) if sub.type != "navigate" else ()
         goals = self.goal_configurations(sub, region) if preferred else region.q.astype(np.float64)
         return PlanningProblem(q0, goals, base_only=sub.type == "navigate", allowed_contact=allowed,
-                               held_object=sub.held_object, X_GO=X_GO,
-                               name=f"layout{self.layout_index:02d}/{self.task_name}/{sub.index:02d}_{sub.type}")
+                               held_object=sub.held_object, X_GO=X_GO, name=self.problem_name(sub))
+
+    def problem_name(self, sub: ResolvedSubtask) -> str:
+        return f"layout{self.layout_index:02d}/{self.task_name}/{sub.index:02d}_{sub.type}"
 
 
 NAV_SPAWN_RADIUS = (1.5, 3.5)
