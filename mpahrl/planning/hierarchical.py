@@ -121,11 +121,11 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
                 now = time.perf_counter()
                 # anytime planners run to their deadline: leave time for the arm stage and verification
                 share = (0.6 if two_stages else 0.85) if cfg.planner in ANYTIME else 0.9
-                s1 = plan_stage(v1, lo, hi, start[base_i], goal[base_i], c, now + share * (deadline - now), cfg.seed)
+                s1 = plan_stage(v1, lo, hi, start[base_i], goal[base_i], c, now + share * (deadline - now), cfg.seed, deadline)
                 stats.base_s += s1.seconds
                 stats.base_direct = s1.direct
-                if s1.path is None:
-                    return fail("timeout", f"base stage found no path within the {cfg.time_budget:g} s budget")
+                if s1.path is None or time.perf_counter() > deadline:
+                    return fail("timeout", f"base stage did not finish within the {cfg.time_budget:g} s budget")
                 dd, stats.base_executable = turn_drive_turn(s1.path, edge_ok=lambda a, b: edge_valid(v1, a, b, c.resolution))
                 if stats.base_executable:  # else: keep the holonomic path (still collision-free, reward-only)
                     s1.path = dd
@@ -142,7 +142,7 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
                 else:
                     lo2, hi2 = _arm_bounds(spec, arm_i, start, goal)
                     now = time.perf_counter()
-                    s2 = plan_stage(v2, lo2, hi2, start[arm_i], goal[arm_i], c, now + 0.8 * (deadline - now), cfg.seed + 1)
+                    s2 = plan_stage(v2, lo2, hi2, start[arm_i], goal[arm_i], c, now + 0.8 * (deadline - now), cfg.seed + 1, deadline)
                     stats.arm_s += s2.seconds
                     stats.arm_direct = s2.direct
                     stats.checks += v2.n_drake

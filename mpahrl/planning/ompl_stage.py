@@ -57,9 +57,11 @@ def path_length(p: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
 
 
-def shortcut(valid, path: np.ndarray, step: float, rounds: int, rng: np.random.Generator) -> np.ndarray:
+def shortcut(valid, path: np.ndarray, step: float, rounds: int, rng: np.random.Generator,
+             stop_at: float | None = None) -> np.ndarray:
     """Greedy vertex reduction (skip to the farthest directly reachable vertex), then random
-    shortcuts between points on the path; both keep the path valid at ``step``."""
+    shortcuts between points on the path; both keep the path valid at ``step``. The random
+    rounds stop early at time ``stop_at`` (perf_counter): the path is valid after every round."""
     p = [path[0]]
     i = 0
     while i < len(path) - 1:
@@ -70,7 +72,7 @@ def shortcut(valid, path: np.ndarray, step: float, rounds: int, rng: np.random.G
         i = j
     p = np.asarray(p)
     for _ in range(rounds):
-        if len(p) < 3:
+        if len(p) < 3 or (stop_at is not None and time.perf_counter() > stop_at):
             break
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
         t0, t1 = np.sort(rng.uniform(0, s[-1], 2))
@@ -95,8 +97,10 @@ def _make_planner(name: str, si):
 
 
 def plan_stage(valid, lo: np.ndarray, hi: np.ndarray, start: np.ndarray, goal: np.ndarray, cfg: PlannerConfig,
-               deadline: float, seed: int) -> StageResult:
-    """A valid path start -> goal inside [lo, hi] (start and goal are valid), or a timeout."""
+               deadline: float, seed: int, hard_deadline: float | None = None) -> StageResult:
+    """A valid path start -> goal inside [lo, hi] (start and goal are valid), or a timeout.
+    ``deadline`` ends the search; ``hard_deadline`` (the whole plan's) ends the shortcutting,
+    past which the plan is a timeout anyway."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     if edge_valid(valid, start, goal, cfg.resolution):
@@ -106,7 +110,7 @@ def plan_stage(valid, lo: np.ndarray, hi: np.ndarray, start: np.ndarray, goal: n
     t1 = time.perf_counter()
     if raw is None:
         return StageResult(None, "timeout", seconds=t1 - t0)
-    p = shortcut(valid, raw, cfg.resolution, cfg.shortcut_rounds, rng) if cfg.shortcut_rounds > 0 else raw
+    p = shortcut(valid, raw, cfg.resolution, cfg.shortcut_rounds, rng, hard_deadline) if cfg.shortcut_rounds > 0 else raw
     t2 = time.perf_counter()
     return StageResult(p, raw_length=path_length(raw), seconds=t2 - t0, simplify_s=t2 - t1)
 
