@@ -617,7 +617,7 @@ def run_expert(env, seed: int, max_steps: int | None = None) -> dict:
 
     ex = ScriptedExpert(load_fetch_spec())
     ex.reset(env)
-    horizon = max_steps or env.spec.max_episode_steps or 200
+    horizon = max_steps or env.unwrapped.horizon
     success_once, info = False, {}
     for t in range(horizon):
         _, _, term, trunc, info = env.step(ex.act(env))

@@ -8,8 +8,13 @@ Keyword arguments (all validated, errors name the bad value):
 * ``layout`` (0..9), ``task`` ("set_table" | "tidy_house"), ``target`` (which occurrence of the
   subtask type in the task's chain, default 0; e.g. Open with target 1 is the fridge in SetTable);
 * ``init``: "standard" | "challenging" | "door_compartment" (Close of the fridge);
-* ``mp_reward`` (default True): add R_MP; False gives the same env without it (the baseline);
-* ``goal_mode`` (Navigate): "region" (success inside G_r of the next subtask) or "point";
+* ``rules``: the subtask's limits and thresholds, a config of sims.envs.subtasks (``PickConfig``
+  ...) or a mapping of its fields (horizon, termination "continuous" | "episodic", force limit,
+  static check, ...); unknown keys are rejected naming the key;
+* ``reward``: an ``MPRewardConfig`` or mapping (R_MP on/off, weight, normalisation, q* reading,
+  the way back to rest); ``mp_reward`` (default True) is short for ``reward={"enabled": ...}``;
+* ``goal_mode`` (Navigate): "region" (success inside G_r of the next subtask) or "point", short
+  for ``rules={"goal_mode": ...}``;
 * ``n_spawns``, ``spawn_seed``: the stored spawn set used at reset (sims/scenes/spawn_sets.py);
 * ``path_dir``: offline reference paths (``mpahrl build-paths``); missing or stale ones are
   planned online at reset; ``planner``: a PlannerConfig for online planning;
@@ -21,11 +26,19 @@ forward velocity and yaw rate); the head dims are zeroed (MS-HAB's stationary he
 control 20 Hz. Observation ``state``: 42-D (qpos[3:], qvel[3:], tcp pose, object pose and
 goal position in the base frame, is_grasped). Info: success, fail, the condition flags, the
 cumulative contact force, ``mp_has_path`` and the count of episodes that ran without R_MP.
+
+The episode is truncated at the rules' horizon (the env's own, not a TimeLimit wrapper's);
+``fail`` is a force overrun or (``fail_on_horizon``) the horizon reached without success. With
+``termination="continuous"`` (manipulation's default, MS-HAB's ``continuous_task``) nothing
+terminates early; with "episodic" (Navigate's) success or fail terminates and a success step
+pays the value of an absorbing success state, r_max * gamma / (1 - gamma). The first
+evaluation of an episode (at reset, before any physics step) ignores the contacts PhysX still
+holds from the previous episode.
 """
 
 from __future__ import annotations
 
-import math
+import dataclasses
 
 import numpy as np
 import torch
@@ -33,22 +46,15 @@ import torch
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import SimConfig
+from mpahrl.config_io import from_dict
 from mpahrl.errors import ConfigurationError
-from mpahrl.reward.mp_reward import R_MP_MAX, PathTracker
-from mpahrl.reward.subtask_rewards import REWARDS, SubtaskState
+from mpahrl.reward.mp_reward import R_MP_MAX, MPRewardConfig, PathTracker, return_path
+from mpahrl.reward.subtask_rewards import SubtaskState
 from mpahrl.robot.fetch_spec import ACTION_LAYOUT, FINGER_JOINTS, PLANNING_JOINTS, TORSO_JOINT, load_fetch_spec
-from mpahrl.tasks.schema import CLOSE_FRACTION
 from sims.envs.apartment_env import ApartmentSceneEnv
+from sims.envs.subtasks import RULES
 from sims.scenes.spawns import INIT_MODES
 
-FORCE_LIMIT = {"pick": 5000.0, "place": 7500.0, "open": 10000.0, "close": 10000.0, "navigate": math.inf}
-HORIZON = {"pick": 200, "place": 200, "open": 200, "close": 200, "navigate": 500}
-EE_REST_BASE = (0.5, 0.0, 1.25)
-EE_REST_THRESH = 0.05
-IDEAL_SPEED = {"fridge": 2.0, "kitchen_counter": 1.0}
-PLACE_GOAL_THRESH = 0.15
-POINT_TOL = (0.15, 0.25)
-"""Navigate point mode: position (m) and heading (rad) tolerances."""
 TASKS = ("set_table", "tidy_house")
 
 
@@ -67,9 +73,9 @@ class SubtaskEnv(ApartmentSceneEnv):
     subtask_type = ""
 
     def __init__(self, *args, layout: int = 0, task: str = "set_table", target: int = 0, init: str = "standard",
-                 mp_reward: bool = True, goal_mode: str = "region", n_spawns: int = 8, spawn_seed: int = 0,
+                 mp_reward: bool | None = None, goal_mode: str | None = None, n_spawns: int = 8, spawn_seed: int = 0,
                  path_dir: str | None = None, region_dir: str | None = None, spawn_dir: str | None = None,
-                 planner=None, region_config=None, robot_uids: str = "fetch", **kwargs):
+                 planner=None, region_config=None, rules=None, reward=None, robot_uids: str = "fetch", **kwargs):
         from sims.scenes.layout import N_LAYOUTS
         from sims.scenes.spawns import check_init_mode
         from sims.scenes.task_gen import load_embedded_task
@@ -78,8 +84,19 @@ class SubtaskEnv(ApartmentSceneEnv):
             raise ConfigurationError(f"unknown layout {layout!r}: the embedded apartments are 0..{N_LAYOUTS - 1}")
         if task not in TASKS:
             raise ConfigurationError(f"unknown task {task!r}; choose one of {', '.join(TASKS)}")
-        if goal_mode not in ("region", "point"):
-            raise ConfigurationError(f"unknown goal_mode {goal_mode!r}; choose 'region' or 'point'")
+        rules_cls = RULES[self.subtask_type]
+        rules = dict(rules) if isinstance(rules, dict) else rules
+        if goal_mode is not None:
+            if self.subtask_type != "navigate":
+                raise ConfigurationError(f"goal_mode is a Navigate option; {self.subtask_type} has no goal mode")
+            rules = {**(rules or {}), "goal_mode": goal_mode} if not hasattr(rules, "goal_mode") else \
+                dataclasses.replace(rules, goal_mode=goal_mode)
+        self.rules_config = from_dict(rules_cls.Config, rules, "rules")
+        reward = dict(reward) if isinstance(reward, dict) else reward
+        if mp_reward is not None:
+            reward = {**(reward or {}), "enabled": bool(mp_reward)} if not isinstance(reward, MPRewardConfig) else \
+                dataclasses.replace(reward, enabled=bool(mp_reward))
+        self.reward_config = from_dict(MPRewardConfig, reward, "reward")
         if init not in INIT_MODES:
             raise ConfigurationError(f"unknown init mode {init!r}; choose one of {', '.join(INIT_MODES)}")
         spec = load_embedded_task(int(layout), task)
@@ -92,7 +109,8 @@ class SubtaskEnv(ApartmentSceneEnv):
         if n_spawns < 1:
             raise ConfigurationError(f"n_spawns must be >= 1, got {n_spawns}")
         self.layout_index, self.task_name, self.chain_index = int(layout), task, hits[int(target)]
-        self.init_mode, self.mp_reward, self.goal_mode = init, bool(mp_reward), goal_mode
+        self.init_mode, self.mp_reward = init, self.reward_config.enabled
+        self.horizon = self.rules_config.horizon
         self.n_spawns, self.spawn_seed = int(n_spawns), int(spawn_seed)
         self.path_dir, self.region_dir, self.spawn_dir = path_dir, region_dir, spawn_dir
         self.planner_config, self.region_config = planner, region_config
@@ -108,6 +126,7 @@ class SubtaskEnv(ApartmentSceneEnv):
 
     # --- scene ----------------------------------------------------------------------------------
     def _load_scene(self, options: dict):
+        from sims.scenes.spawn_sets import load_or_build_spawns
         from sims.scenes.subtask_context import SubtaskContext
 
         super()._load_scene(options)
@@ -118,42 +137,30 @@ class SubtaskEnv(ApartmentSceneEnv):
         if self.region.empty:
             raise ConfigurationError(f"the region goal of {self.sub.type} #{self.sub.index} is empty ({self.region.reason}); "
                                      "this subtask cannot be solved on this layout")
-        from sims.scenes.spawn_sets import load_or_build_spawns
-
         self.spawn_poses = load_or_build_spawns(self.ctx, self.sub, self.init_mode, self.n_spawns, self.region,
                                                 self.spawn_dir, self.spawn_seed)
-        tgt = self.sub.target
-        # the subtask's object: the one carried (Place, Navigate to a Place) or the one picked
-        self.obj_name = self.sub.held_object or (tgt.target.ignore_bodies[0] if self.sub.type == "pick" else None)
-        self.obj = self.scene_builder.movable_objects.get(self.obj_name) if self.obj_name else None
-        self.art_name = self.sub.articulation if self.sub.type in ("open", "close") else None
-        self.art = self.scene_builder.articulations.get(self.art_name) if self.art_name else None
-        self.handle_link = None
-        if self.art is not None:
-            fixture = self.ctx.layout.fixture(self.art_name)
-            self.handle_link = next(l for l in self.art.get_links() if l.name.endswith(fixture.links[0].name))
-            # the link is built in the fixture frame at q = 0: the handle's fixture point is its link point
-            self._handle_offset = torch.as_tensor(fixture.handle.center, dtype=torch.float32, device=self.device)
+        self.rules = RULES[self.subtask_type](self, self.sub, self.rules_config)
         self._finger_i = torch.as_tensor(self.fetch_spec.indices(FINGER_JOINTS), device=self.device)
         self._path_cache: dict = {}
         self._hashes: tuple[str, str] | None = None
-        self._pgoal: np.ndarray | None = None
         self._rest = torch.as_tensor(self.fetch_spec.rest_qpos, dtype=torch.float32, device=self.device)
         self._planning_idx = torch.as_tensor(self.fetch_spec.indices(PLANNING_JOINTS), device=self.device)
-        self.tracker = PathTracker(self.num_envs, self.device)
+        torso = self.fetch_spec.index(TORSO_JOINT)
+        self._torso_range = (float(self.fetch_spec.lower[torso]), float(self.fetch_spec.upper[torso]))
+        self.tracker = PathTracker.from_config(self.num_envs, self.device, self.reward_config, time_steps=self.horizon + 1)
         self._cum_force = torch.zeros(self.num_envs, device=self.device)
         self._step_force = torch.zeros(self.num_envs, device=self.device)
-        self._closed_near = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self._spawn_index = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self._force_links = [l for l in self.agent.robot.get_links() if "finger" not in l.name]
         self._robot_entities = {b.entity for l in self.agent.robot.get_links() for b in l._bodies}
-        fix = self.ctx.layout.fixture(self.art_name) if self.art_name else None
-        if fix is not None:
-            j = fix.links[0].joint
-            self.art_range = (float(j.lower), float(j.upper))
-            rng = j.upper - j.lower
-            frac = self.ctx.task.articulation(self.art_name).open_fraction if self.sub.type == "open" else CLOSE_FRACTION
-            self.art_target = j.lower + frac * rng
+
+    # the subtask's bodies and fixture facts, as the rules hold them (read by the scripted expert)
+    obj = property(lambda self: getattr(self.rules, "obj", None))
+    art = property(lambda self: getattr(self.rules, "art", None))
+    art_name = property(lambda self: getattr(self.rules, "art_name", None))
+    handle_link = property(lambda self: getattr(self.rules, "handle_link", None))
+    art_range = property(lambda self: getattr(self.rules, "art_range", None))
+    art_target = property(lambda self: getattr(self.rules, "art_target", None))
 
     # --- episodes -------------------------------------------------------------------------------
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
@@ -182,7 +189,8 @@ class SubtaskEnv(ApartmentSceneEnv):
                 # upright with its origin at the TCP: the grasp the planner assumed
                 _put(self.obj, env_idx, self.agent.tcp.pose.p[env_idx], torch.tensor([1.0, 0.0, 0.0, 0.0]))
             self._cum_force[env_idx] = 0.0
-            self._closed_near[env_idx] = False
+            self._step_force[env_idx] = 0.0
+            self.rules.reset(env_idx)
             self._install_paths(env_idx, k)
 
     def _place_done_objects(self, env_idx: torch.Tensor) -> None:
@@ -201,7 +209,16 @@ class SubtaskEnv(ApartmentSceneEnv):
             return
         paths = [self._reference_path(int(k)) for k in spawn_idx.tolist()]
         self.episodes_without_mp += sum(p is None for p in paths)
-        self.tracker.set_paths(env_idx, paths)
+        self.tracker.set_paths(env_idx, paths, [self._return_path(p) for p in paths])
+
+    def _return_path(self, zeta):
+        """The way back to rest tracked after the hand-off (None: Navigate, or switched off)."""
+        if zeta is None or self.sub.type == "navigate" or not self.reward_config.return_to_rest:
+            return None
+        key = ("return", id(zeta))
+        if key not in self._path_cache:
+            self._path_cache[key] = (zeta, return_path(zeta, zeta.planning_q[-1, :3]))
+        return self._path_cache[key][1]
 
     def reference_path(self, env_idx: int = 0):
         """The reference path zeta of env ``env_idx``'s current episode: from its spawn, cached
@@ -238,22 +255,45 @@ class SubtaskEnv(ApartmentSceneEnv):
         return load_cached_path(self.path_dir, self.ctx, self.sub, self.init_mode, k, self.spawn_poses[k], *self._hashes)
 
     # --- state ----------------------------------------------------------------------------------
+    def get_state_dict(self):
+        """ManiSkill's sim state plus everything the episode depends on beyond physics (the
+        cumulative force, the rules' latches, R_MP's progress, the spawn index, the step count)."""
+        d = super().get_state_dict()
+        d["task"] = {"cum_force": self._cum_force.clone(), "spawn_index": self._spawn_index.clone(),
+                     "elapsed_steps": self._elapsed_steps.clone(), "rules": self.rules.state_dict(),
+                     "tracker": self.tracker.state_dict()}
+        return d
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None):
+        """Restore a ``get_state_dict``; the episode then continues exactly as from the saved step."""
+        super().set_state_dict(state, env_idx)
+        task = state.get("task")
+        if task is None:
+            return
+        self._cum_force = task["cum_force"].clone().to(self.device)
+        self._elapsed_steps = task["elapsed_steps"].clone().to(self._elapsed_steps.device)
+        k = task["spawn_index"].to(self.device)
+        self._spawn_index = k.clone()
+        all_envs = torch.arange(self.num_envs, device=self.device)
+        episodes, without = self.episodes, self.episodes_without_mp
+        self._install_paths(all_envs, k)  # the spawns' paths, then the saved progress on them
+        self.episodes, self.episodes_without_mp = episodes, without
+        self.tracker.load_state_dict(task["tracker"])
+        self.rules.load_state_dict(task["rules"])
+
     def _base_pose(self) -> torch.Tensor:
         return self.agent.robot.get_qpos()[:, :3]
 
     def _ee_rest_world(self) -> torch.Tensor:
-        """(N, 3) MS-HAB's ee-rest point (EE_REST_BASE in the planar base frame, which lies on the floor)."""
+        """(N, 3) MS-HAB's ee-rest point (the rules' ee_rest_base in the planar base frame, which lies on the floor)."""
         xyyaw = self._base_pose()
         c, s = torch.cos(xyyaw[:, 2]), torch.sin(xyyaw[:, 2])
-        bx, by, bz = EE_REST_BASE
+        bx, by, bz = self.rules_config.ee_rest_base
         return torch.stack([xyyaw[:, 0] + c * bx - s * by, xyyaw[:, 1] + s * bx + c * by, torch.full_like(c, bz)], dim=1)
-
-    def _grasp_body(self):
-        return self.handle_link if self.sub.type in ("open", "close") else self.obj
 
     def _contacts(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(this step's summed robot-link contact force, is_grasped), batched."""
-        body = self._grasp_body()
+        body = self.rules.grasp_body()
         if self.gpu_sim_enabled:
             f = torch.zeros(self.num_envs, device=self.device)
             for link in self._force_links:
@@ -268,82 +308,43 @@ class SubtaskEnv(ApartmentSceneEnv):
         g = grasp_from_finger_forces(self.agent, ff) if body is not None else torch.zeros(1, dtype=torch.bool)
         return torch.tensor([total], device=self.device, dtype=torch.float32), g.to(self.device)
 
-    def _robot_rest(self, qpos: torch.Tensor, carrying: bool) -> torch.Tensor:
-        """MS-HAB's two forms (its qpos index ranges: 3..12 torso + head + arm, 4..12 without the torso)."""
-        rest = self._rest
-        if self.sub.type == "pick" or (self.sub.type == "navigate" and carrying):
-            return torch.all(torch.abs(qpos[:, 3:13] - rest[3:13]) <= 0.6, dim=1)
-        return torch.all(torch.abs(qpos[:, 4:13] - rest[4:13]) <= 0.2, dim=1) & (torch.abs(qpos[:, 3] - rest[3]) <= 0.01)
-
     def goal_position(self) -> torch.Tensor:
         """(N, 3) the goal point of the observation: the handle (Open/Close), the place goal or
         the next target (Place, Navigate), zeros for Pick."""
-        if self.sub.type in ("open", "close"):
-            return self.handle_point()
-        if self.sub.type in ("place", "navigate"):
-            return torch.as_tensor(self.sub.target.target.position, dtype=torch.float32, device=self.device).repeat(self.num_envs, 1)
-        return torch.zeros((self.num_envs, 3), device=self.device)
+        return self.rules.goal_position()
 
     def handle_point(self) -> torch.Tensor:
         """(N, 3) world position of the handle point."""
-        return (self.handle_link.pose * Pose.create_from_pq(p=self._handle_offset.expand(self.num_envs, 3))).p
+        return self.rules.handle_point()
 
     # --- evaluation -----------------------------------------------------------------------------
     def evaluate(self):
-        qpos = self.agent.robot.get_qpos()
-        carrying = self.sub.held_object is not None
-        self._step_force, grasped = self._contacts()
+        qpos, qvel = self.agent.robot.get_qpos(), self.agent.robot.get_qvel()
+        cfg = self.rules_config
+        force, grasped = self._contacts()
+        fresh = self._elapsed_steps == 0  # at reset: PhysX still holds the previous episode's contacts
+        self._step_force = torch.where(fresh, torch.zeros_like(force), force)
+        grasped = torch.where(fresh, torch.full_like(grasped, self.rules.carrying), grasped)
         self._cum_force = self._cum_force + self._step_force
         tcp = self.agent.tcp_pos
         ee_rest_pos, goal_pos = self._ee_rest_world(), self.goal_position()  # once per step; obs and rewards reuse them
-        ee_rest = torch.linalg.norm(tcp - ee_rest_pos, dim=1) <= EE_REST_THRESH
-        robot_rest = self._robot_rest(qpos, carrying)
-        static = self.agent.is_static(0.2, 0.05)
-        under = self._cum_force < FORCE_LIMIT[self.sub.type]
-        info = dict(grasped=grasped, ee_rest=ee_rest, robot_rest=robot_rest, static=static,
-                    cumulative_force=self._cum_force.clone(), force_ok=under, ee_rest_pos=ee_rest_pos, goal_pos=goal_pos)
-        t = self.sub.type
-        if t == "pick":
-            success = grasped & ee_rest & robot_rest & static & under
-        elif t == "place":
-            d = torch.linalg.norm(self.obj.pose.p - goal_pos, dim=1)
-            info["obj_at_goal"] = d <= PLACE_GOAL_THRESH
-            success = ~grasped & info["obj_at_goal"] & ee_rest & robot_rest & static & under
-        elif t in ("open", "close"):
-            q = self.art.get_qpos()[:, 0]
-            done = q > self.art_target if t == "open" else q < self.art_target
-            info["articulation_done"] = done
-            if t == "close":
-                d_h = torch.linalg.norm(tcp - goal_pos, dim=1)
-                self._closed_near = done & (self._closed_near | (d_h <= 0.3))
-                info["closed_near"] = self._closed_near.clone()
-            success = done & ee_rest & robot_rest & static & under
-        else:
-            pose = self._base_pose()
-            if self.goal_mode == "region":
-                at_goal = self.region.contains(pose)
-                dist = self.region.distance(pose)
-            else:
-                goal = torch.as_tensor(self._point_goal(), dtype=pose.dtype, device=pose.device)
-                dxy = torch.linalg.norm(pose[:, :2] - goal[:2], dim=1)
-                dyaw = torch.abs(torch.remainder(pose[:, 2] - goal[2] + math.pi, 2 * math.pi) - math.pi)
-                at_goal = (dxy <= POINT_TOL[0]) & (dyaw <= POINT_TOL[1])
-                dist = dxy
-            info["at_goal"], info["goal_distance"] = at_goal, dist
-            success = at_goal & static & robot_rest & (grasped if carrying else torch.ones_like(at_goal))
-        info["success"] = success
-        info["fail"] = ~under
+        under = self._cum_force < cfg.force_limit
+        info = dict(grasped=grasped, ee_rest=torch.linalg.norm(tcp - ee_rest_pos, dim=1) <= cfg.ee_rest_thresh,
+                    robot_rest=self.rules.robot_rest(qpos, self._rest), static=self.rules.is_static(qvel),
+                    cumulative_force=self._cum_force.clone(), force_ok=under, ee_rest_pos=ee_rest_pos, goal_pos=goal_pos,
+                    tcp=tcp, base_pose=qpos[:, :3])
+        success = self.rules.evaluate(info)
+        horizon_out = (self._elapsed_steps >= self.horizon) & ~success if cfg.fail_on_horizon else torch.zeros_like(success)
+        info["success"], info["fail"], info["horizon_fail"] = success, ~under | horizon_out, horizon_out
         info["mp_has_path"] = self.tracker.has_path.clone()
-        info["r_mp"] = self.tracker.step(qpos.index_select(1, self._planning_idx)) if self.mp_reward else torch.zeros_like(self._cum_force)
+        if self.mp_reward:
+            if self.reward_config.return_to_rest:
+                self.tracker.handoff(self.rules.handoff(info), qpos[:, :3])
+            info["r_mp"] = self.tracker.step(qpos.index_select(1, self._planning_idx))
+        else:
+            info["r_mp"] = torch.zeros_like(self._cum_force)
+        info["mp_returning"] = self.tracker.returning.clone()
         return info
-
-    def _point_goal(self) -> np.ndarray:
-        """Navigate point mode: the region member whose base is nearest the target."""
-        if self._pgoal is None:
-            poses = self.region.member_poses()
-            t = np.asarray(self.sub.target.target.position[:2])
-            self._pgoal = poses[np.argmin(np.hypot(poses[:, 0] - t[0], poses[:, 1] - t[1]))]
-        return self._pgoal
 
     # --- observations ---------------------------------------------------------------------------
     def _get_obs_agent(self):
@@ -353,82 +354,82 @@ class SubtaskEnv(ApartmentSceneEnv):
         base = self.agent.base_link.pose
         inv = base.inv()
         tcp = (inv * self.agent.tcp.pose).raw_pose
-        if self.obj is not None:
-            obj = (inv * self.obj.pose).raw_pose
-        else:
-            obj = torch.zeros((self.num_envs, 7), device=self.device)
+        body = self.rules.observed_object()
+        obj = (inv * body.pose).raw_pose if body is not None else torch.zeros((self.num_envs, 7), device=self.device)
         g = info["goal_pos"]
         goal = (inv * Pose.create_from_pq(p=g)).p if self.sub.type != "pick" else torch.zeros_like(g)
-        grasped = info["grasped"]
-        return dict(tcp_pose_wrt_base=tcp, obj_pose_wrt_base=obj, goal_pos_wrt_base=goal, is_grasped=grasped[:, None].float())
+        return dict(tcp_pose_wrt_base=tcp, obj_pose_wrt_base=obj, goal_pos_wrt_base=goal,
+                    is_grasped=info["grasped"][:, None].float())
 
     # --- actions --------------------------------------------------------------------------------
     def step(self, action):
         if action is not None:
             action = torch.as_tensor(action, dtype=torch.float32, device=self.device).clone()
             action[..., list(ACTION_LAYOUT.head_dims)] = 0.0  # MS-HAB's stationary head
-        return super().step(action)
+        obs, reward, terminated, _, info = super().step(action)
+        if self.rules_config.termination == "continuous":
+            terminated = torch.zeros_like(terminated)
+        truncated = self._elapsed_steps >= self.horizon
+        return obs, reward, terminated, truncated, info
 
     # --- rewards --------------------------------------------------------------------------------
     def _reward_state(self, info: dict) -> SubtaskState:
-        qpos, qvel = self.agent.robot.get_qpos(), self.agent.robot.get_qvel()
-        torso = self.fetch_spec.index(TORSO_JOINT)
         st = SubtaskState(
-            qpos=qpos, qvel=qvel, rest=self._rest,
-            torso_range=(float(self.fetch_spec.lower[torso]), float(self.fetch_spec.upper[torso])), tcp=self.agent.tcp_pos,
-            tcp_vel=self.agent.tcp.linear_velocity, ee_rest=info["ee_rest_pos"], grasped=info["grasped"], success=info["success"], step_force=self._step_force,
-            cum_force=self._cum_force, force_limit=FORCE_LIMIT[self.sub.type], ee_at_rest=info["ee_rest"],
-            robot_at_rest=info["robot_rest"], carrying=self.sub.held_object is not None)
-        if self.obj is not None:
-            st.obj = self.obj.pose.p
-            st.obj_vel = torch.linalg.norm(self.obj.linear_velocity, dim=1) + torch.linalg.norm(self.obj.angular_velocity, dim=1)
-        if self.sub.type == "place":
-            st.goal, st.obj_at_goal = info["goal_pos"], info["obj_at_goal"]
-        if self.sub.type in ("open", "close"):
-            st.goal = info["goal_pos"]
-            st.art_q, st.art_qvel = self.art.get_qpos()[:, 0], self.art.get_qvel()[:, 0]
-            st.art_range, st.art_target = self.art_range, self.art_target
-            st.ideal_speed = IDEAL_SPEED[self.art_name]
-            st.closed_near = info.get("closed_near")
-        if self.sub.type == "navigate":
-            st.nav_distance, st.nav_at_goal = info["goal_distance"], info["at_goal"]
+            qpos=self.agent.robot.get_qpos(), qvel=self.agent.robot.get_qvel(), rest=self._rest,
+            torso_range=self._torso_range, tcp=info["tcp"], tcp_vel=self.agent.tcp.linear_velocity,
+            ee_rest=info["ee_rest_pos"], grasped=info["grasped"], success=info["success"], step_force=self._step_force,
+            cum_force=self._cum_force, force_limit=self.rules_config.force_limit, ee_at_rest=info["ee_rest"],
+            robot_at_rest=info["robot_rest"], carrying=self.rules.carrying)
+        self.rules.fill_reward_state(st, info)
         return st
 
-    def _dense(self, info) -> tuple[torch.Tensor, float]:
-        dense, norm = REWARDS[self.sub.type](self._reward_state(info))
-        return dense + info["r_mp"], norm + (R_MP_MAX if self.mp_reward else 0.0)
+    def _success_bonus(self, info: dict, r_max: float) -> torch.Tensor:
+        """Episodic termination: a success step pays the discounted value of staying in an
+        absorbing success state at the reward's maximum, so that finishing never pays less than
+        loitering; continuous episodes need none (success is held to the horizon)."""
+        cfg = self.rules_config
+        if cfg.termination != "episodic":
+            return torch.zeros_like(self._cum_force)
+        return info["success"].float() * (r_max * cfg.discount / (1.0 - cfg.discount))
 
     def compute_dense_reward(self, obs, action, info):
-        return self._dense(info)[0]
+        dense, norm = self.rules.reward(self._reward_state(info))
+        w = self.reward_config.weight if self.mp_reward else 0.0
+        return dense + w * info["r_mp"] + self._success_bonus(info, norm + w * R_MP_MAX)
 
     def compute_normalized_dense_reward(self, obs, action, info):
-        dense, norm = self._dense(info)
-        return dense / norm
+        dense, norm = self.rules.reward(self._reward_state(info))
+        w = self.reward_config.weight if self.mp_reward else 0.0
+        if self.reward_config.normalization == "inside":
+            r, r_max = (dense + w * info["r_mp"]) / (norm + w * R_MP_MAX), 1.0
+        else:
+            r, r_max = dense / norm + w * info["r_mp"], 1.0 + w * R_MP_MAX
+        return r + self._success_bonus(info, r_max)
 
     def compute_sparse_reward(self, obs, action, info):
-        return info["success"].float()
+        return info["success"].float() + self._success_bonus(info, 1.0)
 
 
-@register_env("mpahrl/PickSubtask-v0", max_episode_steps=HORIZON["pick"])
+@register_env("mpahrl/PickSubtask-v0")
 class PickSubtaskEnv(SubtaskEnv):
     subtask_type = "pick"
 
 
-@register_env("mpahrl/PlaceSubtask-v0", max_episode_steps=HORIZON["place"])
+@register_env("mpahrl/PlaceSubtask-v0")
 class PlaceSubtaskEnv(SubtaskEnv):
     subtask_type = "place"
 
 
-@register_env("mpahrl/OpenSubtask-v0", max_episode_steps=HORIZON["open"])
+@register_env("mpahrl/OpenSubtask-v0")
 class OpenSubtaskEnv(SubtaskEnv):
     subtask_type = "open"
 
 
-@register_env("mpahrl/CloseSubtask-v0", max_episode_steps=HORIZON["close"])
+@register_env("mpahrl/CloseSubtask-v0")
 class CloseSubtaskEnv(SubtaskEnv):
     subtask_type = "close"
 
 
-@register_env("mpahrl/NavigateSubtask-v0", max_episode_steps=HORIZON["navigate"])
+@register_env("mpahrl/NavigateSubtask-v0")
 class NavigateSubtaskEnv(SubtaskEnv):
     subtask_type = "navigate"
