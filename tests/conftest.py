@@ -47,3 +47,29 @@ def model_copy(tmp_path: Path) -> Path:
         else:
             shutil.copyfile(item, dst / item.name)
     return dst
+
+
+@pytest.fixture(scope="session")
+def env_cache(tmp_path_factory):
+    """Region maps and spawn sets of the coarse test maps, built once per session in a temp folder."""
+    return tmp_path_factory.mktemp("env_cache")
+
+
+@pytest.fixture(scope="session")
+def make_subtask_env(env_cache):
+    """``make_subtask_env("Pick", **kw)``: a cpu subtask env on coarse region maps (0.1 m x 20 deg)
+    cached in the session's temp folder, 4 spawns, normalized_dense reward."""
+    from mpahrl.region_goal.builder import RegionBuildConfig
+
+    coarse = RegionBuildConfig(res=0.1, n_yaw=18)
+
+    def make(name, **kw):
+        import sims.envs  # noqa: F401
+        from mpahrl.robot.sapien_fetch import make_maniskill_env
+
+        kw = {"region_dir": str(env_cache / "regions"), "spawn_dir": str(env_cache / "spawns"), "region_config": coarse,
+              "n_spawns": 4, **kw}
+        return make_maniskill_env(f"mpahrl/{name}Subtask-v0", obs_mode="state", sim_backend="cpu", render_backend="none",
+                                  reward_mode="normalized_dense", **kw)
+
+    return make

@@ -11,30 +11,19 @@ import pytest
 import torch
 
 from mpahrl.errors import ConfigurationError
-from mpahrl.region_goal.builder import RegionBuildConfig
 
-COARSE = RegionBuildConfig(res=0.1, n_yaw=18)
 CASES = [("Pick", {}), ("Place", {"target": 1}), ("Open", {}), ("Close", {"target": 1, "init": "door_compartment"}),
          ("Navigate", {}), ("Pick", {"init": "challenging", "task": "tidy_house"})]
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("env_cache")
-
-
-def make(name, cache, **kw):
-    import sims.envs  # noqa: F401
-    from mpahrl.robot.sapien_fetch import make_maniskill_env
-
-    kw = {"region_dir": str(cache / "regions"), "spawn_dir": str(cache / "spawns"), "region_config": COARSE, "n_spawns": 4, **kw}
-    return make_maniskill_env(f"mpahrl/{name}Subtask-v0", obs_mode="state", sim_backend="cpu", render_backend="none",
-                              reward_mode="normalized_dense", **kw)
+def make_env(make_subtask_env):
+    return make_subtask_env
 
 
 @pytest.mark.parametrize("name,kw", CASES, ids=[f"{n}-{k.get('init', 'standard')}-{k.get('task', 'set_table')}" for n, k in CASES])
-def test_env_runs_200_random_steps_without_nan_and_does_not_succeed(cache, name, kw):
-    env = make(name, cache, **kw)
+def test_env_runs_200_random_steps_without_nan_and_does_not_succeed(make_env, name, kw):
+    env = make_env(name, **kw)
     try:
         obs, info = env.reset(seed=1)
         assert obs.shape == (1, 42)
@@ -53,8 +42,8 @@ def test_env_runs_200_random_steps_without_nan_and_does_not_succeed(cache, name,
         env.close()
 
 
-def test_challenging_init_faces_exactly_away(cache):
-    env = make("Pick", cache, init="challenging")
+def test_challenging_init_faces_exactly_away(make_env):
+    env = make_env("Pick", init="challenging")
     try:
         u = env.unwrapped
         t = np.asarray(u.sub.target.target.position[:2])
@@ -68,8 +57,8 @@ def test_challenging_init_faces_exactly_away(cache):
         env.close()
 
 
-def test_driving_into_furniture_fails_on_the_force_limit(cache):
-    env = make("Pick", cache, mp_reward=False)
+def test_driving_into_furniture_fails_on_the_force_limit(make_env):
+    env = make_env("Pick", mp_reward=False)
     try:
         env.reset(seed=0)
         a = torch.zeros(13)
@@ -86,8 +75,8 @@ def test_driving_into_furniture_fails_on_the_force_limit(cache):
         env.close()
 
 
-def test_mp_reward_switch(cache):
-    on, off = make("Navigate", cache), make("Navigate", cache, mp_reward=False)
+def test_mp_reward_switch(make_env):
+    on, off = make_env("Navigate"), make_env("Navigate", mp_reward=False)
     try:
         _, i_on = on.reset(seed=2)
         _, i_off = off.reset(seed=2)
@@ -105,14 +94,14 @@ def test_mp_reward_switch(cache):
 @pytest.mark.parametrize("kw,match", [({"layout": 12}, "unknown layout"), ({"task": "cook"}, "unknown task"),
                                       ({"init": "sideways"}, "unknown init mode"), ({"target": 7}, "target must be"),
                                       ({"goal_mode": "circle"}, "goal_mode")])
-def test_bad_env_kwargs_fail_clearly(cache, kw, match):
+def test_bad_env_kwargs_fail_clearly(make_env, kw, match):
     with pytest.raises(ConfigurationError, match=match):
-        make("Pick", cache, **kw)
+        make_env("Pick", **kw)
 
 
-def test_door_compartment_only_for_closing_the_fridge(cache):
+def test_door_compartment_only_for_closing_the_fridge(make_env):
     with pytest.raises(Exception, match="door_compartment"):
-        make("Pick", cache, init="door_compartment")
+        make_env("Pick", init="door_compartment")
 
 
 # --- R_MP -------------------------------------------------------------------------------------
@@ -259,12 +248,12 @@ def test_native_kernel_falls_back_to_torch_without_a_compiler(tmp_path, monkeypa
         native_kernel.mp_step_kernel.cache_clear()
 
 
-def test_a_seed_replays_exactly_with_reconfiguration(cache):
+def test_a_seed_replays_exactly_with_reconfiguration(make_env):
     """With ``reconfiguration_freq=1`` an episode depends on its seed only, not on the episodes
     before it (a plain reset keeps PhysX contact caches: see the README)."""
     from sims.envs.scripted_expert import run_expert
 
-    env = make("Place", cache, task="tidy_house", reconfiguration_freq=1)
+    env = make_env("Place", task="tidy_house", reconfiguration_freq=1)
     rng = np.random.default_rng(0)
     actions = [torch.as_tensor(rng.uniform(-1, 1, 13), dtype=torch.float32) for _ in range(15)]
 
@@ -283,3 +272,64 @@ def test_a_seed_replays_exactly_with_reconfiguration(cache):
         env.close()
     assert torch.equal(first, again)
 
+
+
+# --- R_MP readings: q* in time, the way back to rest --------------------------------------------
+def _arm_path(spec):
+    """zeta with a base stage (1 m forward) then an arm stage (shoulder lift up 0.8 rad)."""
+    from mpahrl.planning.reference_path import ReferencePath
+    from mpahrl.robot.fetch_spec import PLANNING_JOINTS
+
+    q = np.repeat(spec.rest_qpos[None], 3, axis=0)
+    q[1:, 0] = 1.0
+    q[2, spec.index("shoulder_lift_joint")] -= 0.8
+    return ReferencePath(q, spec.indices(PLANNING_JOINTS))
+
+
+@pytest.mark.parametrize("q_star", ["time", "goal"])
+def test_standing_still_earns_far_less_than_tracking_zeta(spec, q_star):
+    from mpahrl.reward.mp_reward import PathTracker, _timing
+
+    path = _arm_path(spec)
+    dense = path.densify(0.05)
+    due = _timing(dense.planning_q, 0.5)
+    w = torch.as_tensor(dense.planning_q, dtype=torch.float32)
+    returns = {}
+    for policy in ("still", "track"):
+        t = PathTracker(1, "cpu", q_star=q_star, speed_fraction=0.5, time_steps=200)
+        t.set_paths(torch.tensor([0]), [path])
+        total = 0.0
+        for step in range(100):
+            k = int(np.searchsorted(due, step)) if policy == "track" else 0
+            total += float(t.step(w[min(k, len(w) - 1)][None])[0])
+        returns[policy] = total
+    if q_star == "time":
+        assert returns["track"] > 200.0, returns  # ~2.5 per step on the timed reference
+    assert returns["still"] < 0.4 * returns["track"], returns
+
+
+def test_after_the_handoff_rmp_tracks_the_way_back_to_rest(spec, native):
+    from mpahrl.reward.mp_reward import PathTracker, return_path
+
+    zeta = _arm_path(spec)
+    back = return_path(zeta, zeta.planning_q[-1, :3])
+    assert np.allclose(back.planning_q[-1], zeta.planning_q[1]), "it ends at rest at zeta's base goal"
+    t = PathTracker(1, "cpu", native=native, q_star="time", time_steps=400)
+    t.set_paths(torch.tensor([0]), [zeta], [back])
+    end = torch.as_tensor(zeta.planning_q[-1:], dtype=torch.float32)
+    rest = torch.as_tensor(back.planning_q[-1:], dtype=torch.float32)
+    for _ in range(150):
+        t.step(end)  # at zeta's end (the grasp) long enough to be on time
+    at_grasp = float(t.peek(end)[0])
+    t.handoff(torch.tensor([True]), end[:, :3])
+    assert bool(t.returning[0])
+    hover = [float(t.step(end)[0]) for _ in range(60)]
+    t2 = PathTracker(1, "cpu", native=native, q_star="time", time_steps=400)
+    t2.set_paths(torch.tensor([0]), [zeta], [back])
+    for _ in range(150):
+        t2.step(end)
+    t2.handoff(torch.tensor([True]), end[:, :3])
+    going = [float(t2.step(rest)[0]) for _ in range(60)]
+    assert sum(going) > 1.5 * sum(hover), (sum(going), sum(hover))
+    assert going[-1] > at_grasp - 1e-4, "back at rest pays at least what the grasp paid"
+    assert hover[-1] < 1.0, "hovering at zeta's end no longer pays"

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mpahrl.errors import EnvironmentSetupError
+from mpahrl.errors import ConfigurationError, EnvironmentSetupError
 from mpahrl.robot.fetch_spec import SAPIEN_JOINT_ORDER, FetchSpec, load_fetch_spec
 
 VULKAN_HINT = (
@@ -40,19 +40,36 @@ def default_render_backend() -> str:
 
 
 def make_maniskill_env(env_id: str = "Empty-v1", **kwargs):
-    """``gym.make`` a ManiSkill env, turning a missing Vulkan device into a clear error."""
+    """``gym.make`` a ManiSkill env, turning a missing Vulkan device into a clear error.
+
+    An env with its own ``horizon`` (the subtask envs: ``rules={"horizon": ...}``) gets its
+    time limit from it; ``max_episode_steps`` may only repeat it."""
     import gymnasium as gym
 
     import mani_skill.envs  # noqa: F401  (registers the envs)
+    from mani_skill.utils.registration import TimeLimitWrapper
 
     logging.getLogger("mani_skill").setLevel(logging.ERROR)
     kwargs.setdefault("render_backend", default_render_backend())
+    limit = kwargs.pop("max_episode_steps", None)
     try:
-        return gym.make(env_id, **kwargs)
+        env = gym.make(env_id, **kwargs) if limit is None else gym.make(env_id, max_episode_steps=limit, **kwargs)
     except RuntimeError as e:
         if "rendering device" in str(e) or "vk" in str(e).lower():
             raise EnvironmentSetupError(f"{e}. {VULKAN_HINT}") from None
         raise
+    horizon = getattr(env.unwrapped, "horizon", None)
+    if horizon is not None:
+        if limit is not None and int(limit) != horizon:
+            env.close()
+            raise ConfigurationError(f"max_episode_steps={limit} differs from the env's horizon {horizon}; "
+                                     "set rules={'horizon': N} instead")
+        w = env
+        while isinstance(w, gym.Wrapper):
+            if isinstance(w, TimeLimitWrapper):
+                w._max_episode_steps = horizon
+            w = w.env
+    return env
 
 
 class SapienFetch:

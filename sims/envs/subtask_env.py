@@ -25,7 +25,8 @@ Control: ``pd_joint_delta_pos``, 13-D action (arm and torso deltas, gripper targ
 forward velocity and yaw rate); the head dims are zeroed (MS-HAB's stationary head). Sim 100 Hz,
 control 20 Hz. Observation ``state``: 42-D (qpos[3:], qvel[3:], tcp pose, object pose and
 goal position in the base frame, is_grasped). Info: success, fail, the condition flags, the
-cumulative contact force, ``mp_has_path`` and the count of episodes that ran without R_MP.
+cumulative contact force, ``mp_has_path``, ``r_mp`` (R_MP) and ``reward_mp`` (its part of the
+step's reward), and the count of episodes that ran without R_MP.
 
 The episode is truncated at the rules' horizon (the env's own, not a TimeLimit wrapper's);
 ``fail`` is a force overrun or (``fail_on_horizon``) the horizon reached without success. With
@@ -395,41 +396,43 @@ class SubtaskEnv(ApartmentSceneEnv):
     def compute_dense_reward(self, obs, action, info):
         dense, norm = self.rules.reward(self._reward_state(info))
         w = self.reward_config.weight if self.mp_reward else 0.0
+        info["reward_mp"] = w * info["r_mp"]
         return dense + w * info["r_mp"] + self._success_bonus(info, norm + w * R_MP_MAX)
 
     def compute_normalized_dense_reward(self, obs, action, info):
         dense, norm = self.rules.reward(self._reward_state(info))
         w = self.reward_config.weight if self.mp_reward else 0.0
         if self.reward_config.normalization == "inside":
-            r, r_max = (dense + w * info["r_mp"]) / (norm + w * R_MP_MAX), 1.0
+            scale = 1.0 / (norm + w * R_MP_MAX)
+            r, r_max, info["reward_mp"] = (dense + w * info["r_mp"]) * scale, 1.0, w * info["r_mp"] * scale
         else:
-            r, r_max = dense / norm + w * info["r_mp"], 1.0 + w * R_MP_MAX
+            r, r_max, info["reward_mp"] = dense / norm + w * info["r_mp"], 1.0 + w * R_MP_MAX, w * info["r_mp"]
         return r + self._success_bonus(info, r_max)
 
     def compute_sparse_reward(self, obs, action, info):
         return info["success"].float() + self._success_bonus(info, 1.0)
 
 
-@register_env("mpahrl/PickSubtask-v0")
+@register_env("mpahrl/PickSubtask-v0", max_episode_steps=RULES["pick"].Config().horizon)
 class PickSubtaskEnv(SubtaskEnv):
     subtask_type = "pick"
 
 
-@register_env("mpahrl/PlaceSubtask-v0")
+@register_env("mpahrl/PlaceSubtask-v0", max_episode_steps=RULES["place"].Config().horizon)
 class PlaceSubtaskEnv(SubtaskEnv):
     subtask_type = "place"
 
 
-@register_env("mpahrl/OpenSubtask-v0")
+@register_env("mpahrl/OpenSubtask-v0", max_episode_steps=RULES["open"].Config().horizon)
 class OpenSubtaskEnv(SubtaskEnv):
     subtask_type = "open"
 
 
-@register_env("mpahrl/CloseSubtask-v0")
+@register_env("mpahrl/CloseSubtask-v0", max_episode_steps=RULES["close"].Config().horizon)
 class CloseSubtaskEnv(SubtaskEnv):
     subtask_type = "close"
 
 
-@register_env("mpahrl/NavigateSubtask-v0")
+@register_env("mpahrl/NavigateSubtask-v0", max_episode_steps=RULES["navigate"].Config().horizon)
 class NavigateSubtaskEnv(SubtaskEnv):
     subtask_type = "navigate"

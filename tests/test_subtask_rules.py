@@ -1,0 +1,243 @@
+"""The subtask rules close the exploits of env_audit.md: a moving robot is not static, a tossed
+object does not count as placed, slamming a door from afar is not a Close, driving through G_r
+is not a Navigate, the horizon ends in a fail, a new episode starts without the last one's
+contacts, a saved state continues exactly, and the configs reject unknown keys."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from mpahrl.errors import ConfigurationError
+
+
+def _zero():
+    return torch.zeros(13)
+
+
+# --- configs ----------------------------------------------------------------------------------
+def test_rule_configs_load_from_yaml_with_overrides_and_reject_unknown_keys(tmp_path):
+    from mpahrl.config_io import load_config, to_dict
+    from sims.envs.subtasks import NavigateConfig, PlaceConfig
+
+    f = tmp_path / "place.yaml"
+    f.write_text("horizon: 100\ngoal_thresh: 0.1\n")
+    cfg = load_config(PlaceConfig, f, ["termination=episodic", "force_limit=1000"])
+    assert (cfg.horizon, cfg.goal_thresh, cfg.termination, cfg.force_limit) == (100, 0.1, "episodic", 1000)
+    assert load_config(PlaceConfig, to_dict(cfg)) == cfg
+    with pytest.raises(ConfigurationError, match="'goal_treshold'"):
+        load_config(PlaceConfig, {"goal_treshold": 0.1})
+    with pytest.raises(ConfigurationError, match="point_rule"):
+        NavigateConfig(point_rule="nearby")
+    with pytest.raises(ConfigurationError, match="key=value"):
+        load_config(PlaceConfig, None, ["horizon"])
+
+
+def test_env_rejects_an_unknown_rules_key(make_subtask_env):
+    with pytest.raises(ConfigurationError, match="'rules.horizn'"):
+        make_subtask_env("Pick", rules={"horizn": 5})
+    with pytest.raises(ConfigurationError, match="'reward.wieght'"):
+        make_subtask_env("Pick", reward={"wieght": 5})
+
+
+# --- static -----------------------------------------------------------------------------------
+def test_static_check_uses_speeds_and_signed_is_mshabs(make_subtask_env):
+    env = make_subtask_env("Pick")
+    try:
+        env.reset(seed=0)
+        rules = env.unwrapped.rules
+        qvel = torch.zeros(1, 15)
+        qvel[0, 0] = -0.8  # driving backwards at 0.8 m/s
+        assert not bool(rules.is_static(qvel)[0])
+        signed = type(rules)(env.unwrapped, rules.sub, dataclasses.replace(rules.cfg, static_check="signed"))
+        assert bool(signed.is_static(qvel)[0]), "MS-HAB's signed check lets a robot moving backwards pass"
+    finally:
+        env.close()
+
+
+# --- Navigate: driving through G_r ------------------------------------------------------------
+def _set_robot(u, q, qvel=None):
+    u.agent.robot.set_qpos(torch.as_tensor(q, dtype=torch.float32)[None])
+    u.agent.robot.set_qvel(torch.zeros(1, 15) if qvel is None else qvel)
+
+
+def test_driving_through_the_region_goal_is_not_a_navigate(make_subtask_env):
+    env = make_subtask_env("Navigate", reward={"enabled": False})
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        member = u.fetch_spec.rest_qpos.copy()
+        member[:3] = u.region.q[0, :3]
+        _set_robot(u, member)
+        assert bool(u.evaluate()["success"][0]), "at rest inside G_r is a success"
+        fast = torch.zeros(1, 15)
+        fast[0, 0] = -0.5
+        _set_robot(u, member, fast)
+        info = u.evaluate()
+        assert bool(info["at_goal"][0]) and not bool(info["success"][0])
+        arm = member.copy()
+        arm[u.fetch_spec.index("shoulder_lift_joint")] += 0.5  # the arm off its rest pose
+        _set_robot(u, arm)
+        assert not bool(u.evaluate()["success"][0]), "Navigate success needs the arm at rest (MS-HAB's arm checks)"
+    finally:
+        env.close()
+
+
+def test_navigate_point_modes_and_geodesic_distance(make_subtask_env):
+    env = make_subtask_env("Navigate", goal_mode="point", rules={"point_rule": "mshab", "point_tolerance": [2.0, 0.5]},
+                           reward={"enabled": False})
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        t = u.sub.target.target.position
+        q = u.fetch_spec.rest_qpos.copy()
+        pose = u.region.member_poses()[0]
+        q[:3] = pose
+        _set_robot(u, q)
+        info = u.evaluate()
+        d = np.hypot(t[0] - pose[0], t[1] - pose[1])
+        assert d < 2.0 and bool(info["at_goal"][0]) == (abs(np.angle(np.exp(1j * (np.arctan2(t[1] - pose[1], t[0] - pose[0]) - pose[2])))) <= 0.5)
+        assert float(info["goal_distance"][0]) >= 0.0
+        geo = u.rules.geodesic
+        assert geo is not None
+        xy = torch.as_tensor(u.spawn_poses[:, :2], dtype=torch.float32)
+        straight = torch.linalg.norm(xy - torch.as_tensor(t[:2], dtype=torch.float32), dim=1)
+        assert torch.all(geo.distance(xy) >= straight - 0.15), "a geodesic is never (much) shorter than the straight line"
+    finally:
+        env.close()
+
+
+def test_geodesic_distance_goes_around_a_wall():
+    from mpahrl.planning.geodesic import GeodesicField
+
+    class Field:
+        res, origin = 0.02, np.zeros(2)
+        dist = np.full((200, 100), 5.0, np.float32)
+        dist[90:110, :80] = 0.0  # a wall x in [1.8, 2.2], y in [0, 1.6]
+        shape = dist.shape
+
+    g = GeodesicField(Field(), 0.26, np.array([[3.0, 0.5]]))
+    d = g.distance(np.array([[1.0, 0.5], [3.5, 0.5]]))
+    assert d[0] > 3.0, "around the wall's end (1.6 m + 0.26 m up and back down), not the 2 m straight line"
+    assert abs(d[1] - 0.5) < 0.05
+    assert np.allclose(g.distance(torch.tensor([[1.0, 0.5], [3.5, 0.5]])).numpy(), d, atol=1e-5)
+
+
+# --- Place: tossing ---------------------------------------------------------------------------
+def test_a_tossed_object_passing_the_goal_is_not_placed(make_subtask_env):
+    env = make_subtask_env("Place", task="tidy_house", reward={"enabled": False})
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        env.step(_zero())
+        u.agent.robot.set_qpos(torch.as_tensor(u.fetch_spec.rest_qpos, dtype=torch.float32)[None] * 0 +
+                               u.agent.robot.get_qpos())
+        goal = u.goal_position()
+        u.obj.set_pose(type(u.obj.pose).create_from_pq(p=goal, q=torch.tensor([[1.0, 0, 0, 0]])))
+        u.obj.set_linear_velocity(torch.tensor([[0.0, 0.0, -1.5]]))
+        info = u.evaluate()
+        assert bool(info["obj_at_goal"][0]) and not bool(info["obj_at_rest"][0])
+        assert not bool(info["success"][0])
+        u.rules.cfg = dataclasses.replace(u.rules.cfg, object_at_rest=False)
+        info = u.evaluate()
+        assert bool(info["success"][0]) == bool(info["ee_rest"][0] & info["robot_rest"][0] & info["static"][0] & ~info["grasped"][0])
+    finally:
+        env.close()
+
+
+# --- Close: slamming --------------------------------------------------------------------------
+def test_closing_from_afar_is_not_a_close(make_subtask_env):
+    env = make_subtask_env("Close", reward={"enabled": False})
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        env.step(_zero())
+        u.art.set_qpos(torch.zeros(1, 1))  # shut, with the robot at its spawn (far from the handle)
+        info = u.evaluate()
+        assert bool(info["articulation_done"][0]) and not bool(info["closed_near"][0])
+        assert not bool(info["success"][0])
+    finally:
+        env.close()
+
+
+# --- horizon, termination, stale contacts -----------------------------------------------------
+def test_horizon_overrun_is_a_fail_and_truncates(make_subtask_env):
+    env = make_subtask_env("Pick", rules={"horizon": 5})
+    try:
+        env.reset(seed=0)
+        for t in range(5):
+            _, _, term, trunc, info = env.step(_zero())
+            assert not bool(term[0]), "continuous: nothing terminates early"
+        assert bool(trunc[0]) and bool(info["fail"][0]) and bool(info["horizon_fail"][0])
+    finally:
+        env.close()
+
+
+def test_episodic_success_pays_the_absorbing_value(make_subtask_env):
+    env = make_subtask_env("Navigate", reward={"enabled": False})
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        q = u.fetch_spec.rest_qpos.copy()
+        q[:3] = u.region.q[0, :3]
+        _set_robot(u, q)
+        info = u.evaluate()
+        assert bool(info["success"][0])
+        r = float(u.compute_normalized_dense_reward(None, None, info)[0])
+        assert r >= 0.99 / 0.01, "a success step is worth staying in success at reward 1 forever"
+    finally:
+        env.close()
+
+
+def test_a_new_episode_starts_without_the_last_ones_contacts(make_subtask_env):
+    env = make_subtask_env("Pick", reward={"enabled": False})
+    try:
+        env.reset(seed=0)
+        a = _zero()
+        a[11] = 1.0  # drive into the table in front
+        for _ in range(60):
+            _, _, _, _, info = env.step(a)
+        assert float(info["cumulative_force"][0]) > 0.0
+        _, info = env.reset(seed=0)
+        assert float(info["cumulative_force"][0]) == 0.0
+        assert not bool(info["grasped"][0])
+    finally:
+        env.close()
+
+
+def test_a_restored_state_continues_exactly(make_subtask_env):
+    env = make_subtask_env("Open", reward={"q_star": "time"})
+    try:
+        env.reset(seed=1)
+        rng = np.random.default_rng(0)
+        acts = [torch.as_tensor(rng.uniform(-1, 1, 13), dtype=torch.float32) for _ in range(30)]
+        for a in acts[:10]:
+            env.step(a)
+        u = env.unwrapped
+        state = u.get_state_dict()
+
+        def rollout():
+            return [tuple(float(x[0]) for x in (r, info["cumulative_force"], info["r_mp"])) for a in acts[10:]
+                    for _, r, _, _, info in [env.step(a)]]
+
+        first = rollout()
+        env.reset(seed=3)  # another episode in between
+        u.set_state_dict(state)
+        again = rollout()
+        assert np.allclose(first, again, rtol=1e-5, atol=1e-5), (first[:3], again[:3])
+    finally:
+        env.close()
+
+
+def test_open_observes_the_object_inside_the_articulation(make_subtask_env):
+    env = make_subtask_env("Open", reward={"enabled": False})  # the drawer, which holds the bowl
+    try:
+        obs, _ = env.reset(seed=0)
+        u = env.unwrapped
+        assert u.rules.observed_object() is u.scene_builder.movable_objects["bowl"]
+        assert torch.linalg.norm(obs[0, 31:34]) > 0.1, "the bowl's pose in the base frame, not zeros"
+    finally:
+        env.close()
