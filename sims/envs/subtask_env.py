@@ -46,7 +46,7 @@ import torch
 
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.pose import Pose
-from mani_skill.utils.structs.types import SimConfig
+from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 from mpahrl.config_io import from_dict
 from mpahrl.errors import ConfigurationError
 from mpahrl.reward.mp_reward import R_MP_MAX, MPRewardConfig, PathTracker, return_path
@@ -123,7 +123,12 @@ class SubtaskEnv(ApartmentSceneEnv):
 
     @property
     def _default_sim_config(self):
-        return SimConfig(sim_freq=100, control_freq=20)
+        """100 / 20 Hz; sub-scenes 50 m apart (an apartment is 9 x 6 m: ManiSkill's default 5 m
+        spacing would overlap parallel envs on the gpu backend) and MS-HAB's enlarged gpu
+        contact buffers."""
+        return SimConfig(sim_freq=100, control_freq=20, spacing=50,
+                         gpu_memory_config=GPUMemoryConfig(temp_buffer_capacity=2**24, max_rigid_contact_count=2**23,
+                                                           found_lost_pairs_capacity=2**25, max_rigid_patch_count=2**21))
 
     # --- scene ----------------------------------------------------------------------------------
     def _load_scene(self, options: dict):
@@ -186,6 +191,10 @@ class SubtaskEnv(ApartmentSceneEnv):
                 half = next(o for o in OBJECTS if o.name == self.sub.held_object).radius_xy
                 q[:, self._finger_i] = float(np.clip(half, 0.0, self.fetch_spec.upper[self._finger_i.cpu()].min()))
             self.agent.reset(q)
+            if self.gpu_sim_enabled:  # the gripper pose below must be the reset one, not last step's
+                self.scene._gpu_apply_all()
+                self.scene.px.gpu_update_articulation_kinematics()
+                self.scene._gpu_fetch_all()
             if self.sub.held_object:
                 # upright with its origin at the TCP: the grasp the planner assumed
                 _put(self.obj, env_idx, self.agent.tcp.pose.p[env_idx], torch.tensor([1.0, 0.0, 0.0, 0.0]))
