@@ -239,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("build-spawns", help="draw and store the validated spawn sets of the subtask envs")
     _layout_args(p)
     p.add_argument("--inits", nargs="+", default=list(INIT_CHOICES), choices=INIT_CHOICES)
-    p.add_argument("--n", type=_positive_int, default=8, help="spawns per set (the envs' n_spawns; default: %(default)s)")
+    p.add_argument("--n", type=_positive_int, default=64, help="spawns per set (the envs' n_spawns; default: %(default)s)")
     p.add_argument("--out", default=None, help="folder (default: outputs/spawns or $MPAHRL_SPAWN_DIR)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_build_spawns)

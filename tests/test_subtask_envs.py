@@ -42,19 +42,30 @@ def test_env_runs_200_random_steps_without_nan_and_does_not_succeed(make_env, na
         env.close()
 
 
-def test_challenging_init_faces_exactly_away(make_env):
-    env = make_env("Pick", init="challenging")
+def test_challenging_spawns_are_the_standard_ones_turned_by_pi(make_env):
+    """Same positions; the spawns not drawn from G_r (hand-off coverage) face exactly away from
+    the target, the G_r ones exactly opposite their standard heading; the robot starts there."""
+    from sims.scenes.spawns import HANDOFF_SHARE
+
+    std, hard = make_env("Pick", n_spawns=8), make_env("Pick", init="challenging", n_spawns=8)
     try:
-        u = env.unwrapped
+        s, c = std.unwrapped.spawn_poses, hard.unwrapped.spawn_poses
+        assert np.allclose(s[:, :2], c[:, :2])
+        u = hard.unwrapped
         t = np.asarray(u.sub.target.target.position[:2])
-        for seed in range(4):
-            env.reset(seed=seed)
-            x, y, yaw = u.agent.robot.get_qpos()[0, :3].tolist()
-            bearing = math.atan2(t[1] - y, t[0] - x)
-            err = abs((yaw - bearing + math.pi) % (2 * math.pi) - math.pi)
-            assert abs(math.degrees(err) - 180.0) < 1.0
+        n_handoff = int(round(HANDOFF_SHARE * 8))
+        bearing = np.arctan2(t[1] - c[:, 1], t[0] - c[:, 0])
+        err = np.abs((c[:, 2] - bearing + math.pi) % (2 * math.pi) - math.pi)
+        assert np.allclose(err[n_handoff:], math.pi, atol=1e-5)
+        turn = (c[:n_handoff, 2] - s[:n_handoff, 2]) % (2 * math.pi)
+        assert np.allclose(turn, math.pi, atol=1e-5)
+        assert u.region.contains(s[:n_handoff]).all(), "the hand-off spawns are poses of G_r"
+        hard.reset(seed=0)
+        k = int(u._spawn_index[0])
+        assert np.allclose(u.agent.robot.get_qpos()[0, :3].numpy(), c[k], atol=1e-5)
     finally:
-        env.close()
+        std.close()
+        hard.close()
 
 
 def test_driving_into_furniture_fails_on_the_force_limit(make_env):

@@ -157,6 +157,8 @@ class PathTracker:
         """(N,) the env tracks the way back to rest (after its hand-off)."""
         self.steps = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         """(N,) control steps since the current segment started."""
+        self.return_base = torch.zeros((num_envs, 3), device=self.device)
+        """(N, 3) the base pose of the hand-off (the way back to rest is tracked there)."""
         self._rows = torch.arange(num_envs, device=self.device)
         self._dist_rows = self._rows * (lookahead + 2) + 1  # flat index of w_{j+1} in the (N, W + 2) distances, minus j
         self._const = tuple(torch.tensor(v, device=self.device) for v in (_TWO_PI, math.pi, float(tolerance), 2.0))
@@ -247,15 +249,20 @@ class PathTracker:
         if not bool(sw.any()):
             return
         e = torch.nonzero(sw).squeeze(1)
+        self.return_base[e] = base_q[e].to(self.waypoints.dtype)
+        self._put_return_base(e)
+        self._flat[e] = self._ret_start[e] + e * self._k
+        self.steps[e], self.returning[e] = 0, True
+
+    def _put_return_base(self, e: torch.Tensor) -> None:
+        """Write ``return_base`` of envs ``e`` into the base columns of their return segment."""
         local = torch.arange(self._k, device=self.device)
-        seg2 = (local[None] >= self._ret_start[e, None])  # (m, K)
-        base = base_q[e].to(self.waypoints.dtype).clone()
+        seg2 = local[None] >= self._ret_start[e, None]  # (m, K)
+        base = self.return_base[e].clone()
         base[:, 2] = base[:, 2] + math.pi
         w = self.waypoints[e]
         w[:, :, :3] = torch.where(seg2[..., None], base[:, None, :], w[:, :, :3])
         self.waypoints[e] = w
-        self._flat[e] = self._ret_start[e] + e * self._k
-        self.steps[e], self.returning[e] = 0, True
 
     def step(self, q: torch.Tensor) -> torch.Tensor:
         """Update progress with (N, 11) ``q`` and return R_MP (0 where there is no path)."""
@@ -284,14 +291,18 @@ class PathTracker:
         return self._arc_flat[self._flat]
 
     def state_dict(self) -> dict:
-        """Progress, segment and clock of every env (paths are reinstalled by their owner)."""
+        """Progress, segment, clock and hand-off base of every env (the paths themselves are
+        reinstalled by their owner before ``load_state_dict``)."""
         return {"progress": self.progress.clone(), "steps": self.steps.clone(), "returning": self.returning.clone(),
-                "waypoints_base": self.waypoints[:, :, :3].clone()}
+                "return_base": self.return_base.clone()}
 
     def load_state_dict(self, d: dict) -> None:
         self._flat = d["progress"].to(self.device) + self._rows * self._k
         self.steps, self.returning = d["steps"].clone().to(self.device), d["returning"].clone().to(self.device)
-        self.waypoints[:, :, :3] = d["waypoints_base"].to(self.device)
+        self.return_base = d["return_base"].clone().to(self.device)
+        e = torch.nonzero(self.returning).squeeze(1)
+        if len(e):
+            self._put_return_base(e)
 
     def peek(self, q: torch.Tensor) -> torch.Tensor:
         """R_MP for ``q`` as if stepped now, without changing progress (for tests and plots)."""

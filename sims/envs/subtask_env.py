@@ -15,7 +15,9 @@ Keyword arguments (all validated, errors name the bad value):
   the way back to rest); ``mp_reward`` (default True) is short for ``reward={"enabled": ...}``;
 * ``goal_mode`` (Navigate): "region" (success inside G_r of the next subtask) or "point", short
   for ``rules={"goal_mode": ...}``;
-* ``n_spawns``, ``spawn_seed``: the stored spawn set used at reset (sims/scenes/spawn_sets.py);
+* ``n_spawns`` (default 64), ``spawn_seed``: the stored spawn set used at reset
+  (sims/scenes/spawn_sets.py); ``arm_noise`` = (std, clip): MS-HAB's per-episode noise on the
+  seven arm joints (default N(0, 0.1) clipped to +-0.2 rad);
 * ``path_dir``: offline reference paths (``mpahrl build-paths``); missing or stale ones are
   planned online at reset; ``planner``: a PlannerConfig for online planning;
 * ``region_dir`` / ``region_config`` / ``spawn_dir``: where region maps and spawn sets are
@@ -51,12 +53,14 @@ from mpahrl.config_io import from_dict
 from mpahrl.errors import ConfigurationError
 from mpahrl.reward.mp_reward import R_MP_MAX, MPRewardConfig, PathTracker, return_path
 from mpahrl.reward.subtask_rewards import SubtaskState
-from mpahrl.robot.fetch_spec import ACTION_LAYOUT, FINGER_JOINTS, PLANNING_JOINTS, TORSO_JOINT, load_fetch_spec
+from mpahrl.robot.fetch_spec import ACTION_LAYOUT, ARM_JOINTS, FINGER_JOINTS, PLANNING_JOINTS, TORSO_JOINT, load_fetch_spec
 from sims.envs.apartment_env import ApartmentSceneEnv
 from sims.envs.subtasks import RULES
 from sims.scenes.spawns import INIT_MODES
 
 TASKS = ("set_table", "tidy_house")
+ARM_NOISE_JOINTS = ARM_JOINTS
+"""MS-HAB's spawn noise joints: qpos[5] and qpos[7:13], the seven arm joints (torso and head get none)."""
 
 
 def _put(obj, env_idx: torch.Tensor, p: torch.Tensor, q: torch.Tensor) -> None:
@@ -74,9 +78,10 @@ class SubtaskEnv(ApartmentSceneEnv):
     subtask_type = ""
 
     def __init__(self, *args, layout: int = 0, task: str = "set_table", target: int = 0, init: str = "standard",
-                 mp_reward: bool | None = None, goal_mode: str | None = None, n_spawns: int = 8, spawn_seed: int = 0,
+                 mp_reward: bool | None = None, goal_mode: str | None = None, n_spawns: int = 64, spawn_seed: int = 0,
                  path_dir: str | None = None, region_dir: str | None = None, spawn_dir: str | None = None,
-                 planner=None, region_config=None, rules=None, reward=None, robot_uids: str = "fetch", **kwargs):
+                 planner=None, region_config=None, rules=None, reward=None, arm_noise: tuple[float, float] = (0.1, 0.2),
+                 robot_uids: str = "fetch", **kwargs):
         from sims.scenes.layout import N_LAYOUTS
         from sims.scenes.spawns import check_init_mode
         from sims.scenes.task_gen import load_embedded_task
@@ -109,6 +114,9 @@ class SubtaskEnv(ApartmentSceneEnv):
         check_init_mode(init, self.subtask_type, s.articulation or (s.target or {}).get("articulation"))
         if n_spawns < 1:
             raise ConfigurationError(f"n_spawns must be >= 1, got {n_spawns}")
+        if len(arm_noise) != 2 or not 0.0 <= arm_noise[0] and 0.0 <= arm_noise[1]:
+            raise ConfigurationError(f"arm_noise is (std, clip) in rad, both >= 0; got {arm_noise!r}")
+        self.arm_noise = (float(arm_noise[0]), float(arm_noise[1]))
         self.layout_index, self.task_name, self.chain_index = int(layout), task, hits[int(target)]
         self.init_mode, self.mp_reward = init, self.reward_config.enabled
         self.horizon = self.rules_config.horizon
@@ -147,6 +155,7 @@ class SubtaskEnv(ApartmentSceneEnv):
                                                 self.spawn_dir, self.spawn_seed)
         self.rules = RULES[self.subtask_type](self, self.sub, self.rules_config)
         self._finger_i = torch.as_tensor(self.fetch_spec.indices(FINGER_JOINTS), device=self.device)
+        self._noise_i = self.fetch_spec.indices(ARM_NOISE_JOINTS)
         self._path_cache: dict = {}
         self._hashes: tuple[str, str] | None = None
         self._rest = torch.as_tensor(self.fetch_spec.rest_qpos, dtype=torch.float32, device=self.device)
@@ -185,6 +194,10 @@ class SubtaskEnv(ApartmentSceneEnv):
             self._spawn_index[env_idx] = k
             q = torch.as_tensor(self.fetch_spec.rest_qpos, dtype=torch.float32).repeat(b, 1)
             q[:, :3] = torch.as_tensor(self.spawn_poses, dtype=torch.float32)[k.cpu()]
+            std, clip = self.arm_noise
+            if std > 0:
+                noise = np.stack([r.normal(0.0, std, len(self._noise_i)) for r in self._batched_episode_rng[env_idx]])
+                q[:, self._noise_i] += torch.as_tensor(np.clip(noise, -clip, clip), dtype=torch.float32)
             if self.sub.held_object:  # fingers closed on the held object, which is placed after the reset
                 from sims.scenes.layout import OBJECTS
 

@@ -21,7 +21,7 @@ from mpahrl import atomic_io
 from mpahrl.errors import MpahrlError
 from mpahrl.paths import REPO_ROOT
 
-FORMAT = "mpahrl-spawns/1"
+FORMAT = "mpahrl-spawns/2"
 DEFAULT_SPAWN_DIR = Path(os.environ.get("MPAHRL_SPAWN_DIR", REPO_ROOT / "outputs" / "spawns"))
 
 
@@ -30,8 +30,10 @@ class StaleSpawnSetError(MpahrlError):
 
 
 def spawn_seed(layout: int, task: str, index: int, init: str, seed: int) -> int:
-    """A seed that depends on what the spawns are for (stable across runs and machines)."""
-    return zlib.crc32(f"{layout}/{task}/{index}/{init}/{seed}".encode())
+    """A seed that depends on what the spawns are for (stable across runs and machines); the
+    challenging set shares the standard set's stream (its poses are the standard ones turned by pi)."""
+    stream = "standard" if init == "challenging" else init
+    return zlib.crc32(f"{layout}/{task}/{index}/{stream}/{seed}".encode())
 
 
 def spawn_set_path(out: Path | str, layout: int, task: str, sub, init: str) -> Path:

@@ -1,8 +1,12 @@
 """Robot start poses for subtask episodes: ``standard`` (MS-HAB-like: a random collision-free
 base position within 2 m of the target, facing it up to +-0.5 rad of noise), ``challenging``
-(the same positions, yaw exactly pi away from the bearing to the target) and
-``door_compartment`` (Close of the fridge: the base inside the area the door swept while
-opening, facing exactly away from the handle).
+(exactly the positions of ``standard``, facing exactly away from the target: drawn from the
+same stream, a position is kept only where both headings are valid) and ``door_compartment`` (Close of the fridge: the
+base inside the area the door swept while opening, facing exactly away from the handle).
+
+Hand-off coverage: a share (``handoff_share``) of the standard / challenging spawns of a
+manipulation subtask are poses of its region goal G_r, where a chained Navigate ends, with the
+target often off to the side (turned by pi for challenging).
 
 A spawn is kept only if the robot (at its start arm configuration, with a held object when
 carrying) is collision-free in the Drake twin and its base cell is connected, through floor
@@ -16,12 +20,15 @@ import math
 import numpy as np
 
 from mpahrl.errors import MpahrlError
+from mpahrl.geometry import wrap_angle
 from sims.scenes.door_orbit import hinge_of
 from sims.scenes.layout import Layout
 
 INIT_MODES = ("standard", "challenging", "door_compartment")
 SPAWN_RADIUS = (0.6, 2.0)
 YAW_NOISE_STD, YAW_NOISE_CLIP = 0.25, 0.5
+HANDOFF_SHARE = 0.25
+"""Share of standard / challenging manipulation spawns drawn from G_r (hand-off coverage)."""
 BASE_DISC = 0.26
 """Connectivity test radius: the base's inscribed disc at its widest, slightly padded."""
 
@@ -52,8 +59,8 @@ def door_sector(layout: Layout, name: str, q_open: float) -> tuple[np.ndarray, f
 
 
 def sample_spawns(twin, layout: Layout, target_xy, init: str, n: int, rng: np.random.Generator, start_q: np.ndarray,
-                  clearance, region=None, door: tuple[str, float] | None = None, max_tries: int = 4000,
-                  radius: tuple[float, float] | None = None) -> np.ndarray:
+                  clearance, region=None, door: tuple[str, float] | None = None, max_tries: int = 20000,
+                  radius: tuple[float, float] | None = None, handoff_share: float = 0.0) -> np.ndarray:
     """(n, 3) base poses (x, y, yaw) for ``init``; ``start_q`` gives the arm (and its validity
     is checked with the twin as it is: articulations set, held object attached)."""
     from scipy.ndimage import label
@@ -74,11 +81,22 @@ def sample_spawns(twin, layout: Layout, target_xy, init: str, n: int, rng: np.ra
         if door is None:
             raise SpawnError("door_compartment needs the door (articulation name, opening)")
         hinge, radius, a0, a1 = door_sector(layout, *door)
+    def valid(xy, yaw) -> bool:
+        q = np.asarray(start_q, dtype=np.float64).copy()
+        q[:3] = (xy[0], xy[1], yaw)
+        twin.set_robot_q(q, validate=False)
+        return not twin.has_collisions()
+
+    n_handoff = int(round(handoff_share * n)) if init != "door_compartment" and region is not None else 0
     out = []
-    for _ in range(max_tries):
+    for i in range(max_tries):
         if len(out) == n:
             break
-        if init == "door_compartment":
+        from_region = len(out) < n_handoff
+        if from_region:  # a pose of G_r (its yaw is the standard heading of this position)
+            pose, _ = region.sample(1, rng)
+            xy, yaw = pose[0, :2].astype(np.float64), float(pose[0, 2])
+        elif init == "door_compartment":
             ang = rng.uniform(min(a0, a1), max(a0, a1))
             r = radius * math.sqrt(rng.uniform(0.0, 1.0))
             xy = hinge + r * np.array([math.cos(ang), math.sin(ang)])
@@ -87,21 +105,21 @@ def sample_spawns(twin, layout: Layout, target_xy, init: str, n: int, rng: np.ra
             r0, r1 = radius or SPAWN_RADIUS
             r = math.sqrt(rng.uniform(r0**2, r1**2))
             xy = target_xy + r * np.array([math.cos(ang), math.sin(ang)])
+        if not from_region:
+            bearing = math.atan2(target_xy[1] - xy[1], target_xy[0] - xy[0])
+            noise = float(np.clip(rng.normal(0.0, YAW_NOISE_STD), -YAW_NOISE_CLIP, YAW_NOISE_CLIP))
+            yaw = bearing + (math.pi if init == "door_compartment" else noise)
         c = int(cell(xy)[0])
         if c == 0 or (goal_comps is not None and c not in goal_comps):
             continue
-        bearing = math.atan2(target_xy[1] - xy[1], target_xy[0] - xy[0])
-        if init == "standard":
-            yaw = bearing + float(np.clip(rng.normal(0.0, YAW_NOISE_STD), -YAW_NOISE_CLIP, YAW_NOISE_CLIP))
-        else:
-            yaw = bearing + math.pi
-        yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
-        q = np.asarray(start_q, dtype=np.float64).copy()
-        q[:3] = (xy[0], xy[1], yaw)
-        twin.set_robot_q(q, validate=False)
-        if twin.has_collisions():
-            continue
-        out.append((xy[0], xy[1], yaw))
+        if init == "door_compartment":
+            ok = valid(xy, wrap_angle(yaw))
+        else:  # standard and challenging keep the same positions: both headings must be valid
+            away = yaw + math.pi if from_region else bearing + math.pi
+            ok = valid(xy, wrap_angle(yaw)) and valid(xy, wrap_angle(away))
+            yaw = away if init == "challenging" else yaw
+        if ok:
+            out.append((xy[0], xy[1], wrap_angle(yaw)))
     if len(out) < n:
         raise SpawnError(f"only {len(out)} of {n} {init} spawns found in {max_tries} tries near {target_xy.round(2).tolist()}; "
                          "the target may be enclosed or its region goal empty")

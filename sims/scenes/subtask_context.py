@@ -117,7 +117,7 @@ class SubtaskContext:
         return q, None
 
     def spawns(self, sub: ResolvedSubtask, init: str, n: int, rng: np.random.Generator, region=None) -> np.ndarray:
-        from sims.scenes.spawns import check_init_mode, sample_spawns
+        from sims.scenes.spawns import HANDOFF_SHARE, check_init_mode, sample_spawns
 
         check_init_mode(init, sub.type, sub.articulation)
         self.set_state(sub)
@@ -128,7 +128,8 @@ class SubtaskContext:
         target_xy = np.asarray(sub.target.target.position[:2])
         with self.carrying(sub, q0, X_GO):
             return sample_spawns(self.twin, self.layout, target_xy, init, n, rng, q0, self.clearance(sub), region, door,
-                                 radius=NAV_SPAWN_RADIUS if sub.type == "navigate" else None)
+                                 radius=NAV_SPAWN_RADIUS if sub.type == "navigate" else None,
+                                 handoff_share=0.0 if sub.type == "navigate" else HANDOFF_SHARE)
 
     def carrying(self, sub: ResolvedSubtask, q0, X_GO):
         return _Carry(self.twin, sub.held_object, q0, X_GO)
