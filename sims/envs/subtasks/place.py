@@ -21,15 +21,16 @@ class PlaceConfig(RulesConfig):
     goal_thresh: float = 0.15
     """obj_at_goal: the object within this distance (m) of the goal point."""
     object_at_rest: bool = True
-    """Success also needs the object still: linear speed and angular speed below the two
-    thresholds (deviation from MS-HAB, which lets a falling or tossed object pass)."""
-    object_rest_lin: float = 0.05
-    object_rest_ang: float = 0.5
+    """Success also needs the object's speed at most ``object_rest_speed`` (deviation from
+    MS-HAB, which lets a falling or tossed object pass through the goal sphere)."""
+    object_rest_speed: float = 0.05
+    """m/s: a falling or tossed object is far faster; a sphere rolling slowly on the table
+    (the apple, ~0.02 m/s long after its release) is at rest."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.goal_thresh <= 0 or self.object_rest_lin <= 0 or self.object_rest_ang <= 0:
-            raise ConfigurationError("goal_thresh, object_rest_lin and object_rest_ang must be positive")
+        if self.goal_thresh <= 0 or self.object_rest_speed <= 0:
+            raise ConfigurationError("goal_thresh and object_rest_speed must be positive")
 
 
 class PlaceRules(SubtaskRules):
@@ -54,9 +55,7 @@ class PlaceRules(SubtaskRules):
         d = torch.linalg.norm(self.obj.pose.p - info["goal_pos"], dim=1)
         at = d <= self.cfg.goal_thresh
         info["obj_at_goal"] = at
-        lin = torch.linalg.norm(self.obj.linear_velocity, dim=1)
-        ang = torch.linalg.norm(self.obj.angular_velocity, dim=1)
-        info["obj_at_rest"] = (lin <= self.cfg.object_rest_lin) & (ang <= self.cfg.object_rest_ang)
+        info["obj_at_rest"] = torch.linalg.norm(self.obj.linear_velocity, dim=1) <= self.cfg.object_rest_speed
         ok = ~info["grasped"] & at & info["ee_rest"] & info["robot_rest"] & info["static"] & info["force_ok"]
         return ok & info["obj_at_rest"] if self.cfg.object_at_rest else ok
 
