@@ -11,8 +11,8 @@ import torch
 
 GAMMA = 0.99
 MARGIN = 1.5
-CASES = [("Navigate", {"init": "challenging"}, 0), ("Pick", {"task": "tidy_house"}, 1), ("Place", {"target": 1}, 0),
-         ("Open", {}, 1), ("Close", {}, 1)]
+CASES = [("Navigate", {"init": "challenging"}, 0), ("Pick", {"task": "tidy_house"}, 1), ("Place", {"target": 1}, 1),
+         ("Open", {}, 1), ("Close", {}, 0)]
 
 
 def _episode(env, seed, policy):

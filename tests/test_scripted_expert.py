@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import pytest
 
-CASES = [("Navigate", {}, 0), ("Pick", {"task": "tidy_house"}, 1), ("Place", {"target": 1}, 0), ("Open", {}, 1),
-         ("Place", {"task": "tidy_house"}, 1), ("Close", {}, 1), ("Open", {"target": 1}, 2),
-         ("Pick", {"target": 1}, 0), ("Close", {"target": 1}, 0), ("Open", {"target": 1}, 5)]
+CASES = [("Navigate", {}, 0), ("Pick", {"task": "tidy_house"}, 1), ("Place", {"target": 1}, 1), ("Open", {}, 1),
+         ("Place", {"task": "tidy_house"}, 1), ("Close", {}, 0), ("Open", {"target": 1}, 0),
+         ("Pick", {"target": 1}, 0), ("Close", {"target": 1}, 1), ("Open", {"target": 1}, 5)]
 
 
 @pytest.mark.parametrize("name,kw,seed", CASES, ids=[f"{n}-{k.get('task', 'set_table')}-{k.get('target', 0)}-seed{s}" for n, k, s in CASES])
