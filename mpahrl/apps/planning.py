@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from mpahrl.geometry import wrap_angle
 
 from sims.scenes.path_cache import StalePathError, check_path_meta, path_file
 
@@ -46,7 +47,7 @@ def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, ou
             bearing = math.atan2(sub.target.target.position[1] - spawn[1], sub.target.target.position[0] - spawn[0])
             report.update(n_waypoints=len(result.waypoints), path_length=result.length,
                           length_ratio=result.length / max(result.stats.straight_length, 1e-9),
-                          start_facing_error_deg=math.degrees(abs((spawn[2] - bearing + math.pi) % (2 * math.pi) - math.pi)))
+                          start_facing_error_deg=math.degrees(abs(wrap_angle(float(spawn[2] - bearing)))))
         else:
             report.update(reason=result.reason, message=result.message)
         if out is not None and result.ok:

@@ -13,11 +13,12 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+from mpahrl.geometry import wrap_angle
 
 
 def _near(angle: float, ref: float) -> float:
     """``angle`` moved by whole turns to within pi of ``ref``."""
-    return ref + (angle - ref + math.pi) % (2 * math.pi) - math.pi
+    return ref + wrap_angle(angle - ref)
 
 
 def _turns(cur: float, target: float) -> list[float]:

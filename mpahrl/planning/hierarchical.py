@@ -33,6 +33,7 @@ from mpahrl.planning.reference_path import PlannerStats, PlanningFailure, Refere
 from mpahrl.planning.validity import ConfigValidity
 from mpahrl.planning.verify import verify_path
 from mpahrl.robot.fetch_spec import ARM_JOINTS, BASE_JOINTS, PLANNING_JOINTS, TORSO_JOINT
+from mpahrl.geometry import wrap_angle
 
 
 @dataclass
@@ -54,8 +55,6 @@ class PlanningProblem:
     meta: dict = field(default_factory=dict)
 
 
-def _wrap(a):
-    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
 
 
 def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), clearance=None) -> ReferencePath | PlanningFailure:
@@ -189,9 +188,9 @@ def _select_goal(twin, problem: PlanningProblem, cfg: PlannerConfig, start: np.n
     cand[:, keep] = start[keep]
     if problem.base_only:
         cand[:, arm_i] = start[arm_i]
-    cand[:, 2] = start[2] + _wrap(cand[:, 2] - start[2])
+    cand[:, 2] = start[2] + wrap_angle(cand[:, 2] - start[2])
     d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
-    dq = np.linalg.norm(_wrap(cand[:, arm_i] - spec.rest_qpos[arm_i]), axis=1)
+    dq = np.linalg.norm(wrap_angle(cand[:, arm_i] - spec.rest_qpos[arm_i]), axis=1)
     start_ok = 0 if per_grasp else None
     for k in np.argsort(d + cfg.score_weight * dq**2, kind="stable")[: cfg.goal_candidates]:
         mid = cand[k].copy()

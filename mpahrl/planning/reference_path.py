@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from mpahrl.errors import MpahrlError
+from mpahrl.geometry import wrap_angle
 
 FORMAT = "mpahrl-path/1"
 
@@ -71,7 +72,7 @@ FAILURE_REASONS = ("invalid_start", "infeasible_goal", "timeout", "verification_
 def planning_distance(a: np.ndarray, b: np.ndarray, yaw_col: int = 2) -> np.ndarray:
     """Euclidean distance over planning coordinates with the yaw difference wrapped to (-pi, pi]."""
     d = np.asarray(b, dtype=np.float64) - np.asarray(a, dtype=np.float64)
-    d[..., yaw_col] = (d[..., yaw_col] + math.pi) % (2 * math.pi) - math.pi
+    d[..., yaw_col] = wrap_angle(d[..., yaw_col])
     return np.linalg.norm(d, axis=-1)
 
 
@@ -146,5 +147,5 @@ class ReferencePath:
 def interpolate(a: np.ndarray, b: np.ndarray, t: np.ndarray, yaw_col: int) -> np.ndarray:
     """Straight-line interpolation a -> b at fractions ``t`` ((n, 1)), yaw along the short way."""
     d = np.asarray(b, dtype=np.float64) - np.asarray(a, dtype=np.float64)
-    d[yaw_col] = (d[yaw_col] + math.pi) % (2 * math.pi) - math.pi
+    d[yaw_col] = wrap_angle(d[yaw_col])
     return np.asarray(a, dtype=np.float64) + t * d

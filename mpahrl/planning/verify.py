@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mpahrl.planning.reference_path import interpolate
+from mpahrl.geometry import wrap_angle
 
 
 @dataclass
@@ -23,7 +24,7 @@ class VerifyResult:
 def segment_steps(spec, a: np.ndarray, b: np.ndarray, step: float, step_angle: float) -> int:
     """Number of sub-steps so that no joint moves more than its allowance per sub-step."""
     d = np.abs(np.asarray(b, dtype=np.float64) - a)
-    d[2] = abs((b[2] - a[2] + math.pi) % (2 * math.pi) - math.pi)
+    d[2] = abs(wrap_angle(float(b[2] - a[2])))
     lin = spec.prismatic_mask
     n_xy = float(np.hypot(d[0], d[1])) / step
     n_lin = float(np.max(d[lin & ~np.isin(np.arange(len(d)), (0, 1))], initial=0.0)) / step

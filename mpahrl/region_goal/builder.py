@@ -34,6 +34,7 @@ from mpahrl.ik.targets import ApproachFamily, GraspTarget
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked  # noqa: F401  (re-exported)
 from mpahrl.scene.obstacle_grid import ObstacleDistanceGrid
+from mpahrl.geometry import wrap_angle
 
 PAN = "shoulder_pan_joint"
 ROLL = "wrist_roll_joint"
@@ -204,8 +205,6 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
                   np.concatenate(slots_delta))
 
 
-def _wrap(a):
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuildConfig(), base_height: float = 0.0,
@@ -248,13 +247,13 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
                 okk &= (pan >= pan_lo) & (pan <= pan_hi)
                 if tab.family.mode == "azimuth":
                     world_az = beta + tab.delta[k] + poses[:, 2] + pan
-                    okk &= np.abs(_wrap(world_az - tab.family.azimuth)) <= tab.family.half_width
+                    okk &= np.abs(wrap_angle(world_az - tab.family.azimuth)) <= tab.family.half_width
                 idx = np.flatnonzero(okk)
                 if idx.size == 0:
                     continue
                 reachable[idx] = True
                 qc = tab.q[:, ib, k].copy()  # canonical (pan of the table) solutions of every rho cell
-                qc[:, iroll] = _wrap(qc[:, iroll] + _closing_roll(chain, tab.q[:, ib, k], tab.family.closing))
+                qc[:, iroll] = wrap_angle(qc[:, iroll] + _closing_roll(chain, tab.q[:, ib, k], tab.family.closing))
                 if balls is not None:
                     hit = balls.blocked(qc, irc[idx], pan[idx] - tab.q[irc[idx], ib, k, ipan], poses[idx])
                     n_proven += int(hit.sum())
@@ -392,6 +391,6 @@ def _approach_ok(x_axis: np.ndarray, target: GraspTarget, tol: float) -> bool:
         else:
             if abs(math.asin(min(1.0, max(-1.0, x_axis[2])))) <= tol:
                 az = math.atan2(x_axis[1], x_axis[0])
-                if abs(_wrap(az - f.azimuth)) <= f.half_width + tol:
+                if abs(wrap_angle(az - f.azimuth)) <= f.half_width + tol:
                     return True
     return False

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from mpahrl.errors import ConfigurationError
+from mpahrl.geometry import wrap_angle
 
 _FAR = 1.0e6
 """Waypoint coordinate of envs without a path (see PathTracker)."""
@@ -54,13 +55,20 @@ base 1 m/s and 3.14 rad/s, torso and arm deltas of 0.1."""
 
 @dataclass(frozen=True)
 class MPRewardConfig:
-    """How R_MP enters the reward."""
+    """How R_MP enters the reward.
+
+    Defaults (q* "time", "added", w = 1) from ``bench/rmp_pilot.py --steps 30000`` (PPO on Pick,
+    one seed, closest TCP-object approach of the deterministic policy): time/added 0.32 m,
+    no R_MP 0.34, window/inside (the first reading) 0.44, time/inside 0.49, window/added 0.58.
+    Under "inside" R_MP is 1-2 % of the reward and changes little; "added" with the window
+    reading pays standing still on zeta (44 % of the reward) and its policy moved least; timed
+    q* with "added" (25 %) got closest and is the one that moved along zeta at all."""
 
     enabled: bool = True
     """Add R_MP (False: the baseline without it)."""
     weight: float = 1.0
     """w in r = r_task + w * R_MP (see ``normalization``)."""
-    normalization: str = "inside"
+    normalization: str = "added"
     """"inside": (dense + w R_MP) / (N + w R_MP_MAX), so the normalised reward stays in [0, 1]
     and R_MP is at most w * 2.5 / (N + 2.5) of it (~5-8 %); "added": the paper's Alg. 1 read on
     MS-HAB's training reward, dense / N + w R_MP (R_MP is then ~70 % of the scale at w = 1)."""
@@ -107,7 +115,7 @@ def _timing(planning_q: np.ndarray, speed_fraction: float) -> np.ndarray:
     """(K,) control step at which each waypoint is due when zeta is timed at ``speed_fraction``
     of the joint speed limits."""
     d = np.abs(np.diff(planning_q, axis=0))
-    d[:, 2] = np.abs((d[:, 2] + math.pi) % (2 * math.pi) - math.pi)
+    d[:, 2] = np.abs(wrap_angle(d[:, 2]))
     dt = (d / (JOINT_STEP * speed_fraction)).max(axis=1)
     return np.concatenate([[0.0], np.cumsum(dt)])
 

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from mpahrl.robot.fetch_spec import ACTION_LAYOUT, ARM_JOINTS, TORSO_JOINT
+from mpahrl.geometry import wrap_angle
 
 ARM_STEP, BODY_STEP = 0.1, 0.1
 """Largest joint delta per control step of the arm and body controllers (rad / m)."""
@@ -51,8 +52,6 @@ I_GAIN, I_SUM_MAX, I_BAND = 0.3, 0.1, 0.03
 summed error (rad) per joint, and the error (rad, max over joints) below which it sums."""
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _world(pose) -> np.ndarray:
@@ -81,7 +80,8 @@ def _rotvec(R: np.ndarray) -> np.ndarray:
 
 
 class ScriptedExpert:
-    """``act(env) -> (13,) action`` for one cpu env; call ``reset(env)`` after every env reset."""
+    """A ``Policy`` (sims.policies) for one cpu env: ``reset(env)`` after every env reset, then
+    ``act(obs, env) -> (13,) action``."""
 
     def __init__(self, spec) -> None:
         from mpahrl.ik.arm_kinematics import ArmChain
@@ -179,7 +179,7 @@ class ScriptedExpert:
             heading = math.atan2(d[1], d[0])
             # forwards or backwards as zeta drives this edge (its end's yaw is the heading)
             sign = 1.0 if math.cos(heading - tgt[2]) >= 0.0 else -1.0
-            e = _wrap(heading + (0.0 if sign > 0 else math.pi) - yaw)
+            e = wrap_angle(heading + (0.0 if sign > 0 else math.pi) - yaw)
             if abs(e) > 0.5:  # turn in place first, the way zeta turns
                 return np.array([0.0, self._turn(self._planned_way(e, self.base_turn[self.bi]))]), False
             # no braking before a gentle bend; slower the further off the line (the forward
@@ -187,7 +187,7 @@ class ScriptedExpert:
             v = sign * min(3.0 * (dist + self.base_carry[self.bi]), 1.0) * math.cos(e) * (1.0 - abs(e))
             return np.array([v / V_MAX, self._turn(e)]), False
         along = float(d @ np.array([math.cos(yaw), math.sin(yaw)]))
-        e = self._planned_way(_wrap(tgt[2] - yaw), self.base_turn[self.bi])
+        e = self._planned_way(wrap_angle(tgt[2] - yaw), self.base_turn[self.bi])
         if abs(along) > 0.01 or abs(e) > 0.015:
             return np.array([np.clip(3.0 * along, -0.3, 0.3) / V_MAX, self._turn(e)]), False
         self.bi += 1
@@ -232,7 +232,7 @@ class ScriptedExpert:
         return float(np.max(np.abs(np.r_[q[self.torso_i], q[self.arm_i]] - target))) < tol
 
     # --- policy -------------------------------------------------------------------------------
-    def act(self, env) -> torch.Tensor:
+    def act(self, obs, env) -> torch.Tensor:
         u = env.unwrapped
         if self.phase != self._e_phase:  # integral action is per phase
             self._e_sum, self._e_phase = np.zeros(1 + len(self.arm_i)), self.phase
@@ -410,7 +410,7 @@ class ScriptedExpert:
             d = (G[:3, 3] - WRIST_TO_TCP * G[:3, 0])[:2] - q[:2]
         else:
             d = u.handle_point()[0].cpu().numpy()[:2] - q[:2]
-        return np.array([float(np.hypot(*d)), _wrap(math.atan2(d[1], d[0]) - q[2])])
+        return np.array([float(np.hypot(*d)), wrap_angle(math.atan2(d[1], d[0]) - q[2])])
 
     def _follow_handle(self, env, q: np.ndarray) -> np.ndarray:
         """(v, w) keeping the handle (the wrist, when opening: see _handle_polar) where it was
@@ -612,17 +612,10 @@ class ScriptedExpert:
 
 def run_expert(env, seed: int, max_steps: int | None = None) -> dict:
     """One episode of the expert; returns success_once, success_at_end, steps and the phase reached."""
-    env.reset(seed=seed)
     from mpahrl.robot.fetch_spec import load_fetch_spec
+    from sims.policies import run_episode
 
     ex = ScriptedExpert(load_fetch_spec())
-    ex.reset(env)
-    horizon = max_steps or env.unwrapped.horizon
-    success_once, info = False, {}
-    for t in range(horizon):
-        _, _, term, trunc, info = env.step(ex.act(env))
-        success_once |= bool(info["success"][0])
-        if bool(trunc[0]):
-            break
-    return {"success_once": success_once, "success_at_end": bool(info["success"][0]), "steps": t + 1, "phase": ex.phase,
-            "fail": bool(info["fail"][0]), "grasped": bool(info["grasped"][0])}
+    r = run_episode(env, ex, seed, max_steps=max_steps)
+    return {"success_once": r.success_once, "success_at_end": r.success_at_end, "steps": r.steps, "phase": ex.phase,
+            "fail": r.fail, "grasped": bool(r.info["grasped"][0]), "return": r.ret}

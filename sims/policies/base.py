@@ -1,0 +1,71 @@
+"""The ``Policy`` protocol (``reset(env)`` after every env reset, ``act(obs, env)`` per step),
+two reference policies (zero and random actions) and ``run_episode``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+
+
+class Policy(Protocol):
+    def reset(self, env) -> None:
+        """Called after every env reset (the policy may read the episode's start)."""
+
+    def act(self, obs, env) -> torch.Tensor:
+        """The (13,) action for observation ``obs`` of env ``env``."""
+
+
+class ZeroPolicy:
+    """Does nothing: every action dim 0 (the loitering baseline)."""
+
+    def reset(self, env) -> None:
+        pass
+
+    def act(self, obs, env) -> torch.Tensor:
+        return torch.zeros(env.action_space.shape[-1])
+
+
+class RandomPolicy:
+    """Uniform random actions from the env's action space (seeded by ``run_episode``)."""
+
+    def reset(self, env) -> None:
+        pass
+
+    def act(self, obs, env) -> torch.Tensor:
+        return torch.as_tensor(env.action_space.sample())
+
+
+@dataclass
+class EpisodeResult:
+    success_once: bool
+    success_at_end: bool
+    fail: bool
+    steps: int
+    ret: float
+    """Undiscounted return."""
+    discounted_return: float
+    """Return discounted by ``gamma`` (as training discounts)."""
+    info: dict
+    """The last step's info (env 0)."""
+
+
+def run_episode(env, policy: Policy, seed: int, gamma: float = 0.99, max_steps: int | None = None) -> EpisodeResult:
+    """One episode of env 0 from ``env.reset(seed=seed)`` until termination, truncation or
+    ``max_steps`` (default: the env's horizon)."""
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    policy.reset(env)
+    horizon = max_steps or getattr(env.unwrapped, "horizon", None) or env.spec.max_episode_steps
+    ret = disc_ret = 0.0
+    disc, success_once, info = 1.0, False, {}
+    for t in range(horizon):
+        obs, r, term, trunc, info = env.step(policy.act(obs, env))
+        ret += float(r[0])
+        disc_ret += disc * float(r[0])
+        disc *= gamma
+        success_once |= bool(info["success"][0])
+        if bool(term[0]) or bool(trunc[0]):
+            break
+    return EpisodeResult(success_once, bool(info["success"][0]), bool(info["fail"][0]), t + 1, ret, disc_ret, info)
