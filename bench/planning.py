@@ -43,7 +43,7 @@ def problems_for_layout(layout: int, per: int, seed: int):
 
     env = open_apartment_env(layout)
     u = env.unwrapped
-    ctx = SubtaskContext.from_scene(u.scene.sub_scenes[0], u.agent.robot._objs[0], layout, "set_table")
+    ctx = SubtaskContext.from_scene(u.scene.sub_scenes[0], u.agent.robot._objs[0], layout, "set_table").bind_sim(env)
     out = []
     rng = np.random.default_rng(seed + layout)
     names = ["open", "pick", "place", "close", "open:1", "pick:1", "place:1", "close:1", "navigate", "navigate:3"]

@@ -34,7 +34,7 @@ def planning0(tmp_path_factory):
 
     env = open_apartment_env(0)
     u = env.unwrapped
-    ctx = SubtaskContext.from_scene(u.scene.sub_scenes[0], u.agent.robot._objs[0], 0, "set_table")
+    ctx = SubtaskContext.from_scene(u.scene.sub_scenes[0], u.agent.robot._objs[0], 0, "set_table").bind_sim(env)
     cache = tmp_path_factory.mktemp("regions")
     subs = {n: ctx.resolve(n) for n in ("pick", "close:1", "place", "navigate:3")}
     regions = {n: ctx.region(s, cache, cfg=COARSE) for n, s in subs.items()}

@@ -24,7 +24,8 @@ def open_context(layout: int, task: str, meshcat=None):
     layouts_from_args(layout, False)
     env = open_apartment_env(layout)
     u = env.unwrapped
-    return env, SubtaskContext.from_scene(u.scene.sub_scenes[0], u.agent.robot._objs[0], layout, task, meshcat=meshcat)
+    ctx = SubtaskContext.from_scene(u.scene.sub_scenes[0], u.agent.robot._objs[0], layout, task, meshcat=meshcat)
+    return env, ctx.bind_sim(env)
 
 
 def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, out: Path | None, as_json: bool) -> int:

@@ -46,7 +46,8 @@ def build_layout(job: BuildJob) -> BuildResult:
     from mpahrl.scene.drake_twin import DrakeSceneTwin
     from sims.scenes.layout import make_layout
     from sims.scenes.region_cache import map_path, region_key
-    from sims.scenes.subtask_targets import apply_start_state, reset_state, subtask_targets
+    from sims.scenes.subtask_context import SubtaskContext
+    from sims.scenes.subtask_targets import reset_state, subtask_targets
     from sims.scenes.task_gen import load_embedded_task
 
     res = BuildResult(job.layout)
@@ -58,14 +59,15 @@ def build_layout(job: BuildJob) -> BuildResult:
         robot_hash = robot_model_hash()
         cfg = RegionBuildConfig()
         for task in job.tasks:
-            subs = subtask_targets(twin, L, load_embedded_task(job.layout, task))
-            for sub in subs:
+            # the start state each subtask env holds (placed in the simulation, read back)
+            ctx = SubtaskContext(job.layout, task, L, load_embedded_task(job.layout, task), twin).bind_sim(env)
+            ctx.targets = subtask_targets(twin, L, ctx.task)
+            for sub in ctx.targets:
                 path = map_path(Path(job.out), job.layout, task, sub)
                 label = str(path.relative_to(job.out))
                 if job.only and job.only not in label:
                     continue
-                reset_state(twin, L)
-                apply_start_state(twin, sub)
+                ctx.set_state(ctx.resolve(sub.index))
                 scene_hash = twin.scene_fingerprint()
                 if path.is_file() and not job.force:
                     try:

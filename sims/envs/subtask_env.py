@@ -56,19 +56,12 @@ from mpahrl.reward.subtask_rewards import SubtaskState
 from mpahrl.robot.fetch_spec import ACTION_LAYOUT, ARM_JOINTS, FINGER_JOINTS, PLANNING_JOINTS, TORSO_JOINT, load_fetch_spec
 from sims.envs.apartment_env import ApartmentSceneEnv
 from sims.envs.subtasks import RULES
+from sims.scenes.start_state import place_start_state, put
 from sims.scenes.spawns import INIT_MODES
 
 TASKS = ("set_table", "tidy_house")
 ARM_NOISE_JOINTS = ARM_JOINTS
 """MS-HAB's spawn noise joints: qpos[5] and qpos[7:13], the seven arm joints (torso and head get none)."""
-
-
-def _put(obj, env_idx: torch.Tensor, p: torch.Tensor, q: torch.Tensor) -> None:
-    """Set a rigid object's pose (position (3,) or (b, 3), quaternion wxyz) at rest in envs ``env_idx``."""
-    b = len(env_idx)
-    obj.set_pose(Pose.create_from_pq(p=p.expand(b, 3), q=q.expand(b, 4)))
-    obj.set_linear_velocity(torch.zeros((b, 3)))
-    obj.set_angular_velocity(torch.zeros((b, 3)))
 
 
 class SubtaskEnv(ApartmentSceneEnv):
@@ -140,24 +133,15 @@ class SubtaskEnv(ApartmentSceneEnv):
 
     # --- scene ----------------------------------------------------------------------------------
     def _load_scene(self, options: dict):
-        from sims.scenes.spawn_sets import load_or_build_spawns
         from sims.scenes.subtask_context import SubtaskContext
 
         super()._load_scene(options)
         sub0 = self.scene.sub_scenes[0]
         self.ctx = SubtaskContext.from_scene(sub0, self.agent.robot._objs[0], self.layout_index, self.task_name)
         self.sub = self.ctx.resolve(self.chain_index)
-        self.region = self.ctx.region(self.sub, self.region_dir, cfg=self.region_config)
-        if self.region.empty:
-            raise ConfigurationError(f"the region goal of {self.sub.type} #{self.sub.index} is empty ({self.region.reason}); "
-                                     "this subtask cannot be solved on this layout")
-        self.spawn_poses = load_or_build_spawns(self.ctx, self.sub, self.init_mode, self.n_spawns, self.region,
-                                                self.spawn_dir, self.spawn_seed)
-        self.rules = RULES[self.subtask_type](self, self.sub, self.rules_config)
+        self._prepared = False  # region, spawns and rules: at the first reset, for the start state the sim holds
         self._finger_i = torch.as_tensor(self.fetch_spec.indices(FINGER_JOINTS), device=self.device)
         self._noise_i = self.fetch_spec.indices(ARM_NOISE_JOINTS)
-        self._path_cache: dict = {}
-        self._hashes: tuple[str, str] | None = None
         self._rest = torch.as_tensor(self.fetch_spec.rest_qpos, dtype=torch.float32, device=self.device)
         self._planning_idx = torch.as_tensor(self.fetch_spec.indices(PLANNING_JOINTS), device=self.device)
         torso = self.fetch_spec.index(TORSO_JOINT)
@@ -168,6 +152,22 @@ class SubtaskEnv(ApartmentSceneEnv):
         self._spawn_index = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
         self._force_links = [l for l in self.agent.robot.get_links() if "finger" not in l.name]
         self._robot_entities = {b.entity for l in self.agent.robot.get_links() for b in l._bodies}
+
+    def _prepare(self) -> None:
+        """G_r, the spawn set and the rules for the start state recorded from the simulation
+        (loaded when cached for that state, else built), and a fresh path cache."""
+        from sims.scenes.spawn_sets import load_or_build_spawns
+
+        self.region = self.ctx.region(self.sub, self.region_dir, cfg=self.region_config)
+        if self.region.empty:
+            raise ConfigurationError(f"the region goal of {self.sub.type} #{self.sub.index} is empty ({self.region.reason}); "
+                                     "this subtask cannot be solved on this layout")
+        self.spawn_poses = load_or_build_spawns(self.ctx, self.sub, self.init_mode, self.n_spawns, self.region,
+                                                self.spawn_dir, self.spawn_seed)
+        self.rules = RULES[self.subtask_type](self, self.sub, self.rules_config)
+        self._path_cache: dict = {}
+        self._hashes: tuple[str, str] | None = None
+        self._prepared = True
 
     # the subtask's bodies and fixture facts, as the rules hold them (read by the scripted expert)
     obj = property(lambda self: getattr(self.rules, "obj", None))
@@ -182,14 +182,8 @@ class SubtaskEnv(ApartmentSceneEnv):
         with torch.device(self.device):
             self.scene_builder.initialize(env_idx)
             b = len(env_idx)
-            tgt = self.sub.target
-            for name, q in tgt.articulation_qpos.items():
-                art = self.scene_builder.articulations[name]
-                art.set_qpos(torch.full((b, 1), float(q)))
-                art.set_qvel(torch.zeros((b, 1)))
-            self._place_done_objects(env_idx)
-            if self.sub.type == "pick":  # at its pick position (carried out with an opened drawer)
-                _put(self.obj, env_idx, torch.as_tensor(tgt.target.position, dtype=torch.float32), self.obj.pose.q[env_idx])
+            if place_start_state(self, self.ctx, self.sub, env_idx) or not self._prepared:
+                self._prepare()
             k = torch.as_tensor(self._batched_episode_rng[env_idx].randint(0, len(self.spawn_poses)), device=self.device)
             self._spawn_index[env_idx] = k
             q = torch.as_tensor(self.fetch_spec.rest_qpos, dtype=torch.float32).repeat(b, 1)
@@ -210,20 +204,11 @@ class SubtaskEnv(ApartmentSceneEnv):
                 self.scene._gpu_fetch_all()
             if self.sub.held_object:
                 # upright with its origin at the TCP: the grasp the planner assumed
-                _put(self.obj, env_idx, self.agent.tcp.pose.p[env_idx], torch.tensor([1.0, 0.0, 0.0, 0.0]))
+                put(self.obj, env_idx, self.agent.tcp.pose.p[env_idx], torch.tensor([1.0, 0.0, 0.0, 0.0]))
             self._cum_force[env_idx] = 0.0
             self._step_force[env_idx] = 0.0
             self.rules.reset(env_idx)
             self._install_paths(env_idx, k)
-
-    def _place_done_objects(self, env_idx: torch.Tensor) -> None:
-        """Objects that the chain has already placed stand on their goals (the bowl is out of the
-        drawer when the drawer is closed), as the previous subtasks left them."""
-        for s in self.ctx.task.subtasks[: self.chain_index]:
-            if s.type == "place" and s.object != self.sub.held_object:
-                obj = self.scene_builder.movable_objects[s.object]
-                _put(obj, env_idx, torch.as_tensor(self.ctx.task.object(s.object).goal_position, dtype=torch.float32),
-                     obj.pose.q[env_idx])
 
     def _install_paths(self, env_idx: torch.Tensor, spawn_idx: torch.Tensor) -> None:
         self.episodes += len(env_idx)

@@ -23,18 +23,15 @@ def region_key(layout: int, task: str, sub) -> dict:
             "articulation_qpos": sub.articulation_qpos, "held_object": sub.held_object}
 
 
-def load_or_build_region(twin, layout_obj, layout: int, task: str, sub, out: Path | str | None = None, cfg=None,
-                         build: bool = True):
-    """G_r of ``sub`` (twin left at the subtask's start state). A stale or missing map is
-    rebuilt when ``build``; otherwise :class:`StaleRegionMapError` / FileNotFoundError tells
-    the user to run ``mpahrl build-regions``."""
+def load_or_build_region(twin, layout: int, task: str, sub, out: Path | str | None = None, cfg=None, build: bool = True):
+    """G_r of ``sub`` for the twin's current scene state (the caller puts the twin in the
+    subtask's start state; the map is hashed by it, so a map built for another state is stale).
+    A stale or missing map is rebuilt when ``build``; otherwise :class:`StaleRegionMapError` /
+    FileNotFoundError tells the user to run ``mpahrl build-regions``."""
     from mpahrl.region_goal.builder import RegionBuildConfig, build_region
     from mpahrl.region_goal.storage import StaleRegionMapError, load_region, robot_model_hash, save_region
-    from sims.scenes.subtask_targets import apply_start_state, reset_state
 
     path = map_path(out or DEFAULT_REGION_DIR, layout, task, sub)
-    reset_state(twin, layout_obj)
-    apply_start_state(twin, sub)
     robot_hash, scene_hash = robot_model_hash(), twin.scene_fingerprint()
     cfg = cfg or RegionBuildConfig()
     if path.is_file():

@@ -38,6 +38,10 @@ class SubtaskContext:
     _clearance: dict = field(default_factory=dict)
     _regions: dict = field(default_factory=dict)
     _goals: dict = field(default_factory=dict)
+    _sim: object = None
+    """An env of this scene (see bind_sim): start states are then placed in it and recorded."""
+    _live: dict = field(default_factory=dict)
+    """subtask index -> SimState: the start state read from the simulation (see record_start_state)."""
 
     @classmethod
     def from_scene(cls, sapien_scene, robot_articulation, layout_index: int, task: str, meshcat=None) -> "SubtaskContext":
@@ -79,12 +83,48 @@ class SubtaskContext:
 
     # --- state ------------------------------------------------------------------------------
     def set_state(self, sub: ResolvedSubtask) -> None:
-        """The twin at the subtask's start: articulations as the chain left them; for Place, the
-        object standing at its goal (where the region goal was built; it is carried when planning)."""
+        """The twin at the subtask's start: the state recorded from the simulation when there is
+        one (objects placed by earlier subtasks, the pick object where the opened drawer holds
+        it), else the task's planned state (articulations as the chain left them); for Place,
+        the carried object standing at its goal (where the region goal is built; it is carried
+        when planning)."""
         from sims.scenes.subtask_targets import apply_start_state, reset_state
+        from sims.scenes.twin_sync import apply_to_twin
 
+        self.twin.detach()
         reset_state(self.twin, self.layout)
+        if sub.index not in self._live and self._sim is not None:
+            import torch
+
+            from sims.scenes.start_state import place_start_state
+
+            place_start_state(self._sim, self, sub, torch.arange(self._sim.num_envs))
+        live = self._live.get(sub.index)
+        if live is not None:
+            apply_to_twin(self.twin, live)
         apply_start_state(self.twin, sub.target)
+
+    def bind_sim(self, env) -> "SubtaskContext":
+        """Take start states from ``env`` (the ManiSkill env whose scene the twin mirrors): the
+        first ``set_state`` of a subtask places its start state there and records it, so that
+        offline tools (build-paths, plan, benches) build for the state the subtask envs hold."""
+        self._sim = env.unwrapped
+        return self
+
+    def record_start_state(self, sub: ResolvedSubtask, state) -> bool:
+        """Record the simulation's start state of ``sub`` (a SimState; the robot and the carried
+        object are left out: they are the planning problem's). Region maps, spawns and paths are
+        then built for, and hashed by, this state. Returns True when it changed."""
+        state = state.without(sub.held_object)
+        state.robot_q = None
+        old = self._live.get(sub.index)
+        if old is not None and old.digest() == state.digest():
+            return False
+        self._live[sub.index] = state
+        self._clearance.clear()
+        self._regions.pop(sub.target.index, None)
+        self._goals.pop(sub.target.index, None)
+        return True
 
     def clearance(self, sub: ResolvedSubtask):
         from mpahrl.planning.clearance import ClearanceField
@@ -92,7 +132,8 @@ class SubtaskContext:
         from mpahrl.scene.footprint import scene_footprints
 
         held = tuple(sub.target.target.ignore_bodies) if sub.target.type == "place" else ()
-        key = (tuple(sorted(sub.target.articulation_qpos.items())), held)
+        live = self._live.get(sub.index)
+        key = (tuple(sorted(sub.target.articulation_qpos.items())), held, live.digest() if live is not None else None)
         if key not in self._clearance:
             self.set_state(sub)
             fps = scene_footprints(self.twin, exclude=held)
@@ -106,8 +147,9 @@ class SubtaskContext:
 
         k = sub.target.index
         if k not in self._regions:
-            self._regions[k] = load_or_build_region(self.twin, self.layout, self.layout_index, self.task_name, sub.target,
-                                                    cache_dir, cfg, build)
+            self.set_state(sub)
+            self._regions[k] = load_or_build_region(self.twin, self.layout_index, self.task_name, sub.target, cache_dir,
+                                                    cfg, build)
         return self._regions[k]
 
     def start_config(self, sub: ResolvedSubtask):

@@ -66,7 +66,7 @@ def subtask_targets(twin, layout: Layout, task: TaskSpec) -> list[SubtaskTarget]
         elif s.type == "pick":
             for n, v in state.items():
                 twin.set_articulation_qpos(n, [v])
-            p = _object_start(twin, layout, s.object, state)
+            p = object_start(twin, layout, s.object, state)
             out.append(SubtaskTarget(i, "pick", GraspTarget(s.object, "pick", p, (TOP_DOWN, SIDE), (s.object,)), dict(state)))
             held = s.object
         else:  # place
@@ -79,7 +79,7 @@ def subtask_targets(twin, layout: Layout, task: TaskSpec) -> list[SubtaskTarget]
     return out
 
 
-def _object_start(twin, layout: Layout, obj: str, state: dict[str, float]) -> tuple[float, float, float]:
+def object_start(twin, layout: Layout, obj: str, state: dict[str, float]) -> tuple[float, float, float]:
     """Object position at pick time: where it was placed, carried along by an opened drawer."""
     pl = layout.placement(obj)
     p = np.asarray(pl.position, dtype=np.float64)

@@ -1,0 +1,56 @@
+"""A subtask's start state placed in the simulation, and recorded from it into the context.
+
+The chain before the subtask decides it: articulations opened or closed as the earlier
+subtasks left them, objects already placed standing on their goals, objects still in an
+opened drawer carried out with it. The state is set in SAPIEN (every env in ``env_idx``) and
+then read back from env 0 (``sims.scenes.twin_sync``), so that the Drake twin, the region map,
+the spawns and the reference paths are all built for, and hashed by, what the simulation holds.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from mani_skill.utils.structs.pose import Pose
+
+
+def put(obj, env_idx: torch.Tensor, p: torch.Tensor, q: torch.Tensor) -> None:
+    """Set a rigid object's pose (position (3,) or (b, 3), quaternion wxyz) at rest in envs ``env_idx``."""
+    b = len(env_idx)
+    obj.set_pose(Pose.create_from_pq(p=p.expand(b, 3), q=q.expand(b, 4)))
+    obj.set_linear_velocity(torch.zeros((b, 3)))
+    obj.set_angular_velocity(torch.zeros((b, 3)))
+
+
+def place_start_state(env, ctx, sub, env_idx: torch.Tensor) -> bool:
+    """Put envs ``env_idx`` of ``env`` (its scene builder's objects and articulations) in the
+    start state of ``sub`` (the held object is the env's to place, in the hand); when env 0 is
+    among them, record its state in ``ctx``. Returns True when the recorded state changed."""
+    from sims.scenes.subtask_targets import object_start
+    from sims.scenes.twin_sync import read_sim_state
+
+    sb = env.scene_builder
+    b = len(env_idx)
+    state = dict(sub.target.articulation_qpos)
+    with torch.device(env.device):
+        for name, q in state.items():
+            art = sb.articulations[name]
+            art.set_qpos(torch.full((b, 1), float(q)))
+            art.set_qvel(torch.zeros((b, 1)))
+        chain = ctx.task.subtasks[: sub.index]
+        picked = {s.object for s in chain if s.type == "pick"}
+        placed = {s.object for s in chain if s.type == "place"}
+        for o in ctx.task.objects:
+            if o.name == sub.held_object or o.name not in sb.movable_objects:
+                continue
+            obj = sb.movable_objects[o.name]
+            if o.name in placed:
+                p = o.goal_position
+            elif o.name not in picked:  # where it was placed, carried along by an opened drawer
+                p = object_start(ctx.twin, ctx.layout, o.name, state)
+            else:
+                continue
+            put(obj, env_idx, torch.as_tensor(p, dtype=torch.float32), obj.pose.q[env_idx])
+    if 0 not in env_idx.tolist():
+        return False
+    return ctx.record_start_state(sub, read_sim_state(sb.movable_objects, sb.articulations))
