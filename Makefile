@@ -1,6 +1,6 @@
 # The two commands of the README: `make demo` (main job) and `make test` (test-suite).
 # Both run `make setup` first, which is idempotent and takes seconds once done.
-.PHONY: setup demo test bench drake-models clean
+.PHONY: setup demo test lint bench drake-models clean
 
 VENV := .venv
 
@@ -10,8 +10,12 @@ setup:
 demo: setup
 	$(VENV)/bin/mpahrl demo
 
-test: setup
+test: setup lint
 	$(VENV)/bin/python -m pytest -q
+
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 bench: setup
 	$(VENV)/bin/python bench/kinematics.py

@@ -82,14 +82,21 @@ def main() -> None:
     on_off, over_pc = {}, {}
     for name, kw in SUBTASKS.items():
         env_id = f"mpahrl/{name}Subtask-v0"
-        pc, off, on = rates([("PickCube-v1", {"robot_uids": "fetch", "reward_mode": "normalized_dense"}),
-                             (env_id, {"mp_reward": False, "reward_mode": "normalized_dense", **kw}),
-                             (env_id, {"mp_reward": True, "path_dir": args.path_dir, "reward_mode": "normalized_dense", **kw})],
-                            args.steps)
+        pc, off, on = rates(
+            [
+                ("PickCube-v1", {"robot_uids": "fetch", "reward_mode": "normalized_dense"}),
+                (env_id, {"mp_reward": False, "reward_mode": "normalized_dense", **kw}),
+                (env_id, {"mp_reward": True, "path_dir": args.path_dir, "reward_mode": "normalized_dense", **kw}),
+            ],
+            args.steps,
+        )
         out[f"{name.lower()}_pickcube"], out[f"{name.lower()}_mp_off"], out[f"{name.lower()}_mp_on"] = pc, off, on
         on_off[name], over_pc[name] = on / off, off / pc
-        print(f"{env_id}: {off:.0f} steps/s R_MP off, {on:.0f} on (x{on / off:.3f}); PickCube-v1 (fetch) {pc:.0f} "
-              f"(x{off / pc:.2f})", flush=True)
+        print(
+            f"{env_id}: {off:.0f} steps/s R_MP off, {on:.0f} on (x{on / off:.3f}); PickCube-v1 (fetch) {pc:.0f} "
+            f"(x{off / pc:.2f})",
+            flush=True,
+        )
     out["mp_on_over_off"] = min(on_off.values())
     out["env_over_pickcube"] = min(over_pc.values())
     out["mp_on_over_off_per_subtask"] = on_off

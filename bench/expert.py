@@ -49,8 +49,15 @@ def main() -> None:
     out = {}
     for case in args.cases:
         name, kw = CASES[case]
-        env = make_maniskill_env(f"mpahrl/{name}Subtask-v0", obs_mode="state", sim_backend="cpu", render_backend="none",
-                                 reward_mode="normalized_dense", reconfiguration_freq=1, **kw)
+        env = make_maniskill_env(
+            f"mpahrl/{name}Subtask-v0",
+            obs_mode="state",
+            sim_backend="cpu",
+            render_backend="none",
+            reward_mode="normalized_dense",
+            reconfiguration_freq=1,
+            **kw,
+        )
         try:
             rows = [run_expert(env, seed) for seed in range(args.seeds)]
         finally:
@@ -59,8 +66,7 @@ def main() -> None:
         end = sum(r["success_at_end"] for r in rows) / len(rows)
         out[case] = {"success_once": once, "success_at_end": end, "n": len(rows)}
         print(f"{case}: success_once {once:.2f}, success_at_end {end:.2f} over {len(rows)} seeds", flush=True)
-    res = {"per_subtask": out,
-           "min_success_once": min((v["success_once"] for v in out.values()), default=None)}
+    res = {"per_subtask": out, "min_success_once": min((v["success_once"] for v in out.values()), default=None)}
     print(json.dumps(res))
 
 

@@ -37,7 +37,7 @@ def colliding_share(env, region, n: int) -> float:
     import torch
 
     u = env.unwrapped
-    allowed = {u.obj._objs[0].entity} if u.obj is not None else set()
+    allowed = {u.obj._objs[0]} if u.obj is not None else set()
     robot = u._robot_entities
     state = u.get_state_dict()
     rng = np.random.default_rng(0)
@@ -78,25 +78,42 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for case in args.cases:
             name, kw = CASES[case]
-            env = make_maniskill_env(f"mpahrl/{name}Subtask-v0", obs_mode="state", sim_backend="cpu", render_backend="none",
-                                     reward_mode="normalized_dense", region_dir=f"{tmp}/live", spawn_dir=f"{tmp}/spawns",
-                                     n_spawns=8, **kw)
+            env = make_maniskill_env(
+                f"mpahrl/{name}Subtask-v0",
+                obs_mode="state",
+                sim_backend="cpu",
+                render_backend="none",
+                reward_mode="normalized_dense",
+                region_dir=f"{tmp}/live",
+                spawn_dir=f"{tmp}/spawns",
+                n_spawns=8,
+                **kw,
+            )
             try:
                 env.reset(seed=0)
                 u = env.unwrapped
-                planned = SubtaskContext.from_scene(u.scene.sub_scenes[0], u.agent.robot._objs[0], u.layout_index, u.task_name)
+                planned = SubtaskContext.from_scene(
+                    u.scene.sub_scenes[0], u.agent.robot._objs[0], u.layout_index, u.task_name
+                )
                 psub = planned.resolve(u.chain_index)
                 planned.set_state(psub)  # the planned state: no record from the simulation
                 old = load_or_build_region(planned.twin, u.layout_index, u.task_name, psub.target, f"{tmp}/planned")
                 env.reset(seed=0)
-                row = {"planned": colliding_share(env, old, args.members),
-                       "live": colliding_share(env, u.region, args.members), "n": args.members,
-                       "members_planned": int(old.n_poses), "members_live": int(u.region.n_poses)}
+                row = {
+                    "planned": colliding_share(env, old, args.members),
+                    "live": colliding_share(env, u.region, args.members),
+                    "n": args.members,
+                    "members_planned": int(old.n_poses),
+                    "members_live": int(u.region.n_poses),
+                }
             finally:
                 env.close()
             out[case] = row
-            print(f"{case}: colliding share planned-state map {row['planned']:.3f}, live-state map {row['live']:.3f} "
-                  f"({row['members_planned']} / {row['members_live']} members)", flush=True)
+            print(
+                f"{case}: colliding share planned-state map {row['planned']:.3f}, live-state map {row['live']:.3f} "
+                f"({row['members_planned']} / {row['members_live']} members)",
+                flush=True,
+            )
     print(json.dumps(out))
 
 

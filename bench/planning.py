@@ -51,7 +51,11 @@ def problems_for_layout(layout: int, per: int, seed: int):
         sub = ctx.resolve(name)
         region = ctx.region(sub)
         for init in ("standard", "challenging"):
-            mode = "door_compartment" if init == "challenging" and sub.type == "close" and sub.articulation == "fridge" else init
+            mode = (
+                "door_compartment"
+                if init == "challenging" and sub.type == "close" and sub.articulation == "fridge"
+                else init
+            )
             spawns = ctx.spawns(sub, mode, per, rng, region)
             for p in spawns:
                 out.append((f"L{layout}/{name}/{mode}", init, sub, ctx.problem(sub, p, region), region))
@@ -84,15 +88,21 @@ def main() -> None:
             clearance = ctx.clearance(sub)
             for name in args.planners:
                 ctx.set_state(sub)
-                cfg = PlannerConfig(planner=name, seed=args.seed, **({"time_budget": args.budget} if args.budget else {}))
+                cfg = PlannerConfig(
+                    planner=name, seed=args.seed, **({"time_budget": args.budget} if args.budget else {})
+                )
                 t = time.perf_counter()
                 r = plan(ctx.twin, prob, cfg, clearance)
                 dt = time.perf_counter() - t
                 row = {"label": label, "init": init, "ok": r.ok, "s": dt, "feasible": True}
                 if r.ok:
-                    row.update(ratio=r.length / max(r.stats.straight_length, 1e-9), verify_s=r.stats.verify_s,
-                               raw_ratio=r.stats.raw_length / max(r.stats.straight_length, 1e-9),
-                               simplify_s=r.stats.simplify_s, direct=r.stats.base_direct and r.stats.arm_direct)
+                    row.update(
+                        ratio=r.length / max(r.stats.straight_length, 1e-9),
+                        verify_s=r.stats.verify_s,
+                        raw_ratio=r.stats.raw_length / max(r.stats.straight_length, 1e-9),
+                        simplify_s=r.stats.simplify_s,
+                        direct=r.stats.base_direct and r.stats.arm_direct,
+                    )
                 else:
                     row.update(reason=r.reason)
                     row["feasible"] = r.reason not in ("invalid_start",) and not region.empty
@@ -127,13 +137,20 @@ def main() -> None:
             s[f"success_rate_{init}"] = sum(r["ok"] for r in sub) / max(len(sub), 1)
             s[f"median_s_{init}"] = statistics.median(r["s"] for r in sub) if sub else None
         summary[name] = s
-        print(f"{name:12s} success {s['success_rate']:.3f}  median {s['median_s']:.3f} s  p95 {s['p95_s']:.3f} s  "
-              f"length ratio {s['mean_path_length_ratio']:.3f}  verify median {s['verify_median_s']:.3f} s", flush=True)
+        print(
+            f"{name:12s} success {s['success_rate']:.3f}  median {s['median_s']:.3f} s  p95 {s['p95_s']:.3f} s  "
+            f"length ratio {s['mean_path_length_ratio']:.3f}  verify median {s['verify_median_s']:.3f} s",
+            flush=True,
+        )
     default = PlannerConfig().planner
     top = summary.get(default, next(iter(summary.values())))
-    out = {"default_planner": default, "n_problems": n_problems, "budget_s": args.budget or PlannerConfig().time_budget,
-           **{k: top[k] for k in ("success_rate", "median_s", "p95_s", "mean_path_length_ratio", "verify_median_s")},
-           "per_planner": summary}
+    out = {
+        "default_planner": default,
+        "n_problems": n_problems,
+        "budget_s": args.budget or PlannerConfig().time_budget,
+        **{k: top[k] for k in ("success_rate", "median_s", "p95_s", "mean_path_length_ratio", "verify_median_s")},
+        "per_planner": summary,
+    }
     print(json.dumps(out, default=float))
 
 

@@ -60,7 +60,9 @@ def brute_force(twin, target, poses, seed=0):
         if verify(twin, target, q_free):
             feas[i] = True
             continue
-        feas[i] = solve_ik_at_base(twin, target, p, q_seed=q_free, collision=True, restarts=1, seed=seed + i) is not None
+        feas[i] = (
+            solve_ik_at_base(twin, target, p, q_seed=q_free, collision=True, restarts=1, seed=seed + i) is not None
+        )
     return feas, n_ik
 
 
@@ -71,7 +73,9 @@ def main() -> None:
     ap.add_argument("--coarse-xy", type=float, default=0.2)
     ap.add_argument("--coarse-yaw", type=float, default=30.0)
     ap.add_argument("--no-bruteforce", action="store_true", help="time the builds only")
-    ap.add_argument("--targets", nargs="+", default=None, help="subset of object_on_table bowl_in_open_drawer apple_in_open_fridge")
+    ap.add_argument(
+        "--targets", nargs="+", default=None, help="subset of object_on_table bowl_in_open_drawer apple_in_open_fridge"
+    )
     args = ap.parse_args()
     import torch
 
@@ -90,11 +94,16 @@ def main() -> None:
     twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
     th = subtask_targets(twin, L, load_embedded_task(args.layout, "tidy_house"))
     st = subtask_targets(twin, L, load_embedded_task(args.layout, "set_table"))
-    on_table = next(t for t in th if t.type == "pick" and L.placement(t.target.name).receptacle in
-                    ("dining_table", "kitchen_table", "side_table"))
-    chosen = {"object_on_table": on_table,
-              "bowl_in_open_drawer": next(t for t in st if t.type == "pick" and t.target.name == "bowl"),
-              "apple_in_open_fridge": next(t for t in st if t.type == "pick" and t.target.name == "apple")}
+    on_table = next(
+        t
+        for t in th
+        if t.type == "pick" and L.placement(t.target.name).receptacle in ("dining_table", "kitchen_table", "side_table")
+    )
+    chosen = {
+        "object_on_table": on_table,
+        "bowl_in_open_drawer": next(t for t in st if t.type == "pick" and t.target.name == "bowl"),
+        "apple_in_open_fridge": next(t for t in st if t.type == "pick" and t.target.name == "apple"),
+    }
     if args.targets:
         chosen = {k: v for k, v in chosen.items() if k in args.targets}
     cfg = RegionBuildConfig()
@@ -110,7 +119,9 @@ def main() -> None:
         secs = time.perf_counter() - t0
         g = region.grid
         sx, sy = int(round(args.coarse_xy / g.res)), int(round(args.coarse_yaw / math.degrees(g.yaw_res)))
-        ix, iy, ik = np.meshgrid(np.arange(0, g.n_xy, sx), np.arange(0, g.n_xy, sx), np.arange(0, g.n_yaw, sy), indexing="ij")
+        ix, iy, ik = np.meshgrid(
+            np.arange(0, g.n_xy, sx), np.arange(0, g.n_xy, sx), np.arange(0, g.n_yaw, sy), indexing="ij"
+        )
         coarse = np.stack([g.xs()[ix.ravel()], g.ys()[iy.ravel()], g.yaws()[ik.ravel()]], axis=1)
         fast = region.contains(coarse)
         # independent check of every fast coarse pose's stored configuration

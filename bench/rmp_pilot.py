@@ -37,8 +37,15 @@ def make(reward: dict):
     from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
     from mpahrl.robot.sapien_fetch import make_maniskill_env
 
-    env = make_maniskill_env("mpahrl/PickSubtask-v0", task="tidy_house", obs_mode="state", sim_backend="cpu",
-                             render_backend="none", reward_mode="normalized_dense", reward=reward)
+    env = make_maniskill_env(
+        "mpahrl/PickSubtask-v0",
+        task="tidy_house",
+        obs_mode="state",
+        sim_backend="cpu",
+        render_backend="none",
+        reward_mode="normalized_dense",
+        reward=reward,
+    )
     return CPUGymWrapper(env)
 
 
@@ -59,8 +66,16 @@ def run(name: str, reward: dict, steps: int, episodes: int) -> dict:
                 share.append(float(self.locals["infos"][0].get("reward_mp", 0.0)) / r)
             return True
 
-    model = PPO("MlpPolicy", env, n_steps=512, batch_size=128, gamma=0.99, seed=0, verbose=0,
-                policy_kwargs={"net_arch": [256, 256]})
+    model = PPO(
+        "MlpPolicy",
+        env,
+        n_steps=512,
+        batch_size=128,
+        gamma=0.99,
+        seed=0,
+        verbose=0,
+        policy_kwargs={"net_arch": [256, 256]},
+    )
     t0 = time.time()
     model.learn(steps, callback=Share())
     out = {"min_tcp_obj": [], "progress": [], "grasped": []}

@@ -15,9 +15,13 @@ from mpahrl.errors import MpahrlError
 
 
 def _ray_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--ray-address", default=None, metavar="ADDR",
-                   help="run the layouts as Ray tasks (optional extra `.[ray]`): 'local' for a one-machine instance "
-                        "(--jobs CPUs), 'auto' or ray://host:port for a cluster")
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="run the layouts as Ray tasks (optional extra `.[ray]`): 'local' for a one-machine instance "
+        "(--jobs CPUs), 'auto' or ray://host:port for a cluster",
+    )
 
 
 def _positive_int(text: str) -> int:
@@ -53,7 +57,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_check_scene(args: argparse.Namespace) -> int:
     from mpahrl.apps.scenes import format_scene_summary, layouts_from_args, run_check_scene
 
-    summary = run_check_scene(layouts_from_args(args.layout, args.all), args.n, args.seed, progress=not args.json and sys.stderr.isatty())
+    summary = run_check_scene(
+        layouts_from_args(args.layout, args.all), args.n, args.seed, progress=not args.json and sys.stderr.isatty()
+    )
     print(json.dumps(summary, default=float) if args.json else format_scene_summary(summary))
     return 0 if summary["passed"] else 1
 
@@ -81,13 +87,24 @@ def cmd_build_regions(args: argparse.Namespace) -> int:
     from mpahrl.apps.regions import build_regions
 
     layouts = _selected_layouts(args)
-    results = build_regions(layouts, tuple(args.tasks), Path(args.out), args.jobs, not args.no_png, args.only, args.force,
-                            progress=sys.stderr.isatty(), ray_address=args.ray_address)
+    results = build_regions(
+        layouts,
+        tuple(args.tasks),
+        Path(args.out),
+        args.jobs,
+        not args.no_png,
+        args.only,
+        args.force,
+        progress=sys.stderr.isatty(),
+        ray_address=args.ray_address,
+    )
     built = sum(len(r.built) for r in results)
     skipped = sum(len(r.skipped) for r in results)
     secs = [s for r in results for s in r.seconds.values()]
-    print(f"built {built} maps, skipped {skipped} valid ones, in {args.out}"
-          + (f" (median {sorted(secs)[len(secs) // 2]:.1f} s per map)" if secs else ""))
+    print(
+        f"built {built} maps, skipped {skipped} valid ones, in {args.out}"
+        + (f" (median {sorted(secs)[len(secs) // 2]:.1f} s per map)" if secs else "")
+    )
     for r in results:
         for e in r.empty:
             print(f"  empty region: {e}")
@@ -98,7 +115,9 @@ def _planner_config(args: argparse.Namespace):
     from mpahrl.planning.config import PlannerConfig
 
     cfg = PlannerConfig.from_yaml(args.config) if args.config else PlannerConfig()
-    over = {k: v for k, v in (("planner", args.planner), ("time_budget", args.budget), ("seed", args.seed)) if v is not None}
+    over = {
+        k: v for k, v in (("planner", args.planner), ("time_budget", args.budget), ("seed", args.seed)) if v is not None
+    }
     return PlannerConfig.from_dict({**cfg.to_dict(), **over})
 
 
@@ -107,8 +126,16 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     from mpahrl.apps.planning import run_plan
 
-    return run_plan(args.layout, args.task, args.subtask, args.init, args.seed or 0, _planner_config(args),
-                    Path(args.out) if args.out else None, args.json)
+    return run_plan(
+        args.layout,
+        args.task,
+        args.subtask,
+        args.init,
+        args.seed or 0,
+        _planner_config(args),
+        Path(args.out) if args.out else None,
+        args.json,
+    )
 
 
 def cmd_build_paths(args: argparse.Namespace) -> int:
@@ -117,14 +144,26 @@ def cmd_build_paths(args: argparse.Namespace) -> int:
     from mpahrl.apps.planning import build_paths
 
     layouts = _selected_layouts(args)
-    results = build_paths(layouts, tuple(args.tasks), tuple(args.inits), args.per, Path(args.out), _planner_config(args),
-                          args.jobs, tuple(args.subtasks) if args.subtasks else None, progress=sys.stderr.isatty(),
-                          seed=args.seed or 0, ray_address=args.ray_address)
+    results = build_paths(
+        layouts,
+        tuple(args.tasks),
+        tuple(args.inits),
+        args.per,
+        Path(args.out),
+        _planner_config(args),
+        args.jobs,
+        tuple(args.subtasks) if args.subtasks else None,
+        progress=sys.stderr.isatty(),
+        seed=args.seed or 0,
+        ray_address=args.ray_address,
+    )
     built = sum(r.built for r in results)
     skipped = sum(r.skipped for r in results)
     secs = sorted(s for r in results for s in r.seconds)
-    print(f"planned {built} paths, skipped {skipped} current ones, in {args.out}"
-          + (f" (median {secs[len(secs) // 2] * 1e3:.0f} ms per plan)" if secs else ""))
+    print(
+        f"planned {built} paths, skipped {skipped} current ones, in {args.out}"
+        + (f" (median {secs[len(secs) // 2] * 1e3:.0f} ms per plan)" if secs else "")
+    )
     failed = [f for r in results for f in r.failed]
     for f in failed:
         print(f"  failed: {f}")
@@ -137,8 +176,15 @@ def cmd_build_spawns(args: argparse.Namespace) -> int:
     from mpahrl.apps.planning import build_spawn_sets
 
     layouts = _selected_layouts(args)
-    n, problems = build_spawn_sets(layouts, tuple(args.tasks), tuple(args.inits), args.n, Path(args.out) if args.out else None,
-                                   args.seed, progress=sys.stderr.isatty())
+    n, problems = build_spawn_sets(
+        layouts,
+        tuple(args.tasks),
+        tuple(args.inits),
+        args.n,
+        Path(args.out) if args.out else None,
+        args.seed,
+        progress=sys.stderr.isatty(),
+    )
     print(f"{n} spawn sets current" + (f"; {len(problems)} could not be drawn:" if problems else ""))
     for p in problems:
         print(f"  {p}")
@@ -178,7 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mpahrl", description="Motion-planning-augmented hierarchical RL for the Fetch.")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("check-kinematics", help="prove Drake and SAPIEN agree on the Fetch (FK, joints, self-collision)")
+    p = sub.add_parser(
+        "check-kinematics", help="prove Drake and SAPIEN agree on the Fetch (FK, joints, self-collision)"
+    )
     p.add_argument("--n", type=_positive_int, default=1000, help="random configurations (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="sampling seed (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
@@ -190,7 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--layout", type=int, help="embedded layout index")
     g.add_argument("--all", action="store_true", help="every embedded layout")
-    p.add_argument("--n", type=_positive_int, default=300, help="robot configurations per layout (default: %(default)s)")
+    p.add_argument(
+        "--n", type=_positive_int, default=300, help="robot configurations per layout (default: %(default)s)"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=cmd_check_scene)
@@ -239,12 +289,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("build-spawns", help="draw and store the validated spawn sets of the subtask envs")
     _layout_args(p)
     p.add_argument("--inits", nargs="+", default=list(INIT_CHOICES), choices=INIT_CHOICES)
-    p.add_argument("--n", type=_positive_int, default=64, help="spawns per set (the envs' n_spawns; default: %(default)s)")
+    p.add_argument(
+        "--n", type=_positive_int, default=64, help="spawns per set (the envs' n_spawns; default: %(default)s)"
+    )
     p.add_argument("--out", default=None, help="folder (default: outputs/spawns or $MPAHRL_SPAWN_DIR)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_build_spawns)
 
-    p = sub.add_parser("demo", help="the main job on the embedded default (currently: consistency check + scripted Fetch demo)")
+    p = sub.add_parser(
+        "demo", help="the main job on the embedded default (currently: consistency check + scripted Fetch demo)"
+    )
     p.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")
     p.add_argument("--n-check", type=_positive_int, default=200, help="configurations for the kinematics check")
     p.add_argument("--steps", type=_positive_int, default=180, help="control steps of the scripted demo")

@@ -40,13 +40,16 @@ def from_dict(cls: type[T], data: dict[str, Any] | T | None, where: str = "") ->
     if isinstance(data, cls):
         return data
     if not isinstance(data, dict):
-        raise ConfigurationError(f"{where or cls.__name__}: expected a mapping of {cls.__name__} fields, "
-                                 f"got {type(data).__name__}")
+        raise ConfigurationError(
+            f"{where or cls.__name__}: expected a mapping of {cls.__name__} fields, got {type(data).__name__}"
+        )
     types = _field_types(cls)
     unknown = sorted(set(data) - set(types))
     if unknown:
         name = f"{where}.{unknown[0]}" if where else unknown[0]
-        raise ConfigurationError(f"unknown config key {name!r} in {cls.__name__}; known keys: {', '.join(sorted(types))}")
+        raise ConfigurationError(
+            f"unknown config key {name!r} in {cls.__name__}; known keys: {', '.join(sorted(types))}"
+        )
     kw = {}
     for k, v in data.items():
         sub = _dataclass_of(types[k])

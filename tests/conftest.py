@@ -67,9 +67,16 @@ def make_subtask_env(env_cache):
         import sims.envs  # noqa: F401
         from mpahrl.robot.sapien_fetch import make_maniskill_env
 
-        kw = {"region_dir": str(env_cache / "regions"), "spawn_dir": str(env_cache / "spawns"), "region_config": coarse,
-              "n_spawns": 4, "sim_backend": "cpu", **kw}
-        return make_maniskill_env(f"mpahrl/{name}Subtask-v0", obs_mode="state", render_backend="none",
-                                  reward_mode="normalized_dense", **kw)
+        kw = {
+            "region_dir": str(env_cache / "regions"),
+            "spawn_dir": str(env_cache / "spawns"),
+            "region_config": coarse,
+            "n_spawns": 4,
+            "sim_backend": "cpu",
+            **kw,
+        }
+        return make_maniskill_env(
+            f"mpahrl/{name}Subtask-v0", obs_mode="state", render_backend="none", reward_mode="normalized_dense", **kw
+        )
 
     return make

@@ -36,14 +36,24 @@ def test_idle_robot_does_not_pass_the_checks():
 
 
 def test_demo_command_writes_its_outputs(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "mpahrl.cli", "demo", "--out", str(tmp_path), "--n-check", "10"],
-                         capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-m", "mpahrl.cli", "demo", "--out", str(tmp_path), "--n-check", "10"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert "[demo] PASS" in out.stdout
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["passed"] and summary["kinematics"]["passed"]
     assert summary["scene"]["passed"]
     assert summary["region_goal"]["n_poses"] > 1000
-    for name in ("scripted_fetch.png", "camera.png", "layout00.png", "layout00_camera.png", "layout00_region_drawer.png",
-                 "layout00_open_path.png"):
+    for name in (
+        "scripted_fetch.png",
+        "camera.png",
+        "layout00.png",
+        "layout00_camera.png",
+        "layout00_region_drawer.png",
+        "layout00_open_path.png",
+    ):
         assert (tmp_path / name).stat().st_size > 10_000

@@ -17,7 +17,9 @@ from mpahrl.robot.drake_fetch import DrakeFetch, parse_srdf_pairs
 
 
 def _obj_vertices(path: Path) -> np.ndarray:
-    return np.array([[float(x) for x in line.split()[1:4]] for line in path.read_text().splitlines() if line.startswith("v ")])
+    return np.array(
+        [[float(x) for x in line.split()[1:4]] for line in path.read_text().splitlines() if line.startswith("v ")]
+    )
 
 
 def test_collision_hulls_are_never_smaller_than_sapiens(sapien_fetch):
@@ -133,7 +135,9 @@ def test_visuals_load_in_meshcat():
         add_fetch(b.plant(), b.scene_graph())
         b.plant().Finalize()
         meshcat = Meshcat()
-        MeshcatVisualizer.AddToBuilder(b.builder(), b.scene_graph(), meshcat, MeshcatVisualizerParams(role=Role.kIllustration))
+        MeshcatVisualizer.AddToBuilder(
+            b.builder(), b.scene_graph(), meshcat, MeshcatVisualizerParams(role=Role.kIllustration)
+        )
         diagram = b.Build()
         diagram.ForcedPublish(diagram.CreateDefaultContext())
         html = meshcat.StaticHtml()

@@ -66,8 +66,14 @@ def test_rest_keyframe_is_maniskills():
 def test_action_layout_matches_maniskill_controller():
     from mpahrl.robot.sapien_fetch import make_maniskill_env
 
-    env = make_maniskill_env("Empty-v1", robot_uids="fetch", obs_mode="state", control_mode="pd_joint_delta_pos",
-                             sim_backend="cpu", render_backend="none")
+    env = make_maniskill_env(
+        "Empty-v1",
+        robot_uids="fetch",
+        obs_mode="state",
+        control_mode="pd_joint_delta_pos",
+        sim_backend="cpu",
+        render_backend="none",
+    )
     try:
         assert env.action_space.shape == (ACTION_LAYOUT.dim,)
         ctrl = env.unwrapped.agent.controller.controllers

@@ -39,7 +39,9 @@ def test_checker_passes_on_the_generated_model(drake_fetch, sapien_fetch):
 
 def test_joint_origin_moved_by_1mm_is_caught(model_copy, sapien_fetch):
     urdf = _perturb(model_copy, "elbow_flex_joint", "origin", "0.134 0 0")  # 0.133 -> 0.134
-    r = check_kinematics(KinematicsCheckConfig(n=20, self_collision=False), drake=DrakeFetch(urdf=urdf), sapien=sapien_fetch)
+    r = check_kinematics(
+        KinematicsCheckConfig(n=20, self_collision=False), drake=DrakeFetch(urdf=urdf), sapien=sapien_fetch
+    )
     assert not r.passed
     assert r.max_pos_err_m == pytest.approx(1e-3, rel=0.05)
     kinds = {d.kind for d in r.disagreements}
@@ -49,11 +51,19 @@ def test_joint_origin_moved_by_1mm_is_caught(model_copy, sapien_fetch):
 
 def test_flipped_axis_is_caught(model_copy, sapien_fetch):
     urdf = _perturb(model_copy, "shoulder_lift_joint", "axis", "0 -1 0")
-    r = check_kinematics(KinematicsCheckConfig(n=20, self_collision=False), drake=DrakeFetch(urdf=urdf), sapien=sapien_fetch)
+    r = check_kinematics(
+        KinematicsCheckConfig(n=20, self_collision=False), drake=DrakeFetch(urdf=urdf), sapien=sapien_fetch
+    )
     assert not r.passed
     flagged = {d.detail.split(":")[0] for d in r.disagreements if d.kind == "joint_axis"}
     assert "shoulder_lift_joint" in flagged
-    upstream = {"root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint", "torso_lift_joint", "shoulder_pan_joint"}
+    upstream = {
+        "root_x_axis_joint",
+        "root_y_axis_joint",
+        "root_z_rotation_joint",
+        "torso_lift_joint",
+        "shoulder_pan_joint",
+    }
     assert not flagged & upstream  # only the flipped joint and what hangs below it
 
 
@@ -68,7 +78,9 @@ def test_quat_angle_is_precise_near_zero():
 
 def test_cli_json_on_1000_configurations():
     """The issue's acceptance command: exits 0 with errors <= 1e-5."""
-    out = subprocess.run([*MPAHRL, "check-kinematics", "--n", "1000", "--json"], capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [*MPAHRL, "check-kinematics", "--n", "1000", "--json"], capture_output=True, text=True, timeout=600
+    )
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     data = json.loads(out.stdout.strip().splitlines()[-1])
     for key in ("max_pos_err_m", "max_rot_err_rad", "n_configs", "self_collision_agreement", "disagreements"):
@@ -78,8 +90,12 @@ def test_cli_json_on_1000_configurations():
 
 def test_cli_failure_prints_a_readable_diff(model_copy):
     urdf = _perturb(model_copy, "wrist_flex_joint", "origin", "0.1255 0 0")
-    out = subprocess.run([*MPAHRL, "check-kinematics", "--n", "5", "--no-self-collision", "--drake-urdf", str(urdf)],
-                         capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [*MPAHRL, "check-kinematics", "--n", "5", "--no-self-collision", "--drake-urdf", str(urdf)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 1
     assert "fk_position" in out.stdout and "FAIL" in out.stdout
 

@@ -7,7 +7,6 @@ import subprocess
 import sys
 from dataclasses import asdict
 
-import numpy as np
 import pytest
 
 from mpahrl.errors import ConfigurationError
@@ -66,8 +65,14 @@ def test_objects_are_graspable_and_plausible():
     assert len(TIDY_ITEMS) >= 5 and {"bowl", "apple"} <= {o.name for o in OBJECTS}
     for o in OBJECTS:
         d = o.dims
-        grasp_width = {"box": lambda: min(2 * d[0], 2 * d[1]), "sphere": lambda: 2 * d[0], "cylinder": lambda: 2 * d[0],
-                       "mug": lambda: 2 * d[0], "bottle": lambda: 2 * d[2], "bowl": lambda: d[2]}[o.shape]()
+        grasp_width = {
+            "box": lambda: min(2 * d[0], 2 * d[1]),
+            "sphere": lambda: 2 * d[0],
+            "cylinder": lambda: 2 * d[0],
+            "mug": lambda: 2 * d[0],
+            "bottle": lambda: 2 * d[2],
+            "bowl": lambda: d[2],
+        }[o.shape]()
         assert grasp_width < FINGER_OPENING * 0.95, o.name
         assert 0.05 <= o.mass <= 1.0, o.name
         assert o.category

@@ -83,7 +83,9 @@ def test_sync_attaches_the_held_object_with_the_real_grasp(make_subtask_env):
         for _ in range(5):  # drive a little: the held object settles in the fingers
             env.step(a)
         sb = u.scene_builder
-        sync_twin(u.ctx.twin, read_sim_state(sb.movable_objects, sb.articulations, u.agent.robot), held=u.sub.held_object)
+        sync_twin(
+            u.ctx.twin, read_sim_state(sb.movable_objects, sb.articulations, u.agent.robot), held=u.sub.held_object
+        )
         twin = u.ctx.twin
         X_WG = u.agent.tcp.pose.to_transformation_matrix()[0].numpy()
         X_WO = u.obj.pose.to_transformation_matrix()[0].numpy()
@@ -97,7 +99,11 @@ def test_sync_attaches_the_held_object_with_the_real_grasp(make_subtask_env):
         assert not np.allclose(moved, X_WO[:3, 3], atol=0.05)
         for name, art in sb.articulations.items():
             j = twin.articulations[name]["joints"][0][1]
-            v = j.get_translation(twin.plant_context) if j.type_name() == "prismatic" else j.get_angle(twin.plant_context)
+            v = (
+                j.get_translation(twin.plant_context)
+                if j.type_name() == "prismatic"
+                else j.get_angle(twin.plant_context)
+            )
             assert abs(v - float(art.get_qpos()[0, 0])) < 1e-6
     finally:
         u.ctx.twin.detach()

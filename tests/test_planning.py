@@ -50,8 +50,16 @@ def _spawns(ctx, sub, region, init, n=2, seed=0):
     return ctx.spawns(sub, init, n, np.random.default_rng(seed), region)
 
 
-@pytest.mark.parametrize("name,init", [("pick", "standard"), ("pick", "challenging"), ("close:1", "door_compartment"),
-                                       ("place", "challenging"), ("navigate:3", "standard")])
+@pytest.mark.parametrize(
+    "name,init",
+    [
+        ("pick", "standard"),
+        ("pick", "challenging"),
+        ("close:1", "door_compartment"),
+        ("place", "challenging"),
+        ("navigate:3", "standard"),
+    ],
+)
 def test_paths_are_collision_free_and_connect_start_to_goal(planning0, name, init):
     env, ctx, subs, regions = planning0
     sub, region = subs[name], regions[name]
@@ -106,7 +114,9 @@ def test_paths_replayed_in_sapien_touch_nothing(planning0):
             probe = SapienSceneProbe.of_env(env)
             allowed = set(sub.target.target.ignore_bodies)
             for q in r.densify(0.03).waypoints:
-                hits = {k: s for k, s in probe.contacts(q).items() if s < -1e-4 and not (k[0] in grip and k[1] in allowed)}
+                hits = {
+                    k: s for k, s in probe.contacts(q).items() if s < -1e-4 and not (k[0] in grip and k[1] in allowed)
+                }
                 assert not hits, f"{name}: SAPIEN contacts {hits} at {q.round(3)}"
         finally:
             for a in sub.target.articulation_qpos:
@@ -135,7 +145,9 @@ def test_infeasible_goal_fails_fast_with_a_reason(planning0):
     r = plan(ctx.twin, PlanningProblem(prob.start_q, inside_wall, name="wall"), PlannerConfig(), ctx.clearance(sub))
     assert isinstance(r, PlanningFailure) and not r.ok
     assert r.reason == "infeasible_goal" and "collision-free" in r.message
-    assert time.perf_counter() - t < 0.5 * PlannerConfig().time_budget  # rejected up front, not by running out the budget
+    assert (
+        time.perf_counter() - t < 0.5 * PlannerConfig().time_budget
+    )  # rejected up front, not by running out the budget
     with pytest.raises(Exception, match="infeasible_goal"):
         r.raise_error()
     bad_start = prob.start_q.copy()
@@ -144,7 +156,9 @@ def test_infeasible_goal_fails_fast_with_a_reason(planning0):
     assert r.reason == "invalid_start"
     nan = prob.start_q.copy()
     nan[5] = np.nan
-    assert plan(ctx.twin, PlanningProblem(nan, prob.goal_q), PlannerConfig(), ctx.clearance(sub)).reason == "invalid_start"
+    assert (
+        plan(ctx.twin, PlanningProblem(nan, prob.goal_q), PlannerConfig(), ctx.clearance(sub)).reason == "invalid_start"
+    )
 
 
 def test_close_of_a_door_plans_to_goals_from_which_the_base_can_orbit_the_hinge(planning0):
@@ -157,7 +171,9 @@ def test_close_of_a_door_plans_to_goals_from_which_the_base_can_orbit_the_hinge(
     assert 0 < len(goals) < len(region.q)
     hinge, sign = hinge_of(ctx.layout, sub.articulation)
     bearing = np.arctan2(goals[:, 1] - hinge[1], goals[:, 0] - hinge[0])
-    assert np.all(np.abs((goals[:, 2] - bearing) % math.pi - math.pi / 2) < ORBIT_HEADING_TOL)  # lateral axis at the hinge
+    assert np.all(
+        np.abs((goals[:, 2] - bearing) % math.pi - math.pi / 2) < ORBIT_HEADING_TOL
+    )  # lateral axis at the hinge
     # other subtasks plan to every member of their region
     assert len(ctx.goal_configurations(subs["pick"], regions["pick"])) == len(regions["pick"].q)
     # an obstacle on a goal's arc (half way through the door's closing) rules that goal out
@@ -227,8 +243,15 @@ def test_two_d_prefilters_are_sound(planning0):
         q0, _ = ctx.start_config(sub)
         with ctx.carrying(sub, q0, None):
             ctx.twin.set_robot_q(q0, validate=False)
-            v = ConfigValidity(ctx.twin, q0, np.arange(3), ctx.clearance(sub), robot_discs(ctx.twin),
-                               ctx.twin.upright_box_slices(BASE_SLICE_Z), BASE_INSCRIBED_RADIUS)
+            v = ConfigValidity(
+                ctx.twin,
+                q0,
+                np.arange(3),
+                ctx.clearance(sub),
+                robot_discs(ctx.twin),
+                ctx.twin.upright_box_slices(BASE_SLICE_Z),
+                BASE_INSCRIBED_RADIUS,
+            )
             rng = np.random.default_rng(1)
             n_free = n_blocked = 0
             for _ in range(600):
@@ -274,7 +297,12 @@ def test_reference_path_storage_roundtrip_and_format(tmp_path, spec):
     assert back.meta["note"] == "x"
     with pytest.raises(PlanningError, match="finite"):
         ReferencePath(np.full((2, 15), np.nan), spec.indices(PLANNING_JOINTS))
-    np.savez(tmp_path / "old.npz", waypoints=q, planning_index=spec.indices(PLANNING_JOINTS), meta=np.array('{"format": "x"}'))
+    np.savez(
+        tmp_path / "old.npz",
+        waypoints=q,
+        planning_index=spec.indices(PLANNING_JOINTS),
+        meta=np.array('{"format": "x"}'),
+    )
     with pytest.raises(PlanningError, match="build-paths"):
         ReferencePath.load(tmp_path / "old.npz")
 
@@ -295,9 +323,22 @@ def _screenshot(html: Path, shot: Path, profile: Path, tries: int = 2, timeout: 
     import os
     import signal
 
-    cmd = [_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
-           "--enable-unsafe-swiftshader", "--enable-logging=stderr", "--v=0", "--virtual-time-budget=8000",
-           "--no-first-run", f"--user-data-dir={profile}", "--window-size=640,480", f"--screenshot={shot}", html.as_uri()]
+    cmd = [
+        _chromium(),
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--enable-logging=stderr",
+        "--v=0",
+        "--virtual-time-budget=8000",
+        "--no-first-run",
+        f"--user-data-dir={profile}",
+        "--window-size=640,480",
+        f"--screenshot={shot}",
+        html.as_uri(),
+    ]
     for _ in range(tries):
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
         try:
@@ -316,8 +357,13 @@ def test_cli_plan_writes_stats_png_and_an_html_page_that_renders(tmp_path):
     out = tmp_path / "plan"
     # a coarse map in the cache makes the CLI skip the full build
     _build_coarse_map(tmp_path / "regions", 0, "set_table", "open")
-    p = subprocess.run([*MPAHRL, "plan", "--layout", "0", "--subtask", "open", "--init", "challenging", "--json",
-                        "--out", str(out)], capture_output=True, text=True, env=env, timeout=600)
+    p = subprocess.run(
+        [*MPAHRL, "plan", "--layout", "0", "--subtask", "open", "--init", "challenging", "--json", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr[-2000:]
     rep = json.loads(p.stdout.strip().splitlines()[-1])
     assert rep["ok"] and rep["stats"]["total_s"] > 0 and rep["n_waypoints"] >= 2
@@ -337,17 +383,25 @@ def test_cli_plan_writes_stats_png_and_an_html_page_that_renders(tmp_path):
 
 
 def test_cli_plan_bad_input_is_a_clear_error(tmp_path):
-    p = subprocess.run([*MPAHRL, "plan", "--layout", "0", "--subtask", "fly"], capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [*MPAHRL, "plan", "--layout", "0", "--subtask", "fly"], capture_output=True, text=True, timeout=300
+    )
     assert p.returncode == 2 and "unknown subtask type 'fly'" in p.stderr and "Traceback" not in p.stderr
-    p = subprocess.run([*MPAHRL, "plan", "--layout", "0", "--subtask", "pick", "--init", "door_compartment"],
-                       capture_output=True, text=True, timeout=300)
+    p = subprocess.run(
+        [*MPAHRL, "plan", "--layout", "0", "--subtask", "pick", "--init", "door_compartment"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == 2 and "door_compartment" in p.stderr and "Traceback" not in p.stderr
 
 
 def _build_coarse_map(cache: Path, layout: int, task: str, name: str) -> None:
-    code = ("import sys; from mpahrl.apps.planning import open_context; from mpahrl.region_goal.builder import RegionBuildConfig\n"
-            f"env, ctx = open_context({layout}, {task!r}); sub = ctx.resolve({name!r})\n"
-            f"ctx.region(sub, {str(cache)!r}, cfg=RegionBuildConfig(res=0.1, n_yaw=18)); env.close()")
+    code = (
+        "import sys; from mpahrl.apps.planning import open_context; from mpahrl.region_goal.builder import RegionBuildConfig\n"
+        f"env, ctx = open_context({layout}, {task!r}); sub = ctx.resolve({name!r})\n"
+        f"ctx.region(sub, {str(cache)!r}, cfg=RegionBuildConfig(res=0.1, n_yaw=18)); env.close()"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=600, capture_output=True)
 
 
@@ -357,8 +411,23 @@ def test_build_paths_resumes_and_rejects_stale_paths(tmp_path):
     env = {**os.environ, "MPAHRL_REGION_DIR": str(tmp_path / "regions"), "MPAHRL_SPAWN_DIR": str(tmp_path / "spawns")}
     _build_coarse_map(tmp_path / "regions", 0, "set_table", "pick")
     out = tmp_path / "paths"
-    args = [*MPAHRL, "build-paths", "--layout", "0", "--tasks", "set_table", "--subtasks", "pick",
-            "--inits", "standard", "challenging", "--per", "2", "--out", str(out)]
+    args = [
+        *MPAHRL,
+        "build-paths",
+        "--layout",
+        "0",
+        "--tasks",
+        "set_table",
+        "--subtasks",
+        "pick",
+        "--inits",
+        "standard",
+        "challenging",
+        "--per",
+        "2",
+        "--out",
+        str(out),
+    ]
     p = subprocess.run(args, capture_output=True, text=True, env=env, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]
     files = sorted(out.rglob("*.npz"))
@@ -401,7 +470,8 @@ def test_turn_drive_turn_is_differential_and_avoids_a_blocked_turn():
     assert ok and is_differential(dd)
     assert all(sweeps_blocked_yaw(a, b) for a, b in zip(dd[:-1], dd[1:]))
     assert np.allclose(dd[-1][:2], holonomic[-1][:2])
-    assert math.isclose((dd[-1][2] - holonomic[-1][2]) % (2 * math.pi), 0.0, abs_tol=1e-9) or \
-        math.isclose((dd[-1][2] - holonomic[-1][2]) % (2 * math.pi), 2 * math.pi, abs_tol=1e-9)
+    assert math.isclose((dd[-1][2] - holonomic[-1][2]) % (2 * math.pi), 0.0, abs_tol=1e-9) or math.isclose(
+        (dd[-1][2] - holonomic[-1][2]) % (2 * math.pi), 2 * math.pi, abs_tol=1e-9
+    )
     _, ok = turn_drive_turn(holonomic, edge_ok=lambda a, b: False)  # nothing passes: flagged
     assert not ok

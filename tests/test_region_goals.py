@@ -129,18 +129,25 @@ def test_arm_ball_prefilter_is_sound_against_drake(scene0):
     from sims.scenes.task_gen import load_embedded_task
 
     env, twin, L = scene0
-    sub = next(s for s in subtask_targets(twin, L, load_embedded_task(0, "set_table")) if s.type == "pick" and s.target.name == "apple")
+    sub = next(
+        s
+        for s in subtask_targets(twin, L, load_embedded_task(0, "set_table"))
+        if s.type == "pick" and s.target.name == "apple"
+    )
     reset_state(twin, L)
     apply_start_state(twin, sub)
     chain, spec = ArmChain(twin.spec), twin.spec
     balls = ArmSpheres.from_twin(twin, chain)
     assert len(balls.radius) >= 20 and set(balls.link.tolist()) == set(range(9))
-    grid = ObstacleDistanceGrid.from_twin(twin, sub.target.position[:2], 1.7, exclude_bodies=sub.target.ignore_bodies,
-                                          robot_geometries=balls.geometries)
+    grid = ObstacleDistanceGrid.from_twin(
+        twin, sub.target.position[:2], 1.7, exclude_bodies=sub.target.ignore_bodies, robot_geometries=balls.geometries
+    )
     rng = np.random.default_rng(11)
     n = 1500
     tp = sub.target.p
-    base = np.stack([tp[0] + rng.uniform(-1.3, 1.3, n), tp[1] + rng.uniform(-1.3, 1.3, n), rng.uniform(-math.pi, math.pi, n)], 1)
+    base = np.stack(
+        [tp[0] + rng.uniform(-1.3, 1.3, n), tp[1] + rng.uniform(-1.3, 1.3, n), rng.uniform(-math.pi, math.pi, n)], 1
+    )
     lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
     hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
     qa = rng.uniform(lo, hi, (n, 8))
@@ -156,7 +163,9 @@ def test_arm_ball_prefilter_is_sound_against_drake(scene0):
             for k, name in enumerate(names):
                 X = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin.plant.GetBodyByName(name, twin.robot))
                 sel = balls.link == k
-                np.testing.assert_allclose(balls.center[sel] @ X.rotation().matrix().T + X.translation(), W[i, sel], atol=1e-9)
+                np.testing.assert_allclose(
+                    balls.center[sel] @ X.rotation().matrix().T + X.translation(), W[i, sel], atol=1e-9
+                )
         if hit[i]:
             with twin.allow_gripper_contact(sub.target.ignore_bodies):
                 assert twin.has_collisions(), f"state {i}: proven colliding but Drake finds no collision"
@@ -184,11 +193,15 @@ def test_membership_and_distance_numpy_and_torch(drawer_region):
 
 def test_unreachable_targets_give_empty_regions_with_a_reason(scene0):
     _, twin, L = scene0
-    high = build_region(twin, GraspTarget("ceiling", "pick", (2.0, 3.0, 2.4), (TOP_DOWN, SIDE)), RegionBuildConfig(half_size=1.0))
+    high = build_region(
+        twin, GraspTarget("ceiling", "pick", (2.0, 3.0, 2.4), (TOP_DOWN, SIDE)), RegionBuildConfig(half_size=1.0)
+    )
     assert high.empty and "out of the arm's reach" in high.reason
     counter = L.fixture("kitchen_counter")
     inside = counter.to_world([-0.1, -0.6, 0.45])  # inside the counter's cabinet block
-    buried = build_region(twin, GraspTarget("buried", "pick", tuple(inside), (TOP_DOWN, SIDE)), RegionBuildConfig(half_size=1.0))
+    buried = build_region(
+        twin, GraspTarget("buried", "pick", tuple(inside), (TOP_DOWN, SIDE)), RegionBuildConfig(half_size=1.0)
+    )
     assert buried.empty and "in collision" in buried.reason
     with pytest.raises(Exception, match="empty region"):
         buried.sample(1, np.random.default_rng(0))
@@ -234,14 +247,16 @@ def test_builds_are_bit_identical_and_a_killed_build_resumes(tmp_path):
     killed after its first map and resumed: both give the same bits."""
     args = ["build-regions", "--layout", "2", "--tasks", "set_table", "--no-png", "--only", "open"]
     a, b = tmp_path / "a", tmp_path / "b"
-    out = subprocess.run([*MPAHRL, *args, "--out", str(a), "--ray-address", "local"], capture_output=True, text=True,
-                         timeout=900)
+    out = subprocess.run(
+        [*MPAHRL, *args, "--out", str(a), "--ray-address", "local"], capture_output=True, text=True, timeout=900
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     maps = sorted(a.rglob("*.npz"))
     assert len(maps) == 2  # open drawer, open fridge
     # a second build in another process, killed as soon as its first map lands, then resumed
-    proc = subprocess.Popen([*MPAHRL, *args, "--out", str(b)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        [*MPAHRL, *args, "--out", str(b)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     deadline = time.time() + 600
     while time.time() < deadline and not list(b.rglob("*.npz")):
         time.sleep(0.2)

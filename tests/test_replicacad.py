@@ -37,7 +37,12 @@ def test_the_env_fails_cleanly_without_assets(tmp_path):
         "except AssetMissingError as e:\n"
         "    print('OK', e)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
-                         env={**__import__("os").environ, "MS_ASSET_DIR": str(tmp_path)})
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**__import__("os").environ, "MS_ASSET_DIR": str(tmp_path)},
+    )
     assert out.stdout.startswith("OK"), out.stdout + out.stderr
     assert str(tmp_path) in out.stdout and "download_asset ReplicaCAD" in out.stdout

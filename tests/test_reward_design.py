@@ -10,8 +10,13 @@ import pytest
 
 GAMMA = 0.99
 MARGIN = 1.5
-CASES = [("Navigate", {"init": "challenging"}, 0), ("Pick", {"task": "tidy_house"}, 1), ("Place", {"target": 1}, 1),
-         ("Open", {}, 1), ("Close", {}, 0)]
+CASES = [
+    ("Navigate", {"init": "challenging"}, 0),
+    ("Pick", {"task": "tidy_house"}, 1),
+    ("Place", {"target": 1}, 1),
+    ("Open", {}, 1),
+    ("Close", {}, 0),
+]
 
 
 @pytest.mark.parametrize("name,kw,seed", CASES, ids=[c[0] for c in CASES])
@@ -22,8 +27,15 @@ def test_the_experts_return_beats_loitering_and_random(name, kw, seed):
     from sims.envs.scripted_expert import ScriptedExpert
     from sims.policies import RandomPolicy, ZeroPolicy, run_episode
 
-    env = make_maniskill_env(f"mpahrl/{name}Subtask-v0", obs_mode="state", sim_backend="cpu", render_backend="none",
-                             reward_mode="normalized_dense", rules={"discount": GAMMA}, **kw)
+    env = make_maniskill_env(
+        f"mpahrl/{name}Subtask-v0",
+        obs_mode="state",
+        sim_backend="cpu",
+        render_backend="none",
+        reward_mode="normalized_dense",
+        rules={"discount": GAMMA},
+        **kw,
+    )
     try:
         expert = run_episode(env, ScriptedExpert(load_fetch_spec()), seed, GAMMA)
         zero = run_episode(env, ZeroPolicy(), seed, GAMMA)

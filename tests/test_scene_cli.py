@@ -10,7 +10,9 @@ MPAHRL = [sys.executable, "-m", "mpahrl.cli"]
 
 
 def test_check_scene_json():
-    out = subprocess.run([*MPAHRL, "check-scene", "--layout", "1", "--n", "100", "--json"], capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [*MPAHRL, "check-scene", "--layout", "1", "--n", "100", "--json"], capture_output=True, text=True, timeout=600
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     data = json.loads(out.stdout.strip().splitlines()[-1])
     for key in ("layouts", "n_configs", "agreement", "disagreements"):
@@ -19,8 +21,12 @@ def test_check_scene_json():
 
 
 def test_show_scene_writes_map_and_camera(tmp_path):
-    out = subprocess.run([*MPAHRL, "show-scene", "--layout", "5", "--out", str(tmp_path / "m.png"), "--camera"],
-                         capture_output=True, text=True, timeout=600)
+    out = subprocess.run(
+        [*MPAHRL, "show-scene", "--layout", "5", "--out", str(tmp_path / "m.png"), "--camera"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     for name in ("m.png", "m_camera.png"):
         assert (tmp_path / name).stat().st_size > 20_000

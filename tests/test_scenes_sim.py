@@ -44,6 +44,7 @@ def test_articulations_move_through_their_full_range(env0, name, force_axis):
     px = env0.unwrapped.scene.px
     saved = px.pack()
     try:
+
         def push(sign):
             if force_axis == "prismatic":
                 axis = art.get_active_joints()[0].get_global_pose().to_transformation_matrix()[:3, 0]
@@ -140,7 +141,9 @@ def test_check_scene_catches_a_twin_that_disagrees(env0):
     twin.set_articulation_qpos("kitchen_counter", [0.4])
     counter = make_layout(0).fixture("kitchen_counter")
     x0, y0, x1, y1 = counter.world_rect(0.3, -0.6, 1.1, 0.6)  # the floor in front of the drawer
-    r = check_scene(env0, "layout00-broken", (x0, y0, x1, y1), SceneCheckConfig(n=150, arm_random_fraction=0.0), twin=twin)
+    r = check_scene(
+        env0, "layout00-broken", (x0, y0, x1, y1), SceneCheckConfig(n=150, arm_random_fraction=0.0), twin=twin
+    )
     assert r.n_disagreements > 0 and r.agreement_outside_band < 0.99
     good = check_scene(env0, "layout00", (x0, y0, x1, y1), SceneCheckConfig(n=150, arm_random_fraction=0.0))
     assert good.agreement_outside_band == 1.0

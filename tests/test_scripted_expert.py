@@ -6,19 +6,36 @@ from __future__ import annotations
 
 import pytest
 
-CASES = [("Navigate", {}, 0), ("Pick", {"task": "tidy_house"}, 1), ("Place", {"target": 1}, 1), ("Open", {}, 1),
-         ("Place", {"task": "tidy_house"}, 1), ("Close", {}, 0), ("Open", {"target": 1}, 0),
-         ("Pick", {"target": 1}, 0), ("Close", {"target": 1}, 1), ("Open", {"target": 1}, 5)]
+CASES = [
+    ("Navigate", {}, 0),
+    ("Pick", {"task": "tidy_house"}, 1),
+    ("Place", {"target": 1}, 1),
+    ("Open", {}, 1),
+    ("Place", {"task": "tidy_house"}, 1),
+    ("Close", {}, 0),
+    ("Open", {"target": 1}, 0),
+    ("Pick", {"target": 1}, 0),
+    ("Close", {"target": 1}, 1),
+    ("Open", {"target": 1}, 5),
+]
 
 
-@pytest.mark.parametrize("name,kw,seed", CASES, ids=[f"{n}-{k.get('task', 'set_table')}-{k.get('target', 0)}-seed{s}" for n, k, s in CASES])
+@pytest.mark.parametrize(
+    "name,kw,seed", CASES, ids=[f"{n}-{k.get('task', 'set_table')}-{k.get('target', 0)}-seed{s}" for n, k, s in CASES]
+)
 def test_expert_succeeds_on_a_fixed_seed(name, kw, seed):
     import sims.envs  # noqa: F401
     from mpahrl.robot.sapien_fetch import make_maniskill_env
     from sims.envs.scripted_expert import run_expert
 
-    env = make_maniskill_env(f"mpahrl/{name}Subtask-v0", obs_mode="state", sim_backend="cpu", render_backend="none",
-                             reward_mode="normalized_dense", **kw)
+    env = make_maniskill_env(
+        f"mpahrl/{name}Subtask-v0",
+        obs_mode="state",
+        sim_backend="cpu",
+        render_backend="none",
+        reward_mode="normalized_dense",
+        **kw,
+    )
     try:
         r = run_expert(env, seed)
     finally:
@@ -31,8 +48,14 @@ def test_random_actions_do_not_succeed_where_the_expert_does():
     import sims.envs  # noqa: F401
     from mpahrl.robot.sapien_fetch import make_maniskill_env
 
-    env = make_maniskill_env("mpahrl/PickSubtask-v0", task="tidy_house", obs_mode="state", sim_backend="cpu",
-                             render_backend="none", reward_mode="normalized_dense")
+    env = make_maniskill_env(
+        "mpahrl/PickSubtask-v0",
+        task="tidy_house",
+        obs_mode="state",
+        sim_backend="cpu",
+        render_backend="none",
+        reward_mode="normalized_dense",
+    )
     try:
         env.reset(seed=1)
         env.action_space.seed(1)

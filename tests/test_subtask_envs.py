@@ -12,8 +12,14 @@ import torch
 
 from mpahrl.errors import ConfigurationError
 
-CASES = [("Pick", {}), ("Place", {"target": 1}), ("Open", {}), ("Close", {"target": 1, "init": "door_compartment"}),
-         ("Navigate", {}), ("Pick", {"init": "challenging", "task": "tidy_house"})]
+CASES = [
+    ("Pick", {}),
+    ("Place", {"target": 1}),
+    ("Open", {}),
+    ("Close", {"target": 1, "init": "door_compartment"}),
+    ("Navigate", {}),
+    ("Pick", {"init": "challenging", "task": "tidy_house"}),
+]
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +27,9 @@ def make_env(make_subtask_env):
     return make_subtask_env
 
 
-@pytest.mark.parametrize("name,kw", CASES, ids=[f"{n}-{k.get('init', 'standard')}-{k.get('task', 'set_table')}" for n, k in CASES])
+@pytest.mark.parametrize(
+    "name,kw", CASES, ids=[f"{n}-{k.get('init', 'standard')}-{k.get('task', 'set_table')}" for n, k in CASES]
+)
 def test_env_runs_200_random_steps_without_nan_and_does_not_succeed(make_env, name, kw):
     env = make_env(name, **kw)
     try:
@@ -102,9 +110,16 @@ def test_mp_reward_switch(make_env):
         off.close()
 
 
-@pytest.mark.parametrize("kw,match", [({"layout": 12}, "unknown layout"), ({"task": "cook"}, "unknown task"),
-                                      ({"init": "sideways"}, "unknown init mode"), ({"target": 7}, "target must be"),
-                                      ({"goal_mode": "circle"}, "goal_mode")])
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        ({"layout": 12}, "unknown layout"),
+        ({"task": "cook"}, "unknown task"),
+        ({"init": "sideways"}, "unknown init mode"),
+        ({"target": 7}, "target must be"),
+        ({"goal_mode": "circle"}, "goal_mode"),
+    ],
+)
 def test_bad_env_kwargs_fail_clearly(make_env, kw, match):
     with pytest.raises(ConfigurationError, match=match):
         make_env("Pick", **kw)
@@ -211,8 +226,10 @@ def test_native_step_equals_the_torch_ops():
 
     _need_kernel()
     rng = np.random.default_rng(0)
-    paths = [ReferencePath(np.cumsum(rng.normal(0, 0.03, (k, 11)), axis=0) + np.eye(11)[2] * 3.0, list(range(11)))
-             for k in (40, 90, 260)]
+    paths = [
+        ReferencePath(np.cumsum(rng.normal(0, 0.03, (k, 11)), axis=0) + np.eye(11)[2] * 3.0, list(range(11)))
+        for k in (40, 90, 260)
+    ]
     dense = [torch.as_tensor(p.densify(0.05).planning_q, dtype=torch.float32) for p in paths]
     fast, ref = PathTracker(3, "cpu", native=True), PathTracker(3, "cpu", native=False)
     for t in (fast, ref):
@@ -221,7 +238,9 @@ def test_native_step_equals_the_torch_ops():
         if i == 100:
             for t in (fast, ref):
                 t.set_paths(torch.tensor([1]), [paths[1]])
-        q = torch.stack([d[min(i // 2, len(d) - 1)] for d in dense]) + torch.as_tensor(rng.normal(0, 0.05, (3, 11)), dtype=torch.float32)
+        q = torch.stack([d[min(i // 2, len(d) - 1)] for d in dense]) + torch.as_tensor(
+            rng.normal(0, 0.05, (3, 11)), dtype=torch.float32
+        )
         q[:, 2] += float(rng.choice([0.0, 2 * np.pi, -2 * np.pi]))
         a, b = fast.step(q), ref.step(q)
         assert torch.allclose(a, b, atol=1e-5) and torch.equal(fast.progress, ref.progress), i
@@ -282,7 +301,6 @@ def test_a_seed_replays_exactly_with_reconfiguration(make_env):
     finally:
         env.close()
     assert torch.equal(first, again)
-
 
 
 # --- R_MP readings: q* in time, the way back to rest --------------------------------------------

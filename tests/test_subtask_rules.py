@@ -87,8 +87,12 @@ def test_driving_through_the_region_goal_is_not_a_navigate(make_subtask_env):
 
 
 def test_navigate_point_modes_and_geodesic_distance(make_subtask_env):
-    env = make_subtask_env("Navigate", goal_mode="point", rules={"point_rule": "mshab", "point_tolerance": [2.0, 0.5]},
-                           reward={"enabled": False})
+    env = make_subtask_env(
+        "Navigate",
+        goal_mode="point",
+        rules={"point_rule": "mshab", "point_tolerance": [2.0, 0.5]},
+        reward={"enabled": False},
+    )
     try:
         env.reset(seed=0)
         u = env.unwrapped
@@ -99,13 +103,17 @@ def test_navigate_point_modes_and_geodesic_distance(make_subtask_env):
         _set_robot(u, q)
         info = u.evaluate()
         d = np.hypot(t[0] - pose[0], t[1] - pose[1])
-        assert d < 2.0 and bool(info["at_goal"][0]) == (abs(np.angle(np.exp(1j * (np.arctan2(t[1] - pose[1], t[0] - pose[0]) - pose[2])))) <= 0.5)
+        assert d < 2.0 and bool(info["at_goal"][0]) == (
+            abs(np.angle(np.exp(1j * (np.arctan2(t[1] - pose[1], t[0] - pose[0]) - pose[2])))) <= 0.5
+        )
         assert float(info["goal_distance"][0]) >= 0.0
         geo = u.rules.geodesic
         assert geo is not None
         xy = torch.as_tensor(u.spawn_poses[:, :2], dtype=torch.float32)
         straight = torch.linalg.norm(xy - torch.as_tensor(t[:2], dtype=torch.float32), dim=1)
-        assert torch.all(geo.distance(xy) >= straight - 0.15), "a geodesic is never (much) shorter than the straight line"
+        assert torch.all(geo.distance(xy) >= straight - 0.15), (
+            "a geodesic is never (much) shorter than the straight line"
+        )
     finally:
         env.close()
 
@@ -133,8 +141,9 @@ def test_a_tossed_object_passing_the_goal_is_not_placed(make_subtask_env):
         env.reset(seed=0)
         u = env.unwrapped
         env.step(_zero())
-        u.agent.robot.set_qpos(torch.as_tensor(u.fetch_spec.rest_qpos, dtype=torch.float32)[None] * 0 +
-                               u.agent.robot.get_qpos())
+        u.agent.robot.set_qpos(
+            torch.as_tensor(u.fetch_spec.rest_qpos, dtype=torch.float32)[None] * 0 + u.agent.robot.get_qpos()
+        )
         goal = u.goal_position()
         u.obj.set_pose(type(u.obj.pose).create_from_pq(p=goal, q=torch.tensor([[1.0, 0, 0, 0]])))
         u.obj.set_linear_velocity(torch.tensor([[0.0, 0.0, -1.5]]))
@@ -143,7 +152,9 @@ def test_a_tossed_object_passing_the_goal_is_not_placed(make_subtask_env):
         assert not bool(info["success"][0])
         u.rules.cfg = dataclasses.replace(u.rules.cfg, object_at_rest=False)
         info = u.evaluate()
-        assert bool(info["success"][0]) == bool(info["ee_rest"][0] & info["robot_rest"][0] & info["static"][0] & ~info["grasped"][0])
+        assert bool(info["success"][0]) == bool(
+            info["ee_rest"][0] & info["robot_rest"][0] & info["static"][0] & ~info["grasped"][0]
+        )
     finally:
         env.close()
 
@@ -220,8 +231,11 @@ def test_a_restored_state_continues_exactly(make_subtask_env):
         state = u.get_state_dict()
 
         def rollout():
-            return [tuple(float(x[0]) for x in (r, info["cumulative_force"], info["r_mp"])) for a in acts[10:]
-                    for _, r, _, _, info in [env.step(a)]]
+            return [
+                tuple(float(x[0]) for x in (r, info["cumulative_force"], info["r_mp"]))
+                for a in acts[10:]
+                for _, r, _, _, info in [env.step(a)]
+            ]
 
         first = rollout()
         env.reset(seed=3)  # another episode in between

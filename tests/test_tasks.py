@@ -32,7 +32,16 @@ def test_every_layout_has_tidy_house_and_set_table(i):
     st = load_embedded_task(i, "set_table")
     assert {o.name: o.start_receptacle for o in st.objects} == {"bowl": "drawer", "apple": "fridge_shelf"}
     assert {o.goal_receptacle for o in st.objects} == {"dining_table"}
-    assert [s.type for s in st.subtasks] == ["navigate", "open", "navigate", "pick", "navigate", "place", "navigate", "close"] * 2
+    assert [s.type for s in st.subtasks] == [
+        "navigate",
+        "open",
+        "navigate",
+        "pick",
+        "navigate",
+        "place",
+        "navigate",
+        "close",
+    ] * 2
     L = make_layout(i)
     for o in th.objects + st.objects:  # goal positions lie on their receptacle
         _, (x0, y0, x1, y1) = L.receptacle_world(o.goal_receptacle)
@@ -61,14 +70,26 @@ def _mutate(fn):
         (lambda d: d.update(format="mpahrl-task/0"), "format", "expected 'mpahrl-task/1'"),
         (lambda d: d.update(task="cook_dinner"), "task", "unknown task"),
         (lambda d: d["objects"][1].update(name="cann"), "objects[1].name", "unknown object 'cann'"),
-        (lambda d: d["objects"][0]["goal"].update(position=[1.0, "x", 2.0]), "objects[0].goal.position[1]", "finite number"),
-        (lambda d: d["objects"][0]["goal"].update(receptacle="bathtub"), "objects[0].goal.receptacle", "unknown receptacle"),
+        (
+            lambda d: d["objects"][0]["goal"].update(position=[1.0, "x", 2.0]),
+            "objects[0].goal.position[1]",
+            "finite number",
+        ),
+        (
+            lambda d: d["objects"][0]["goal"].update(receptacle="bathtub"),
+            "objects[0].goal.receptacle",
+            "unknown receptacle",
+        ),
         (lambda d: d["subtasks"][1].update(object="bowl"), "subtasks[1].object", "unknown object 'bowl'"),
         (lambda d: d["subtasks"][2].update(type="teleport"), "subtasks[2].type", "unknown subtask type"),
         (lambda d: d["subtasks"].pop(0), "subtasks[0].type", "must follow a navigate"),
         (lambda d: d["subtasks"][0].update(colour="red"), "subtasks[0].colour", "unknown field"),
         (lambda d: d["scene"].update(layout="three"), "scene.layout", "integer layout"),
-        (lambda d: d["subtasks"][0].update(target={"object": "mug", "goal_of": "mug"}), "subtasks[0].target", "exactly one"),
+        (
+            lambda d: d["subtasks"][0].update(target={"object": "mug", "goal_of": "mug"}),
+            "subtasks[0].target",
+            "exactly one",
+        ),
     ],
 )
 def test_malformed_task_files_name_the_field(mutation, field, message):
@@ -93,13 +114,26 @@ def test_unreadable_files(tmp_path):
 def test_the_format_describes_replicacad_task_plans():
     spec = load_task_file(DATA / "replicacad_set_table_example.yaml")
     assert spec.scene.source == "replicacad" and spec.scene.build_config.startswith("v3_sc0_staging")
-    assert [s.type for s in spec.subtasks] == ["navigate", "open", "navigate", "pick", "navigate", "place", "navigate", "close"]
+    assert [s.type for s in spec.subtasks] == [
+        "navigate",
+        "open",
+        "navigate",
+        "pick",
+        "navigate",
+        "place",
+        "navigate",
+        "close",
+    ]
 
 
 def _mshab_set_table_plan() -> dict:
     """A plan in MS-HAB's PlanData structure (mshab_spec.md section 5), written by hand."""
-    art = {"articulation_type": "kitchen_counter", "articulation_id": "kitchen_counter-0",
-           "articulation_handle_link_idx": 7, "articulation_handle_active_joint_idx": 3}
+    art = {
+        "articulation_type": "kitchen_counter",
+        "articulation_id": "kitchen_counter-0",
+        "articulation_handle_link_idx": 7,
+        "articulation_handle_active_joint_idx": 3,
+    }
     return {
         "build_config_name": "v3_sc1_staging_05.scene_instance.json",
         "init_config_name": "train/set_table/episode_12.json",
@@ -122,7 +156,16 @@ def test_mshab_plans_convert_to_the_format(tmp_path):
     f.write_text(json.dumps({"dataset": "ReplicaCADSetTableTrain", "plans": [_mshab_set_table_plan()]}))
     (spec,) = load_mshab_plans(f)
     assert spec.task == "set_table" and spec.scene.build_config == "v3_sc1_staging_05.scene_instance.json"
-    assert [s.type for s in spec.subtasks] == ["navigate", "open", "navigate", "pick", "navigate", "place", "navigate", "close"]
+    assert [s.type for s in spec.subtasks] == [
+        "navigate",
+        "open",
+        "navigate",
+        "pick",
+        "navigate",
+        "place",
+        "navigate",
+        "close",
+    ]
     assert spec.object("024_bowl-0").goal_position == (-0.9, 1.4, 0.78)
     (a,) = spec.articulations
     assert (a.handle_link, a.joint, a.open_fraction) == (7, 3, 0.9)

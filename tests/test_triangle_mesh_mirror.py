@@ -15,10 +15,12 @@ def l_wall_scene(tmp_path_factory):
     from mpahrl.paths import maniskill_fetch_urdf
 
     d = tmp_path_factory.mktemp("mesh")
-    wall = trimesh.util.concatenate([
-        trimesh.creation.box([2.0, 0.1, 1.5]).apply_translation([1.0, 0.0, 0.75]),
-        trimesh.creation.box([0.1, 2.0, 1.5]).apply_translation([0.0, 1.0, 0.75]),
-    ])
+    wall = trimesh.util.concatenate(
+        [
+            trimesh.creation.box([2.0, 0.1, 1.5]).apply_translation([1.0, 0.0, 0.75]),
+            trimesh.creation.box([0.1, 2.0, 1.5]).apply_translation([0.0, 1.0, 0.75]),
+        ]
+    )
     wall.export(d / "l_wall.obj")
     scene = sapien.Scene()
     loader = scene.create_urdf_loader()

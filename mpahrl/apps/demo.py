@@ -119,7 +119,11 @@ def evaluate_routine(log: dict) -> dict[str, dict]:
     """What each phase achieved, and whether that is what it was meant to do."""
     spec, q, names = log["spec"], log["q"], log["phase"]
     ix, iy, iyaw = (spec.index(n) for n in ("root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"))
-    it, il, igr = spec.index("torso_lift_joint"), spec.index("shoulder_lift_joint"), spec.index("l_gripper_finger_joint")
+    it, il, igr = (
+        spec.index("torso_lift_joint"),
+        spec.index("shoulder_lift_joint"),
+        spec.index("l_gripper_finger_joint"),
+    )
 
     def span(name):
         idx = [i for i, n in enumerate(names) if n == name]
@@ -156,14 +160,27 @@ def plot_routine(log: dict, path: Path) -> None:
     ax0.plot(q[:, ix], q[:, iy], "-", color="tab:blue", label="base")
     ax0.plot(tcp[:, 0], tcp[:, 1], "-", color="tab:orange", label="TCP (gripper_link)")
     for k in range(0, len(q), 20):
-        ax0.arrow(q[k, ix], q[k, iy], 0.15 * math.cos(q[k, iyaw]), 0.15 * math.sin(q[k, iyaw]), head_width=0.04, color="tab:blue")
+        ax0.arrow(
+            q[k, ix],
+            q[k, iy],
+            0.15 * math.cos(q[k, iyaw]),
+            0.15 * math.sin(q[k, iyaw]),
+            head_width=0.04,
+            color="tab:blue",
+        )
     ax0.set_aspect("equal")
     ax0.set_xlabel("x (m)")
     ax0.set_ylabel("y (m)")
     ax0.set_title("scripted Fetch: top-down")
     ax0.legend(loc="best")
     t = np.arange(len(q)) / 20.0
-    for name in ("torso_lift_joint", "root_z_rotation_joint", "shoulder_lift_joint", "elbow_flex_joint", "l_gripper_finger_joint"):
+    for name in (
+        "torso_lift_joint",
+        "root_z_rotation_joint",
+        "shoulder_lift_joint",
+        "elbow_flex_joint",
+        "l_gripper_finger_joint",
+    ):
         ax1.plot(t, q[:, spec.index(name)], label=name)
     ax1.set_xlabel("time (s)")
     ax1.set_ylabel("position (m or rad)")
@@ -196,9 +213,13 @@ def demo_region_goal(layout: int, png: Path) -> dict:
         save_region_png(region, png, lambda ax: draw_layout(ax, ctx.layout, navigable=False, labels=False), ring)
     finally:
         env.close()
-    return {"target": sub.target.target.name, "n_poses": region.n_poses, "seconds": secs,
-            "ring_feasible": sum(c.feasible for c in ring.candidates),
-            "best_ring_in_region": None if ring.best is None else ring.best.in_region}
+    return {
+        "target": sub.target.target.name,
+        "n_poses": region.n_poses,
+        "seconds": secs,
+        "ring_feasible": sum(c.feasible for c in ring.candidates),
+        "best_ring_in_region": None if ring.best is None else ring.best.in_region,
+    }
 
 
 def demo_subtask_env(layout: int, png: Path, steps: int = 40) -> dict:
@@ -211,8 +232,15 @@ def demo_subtask_env(layout: int, png: Path, steps: int = 40) -> dict:
     from mpahrl.robot.sapien_fetch import make_maniskill_env
     from sims.scenes.map_plot import draw_layout
 
-    env = make_maniskill_env("mpahrl/OpenSubtask-v0", layout=layout, init="challenging", obs_mode="state", sim_backend="cpu",
-                             render_backend="none", reward_mode="normalized_dense")
+    env = make_maniskill_env(
+        "mpahrl/OpenSubtask-v0",
+        layout=layout,
+        init="challenging",
+        obs_mode="state",
+        sim_backend="cpu",
+        render_backend="none",
+        reward_mode="normalized_dense",
+    )
     try:
         obs, info = env.reset(seed=0)
         u = env.unwrapped
@@ -223,10 +251,21 @@ def demo_subtask_env(layout: int, png: Path, steps: int = 40) -> dict:
             r_mp.append(float(info["r_mp"][0]))
         ok = path is not None and bool(torch.isfinite(obs).all())
         if path is not None:
-            save_path_png(path, png, lambda ax: draw_layout(ax, u.ctx.layout, navigable=False, labels=False), u.region,
-                          f"Open drawer, challenging start: zeta planned at reset in {path.stats.total_s * 1e3:.0f} ms")
-        return {"ok": ok, "obs_dim": int(obs.shape[-1]), "path_length": None if path is None else path.length,
-                "plan_ms": None if path is None else path.stats.total_s * 1e3, "r_mp_first": r_mp[0], "r_mp_last": r_mp[-1]}
+            save_path_png(
+                path,
+                png,
+                lambda ax: draw_layout(ax, u.ctx.layout, navigable=False, labels=False),
+                u.region,
+                f"Open drawer, challenging start: zeta planned at reset in {path.stats.total_s * 1e3:.0f} ms",
+            )
+        return {
+            "ok": ok,
+            "obs_dim": int(obs.shape[-1]),
+            "path_length": None if path is None else path.length,
+            "plan_ms": None if path is None else path.stats.total_s * 1e3,
+            "r_mp_first": r_mp[0],
+            "r_mp_last": r_mp[-1],
+        }
     finally:
         env.close()
 
@@ -244,7 +283,9 @@ def run_demo(cfg: DemoConfig) -> int:
     log = run_scripted_fetch(cfg.steps, cfg.seed)
     results = evaluate_routine(log)
     for name, r in results.items():
-        print(f"  {name:14s} {r['what']:28s} {r['measured']:7.3f}  (need >= {r['minimum']})  {'ok' if r['ok'] else 'FAILED'}")
+        print(
+            f"  {name:14s} {r['what']:28s} {r['measured']:7.3f}  (need >= {r['minimum']})  {'ok' if r['ok'] else 'FAILED'}"
+        )
     plot_routine(log, out / "scripted_fetch.png")
     if log["frame"] is not None:
         import matplotlib.pyplot as plt
@@ -259,22 +300,47 @@ def run_demo(cfg: DemoConfig) -> int:
     print(format_scene_summary(scene), flush=True)
     print(f"[demo] 4/5 region goal G_r of the kitchen drawer handle (SetTable Open) in layout {cfg.layout}", flush=True)
     region = demo_region_goal(cfg.layout, out / f"layout{cfg.layout:02d}_region_drawer.png")
-    print(f"  {region['n_poses']} confirmed base poses ({region['seconds']:.1f} s: built, or read from the region cache when current); ring candidates feasible: "
-          f"{region['ring_feasible']}/16; best ring pose in G_r: {region['best_ring_in_region']}", flush=True)
+    print(
+        f"  {region['n_poses']} confirmed base poses ({region['seconds']:.1f} s: built, or read from the region cache when current); ring candidates feasible: "
+        f"{region['ring_feasible']}/16; best ring pose in G_r: {region['best_ring_in_region']}",
+        flush=True,
+    )
     print("[demo] 5/5 Open subtask env (drawer, challenging start): reference path planned at reset, R_MP", flush=True)
     sub_env = demo_subtask_env(cfg.layout, out / f"layout{cfg.layout:02d}_open_path.png")
-    print(f"  zeta: length {sub_env['path_length']:.2f}, planned in {sub_env['plan_ms']:.0f} ms; state obs {sub_env['obs_dim']}-D; "
-          f"R_MP standing still: {sub_env['r_mp_first']:.3f} -> {sub_env['r_mp_last']:.3f}", flush=True)
-    ok = (report.passed and all(r["ok"] for r in results.values()) and scene["passed"] and region["n_poses"] > 0
-          and sub_env["ok"])
+    print(
+        f"  zeta: length {sub_env['path_length']:.2f}, planned in {sub_env['plan_ms']:.0f} ms; state obs {sub_env['obs_dim']}-D; "
+        f"R_MP standing still: {sub_env['r_mp_first']:.3f} -> {sub_env['r_mp_last']:.3f}",
+        flush=True,
+    )
+    ok = (
+        report.passed
+        and all(r["ok"] for r in results.values())
+        and scene["passed"]
+        and region["n_poses"] > 0
+        and sub_env["ok"]
+    )
     atomic_io.write_json(
         out / "summary.json",
-        {"kinematics": {k: v for k, v in report.to_dict().items() if k != "disagreements"}, "routine": results,
-         "scene": {k: v for k, v in scene.items() if k != "disagreements"}, "region_goal": region, "subtask_env": sub_env, "passed": ok},
+        {
+            "kinematics": {k: v for k, v in report.to_dict().items() if k != "disagreements"},
+            "routine": results,
+            "scene": {k: v for k, v in scene.items() if k != "disagreements"},
+            "region_goal": region,
+            "subtask_env": sub_env,
+            "passed": ok,
+        },
     )
-    names = ", ".join(p.name for p in [out / "scripted_fetch.png", out / "camera.png", *scene_pngs,
-                                       out / f"layout{cfg.layout:02d}_region_drawer.png",
-                                       out / f"layout{cfg.layout:02d}_open_path.png", out / "summary.json"])
+    names = ", ".join(
+        p.name
+        for p in [
+            out / "scripted_fetch.png",
+            out / "camera.png",
+            *scene_pngs,
+            out / f"layout{cfg.layout:02d}_region_drawer.png",
+            out / f"layout{cfg.layout:02d}_open_path.png",
+            out / "summary.json",
+        ]
+    )
     print(f"[demo] wrote {out}/: {names}", flush=True)
     print("[demo] PASS" if ok else "[demo] FAIL", flush=True)
     return 0 if ok else 1

@@ -20,8 +20,9 @@ J = TypeVar("J")
 R = TypeVar("R")
 
 
-def run_layout_jobs(fn: Callable[[J], R], work: Sequence[J], jobs: int, desc: str, progress: bool = True,
-                    ray_address: str | None = None) -> list[R]:
+def run_layout_jobs(
+    fn: Callable[[J], R], work: Sequence[J], jobs: int, desc: str, progress: bool = True, ray_address: str | None = None
+) -> list[R]:
     """``fn`` over ``work`` (picklable jobs) with ``jobs`` worker processes, or as Ray tasks
     when ``ray_address`` is given; results sorted by ``.layout``."""
     from tqdm import tqdm
@@ -53,7 +54,8 @@ def _import_ray():
     except ImportError as e:
         raise EnvironmentSetupError(
             "--ray-address needs Ray, which is an optional extra: install it with `pip install -e .[ray]` "
-            "(or `pip install ray`), or leave --ray-address out to use local worker processes (--jobs N)") from e
+            "(or `pip install ray`), or leave --ray-address out to use local worker processes (--jobs N)"
+        ) from e
     return ray
 
 
@@ -69,8 +71,10 @@ def _ray_imap(fn: Callable[[J], R], work: Sequence[J], address: str, jobs: int):
             try:
                 ray.init(address=address, **kwargs)
             except (ConnectionError, ValueError, RuntimeError) as e:
-                raise EnvironmentSetupError(f"cannot connect to the Ray cluster at {address!r}: {e}. Start it with "
-                                            "`ray start --head` (or pass --ray-address local for a one-machine instance)") from e
+                raise EnvironmentSetupError(
+                    f"cannot connect to the Ray cluster at {address!r}: {e}. Start it with "
+                    "`ray start --head` (or pass --ray-address local for a one-machine instance)"
+                ) from e
     try:
         task = ray.remote(num_cpus=1, max_retries=0)(fn)
         pending = [task.remote(job) for job in work]

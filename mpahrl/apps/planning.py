@@ -16,6 +16,7 @@ from mpahrl.geometry import wrap_angle
 
 from sims.scenes.path_cache import StalePathError, check_path_meta, path_file
 
+
 def open_context(layout: int, task: str, meshcat=None):
     """(env, SubtaskContext) of an embedded layout and task."""
     from mpahrl.apps.scenes import layouts_from_args, open_apartment_env
@@ -40,15 +41,27 @@ def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, ou
         region = ctx.region(sub)
         from sims.scenes.spawn_sets import spawn_seed
 
-        (spawn,) = ctx.spawns(sub, init, 1, np.random.default_rng(spawn_seed(layout, task, sub.index, init, seed)), region)
+        (spawn,) = ctx.spawns(
+            sub, init, 1, np.random.default_rng(spawn_seed(layout, task, sub.index, init, seed)), region
+        )
         result, goals = ctx.plan(sub, spawn, region, cfg)
-        report = {"problem": ctx.problem_name(sub), "init": init, "spawn": [float(v) for v in spawn],
-                  "ok": result.ok, "goals": goals, "planner": cfg.planner, "stats": result.stats.to_dict()}
+        report = {
+            "problem": ctx.problem_name(sub),
+            "init": init,
+            "spawn": [float(v) for v in spawn],
+            "ok": result.ok,
+            "goals": goals,
+            "planner": cfg.planner,
+            "stats": result.stats.to_dict(),
+        }
         if result.ok:
             bearing = math.atan2(sub.target.target.position[1] - spawn[1], sub.target.target.position[0] - spawn[0])
-            report.update(n_waypoints=len(result.waypoints), path_length=result.length,
-                          length_ratio=result.length / max(result.stats.straight_length, 1e-9),
-                          start_facing_error_deg=math.degrees(abs(wrap_angle(float(spawn[2] - bearing)))))
+            report.update(
+                n_waypoints=len(result.waypoints),
+                path_length=result.length,
+                length_ratio=result.length / max(result.stats.straight_length, 1e-9),
+                start_facing_error_deg=math.degrees(abs(wrap_angle(float(spawn[2] - bearing)))),
+            )
         else:
             report.update(reason=result.reason, message=result.message)
         if out is not None and result.ok:
@@ -58,8 +71,13 @@ def run_plan(layout: int, task: str, subtask: str, init: str, seed: int, cfg, ou
             out.mkdir(parents=True, exist_ok=True)
             stem = out / f"layout{layout:02d}_{task}_{sub.index:02d}_{sub.type}_{init}"
             result.save(stem.with_suffix(".npz"), {"spawn": report["spawn"], "init": init})
-            save_path_png(result, stem.with_suffix(".png"), lambda ax: draw_layout(ax, ctx.layout, navigable=False, labels=False),
-                          region, f"{report['problem']} ({init}): {result.stats.total_s * 1e3:.0f} ms, L = {result.length:.2f}")
+            save_path_png(
+                result,
+                stem.with_suffix(".png"),
+                lambda ax: draw_layout(ax, ctx.layout, navigable=False, labels=False),
+                region,
+                f"{report['problem']} ({init}): {result.stats.total_s * 1e3:.0f} ms, L = {result.length:.2f}",
+            )
             with ctx.carrying(sub, result.start, None):  # the held object, attached as the plan had it
                 save_path_html(ctx.twin, meshcat, result, stem.with_suffix(".html"))
             report["files"] = [str(stem.with_suffix(s)) for s in (".npz", ".png", ".html")]
@@ -76,12 +94,16 @@ def _print_report(r: dict) -> None:
     st = r["stats"]
     print(f"{r['problem']} ({r['init']}), planner {r['planner']}: {'ok' if r['ok'] else 'FAILED: ' + r['reason']}")
     if r["ok"]:
-        print(f"  path: {r['n_waypoints']} waypoints, length {r['path_length']:.3f} (x{r['length_ratio']:.2f} the straight line)")
+        print(
+            f"  path: {r['n_waypoints']} waypoints, length {r['path_length']:.3f} (x{r['length_ratio']:.2f} the straight line)"
+        )
     else:
         print(f"  {r['message']}")
-    print(f"  time {st['total_s'] * 1e3:.1f} ms (select {st['select_s'] * 1e3:.1f}, base {st['base_s'] * 1e3:.1f}, "
-          f"arm {st['arm_s'] * 1e3:.1f}, verify {st['verify_s'] * 1e3:.1f}); Drake checks {st['checks']} "
-          f"(+{st['prefilter_free']} proven free in 2-D), verification checks {st['verify_checks']}")
+    print(
+        f"  time {st['total_s'] * 1e3:.1f} ms (select {st['select_s'] * 1e3:.1f}, base {st['base_s'] * 1e3:.1f}, "
+        f"arm {st['arm_s'] * 1e3:.1f}, verify {st['verify_s'] * 1e3:.1f}); Drake checks {st['checks']} "
+        f"(+{st['prefilter_free']} proven free in 2-D), verification checks {st['verify_checks']}"
+    )
     for f in r.get("files", []):
         print(f"  wrote {f}")
 
@@ -158,9 +180,17 @@ def build_layout_paths(job: PathJob) -> PathJobResult:
                         t0 = time.perf_counter()
                         r, goals = ctx.plan(sub, spawn, region, cfg)
                         res.seconds.append(time.perf_counter() - t0)
-                        meta = {"robot_hash": robot_hash, "scene_hash": scene_hash, "spawn": [float(v) for v in spawn],
-                                "init": init, "layout": job.layout, "task": task, "subtask_index": sub.index,
-                                "subtask": sub.type, "goals": goals}
+                        meta = {
+                            "robot_hash": robot_hash,
+                            "scene_hash": scene_hash,
+                            "spawn": [float(v) for v in spawn],
+                            "init": init,
+                            "layout": job.layout,
+                            "task": task,
+                            "subtask_index": sub.index,
+                            "subtask": sub.type,
+                            "goals": goals,
+                        }
                         if r.ok:
                             r.save(f, meta)
                             fail_f.unlink(missing_ok=True)
@@ -173,9 +203,19 @@ def build_layout_paths(job: PathJob) -> PathJobResult:
     return res
 
 
-def build_paths(layouts: list[int], tasks: tuple[str, ...], inits: tuple[str, ...], per: int, out: Path, cfg, jobs: int = 1,
-                subtasks: tuple[str, ...] | None = None, progress: bool = True, seed: int = 0,
-                ray_address: str | None = None) -> list[PathJobResult]:
+def build_paths(
+    layouts: list[int],
+    tasks: tuple[str, ...],
+    inits: tuple[str, ...],
+    per: int,
+    out: Path,
+    cfg,
+    jobs: int = 1,
+    subtasks: tuple[str, ...] | None = None,
+    progress: bool = True,
+    seed: int = 0,
+    ray_address: str | None = None,
+) -> list[PathJobResult]:
     from mpahrl.apps.jobs import run_layout_jobs
     from mpahrl.atomic_io import remove_partials
 
@@ -185,8 +225,15 @@ def build_paths(layouts: list[int], tasks: tuple[str, ...], inits: tuple[str, ..
     return run_layout_jobs(build_layout_paths, work, jobs, "build-paths", progress, ray_address)
 
 
-def build_spawn_sets(layouts: list[int], tasks: tuple[str, ...], inits: tuple[str, ...], n: int, out: Path | None,
-                     seed: int = 0, progress: bool = True) -> tuple[int, list[str]]:
+def build_spawn_sets(
+    layouts: list[int],
+    tasks: tuple[str, ...],
+    inits: tuple[str, ...],
+    n: int,
+    out: Path | None,
+    seed: int = 0,
+    progress: bool = True,
+) -> tuple[int, list[str]]:
     """Draw (or keep, when current) the spawn set of every subtask and init mode; returns
     (number of sets, problems)."""
     from tqdm import tqdm

@@ -85,8 +85,13 @@ def build_layout(job: BuildJob) -> BuildResult:
                     from sims.scenes.map_plot import draw_layout
 
                     ring = select_ring_target(twin, sub.target, twin.spec.rest_qpos[:3], region=region)
-                    save_region_png(region, path.with_suffix(".png"), lambda ax: draw_layout(ax, L, navigable=False, labels=False), ring,
-                                    f"layout {job.layout} {task} #{sub.index} {sub.type} {sub.target.name}: {region.n_poses} poses")
+                    save_region_png(
+                        region,
+                        path.with_suffix(".png"),
+                        lambda ax: draw_layout(ax, L, navigable=False, labels=False),
+                        ring,
+                        f"layout {job.layout} {task} #{sub.index} {sub.type} {sub.target.name}: {region.n_poses} poses",
+                    )
                 res.seconds[label] = time.perf_counter() - t0
                 res.built.append(label)
                 if region.empty:
@@ -97,9 +102,17 @@ def build_layout(job: BuildJob) -> BuildResult:
     return res
 
 
-def build_regions(layouts: list[int], tasks: tuple[str, ...], out: Path, jobs: int = 1, png: bool = True,
-                  only: str | None = None, force: bool = False, progress: bool = True,
-                  ray_address: str | None = None) -> list[BuildResult]:
+def build_regions(
+    layouts: list[int],
+    tasks: tuple[str, ...],
+    out: Path,
+    jobs: int = 1,
+    png: bool = True,
+    only: str | None = None,
+    force: bool = False,
+    progress: bool = True,
+    ray_address: str | None = None,
+) -> list[BuildResult]:
     """Build every map of ``layouts`` x ``tasks`` under ``out``: ``jobs`` local worker processes,
     or Ray tasks on the cluster at ``ray_address`` (``"local"``: a one-machine Ray instance)."""
     from mpahrl.apps.jobs import run_layout_jobs

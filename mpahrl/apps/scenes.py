@@ -49,7 +49,9 @@ def run_check_scene(layouts: list[int], n: int, seed: int, progress: bool = True
         env = open_apartment_env(idx)
         build_s = time.perf_counter() - t0
         try:
-            r = check_scene(env, f"layout{idx:02d}", (0.0, 0.0, *APARTMENT_SIZE), SceneCheckConfig(n=n, seed=seed + idx))
+            r = check_scene(
+                env, f"layout{idx:02d}", (0.0, 0.0, *APARTMENT_SIZE), SceneCheckConfig(n=n, seed=seed + idx)
+            )
             r.seconds["env_build"] = build_s
             reports.append(r)
         finally:
@@ -66,9 +68,13 @@ def format_scene_summary(s: dict) -> str:
             f"agreement {r['agreement']:.4f}, outside band {r['agreement_outside_band']:.4f}"
         )
     for d in s["disagreements"][:20]:
-        lines.append(f"    - {d['scene']} config {d['config_index']}: SAPIEN {d['sapien_pairs']} Drake {d['drake_pairs']} "
-                     f"(closest {d['closest_distance'] * 1000:.1f} mm{', in band' if d['in_band'] else ''})")
-    lines.append(f"agreement outside band {s['agreement']:.4f} (goal >= {s['goal']}): {'PASS' if s['passed'] else 'FAIL'}")
+        lines.append(
+            f"    - {d['scene']} config {d['config_index']}: SAPIEN {d['sapien_pairs']} Drake {d['drake_pairs']} "
+            f"(closest {d['closest_distance'] * 1000:.1f} mm{', in band' if d['in_band'] else ''})"
+        )
+    lines.append(
+        f"agreement outside band {s['agreement']:.4f} (goal >= {s['goal']}): {'PASS' if s['passed'] else 'FAIL'}"
+    )
     return "\n".join(lines)
 
 

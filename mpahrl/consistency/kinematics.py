@@ -142,7 +142,9 @@ def quat_angle(q1: np.ndarray, q2: np.ndarray) -> float:
 _SAPIEN_TYPE = {"revolute_unwrapped": "revolute", "prismatic": "prismatic", "revolute": "continuous"}
 
 
-def check_kinematics(cfg: KinematicsCheckConfig = KinematicsCheckConfig(), drake=None, sapien=None, progress: bool = False) -> KinematicsReport:
+def check_kinematics(
+    cfg: KinematicsCheckConfig = KinematicsCheckConfig(), drake=None, sapien=None, progress: bool = False
+) -> KinematicsReport:
     """Run every comparison; build the engines unless given (``DrakeFetch``, ``SapienFetch``)."""
     from tqdm import tqdm
 
@@ -159,8 +161,13 @@ def check_kinematics(cfg: KinematicsCheckConfig = KinematicsCheckConfig(), drake
 
     # --- structure ---------------------------------------------------------------------
     if set(drake.bodies) != set(sapien.links):
-        found.append(Disagreement("link_set", f"only in Drake: {sorted(set(drake.bodies) - set(sapien.links))}; "
-                                              f"only in SAPIEN: {sorted(set(sapien.links) - set(drake.bodies))}"))
+        found.append(
+            Disagreement(
+                "link_set",
+                f"only in Drake: {sorted(set(drake.bodies) - set(sapien.links))}; "
+                f"only in SAPIEN: {sorted(set(sapien.links) - set(drake.bodies))}",
+            )
+        )
     links = sorted(set(drake.bodies) & set(sapien.links))
     if sapien.joint_names != SAPIEN_JOINT_ORDER:
         found.append(Disagreement("joint_order", f"SAPIEN active joints {sapien.joint_names}"))
@@ -219,8 +226,15 @@ def check_kinematics(cfg: KinematicsCheckConfig = KinematicsCheckConfig(), drake
                 ea = float(np.linalg.norm(sapien.joint_axis_world(name) - drake.joint_axis_world(name)))
                 max_axis = max(max_axis, ea)
                 if ea > cfg.axis_tol:
-                    found.append(Disagreement("joint_axis", f"{name}: SAPIEN {np.round(sapien.joint_axis_world(name), 6)}, "
-                                                            f"Drake {np.round(drake.joint_axis_world(name), 6)}", ea, k))
+                    found.append(
+                        Disagreement(
+                            "joint_axis",
+                            f"{name}: SAPIEN {np.round(sapien.joint_axis_world(name), 6)}, "
+                            f"Drake {np.round(drake.joint_axis_world(name), 6)}",
+                            ea,
+                            k,
+                        )
+                    )
         fk_time += time.perf_counter() - tf
 
         if cfg.self_collision:
@@ -241,8 +255,15 @@ def check_kinematics(cfg: KinematicsCheckConfig = KinematicsCheckConfig(), drake
                 if not tolerated:
                     deep.append(pair)
                 who = "SAPIEN only" if pair in s_hit else "Drake only"
-                found.append(Disagreement("self_collision", f"{'/'.join(sorted(pair))} penetrates {depth * 1000:.2f} mm ({who})",
-                                          depth, k, tolerated))
+                found.append(
+                    Disagreement(
+                        "self_collision",
+                        f"{'/'.join(sorted(pair))} penetrates {depth * 1000:.2f} mm ({who})",
+                        depth,
+                        k,
+                        tolerated,
+                    )
+                )
             verdict_agree += bool(s_hit) == bool(d_hit)
             verdict_agree_outside += not deep
             coll_time += time.perf_counter() - tc

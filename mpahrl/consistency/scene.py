@@ -95,14 +95,30 @@ def sample_scene_configs(spec, rng: np.random.Generator, n: int, floor_box, arm_
     Q[:, iy] = rng.uniform(y0, y1, n)
     Q[:, iyaw] = rng.uniform(-np.pi, np.pi, n)
     lo, hi = spec.sample_bounds()
-    arm = spec.indices(("torso_lift_joint",) + tuple(j for j in spec.joint_names if j not in (
-        "root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint", "torso_lift_joint", "head_pan_joint", "head_tilt_joint")))
+    arm = spec.indices(
+        ("torso_lift_joint",)
+        + tuple(
+            j
+            for j in spec.joint_names
+            if j
+            not in (
+                "root_x_axis_joint",
+                "root_y_axis_joint",
+                "root_z_rotation_joint",
+                "torso_lift_joint",
+                "head_pan_joint",
+                "head_tilt_joint",
+            )
+        )
+    )
     rand = rng.random(n) < arm_random_fraction
     Q[np.ix_(rand, arm)] = rng.uniform(lo[arm], hi[arm], size=(int(rand.sum()), len(arm)))
     return Q
 
 
-def check_scene(env, name: str, floor_box, cfg: SceneCheckConfig = SceneCheckConfig(), twin: DrakeSceneTwin | None = None) -> SceneReport:
+def check_scene(
+    env, name: str, floor_box, cfg: SceneCheckConfig = SceneCheckConfig(), twin: DrakeSceneTwin | None = None
+) -> SceneReport:
     """Compare Drake and PhysX robot-vs-scene verdicts on ``cfg.n`` configurations of ``env``."""
     t0 = time.perf_counter()
     u = env.unwrapped
@@ -129,8 +145,11 @@ def check_scene(env, name: str, floor_box, cfg: SceneCheckConfig = SceneCheckCon
             n_out += 1
             agree_out += vs == vd
         if vs != vd:
-            found.append(SceneDisagreement(name, k, sorted("/".join(p) for p in s), sorted("/".join(p) for p in d),
-                                           float(closest), in_band))
+            found.append(
+                SceneDisagreement(
+                    name, k, sorted("/".join(p) for p in s), sorted("/".join(p) for p in d), float(closest), in_band
+                )
+            )
     n = len(Q)
     return SceneReport(
         scene=name,

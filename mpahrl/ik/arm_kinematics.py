@@ -17,11 +17,13 @@ from mpahrl.robot.fetch_spec import BASE_LINK, TCP_LINK, FetchSpec, JointSpec, l
 
 def _rpy_matrix(r: float, p: float, y: float) -> np.ndarray:
     cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
 
 
 def _skew(axis: np.ndarray) -> np.ndarray:
@@ -31,8 +33,14 @@ def _skew(axis: np.ndarray) -> np.ndarray:
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (B, 3) arrays (np.cross is several times slower on small batches)."""
-    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
 
 
 @dataclass(frozen=True)
@@ -62,7 +70,9 @@ class ArmChain:
             T = np.eye(4)
             T[:3, :3] = _rpy_matrix(*j.origin_rpy)
             T[:3, 3] = j.origin_xyz
-            self.joints.append(ChainJoint(j.name, j.type, T, np.asarray(j.axis, dtype=np.float64) / np.linalg.norm(j.axis)))
+            self.joints.append(
+                ChainJoint(j.name, j.type, T, np.asarray(j.axis, dtype=np.float64) / np.linalg.norm(j.axis))
+            )
         self.moving = [j for j in self.joints if j.type != "fixed"]
         self.names = tuple(j.name for j in self.moving)
         self.index_in_q = self.spec.indices(self.names)  # positions in the 15-D SAPIEN vector
@@ -70,7 +80,9 @@ class ArmChain:
         self.upper = self.spec.upper[self.index_in_q]
         self._kinds = [j.type for j in self.moving]
         self._K = [_skew(j.axis) for j in self.joints]
-        self._R_origin = [None if np.array_equal(j.origin[:3, :3], np.eye(3)) else j.origin[:3, :3] for j in self.joints]
+        self._R_origin = [
+            None if np.array_equal(j.origin[:3, :3], np.eye(3)) else j.origin[:3, :3] for j in self.joints
+        ]
 
     def forward(self, qa: np.ndarray, with_jacobian: bool = False):
         """TCP pose in the base_link frame for arm configurations ``qa`` (B, 8).

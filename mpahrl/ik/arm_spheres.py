@@ -53,7 +53,9 @@ class ArmSpheres:
                 geoms.append(g)
         return cls(np.asarray(li), np.asarray(cs), np.asarray(rs), tuple(geoms))
 
-    def world_centers(self, base_poses: np.ndarray, qa: np.ndarray, chain: ArmChain, base_height: float = 0.0) -> np.ndarray:
+    def world_centers(
+        self, base_poses: np.ndarray, qa: np.ndarray, chain: ArmChain, base_height: float = 0.0
+    ) -> np.ndarray:
         """(N, S, 3) ball centres for base poses (N, 3: x, y, yaw; base_link at ``base_height``)
         and arm configurations (N, 8)."""
         P, R = chain.link_frames(qa)  # (N, 9, 3), (N, 9, 3, 3)
@@ -63,12 +65,15 @@ class ArmSpheres:
         y = base_poses[:, 1:2] + s * cb[..., 0] + c * cb[..., 1]
         return np.stack([x, y, cb[..., 2] + base_height], axis=-1)
 
-    def proven_colliding(self, grid, base_poses: np.ndarray, qa: np.ndarray, chain: ArmChain,
-                         base_height: float = 0.0, chunk: int = 4096) -> np.ndarray:
+    def proven_colliding(
+        self, grid, base_poses: np.ndarray, qa: np.ndarray, chain: ArmChain, base_height: float = 0.0, chunk: int = 4096
+    ) -> np.ndarray:
         """(N,) True where some ball certainly meets an obstacle of ``grid`` (so the robot is in collision)."""
         out = np.zeros(len(qa), dtype=bool)
         for a in range(0, len(qa), chunk):
-            out[a:a + chunk] = self.any_hit(grid, self.world_centers(base_poses[a:a + chunk], qa[a:a + chunk], chain, base_height))
+            out[a : a + chunk] = self.any_hit(
+                grid, self.world_centers(base_poses[a : a + chunk], qa[a : a + chunk], chain, base_height)
+            )
         return out
 
     def any_hit(self, grid, W: np.ndarray, balls: np.ndarray | None = None) -> np.ndarray:
@@ -96,9 +101,15 @@ def _inscribed_balls(V: np.ndarray) -> list[tuple[np.ndarray, float]]:
     balls: list[tuple[np.ndarray, float]] = []
     for s in np.linspace(t.min(), t.max(), BALLS_PER_LINK + 2)[1:-1]:
         # max r s.t. N x + d + r <= 0 and axis . x = axis . (m + s axis)
-        res = linprog(c=[0, 0, 0, -1], A_ub=np.hstack([N, np.ones((len(N), 1))]), b_ub=-d,
-                      A_eq=np.append(axis, 0.0)[None], b_eq=[axis @ m + s], bounds=[(None, None)] * 3 + [(0, None)],
-                      method="highs")
+        res = linprog(
+            c=[0, 0, 0, -1],
+            A_ub=np.hstack([N, np.ones((len(N), 1))]),
+            b_ub=-d,
+            A_eq=np.append(axis, 0.0)[None],
+            b_eq=[axis @ m + s],
+            bounds=[(None, None)] * 3 + [(0, None)],
+            method="highs",
+        )
         if not res.success:
             continue
         c, r = res.x[:3], float(res.x[3])
@@ -109,4 +120,3 @@ def _inscribed_balls(V: np.ndarray) -> list[tuple[np.ndarray, float]]:
             continue
         balls.append((c, r * (1 - 1e-6)))
     return balls
-

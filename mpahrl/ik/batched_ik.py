@@ -45,10 +45,21 @@ def approach_error(a: np.ndarray, mode: str, target_dir: np.ndarray | None, elev
     return ang, w
 
 
-def solve(chain: ArmChain, target_pos: np.ndarray, mode: str, q0: np.ndarray, target_dir: np.ndarray | None = None,
-          free: np.ndarray | None = None, iters: int = 60, lam: float = 0.05, w_ang: float = 0.5,
-          tol_pos: float = 2e-3, tol_ang: float = np.deg2rad(2.0), max_step: float = 0.25,
-          elevation=0.0) -> IKResult:
+def solve(
+    chain: ArmChain,
+    target_pos: np.ndarray,
+    mode: str,
+    q0: np.ndarray,
+    target_dir: np.ndarray | None = None,
+    free: np.ndarray | None = None,
+    iters: int = 60,
+    lam: float = 0.05,
+    w_ang: float = 0.5,
+    tol_pos: float = 2e-3,
+    tol_ang: float = np.deg2rad(2.0),
+    max_step: float = 0.25,
+    elevation=0.0,
+) -> IKResult:
     """Solve B problems at once. ``target_pos`` (B,3) and ``target_dir`` (B,3) or (3,) are in the
     base_link frame; ``free`` (8,) masks the joints IK may move (others stay at ``q0``)."""
     q = np.array(q0, dtype=np.float64, copy=True)
@@ -64,8 +75,12 @@ def solve(chain: ArmChain, target_pos: np.ndarray, mode: str, q0: np.ndarray, ta
         p, R, J = chain.forward(q[idx], with_jacobian=True)
         a = R[:, :, 0]
         ep = target_pos[idx] - p
-        ang, w = approach_error(a, mode, None if target_dir is None else (target_dir[idx] if np.ndim(target_dir) == 2 else target_dir),
-                                elevation[idx] if np.ndim(elevation) else elevation)
+        ang, w = approach_error(
+            a,
+            mode,
+            None if target_dir is None else (target_dir[idx] if np.ndim(target_dir) == 2 else target_dir),
+            elevation[idx] if np.ndim(elevation) else elevation,
+        )
         P = np.eye(3)[None] - a[:, :, None] * a[:, None, :]  # roll about the approach axis is free
         Jw = P @ J[:, 3:, :]
         Jf = np.concatenate([J[:, :3, :], w_ang * Jw], axis=1)[:, :, free]

@@ -20,9 +20,19 @@ def _full_index(twin, name: str) -> int:
     return twin.plant.GetJointByName(name, twin.robot).position_start()
 
 
-def solve_ik_at_base(twin, target: GraspTarget, base_pose, q_seed: np.ndarray | None = None, collision: bool = True,
-                     restarts: int = 2, tol_pos: float = 0.005, tol_ang: float = math.radians(4.0),
-                     min_distance: float = 1e-4, seed: int = 0, finger_opening: float = 0.045) -> np.ndarray | None:
+def solve_ik_at_base(
+    twin,
+    target: GraspTarget,
+    base_pose,
+    q_seed: np.ndarray | None = None,
+    collision: bool = True,
+    restarts: int = 2,
+    tol_pos: float = 0.005,
+    tol_ang: float = math.radians(4.0),
+    min_distance: float = 1e-4,
+    seed: int = 0,
+    finger_opening: float = 0.045,
+) -> np.ndarray | None:
     """A collision-free 15-D configuration (SAPIEN order) with the base at ``base_pose`` whose TCP
     reaches ``target`` with one of its approach families, or ``None``."""
     from pydrake.multibody.inverse_kinematics import InverseKinematics

@@ -28,8 +28,9 @@ def _turns(cur: float, target: float) -> list[float]:
     return [near, other] if other != near else [near]
 
 
-def turn_drive_turn(path: np.ndarray, min_move: float = 1e-4,
-                    edge_ok: Callable[[np.ndarray, np.ndarray], bool] | None = None) -> tuple[np.ndarray, bool]:
+def turn_drive_turn(
+    path: np.ndarray, min_move: float = 1e-4, edge_ok: Callable[[np.ndarray, np.ndarray], bool] | None = None
+) -> tuple[np.ndarray, bool]:
     """(n, 3) base path -> ((m, 3) path whose every edge is a pure rotation or a straight drive
     along the current heading, True when every new edge passes ``edge_ok``); same start and goal.
 
@@ -58,8 +59,10 @@ def turn_drive_turn(path: np.ndarray, min_move: float = 1e-4,
         if float(np.hypot(*d)) > min_move:
             heading = math.atan2(d[1], d[0])
             hs = sorted(_turns(cur[2], heading) + _turns(cur[2], heading + math.pi), key=lambda h: abs(h - cur[2]))
-            options = [([np.array([cur[0], cur[1], h])] if abs(h - cur[2]) > 1e-9 else []) + [np.array([b[0], b[1], h])]
-                       for h in hs]
+            options = [
+                ([np.array([cur[0], cur[1], h])] if abs(h - cur[2]) > 1e-9 else []) + [np.array([b[0], b[1], h])]
+                for h in hs
+            ]
             out += first_valid(options)
     last = out[-1]
     goal_turns = [np.array([last[0], last[1], h]) for h in _turns(last[2], float(path[-1, 2]))]

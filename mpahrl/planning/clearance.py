@@ -65,7 +65,9 @@ class ClearanceField:
         if key not in cache:
             c = self.cell_centres().reshape(-1, 2)
             r = radius - self.res * math.sqrt(2) / 2
-            cache[key] = base_blocked(c, boxes, r).reshape(self.shape) if r > 0 and len(boxes) else np.zeros(self.shape, bool)
+            cache[key] = (
+                base_blocked(c, boxes, r).reshape(self.shape) if r > 0 and len(boxes) else np.zeros(self.shape, bool)
+            )
         return cache[key]
 
     def lookup(self, layer: np.ndarray, x: float, y: float, default):

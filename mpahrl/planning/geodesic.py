@@ -16,7 +16,9 @@ import numpy as np
 class GeodesicField:
     """Distance (m) from every floor cell to the nearest goal cell; ``distance`` looks it up."""
 
-    def __init__(self, clearance, radius: float, goals_xy: np.ndarray, res: float = 0.05, penalty: float = 10.0) -> None:
+    def __init__(
+        self, clearance, radius: float, goals_xy: np.ndarray, res: float = 0.05, penalty: float = 10.0
+    ) -> None:
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import dijkstra
 
@@ -24,19 +26,25 @@ class GeodesicField:
         free_fine = clearance.dist >= radius
         nx, ny = clearance.shape[0] // step, clearance.shape[1] // step
         free = free_fine[: nx * step, : ny * step].reshape(nx, step, ny, step).all(axis=(1, 3))
-        self.res, self.origin, self.shape = clearance.res * step, clearance.origin + (step - 1) * clearance.res / 2, (nx, ny)
+        self.res, self.origin, self.shape = (
+            clearance.res * step,
+            clearance.origin + (step - 1) * clearance.res / 2,
+            (nx, ny),
+        )
         cost = np.where(free, 1.0, penalty).ravel()
         idx = np.arange(nx * ny).reshape(nx, ny)
         rows, cols, w = [], [], []
         for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
-            a = idx[: nx - di, max(0, -dj): ny - max(0, dj)]
-            b = idx[di:, max(0, dj): ny - max(0, -dj)]
+            a = idx[: nx - di, max(0, -dj) : ny - max(0, dj)]
+            b = idx[di:, max(0, dj) : ny - max(0, -dj)]
             length = self.res * math.hypot(di, dj)
             e = 0.5 * (cost[a.ravel()] + cost[b.ravel()]) * length
             rows += [a.ravel(), b.ravel()]
             cols += [b.ravel(), a.ravel()]
             w += [e, e]
-        graph = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(nx * ny,) * 2).tocsr()
+        graph = coo_matrix(
+            (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(nx * ny,) * 2
+        ).tocsr()
         ij = self._cells(np.asarray(goals_xy, dtype=np.float64).reshape(-1, 2))
         sources = np.unique(idx[ij[:, 0], ij[:, 1]])
         self.grid = dijkstra(graph, indices=sources, min_only=True).reshape(nx, ny).astype(np.float32)
@@ -57,8 +65,10 @@ class GeodesicField:
 
         key = str(xy.device)
         if key not in self._torch:
-            self._torch[key] = (torch.as_tensor(self.grid, device=xy.device),
-                                torch.as_tensor(self.origin, dtype=xy.dtype, device=xy.device))
+            self._torch[key] = (
+                torch.as_tensor(self.grid, device=xy.device),
+                torch.as_tensor(self.origin, dtype=xy.dtype, device=xy.device),
+            )
         grid, origin = self._torch[key]
         ij = torch.round((xy - origin) / self.res).long()
         i = ij[:, 0].clamp(0, self.shape[0] - 1)
@@ -69,4 +79,6 @@ class GeodesicField:
 
     def _off(self, xy):
         ij = np.rint((xy - self.origin) / self.res).astype(np.int64)
-        return ((ij[:, 0] < 0) | (ij[:, 0] >= self.shape[0]) | (ij[:, 1] < 0) | (ij[:, 1] >= self.shape[1])).astype(np.float64)
+        return ((ij[:, 0] < 0) | (ij[:, 0] >= self.shape[0]) | (ij[:, 1] < 0) | (ij[:, 1] >= self.shape[1])).astype(
+            np.float64
+        )

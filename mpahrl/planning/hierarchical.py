@@ -55,9 +55,9 @@ class PlanningProblem:
     meta: dict = field(default_factory=dict)
 
 
-
-
-def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), clearance=None) -> ReferencePath | PlanningFailure:
+def plan(
+    twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), clearance=None
+) -> ReferencePath | PlanningFailure:
     """Plan zeta for ``problem`` in ``twin`` (which must be at the subtask's scene state)."""
     from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z
     from mpahrl.scene.footprint import robot_discs, scene_footprints
@@ -76,7 +76,10 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
     start = np.asarray(problem.start_q, dtype=np.float64)
     goals = np.atleast_2d(np.asarray(problem.goal_q, dtype=np.float64))
     if start.shape != (spec.nq,) or goals.shape[1:] != (spec.nq,) or len(goals) == 0:
-        return fail("infeasible_goal", f"need a ({spec.nq},) start and (M, {spec.nq}) goals, got {start.shape} and {goals.shape}")
+        return fail(
+            "infeasible_goal",
+            f"need a ({spec.nq},) start and (M, {spec.nq}) goals, got {start.shape} and {goals.shape}",
+        )
     if not (np.isfinite(start).all() and np.isfinite(goals).all()):
         return fail("invalid_start", "the start or goal configuration holds NaN or inf")
 
@@ -100,10 +103,16 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
             stats.select_s = time.perf_counter() - t0
             if goal is None:
                 if start_ok == 0:
-                    return fail("invalid_start", "the start configuration is in collision with the held object in every "
-                                "grasp tried (robot-scene or self)")
-                return fail("infeasible_goal", f"none of the {min(len(goals), cfg.goal_candidates)} best goal configurations "
-                            "is collision-free with the start arm and at the goal (empty or blocked region goal)")
+                    return fail(
+                        "invalid_start",
+                        "the start configuration is in collision with the held object in every "
+                        "grasp tried (robot-scene or self)",
+                    )
+                return fail(
+                    "infeasible_goal",
+                    f"none of the {min(len(goals), cfg.goal_candidates)} best goal configurations "
+                    "is collision-free with the start arm and at the goal (empty or blocked region goal)",
+                )
             stats.straight_length = float(planning_distance(start[pidx], goal[pidx]))
 
             twin.set_robot_q(start, validate=False)
@@ -120,12 +129,16 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
                 now = time.perf_counter()
                 # anytime planners run to their deadline: leave time for the arm stage and verification
                 share = (0.6 if two_stages else 0.85) if cfg.planner in ANYTIME else 0.9
-                s1 = plan_stage(v1, lo, hi, start[base_i], goal[base_i], c, now + share * (deadline - now), cfg.seed, deadline)
+                s1 = plan_stage(
+                    v1, lo, hi, start[base_i], goal[base_i], c, now + share * (deadline - now), cfg.seed, deadline
+                )
                 stats.base_s += s1.seconds
                 stats.base_direct = s1.direct
                 if s1.path is None or time.perf_counter() > deadline:
                     return fail("timeout", f"base stage did not finish within the {cfg.time_budget:g} s budget")
-                dd, stats.base_executable = turn_drive_turn(s1.path, edge_ok=lambda a, b: edge_valid(v1, a, b, c.resolution))
+                dd, stats.base_executable = turn_drive_turn(
+                    s1.path, edge_ok=lambda a, b: edge_valid(v1, a, b, c.resolution)
+                )
                 if stats.base_executable:  # else: keep the holonomic path (still collision-free, reward-only)
                     s1.path = dd
                 stats.checks += v1.n_drake
@@ -141,7 +154,9 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
                 else:
                     lo2, hi2 = _arm_bounds(spec, arm_i, start, goal)
                     now = time.perf_counter()
-                    s2 = plan_stage(v2, lo2, hi2, start[arm_i], goal[arm_i], c, now + 0.8 * (deadline - now), cfg.seed + 1, deadline)
+                    s2 = plan_stage(
+                        v2, lo2, hi2, start[arm_i], goal[arm_i], c, now + 0.8 * (deadline - now), cfg.seed + 1, deadline
+                    )
                     stats.arm_s += s2.seconds
                     stats.arm_direct = s2.direct
                     stats.checks += v2.n_drake
@@ -166,15 +181,19 @@ def plan(twin, problem: PlanningProblem, cfg: PlannerConfig = PlannerConfig(), c
                     return fail("timeout", f"verification did not finish within the {cfg.time_budget:g} s budget")
                 stats.repairs += 1
                 res = min(cfg.verify_step, cfg.verify_step_angle)
-            return fail("verification_failed", "the path collides between its planning-resolution checks even when "
-                        "re-planned at the verification resolution")
+            return fail(
+                "verification_failed",
+                "the path collides between its planning-resolution checks even when "
+                "re-planned at the verification resolution",
+            )
     finally:
         if held is not None:
             twin.detach()
 
 
-def _select_goal(twin, problem: PlanningProblem, cfg: PlannerConfig, start: np.ndarray, goals: np.ndarray, drake,
-                 deadline: float) -> tuple[np.ndarray | None, int | None]:
+def _select_goal(
+    twin, problem: PlanningProblem, cfg: PlannerConfig, start: np.ndarray, goals: np.ndarray, drake, deadline: float
+) -> tuple[np.ndarray | None, int | None]:
     """The best-scoring goal (s = d + w * ||dq_arm||^2) whose configuration and stage-2 start
     (goal base, start arm) are collision-free; head and fingers keep their start values, the
     goal yaw is moved to within pi of the start. Also returns, when the grasp is chosen per

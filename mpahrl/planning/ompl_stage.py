@@ -57,8 +57,9 @@ def path_length(p: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
 
 
-def shortcut(valid, path: np.ndarray, step: float, rounds: int, rng: np.random.Generator,
-             stop_at: float | None = None) -> np.ndarray:
+def shortcut(
+    valid, path: np.ndarray, step: float, rounds: int, rng: np.random.Generator, stop_at: float | None = None
+) -> np.ndarray:
     """Greedy vertex reduction (skip to the farthest directly reachable vertex), then random
     shortcuts between points on the path; both keep the path valid at ``step``. The random
     rounds stop early at time ``stop_at`` (perf_counter): the path is valid after every round."""
@@ -91,13 +92,28 @@ def shortcut(valid, path: np.ndarray, step: float, rounds: int, rng: np.random.G
 def _make_planner(name: str, si):
     from ompl import geometric as og
 
-    cls = {"rrtconnect": og.RRTConnect, "rrtstar": og.RRTstar, "informed_rrtstar": og.InformedRRTstar,
-           "bitstar": og.BITstar, "aorrtc": og.AORRTC, "prmstar": og.PRMstar}[name]
+    cls = {
+        "rrtconnect": og.RRTConnect,
+        "rrtstar": og.RRTstar,
+        "informed_rrtstar": og.InformedRRTstar,
+        "bitstar": og.BITstar,
+        "aorrtc": og.AORRTC,
+        "prmstar": og.PRMstar,
+    }[name]
     return cls(si)
 
 
-def plan_stage(valid, lo: np.ndarray, hi: np.ndarray, start: np.ndarray, goal: np.ndarray, cfg: PlannerConfig,
-               deadline: float, seed: int, hard_deadline: float | None = None) -> StageResult:
+def plan_stage(
+    valid,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    start: np.ndarray,
+    goal: np.ndarray,
+    cfg: PlannerConfig,
+    deadline: float,
+    seed: int,
+    hard_deadline: float | None = None,
+) -> StageResult:
     """A valid path start -> goal inside [lo, hi] (start and goal are valid), or a timeout.
     ``deadline`` ends the search; ``hard_deadline`` (the whole plan's) ends the shortcutting,
     past which the plan is a timeout anyway."""
@@ -110,7 +126,11 @@ def plan_stage(valid, lo: np.ndarray, hi: np.ndarray, start: np.ndarray, goal: n
     t1 = time.perf_counter()
     if raw is None:
         return StageResult(None, "timeout", seconds=t1 - t0)
-    p = shortcut(valid, raw, cfg.resolution, cfg.shortcut_rounds, rng, hard_deadline) if cfg.shortcut_rounds > 0 else raw
+    p = (
+        shortcut(valid, raw, cfg.resolution, cfg.shortcut_rounds, rng, hard_deadline)
+        if cfg.shortcut_rounds > 0
+        else raw
+    )
     t2 = time.perf_counter()
     return StageResult(p, raw_length=path_length(raw), seconds=t2 - t0, simplify_s=t2 - t1)
 

@@ -13,7 +13,9 @@ from mpahrl.planning.reference_path import ReferencePath
 from mpahrl.robot.fetch_spec import PLANNING_JOINTS
 
 
-def save_path_png(path: ReferencePath, out: Path | str, background: Callable | None = None, region=None, title: str = "") -> None:
+def save_path_png(
+    path: ReferencePath, out: Path | str, background: Callable | None = None, region=None, title: str = ""
+) -> None:
     """``background(ax)`` draws the scene map; ``region`` (a RegionGoal) is shaded under the path."""
     import matplotlib
 
@@ -29,8 +31,14 @@ def save_path_png(path: ReferencePath, out: Path | str, background: Callable | N
         g = region.grid
         x0, y0 = g.origin
         frac = region.yaw_fraction()
-        ax.imshow(np.ma.masked_equal(frac.T, 0), origin="lower", extent=(x0, x0 + 2 * g.half_size, y0, y0 + 2 * g.half_size),
-                  cmap="viridis", alpha=0.6, zorder=4)
+        ax.imshow(
+            np.ma.masked_equal(frac.T, 0),
+            origin="lower",
+            extent=(x0, x0 + 2 * g.half_size, y0, y0 + 2 * g.half_size),
+            cmap="viridis",
+            alpha=0.6,
+            zorder=4,
+        )
     ax.plot(q[:, 0], q[:, 1], "-", color="crimson", lw=2, zorder=6, label="base path")
     for k, (label, m) in enumerate((("start", "o"), ("goal", "s"))):
         p = q[0] if k == 0 else q[-1]

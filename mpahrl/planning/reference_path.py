@@ -131,15 +131,21 @@ class ReferencePath:
         meta = {"format": FORMAT, "stats": self.stats.to_dict(), **self.meta, **(extra_meta or {})}
         with atomic_io.atomic_path(path) as tmp:
             with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, waypoints=self.waypoints, planning_index=self.planning_index,
-                                    meta=np.array(json.dumps(meta, sort_keys=True, default=float)))
+                np.savez_compressed(
+                    fh,
+                    waypoints=self.waypoints,
+                    planning_index=self.planning_index,
+                    meta=np.array(json.dumps(meta, sort_keys=True, default=float)),
+                )
 
     @classmethod
     def load(cls, path: Path | str) -> "ReferencePath":
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             if meta.get("format") != FORMAT:
-                raise PlanningError(f"{path}: format {meta.get('format')!r} is not {FORMAT!r}; rebuild it with `mpahrl build-paths`")
+                raise PlanningError(
+                    f"{path}: format {meta.get('format')!r} is not {FORMAT!r}; rebuild it with `mpahrl build-paths`"
+                )
             stats = PlannerStats(**meta.pop("stats", {}))
             return cls(z["waypoints"], z["planning_index"], stats, meta)
 

@@ -25,14 +25,24 @@ class ConfigValidity:
     ``DrakeSceneTwin.upright_box_slices`` at the base's height) is invalid without Drake.
     """
 
-    def __init__(self, twin, template: np.ndarray, active: np.ndarray, clearance=None, discs: np.ndarray | None = None,
-                 blocked: np.ndarray | None = None, blocked_radius: float = 0.25) -> None:
+    def __init__(
+        self,
+        twin,
+        template: np.ndarray,
+        active: np.ndarray,
+        clearance=None,
+        discs: np.ndarray | None = None,
+        blocked: np.ndarray | None = None,
+        blocked_radius: float = 0.25,
+    ) -> None:
         self.twin = twin
         self.template = np.asarray(template, dtype=np.float64).copy()
         self.active = np.asarray(active, dtype=np.int64)
         self.clearance = clearance
         self.discs = None if discs is None else np.asarray(discs, dtype=np.float64)
-        self._disc_list = [] if discs is None else [tuple(map(float, d)) for d in self.discs[np.argsort(-self.discs[:, 2])]]
+        self._disc_list = (
+            [] if discs is None else [tuple(map(float, d)) for d in self.discs[np.argsort(-self.discs[:, 2])]]
+        )
         self.blocked = None
         if blocked is not None:
             if clearance is None:

@@ -32,7 +32,9 @@ def segment_steps(spec, a: np.ndarray, b: np.ndarray, step: float, step_angle: f
     return max(1, math.ceil(max(n_xy, n_lin, n_ang) - 1e-9))
 
 
-def verify_path(twin, waypoints: np.ndarray, step: float, step_angle: float, deadline: float | None = None) -> VerifyResult:
+def verify_path(
+    twin, waypoints: np.ndarray, step: float, step_angle: float, deadline: float | None = None
+) -> VerifyResult:
     """Check every state of the densified path; stop at the first invalid one."""
     import time
 

@@ -111,9 +111,20 @@ _TABLES: dict[tuple, _Table] = {}
 def build_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> _Table:
     """The canonical reachability table of ``family`` at height ``z`` (base frame), memoised
     per process: targets at the same height (objects on one table) share it."""
-    key = (family, round(z, 4), cfg.rho_step, cfg.rho_min, cfg.rho_max, cfg.n_seeds, cfg.fill_rounds,
-           cfg.ik_iters, cfg.seed, cfg.approach_tilts_deg, cfg.table_tol_ang_deg,
-           cfg.table_tol_pos)
+    key = (
+        family,
+        round(z, 4),
+        cfg.rho_step,
+        cfg.rho_min,
+        cfg.rho_max,
+        cfg.n_seeds,
+        cfg.fill_rounds,
+        cfg.ik_iters,
+        cfg.seed,
+        cfg.approach_tilts_deg,
+        cfg.table_tol_ang_deg,
+        cfg.table_tol_pos,
+    )
     if key not in _TABLES:
         _TABLES[key] = _solve_table(chain, family, z, cfg)
     return _TABLES[key]
@@ -160,8 +171,18 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
 
     def solve(delta, cells, Q0, n_per_cell):
         P, D, elevation = problems(delta, cells, n_per_cell)
-        return batched_ik.solve(chain, P, mode, Q0, D, free=free, iters=cfg.ik_iters, tol_pos=cfg.table_tol_pos,
-                                tol_ang=math.radians(cfg.table_tol_ang_deg), elevation=elevation)
+        return batched_ik.solve(
+            chain,
+            P,
+            mode,
+            Q0,
+            D,
+            free=free,
+            iters=cfg.ik_iters,
+            tol_pos=cfg.table_tol_pos,
+            tol_ang=math.radians(cfg.table_tol_ang_deg),
+            elevation=elevation,
+        )
 
     cells = np.array([(r, b) for r in range(nr) for b in range(nb)])
     S0 = len(seeds)
@@ -201,14 +222,23 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
     slots_q = [q0] + [q[:nr] for q, _ in steps] + [q[nr:] for q, _ in steps]
     slots_ok = [ok0] + [ok[:nr] for _, ok in steps] + [ok[nr:] for _, ok in steps]
     slots_delta = [np.zeros(S0), BEARING_STEPS, -BEARING_STEPS]
-    return _Table(family, rho, np.concatenate(slots_q, axis=2), np.concatenate(slots_ok, axis=2), betas,
-                  np.concatenate(slots_delta))
+    return _Table(
+        family,
+        rho,
+        np.concatenate(slots_q, axis=2),
+        np.concatenate(slots_ok, axis=2),
+        betas,
+        np.concatenate(slots_delta),
+    )
 
 
-
-
-def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuildConfig(), base_height: float = 0.0,
-                 chain: ArmChain | None = None) -> RegionGoal:
+def build_region(
+    twin,
+    target: GraspTarget,
+    cfg: RegionBuildConfig = RegionBuildConfig(),
+    base_height: float = 0.0,
+    chain: ArmChain | None = None,
+) -> RegionGoal:
     """G_r of ``target`` in the twin's current state (articulations, held object)."""
     t0 = time.perf_counter()
     chain = chain or ArmChain(twin.spec)
@@ -297,22 +327,32 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
                 if not _approach_ok(X.rotation().matrix()[:, 0], target, cfg.tol_ang):
                     continue
                 if twin.has_collisions():
-                    if tries[pi] == 1 and any(kind == "robot-scene" and a in base_group for kind, a, _, _ in twin.penetrations()):
+                    if tries[pi] == 1 and any(
+                        kind == "robot-scene" and a in base_group for kind, a, _, _ in twin.penetrations()
+                    ):
                         tries[pi] = cfg.max_solutions  # the base itself collides: no arm solution can help
                     continue
                 mask[pi] = True
                 q_members[pi] = q
     members = np.flatnonzero(mask)
-    q_arr = np.stack([q_members[i] for i in members]).astype(np.float32) if len(members) else np.zeros((0, spec.nq), np.float32)
+    q_arr = (
+        np.stack([q_members[i] for i in members]).astype(np.float32)
+        if len(members)
+        else np.zeros((0, spec.nq), np.float32)
+    )
     reason = ""
     if not len(members):
         if not reachable.any():
-            reason = (f"target {target.name} at {np.round(target.p, 3).tolist()} is out of the arm's reach from every base "
-                      f"pose in the {2 * cfg.half_size:.0f} m window (no IK solution at height {z:.2f} m)")
+            reason = (
+                f"target {target.name} at {np.round(target.p, 3).tolist()} is out of the arm's reach from every base "
+                f"pose in the {2 * cfg.half_size:.0f} m window (no IK solution at height {z:.2f} m)"
+            )
         else:
-            reason = (f"target {target.name}: all {int(reachable.sum())} kinematically reachable base poses are in collision "
-                      f"({n_proven} arm configurations proven colliding by the link balls, {n_checked} checked by Drake; "
-                      "target inside or behind an obstacle?)")
+            reason = (
+                f"target {target.name}: all {int(reachable.sum())} kinematically reachable base poses are in collision "
+                f"({n_proven} arm configurations proven colliding by the link balls, {n_checked} checked by Drake; "
+                "target inside or behind an obstacle?)"
+            )
     meta = {
         "seconds": {"table": t_table, "total": time.perf_counter() - t0},
         "n_candidates": int(reachable.sum()),
@@ -320,10 +360,20 @@ def build_region(twin, target: GraspTarget, cfg: RegionBuildConfig = RegionBuild
         "n_proven_colliding": n_proven,
         "config": asdict(cfg),
     }
-    return RegionGoal(grid, mask.reshape(grid.n_xy, grid.n_xy, grid.n_yaw), q_arr,
-                      {"name": target.name, "kind": target.kind, "position": list(target.position),
-                       "families": [asdict(f) for f in target.families], "ignore_bodies": list(target.ignore_bodies)},
-                      reason, meta)
+    return RegionGoal(
+        grid,
+        mask.reshape(grid.n_xy, grid.n_xy, grid.n_yaw),
+        q_arr,
+        {
+            "name": target.name,
+            "kind": target.kind,
+            "position": list(target.position),
+            "families": [asdict(f) for f in target.families],
+            "ignore_bodies": list(target.ignore_bodies),
+        },
+        reason,
+        meta,
+    )
 
 
 _SPHERES: "weakref.WeakKeyDictionary[object, ArmSpheres]" = weakref.WeakKeyDictionary()
@@ -345,8 +395,14 @@ class _BallTest:
         if twin not in _SPHERES:
             _SPHERES[twin] = ArmSpheres.from_twin(twin, chain)
         self.spheres, self.chain, self.base_height = _SPHERES[twin], chain, base_height
-        self.grid = ObstacleDistanceGrid.from_twin(twin, target.position[:2], cfg.rho_max + 0.5, res=cfg.prefilter_res,
-                                                   exclude_bodies=target.ignore_bodies, robot_geometries=self.spheres.geometries)
+        self.grid = ObstacleDistanceGrid.from_twin(
+            twin,
+            target.position[:2],
+            cfg.rho_max + 0.5,
+            res=cfg.prefilter_res,
+            exclude_bodies=target.ignore_bodies,
+            robot_geometries=self.spheres.geometries,
+        )
         self.pan_xy = chain.pan_axis_xy()
 
     def blocked(self, q_canon: np.ndarray, cell: np.ndarray, dpan: np.ndarray, poses: np.ndarray) -> np.ndarray:
@@ -373,7 +429,9 @@ class _BallTest:
                 ox, oy, cc, ss = tx[live, None], ty[live, None], cp[live, None], sp[live, None]
             else:
                 ox, oy, cc, ss = poses[live, 0:1], poses[live, 1:2], c[live, None], s[live, None]
-            W = np.stack([ox + cc * C[..., 0] - ss * C[..., 1], oy + ss * C[..., 0] + cc * C[..., 1], C[..., 2]], axis=-1)
+            W = np.stack(
+                [ox + cc * C[..., 0] - ss * C[..., 1], oy + ss * C[..., 0] + cc * C[..., 1], C[..., 2]], axis=-1
+            )
             h = self.spheres.any_hit(self.grid, W, sel)
             hit[live[h]] = True
             live = live[~h]

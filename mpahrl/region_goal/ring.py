@@ -50,8 +50,18 @@ def select_ring_target(twin, target: GraspTarget, current_base, w: float = 0.1, 
     from mpahrl.ik.drake_ik import solve_ik_at_base
 
     spec = twin.spec
-    arm = spec.indices(("torso_lift_joint", "shoulder_pan_joint", "shoulder_lift_joint", "upperarm_roll_joint",
-                        "elbow_flex_joint", "forearm_roll_joint", "wrist_flex_joint", "wrist_roll_joint"))
+    arm = spec.indices(
+        (
+            "torso_lift_joint",
+            "shoulder_pan_joint",
+            "shoulder_lift_joint",
+            "upperarm_roll_joint",
+            "elbow_flex_joint",
+            "forearm_roll_joint",
+            "wrist_flex_joint",
+            "wrist_roll_joint",
+        )
+    )
     home = spec.rest_qpos[arm]
     poses = ring_poses(target.position[:2])
     inside = region.contains(poses) if region is not None else [None] * len(poses)

@@ -41,7 +41,9 @@ def robot_model_hash() -> str:
 
     require_current_model()
     files = json.loads(DRAKE_FETCH_MANIFEST.read_text())["files"]
-    relevant = {k: v for k, v in files.items() if k == "fetch.urdf" or k == "fetch.srdf" or k.startswith("meshes/collision/")}
+    relevant = {
+        k: v for k, v in files.items() if k == "fetch.urdf" or k == "fetch.srdf" or k.startswith("meshes/collision/")
+    }
     return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()
 
 
@@ -62,8 +64,12 @@ def save_region(path: Path | str, region: RegionGoal, robot_hash: str, scene_has
     }
     with atomic_io.atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as f:
-            np.savez_compressed(f, mask=np.packbits(region.mask.ravel()), q=region.q.astype(np.float32),
-                                meta=np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8))
+            np.savez_compressed(
+                f,
+                mask=np.packbits(region.mask.ravel()),
+                q=region.q.astype(np.float32),
+                meta=np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8),
+            )
 
 
 def read_meta(path: Path | str) -> dict[str, Any]:
@@ -74,8 +80,12 @@ def read_meta(path: Path | str) -> dict[str, Any]:
         raise StaleRegionMapError(f"{path}: not a readable region map ({type(e).__name__}: {e}); rebuild it") from None
 
 
-def load_region(path: Path | str, robot_hash: str | None = None, scene_hash: str | None = None,
-                build_config: dict[str, Any] | None = None) -> RegionGoal:
+def load_region(
+    path: Path | str,
+    robot_hash: str | None = None,
+    scene_hash: str | None = None,
+    build_config: dict[str, Any] | None = None,
+) -> RegionGoal:
     """Load a map; with hashes given, refuse one built for another robot model or scene, and
     with ``build_config`` (``asdict(RegionBuildConfig)``) one built with other parameters."""
     path = Path(path)
@@ -93,9 +103,13 @@ def load_region(path: Path | str, robot_hash: str | None = None, scene_hash: str
     if build_config is not None:
         want = json.loads(json.dumps(build_config, sort_keys=True))
         if meta.get("build") != want:
-            diff = sorted(k for k in set(want) | set(meta.get("build", {})) if meta.get("build", {}).get(k) != want.get(k))
-            raise StaleRegionMapError(f"{path} was built with other region-builder parameters ({', '.join(diff)}); "
-                                      "rebuild it with `mpahrl build-regions`")
+            diff = sorted(
+                k for k in set(want) | set(meta.get("build", {})) if meta.get("build", {}).get(k) != want.get(k)
+            )
+            raise StaleRegionMapError(
+                f"{path} was built with other region-builder parameters ({', '.join(diff)}); "
+                "rebuild it with `mpahrl build-regions`"
+            )
     g = meta["grid"]
     grid = RegionGrid(tuple(g["center"]), g["half_size"], g["res"], g["n_yaw"])
     with np.load(path) as z:

@@ -86,7 +86,9 @@ class MPRewardConfig:
         if self.q_star not in Q_STAR:
             raise ConfigurationError(f"q_star {self.q_star!r} is unknown; choose one of {', '.join(Q_STAR)}")
         if self.normalization not in NORMALIZATIONS:
-            raise ConfigurationError(f"normalization {self.normalization!r} is unknown; choose one of {', '.join(NORMALIZATIONS)}")
+            raise ConfigurationError(
+                f"normalization {self.normalization!r} is unknown; choose one of {', '.join(NORMALIZATIONS)}"
+            )
         if not (self.weight >= 0 and 0 < self.speed_fraction <= 1 and self.spacing > 0 and self.tolerance > 0):
             raise ConfigurationError("R_MP config: weight >= 0, 0 < speed_fraction <= 1, spacing > 0 and tolerance > 0")
         if not (isinstance(self.lookahead, int) and self.lookahead >= 1):
@@ -140,9 +142,18 @@ class PathTracker:
     ``native=True`` requires the kernel.
     """
 
-    def __init__(self, num_envs: int, device, spacing: float = 0.05, tolerance: float = 0.15, lookahead: int = 20,
-                 native: bool | None = None, q_star: str = "window", speed_fraction: float = 0.5,
-                 time_steps: int = 1000) -> None:
+    def __init__(
+        self,
+        num_envs: int,
+        device,
+        spacing: float = 0.05,
+        tolerance: float = 0.15,
+        lookahead: int = 20,
+        native: bool | None = None,
+        q_star: str = "window",
+        speed_fraction: float = 0.5,
+        time_steps: int = 1000,
+    ) -> None:
         if q_star not in Q_STAR:
             raise ConfigurationError(f"q_star {q_star!r} is unknown; choose one of {', '.join(Q_STAR)}")
         self.n, self.device = num_envs, torch.device(device)
@@ -154,8 +165,10 @@ class PathTracker:
         if native and self._native is None:
             from mpahrl.errors import EnvironmentSetupError
 
-            raise EnvironmentSetupError("PathTracker(native=True) needs the cpu backend and a C compiler (cc, or set CC) "
-                                     "for the fused kernel; use native=None to fall back to torch ops")
+            raise EnvironmentSetupError(
+                "PathTracker(native=True) needs the cpu backend and a C compiler (cc, or set CC) "
+                "for the fused kernel; use native=None to fall back to torch ops"
+            )
         self.spacing, self.tolerance, self.lookahead = spacing, tolerance, lookahead
         self.q_star, self.speed_fraction, self.time_steps = q_star, speed_fraction, int(time_steps)
         self._pad = lookahead + 2
@@ -175,12 +188,22 @@ class PathTracker:
         self._due = torch.zeros((num_envs, 2, self.time_steps), dtype=torch.long, device=self.device)
         self._k = 0
         self._resize(1 + self._pad)
-        self._dense: dict[int, tuple] = {}  # id(path) -> (path, waypoints, arc, due): once per path (paths repeat across resets)
+        self._dense: dict[
+            int, tuple
+        ] = {}  # id(path) -> (path, waypoints, arc, due): once per path (paths repeat across resets)
 
     @classmethod
     def from_config(cls, num_envs: int, device, cfg: "MPRewardConfig", time_steps: int = 1000) -> "PathTracker":
-        return cls(num_envs, device, cfg.spacing, cfg.tolerance, cfg.lookahead, q_star=cfg.q_star,
-                   speed_fraction=cfg.speed_fraction, time_steps=time_steps)
+        return cls(
+            num_envs,
+            device,
+            cfg.spacing,
+            cfg.tolerance,
+            cfg.lookahead,
+            q_star=cfg.q_star,
+            speed_fraction=cfg.speed_fraction,
+            time_steps=time_steps,
+        )
 
     def _resize(self, k: int) -> None:
         """Give every env ``k`` waypoint rows (contents are reinstalled by set_paths)."""
@@ -211,7 +234,12 @@ class PathTracker:
             a = torch.as_tensor(d.arc_length, dtype=torch.float32, device=self.device)
             t = _timing(d.planning_q, self.speed_fraction)
             due = np.searchsorted(t, np.arange(self.time_steps), side="left").clip(0, len(t) - 1)
-            cache[id(p)] = (p, w, a, torch.as_tensor(due, dtype=torch.long, device=self.device))  # p kept: its id stays unique
+            cache[id(p)] = (
+                p,
+                w,
+                a,
+                torch.as_tensor(due, dtype=torch.long, device=self.device),
+            )  # p kept: its id stays unique
         return cache[id(p)][1:]
 
     def set_paths(self, env_idx: torch.Tensor, paths: list, returns: list | None = None) -> None:
@@ -221,7 +249,9 @@ class PathTracker:
         segs = []
         for p, r in zip(paths, returns):
             segs.append(None if p is None else (self._densified(p), None if r is None else self._densified(r)))
-        rows = [len(s[0][0]) + self._pad + (0 if s[1] is None else len(s[1][0]) + self._pad) for s in segs if s is not None]
+        rows = [
+            len(s[0][0]) + self._pad + (0 if s[1] is None else len(s[1][0]) + self._pad) for s in segs if s is not None
+        ]
         k_max = max([self._k] + rows)
         if k_max > self._k:
             self._resize(k_max)
@@ -243,8 +273,8 @@ class PathTracker:
             if ret is not None:
                 w2, a2, due2 = ret
                 r0, K2 = K + self._pad, len(w2)
-                self.waypoints[e, r0:r0 + K2], self.waypoints[e, r0 + K2:] = w2, w2[-1]
-                self.arc[e, r0:r0 + K2], self.arc[e, r0 + K2:] = a2 + a[-1], a2[-1] + a[-1]
+                self.waypoints[e, r0 : r0 + K2], self.waypoints[e, r0 + K2 :] = w2, w2[-1]
+                self.arc[e, r0 : r0 + K2], self.arc[e, r0 + K2 :] = a2 + a[-1], a2[-1] + a[-1]
                 self._ret_start[e], self._ends[e, 1], self._due[e, 1] = r0, r0 + K2 - 1, due2 + r0
             self.waypoints[e, :, 2] += math.pi
             self._progress_term[e] = 2.0 + 0.5 * self.arc[e] / max(total, 1e-6)
@@ -278,8 +308,16 @@ class PathTracker:
         if self._native is not None:
             q = q.contiguous()
             r = torch.empty(self.n)
-            self._native(self.waypoints.data_ptr(), self._pt_flat.data_ptr(), self._flat.data_ptr(), q.data_ptr(),
-                         r.data_ptr(), self.n, self._pad, self.tolerance)
+            self._native(
+                self.waypoints.data_ptr(),
+                self._pt_flat.data_ptr(),
+                self._flat.data_ptr(),
+                q.data_ptr(),
+                r.data_ptr(),
+                self.n,
+                self._pad,
+                self.tolerance,
+            )
         else:
             r, self._flat = _mp_step(self._windows, self._pt_flat, self._flat, q, self._dist_rows, self._const)
         if self.q_star != "window":
@@ -301,8 +339,12 @@ class PathTracker:
     def state_dict(self) -> dict:
         """Progress, segment, clock and hand-off base of every env (the paths themselves are
         reinstalled by their owner before ``load_state_dict``)."""
-        return {"progress": self.progress.clone(), "steps": self.steps.clone(), "returning": self.returning.clone(),
-                "return_base": self.return_base.clone()}
+        return {
+            "progress": self.progress.clone(),
+            "steps": self.steps.clone(),
+            "returning": self.returning.clone(),
+            "return_base": self.return_base.clone(),
+        }
 
     def load_state_dict(self, d: dict) -> None:
         self._flat = d["progress"].to(self.device) + self._rows * self._k
@@ -321,8 +363,14 @@ class PathTracker:
             self._flat, self.steps = saved, steps
 
 
-def _mp_step(windows: torch.Tensor, progress_term: torch.Tensor, flat: torch.Tensor, q: torch.Tensor,
-             dist_rows: torch.Tensor, const: tuple):
+def _mp_step(
+    windows: torch.Tensor,
+    progress_term: torch.Tensor,
+    flat: torch.Tensor,
+    q: torch.Tensor,
+    dist_rows: torch.Tensor,
+    const: tuple,
+):
     """One batched R_MP step (see the module docstring); returns (R_MP, new flat progress).
 
     ``windows[f]`` holds the lookahead + 2 waypoints from flat waypoint index f: the nearest

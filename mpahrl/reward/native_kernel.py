@@ -24,7 +24,9 @@ _SRC = Path(__file__).with_name("mp_step_cpu.c")
 
 def cache_dir() -> Path:
     """Where compiled kernels live: $MPAHRL_CACHE, else $XDG_CACHE_HOME/mpahrl, else ~/.cache/mpahrl."""
-    root = os.environ.get("MPAHRL_CACHE") or os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "mpahrl")
+    root = os.environ.get("MPAHRL_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "mpahrl"
+    )
     return Path(root) / "native"
 
 
@@ -36,8 +38,9 @@ def _build(src: Path, out: Path) -> None:
     fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
     os.close(fd)
     try:
-        r = subprocess.run([cc, "-O2", "-std=c99", "-shared", "-fPIC", str(src), "-o", tmp, "-lm"],
-                           capture_output=True, text=True)
+        r = subprocess.run(
+            [cc, "-O2", "-std=c99", "-shared", "-fPIC", str(src), "-o", tmp, "-lm"], capture_output=True, text=True
+        )
         if r.returncode != 0:
             raise RuntimeError(f"{cc} failed: {r.stderr.strip()[:500]}")
         os.replace(tmp, out)  # atomic: a concurrent process sees the old file or the whole new one
@@ -56,8 +59,11 @@ def mp_step_kernel():
             _build(_SRC, lib)
         fn = ctypes.CDLL(str(lib)).mp_step
     except (OSError, RuntimeError) as e:
-        warnings.warn(f"R_MP: the fused cpu kernel is unavailable ({e}); using torch ops (slower, same values)",
-                      RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            f"R_MP: the fused cpu kernel is unavailable ({e}); using torch ops (slower, same values)",
+            RuntimeWarning,
+            stacklevel=2,
+        )
         return None
     p = ctypes.c_void_p
     fn.argtypes = [p, p, p, p, p, ctypes.c_int64, ctypes.c_int64, ctypes.c_float]

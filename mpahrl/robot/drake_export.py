@@ -132,16 +132,16 @@ def export_drake_fetch(out_dir: Path = DRAKE_FETCH_DIR, source_urdf: Path | None
                 mesh.attrib["filename"] = rel
         missing = sorted(set(hulls) - {l.attrib["name"] for l in robot.findall("link")})
         if missing:
-            raise RobotModelError(f"SAPIEN links {missing} are not in {source_urdf}; mani-skill install is inconsistent")
+            raise RobotModelError(
+                f"SAPIEN links {missing} are not in {source_urdf}; mani-skill install is inconsistent"
+            )
         for tex in sorted(source_dir.glob("fetch_description/meshes/*.png")):  # textures of the .dae visuals
             shutil.copyfile(tex, tmp / "meshes" / "visual" / tex.name)
         ET.indent(tree, space="  ")
         tree.write(tmp / "fetch.urdf", encoding="utf-8", xml_declaration=True)
         if source_srdf.is_file():
             shutil.copyfile(source_srdf, tmp / "fetch.srdf")
-        files = {
-            str(p.relative_to(tmp)): sha256_file(p) for p in sorted(tmp.rglob("*")) if p.is_file()
-        }
+        files = {str(p.relative_to(tmp)): sha256_file(p) for p in sorted(tmp.rglob("*")) if p.is_file()}
         manifest = {"source": fingerprint, "n_collision_hulls": n_hulls, "max_hull_vertices": max_v, "files": files}
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
         _swap_in(tmp, out_dir)
@@ -186,4 +186,6 @@ def require_current_model(model_dir: Path = DRAKE_FETCH_DIR) -> None:
     """Raise :class:`RobotModelError` with the fix if the generated model is missing or stale."""
     why = model_status(model_dir)
     if why is not None:
-        raise RobotModelError(f"{why}. Regenerate it with `make setup` or `.venv/bin/python tools/build_drake_fetch.py`.")
+        raise RobotModelError(
+            f"{why}. Regenerate it with `make setup` or `.venv/bin/python tools/build_drake_fetch.py`."
+        )

@@ -68,10 +68,14 @@ def add_fetch(plant, scene_graph, urdf: Path | str | None = None, X_WR=None):
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise RobotModelError(f"Drake could not parse the Fetch URDF {urdf}: {first}") from None
     try:
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(ROOT_LINK, model), X_WR if X_WR is not None else RigidTransform())
+        plant.WeldFrames(
+            plant.world_frame(), plant.GetFrameByName(ROOT_LINK, model), X_WR if X_WR is not None else RigidTransform()
+        )
         gripper = plant.GetFrameByName(TCP_LINK, model)
     except RuntimeError:
-        raise RobotModelError(f"{urdf} lacks link {ROOT_LINK!r} or {TCP_LINK!r}; it is not the mpahrl Fetch model") from None
+        raise RobotModelError(
+            f"{urdf} lacks link {ROOT_LINK!r} or {TCP_LINK!r}; it is not the mpahrl Fetch model"
+        ) from None
     # ManiSkill's Fetch.tcp is the gripper_link frame itself; name it so IK can ask for "tcp".
     plant.AddFrame(FixedOffsetFrame(TCP_FRAME, gripper, RigidTransform()))
     return model
@@ -123,7 +127,9 @@ class DrakeFetch:
         self.plant = builder.plant()
         self.model = add_fetch(self.plant, builder.scene_graph(), self.urdf)
         self.plant.Finalize()
-        self.n_filtered_pairs = apply_srdf_filters(self.plant, builder.scene_graph(), self.model, srdf) if srdf.is_file() else 0
+        self.n_filtered_pairs = (
+            apply_srdf_filters(self.plant, builder.scene_graph(), self.model, srdf) if srdf.is_file() else 0
+        )
         self.diagram = builder.Build()
         self.scene_graph = self.diagram.scene_graph()
         self.context = self.diagram.CreateDefaultContext()
@@ -222,7 +228,7 @@ class DrakeFetch:
         return self.plant.GetJointByName(name, self.model)
 
     def joint_type(self, name: str) -> str:
-        """"prismatic", "revolute" (limited) or "continuous" (unlimited revolute)."""
+        """ "prismatic", "revolute" (limited) or "continuous" (unlimited revolute)."""
         j = self.joint(name)
         t = j.type_name()
         if t == "revolute" and not np.all(np.isfinite([j.position_lower_limits()[0], j.position_upper_limits()[0]])):

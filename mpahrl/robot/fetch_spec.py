@@ -161,7 +161,9 @@ def parse_urdf_joints(urdf: Path) -> dict[str, JointSpec]:
     try:
         root = ET.parse(urdf).getroot()
     except ET.ParseError as e:
-        raise RobotModelError(f"Fetch URDF {urdf} is not valid XML ({e}). Restore the file or rerun `make setup`.") from None
+        raise RobotModelError(
+            f"Fetch URDF {urdf} is not valid XML ({e}). Restore the file or rerun `make setup`."
+        ) from None
     if root.tag != "robot":
         raise RobotModelError(f"{urdf} is not a URDF: root element is <{root.tag}>, expected <robot>.")
     joints: dict[str, JointSpec] = {}

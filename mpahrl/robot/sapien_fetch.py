@@ -62,8 +62,10 @@ def make_maniskill_env(env_id: str = "Empty-v1", **kwargs):
     if horizon is not None:
         if limit is not None and int(limit) != horizon:
             env.close()
-            raise ConfigurationError(f"max_episode_steps={limit} differs from the env's horizon {horizon}; "
-                                     "set rules={'horizon': N} instead")
+            raise ConfigurationError(
+                f"max_episode_steps={limit} differs from the env's horizon {horizon}; "
+                "set rules={'horizon': N} instead"
+            )
         w = env
         while isinstance(w, gym.Wrapper):
             if isinstance(w, TimeLimitWrapper):
@@ -94,14 +96,14 @@ class SapienFetch:
         self.articulation = agent.robot._objs[0]
         prefix = self.articulation.get_links()[0].name[: -len("root")]
         self._prefix = prefix
-        self.joint_names = tuple(j.name[len(prefix):] for j in self.articulation.get_active_joints())
+        self.joint_names = tuple(j.name[len(prefix) :] for j in self.articulation.get_active_joints())
         if self.joint_names != SAPIEN_JOINT_ORDER:
             raise EnvironmentSetupError(
                 f"ManiSkill's Fetch has active joints {self.joint_names}, but mpahrl.robot.fetch_spec "
                 f"expects {SAPIEN_JOINT_ORDER}. The installed mani-skill is not the tested version."
             )
-        self.links = {l.name[len(prefix):]: l for l in self.articulation.get_links()}
-        self.joints = {j.name[len(prefix):]: j for j in self.articulation.get_joints()}
+        self.links = {l.name[len(prefix) :]: l for l in self.articulation.get_links()}
+        self.joints = {j.name[len(prefix) :]: j for j in self.articulation.get_joints()}
         self._link_of_component = {l: name for name, l in self.links.items()}
 
     def close(self) -> None:
@@ -156,7 +158,9 @@ class SapienFetch:
 
     def joint_limits(self) -> tuple[np.ndarray, np.ndarray]:
         """(lower, upper) of the active joints, SAPIEN order."""
-        lim = np.concatenate([np.asarray(j.get_limits(), dtype=np.float64) for j in self.articulation.get_active_joints()])
+        lim = np.concatenate(
+            [np.asarray(j.get_limits(), dtype=np.float64) for j in self.articulation.get_active_joints()]
+        )
         return lim[:, 0], lim[:, 1]
 
     def joint_types(self) -> dict[str, str]:
@@ -195,5 +199,5 @@ class SapienFetch:
             child = j.get_child_link()
             parent = j.get_parent_link()
             if child is not None and parent is not None:
-                out[child.name[len(self._prefix):]] = parent.name[len(self._prefix):]
+                out[child.name[len(self._prefix) :]] = parent.name[len(self._prefix) :]
         return out

@@ -57,8 +57,14 @@ class TwinBody:
 class DrakeSceneTwin:
     """Drake MultibodyPlant + SceneGraph mirror of a SAPIEN scene with the Fetch in it."""
 
-    def __init__(self, scene, robot_articulation=None, spec: FetchSpec | None = None, robot_urdf: Path | None = None,
-                 meshcat=None) -> None:
+    def __init__(
+        self,
+        scene,
+        robot_articulation=None,
+        spec: FetchSpec | None = None,
+        robot_urdf: Path | None = None,
+        meshcat=None,
+    ) -> None:
         """``meshcat``: a pydrake Meshcat to draw into (robot visuals, scene collision shapes);
         publish with :meth:`publish`."""
         import sapien.physx as px
@@ -99,7 +105,11 @@ class DrakeSceneTwin:
             tb.n_sapien_shapes += len(shapes)
 
         for entity in scene.entities:
-            comps = [c for c in entity.components if isinstance(c, (px.PhysxRigidStaticComponent, px.PhysxRigidDynamicComponent))]
+            comps = [
+                c
+                for c in entity.components
+                if isinstance(c, (px.PhysxRigidStaticComponent, px.PhysxRigidDynamicComponent))
+            ]
             if not comps:  # articulation links are mirrored with their articulation below
                 continue
             comp = comps[0]
@@ -128,7 +138,9 @@ class DrakeSceneTwin:
             bodies = {}
             for link in art.get_links():
                 lname = canonical_name(link.entity.name)
-                body = plant.AddRigidBody(lname, inst, SpatialInertia.SolidSphereWithMass(max(float(link.get_mass()), 1e-3), 0.05))
+                body = plant.AddRigidBody(
+                    lname, inst, SpatialInertia.SolidSphereWithMass(max(float(link.get_mass()), 1e-3), 0.05)
+                )
                 bodies[link] = body
                 tb = TwinBody(lname, "link", body)
                 register(tb, body, link.get_collision_shapes(), lname)
@@ -145,8 +157,18 @@ class DrakeSceneTwin:
                     plant.AddJoint(WeldJoint(f"{aname}_root_weld", plant.world_frame(), child_body.body_frame(), X_WL))
                     continue
                 pb = bodies[parent]
-                F = plant.AddFrame(FixedOffsetFrame(f"{j.get_name()}_F", pb.body_frame(), sapien_pose_to_rigid_transform(j.get_pose_in_parent())))
-                M = plant.AddFrame(FixedOffsetFrame(f"{j.get_name()}_M", child_body.body_frame(), sapien_pose_to_rigid_transform(j.get_pose_in_child())))
+                F = plant.AddFrame(
+                    FixedOffsetFrame(
+                        f"{j.get_name()}_F", pb.body_frame(), sapien_pose_to_rigid_transform(j.get_pose_in_parent())
+                    )
+                )
+                M = plant.AddFrame(
+                    FixedOffsetFrame(
+                        f"{j.get_name()}_M",
+                        child_body.body_frame(),
+                        sapien_pose_to_rigid_transform(j.get_pose_in_child()),
+                    )
+                )
                 t = j.get_type()
                 lim = np.asarray(j.get_limits(), dtype=np.float64).reshape(-1, 2) if j.get_dof() else None
                 if t == "prismatic":
@@ -175,21 +197,32 @@ class DrakeSceneTwin:
         if robot_articulation is not None:
             for link in robot_articulation.get_links():
                 if link.get_collision_shapes():
-                    robot_groups[_link_name(link)] = tuple(int(g) for g in link.get_collision_shapes()[0].get_collision_groups())
+                    robot_groups[_link_name(link)] = tuple(
+                        int(g) for g in link.get_collision_shapes()[0].get_collision_groups()
+                    )
         n_excluded = 0
         for lname, rgroups in robot_groups.items():
             body = self._robot_bodies.get(lname)
             if body is None:
                 continue
             rg = plant.GetCollisionGeometriesForBody(body)
-            blocked = [g for tb in self.entities.values() for g, sg_ in zip(tb.geometries, tb.groups) if not _groups_collide(rgroups, sg_)]
+            blocked = [
+                g
+                for tb in self.entities.values()
+                for g, sg_ in zip(tb.geometries, tb.groups)
+                if not _groups_collide(rgroups, sg_)
+            ]
             if rg and blocked:
                 manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(rg), GeometrySet(blocked)))
                 n_excluded += len(blocked)
         self.n_group_filtered = n_excluded
         # The planar base cannot leave the floor: the bodies welded to base_link rest on it by
         # construction (PhysX reports them touching at +1e-6 m); checking them is meaningless.
-        base_group = [g for b in plant.GetBodiesWeldedTo(self._robot_bodies[BASE_LINK]) for g in plant.GetCollisionGeometriesForBody(b)]
+        base_group = [
+            g
+            for b in plant.GetBodiesWeldedTo(self._robot_bodies[BASE_LINK])
+            for g in plant.GetCollisionGeometriesForBody(b)
+        ]
         planes = [g for tb in self.entities.values() for g, kind in zip(tb.geometries, tb.kinds) if kind == "plane"]
         if base_group and planes:
             manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(base_group), GeometrySet(planes)))
@@ -200,7 +233,9 @@ class DrakeSceneTwin:
 
             # collision geometry only: it is what the twin checks, and the robot's COLLADA visuals
             # reference texture files that a static (file://) page cannot load
-            params = MeshcatVisualizerParams(role=Role.kProximity, prefix="collision", default_color=Rgba(0.55, 0.65, 0.85, 1.0))
+            params = MeshcatVisualizerParams(
+                role=Role.kProximity, prefix="collision", default_color=Rgba(0.55, 0.65, 0.85, 1.0)
+            )
             self._visualizers.append(MeshcatVisualizer.AddToBuilder(builder.builder(), sg, meshcat, params))
         self.diagram = builder.Build()
         self.scene_graph = self.diagram.scene_graph()
@@ -221,7 +256,9 @@ class DrakeSceneTwin:
             if tb.kind == "dynamic":
                 plant.SetFreeBodyPose(self.plant_context, tb.body, tb.initial_pose)  # type: ignore[attr-defined]
         for aname in self.articulations:
-            self.set_articulation_qpos(aname, np.asarray(self.articulations[aname]["sapien"].get_qpos(), dtype=np.float64))
+            self.set_articulation_qpos(
+                aname, np.asarray(self.articulations[aname]["sapien"].get_qpos(), dtype=np.float64)
+            )
 
     # --- state ---------------------------------------------------------------------------
     def set_robot_q(self, q: np.ndarray, validate: bool = True) -> None:
@@ -277,7 +314,11 @@ class DrakeSceneTwin:
         self.detach()
         held = GeometrySet(tb.geometries)
         others = [g for t in self.entities.values() if t is not tb for g in t.geometries]
-        grip = [g for n in (TCP_LINK, *FINGER_LINKS) for g in self.plant.GetCollisionGeometriesForBody(self._robot_bodies[n])]
+        grip = [
+            g
+            for n in (TCP_LINK, *FINGER_LINKS)
+            for g in self.plant.GetCollisionGeometriesForBody(self._robot_bodies[n])
+        ]
         mgr = self.scene_graph.collision_filter_manager(self.sg_context)
         self._filter_id = mgr.ApplyTransient(
             CollisionFilterDeclaration().AllowBetween(held, GeometrySet(others)).ExcludeBetween(held, GeometrySet(grip))
@@ -428,7 +469,9 @@ class _GripperContact:
         grip = [g for n in (TCP_LINK, *FINGER_LINKS) for g in t.plant.GetCollisionGeometriesForBody(t._robot_bodies[n])]
         if geoms:
             mgr = t.scene_graph.collision_filter_manager(t.sg_context)
-            self.id = mgr.ApplyTransient(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(grip), GeometrySet(geoms)))
+            self.id = mgr.ApplyTransient(
+                CollisionFilterDeclaration().ExcludeBetween(GeometrySet(grip), GeometrySet(geoms))
+            )
         return t
 
     def __exit__(self, *exc) -> None:

@@ -112,7 +112,12 @@ def robot_discs(twin) -> np.ndarray:
         m = (xy.min(0) + xy.max(0)) / 2
         discs.append((m[0], m[1], float(np.max(np.linalg.norm(xy - m, axis=1)))))
     d = np.asarray(discs)
-    keep = [i for i in range(len(d)) if not any(
-        j != i and np.hypot(*(d[i, :2] - d[j, :2])) + d[i, 2] <= d[j, 2] + 1e-12 and (d[j, 2] > d[i, 2] or j < i)
-        for j in range(len(d)))]
+    keep = [
+        i
+        for i in range(len(d))
+        if not any(
+            j != i and np.hypot(*(d[i, :2] - d[j, :2])) + d[i, 2] <= d[j, 2] + 1e-12 and (d[j, 2] > d[i, 2] or j < i)
+            for j in range(len(d))
+        )
+    ]
     return d[keep]

@@ -26,15 +26,25 @@ class ObstacleDistanceGrid:
     edt: np.ndarray  # (nx, ny, nz) float32, distance (m) to the nearest obstacle point; inf where none
 
     @classmethod
-    def from_twin(cls, twin, center_xy, half_xy: float, z_range: tuple[float, float] = (-0.05, 2.0), res: float = 0.025,
-                  exclude_bodies: tuple[str, ...] = (), robot_geometries=()) -> "ObstacleDistanceGrid":
+    def from_twin(
+        cls,
+        twin,
+        center_xy,
+        half_xy: float,
+        z_range: tuple[float, float] = (-0.05, 2.0),
+        res: float = 0.025,
+        exclude_bodies: tuple[str, ...] = (),
+        robot_geometries=(),
+    ) -> "ObstacleDistanceGrid":
         """Grid over ``center_xy`` +- ``half_xy`` and ``z_range`` of the twin's scene at its current
         state. ``exclude_bodies`` (e.g. the object to grasp) are left out, and so is every scene
         geometry that a collision filter exempts from any of ``robot_geometries``."""
         from scipy.ndimage import distance_transform_edt
 
         origin = np.array([center_xy[0] - half_xy, center_xy[1] - half_xy, z_range[0]], dtype=np.float64)
-        n = np.array([int(math.ceil(2 * half_xy / res)) + 1] * 2 + [int(math.ceil((z_range[1] - z_range[0]) / res)) + 1])
+        n = np.array(
+            [int(math.ceil(2 * half_xy / res)) + 1] * 2 + [int(math.ceil((z_range[1] - z_range[0]) / res)) + 1]
+        )
         occ = np.zeros(tuple(n), dtype=bool)
         insp = twin.scene_graph.model_inspector()
         qo = twin.query_object()
@@ -56,7 +66,7 @@ class ObstacleDistanceGrid:
             axes = [origin[k] + res * np.arange(i0[k], i1[k]) for k in range(3)]
             P = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
             local = (P - t) @ R  # world -> geometry frame
-            block = occ[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]]
+            block = occ[i0[0] : i1[0], i0[1] : i1[1], i0[2] : i1[2]]
             block |= inside(local).reshape(block.shape)
         if occ.any():
             edt = distance_transform_edt(~occ, sampling=res).astype(np.float32)
@@ -71,7 +81,14 @@ class ObstacleDistanceGrid:
         snap = np.sqrt(np.einsum("ij,ij->i", f - idx, f - idx)) * self.res
         idx = idx.astype(np.int64)
         n = self.edt.shape
-        ok = (idx[:, 0] >= 0) & (idx[:, 0] < n[0]) & (idx[:, 1] >= 0) & (idx[:, 1] < n[1]) & (idx[:, 2] >= 0) & (idx[:, 2] < n[2])
+        ok = (
+            (idx[:, 0] >= 0)
+            & (idx[:, 0] < n[0])
+            & (idx[:, 1] >= 0)
+            & (idx[:, 1] < n[1])
+            & (idx[:, 2] >= 0)
+            & (idx[:, 2] < n[2])
+        )
         flat = np.where(ok, (idx[:, 0] * n[1] + idx[:, 1]) * n[2] + idx[:, 2], 0)
         d = self.edt.reshape(-1)[flat].astype(np.float64) * (1.0 + 1e-6) + snap
         return np.where(ok, d, np.inf)
@@ -98,6 +115,7 @@ def _inside_fn(shape):
         def capsule(P):
             z = np.clip(P[:, 2], -hl, hl)
             return P[:, 0] ** 2 + P[:, 1] ** 2 + (P[:, 2] - z) ** 2 < r * r
+
         return capsule
     if name == "Convex":
         from scipy.spatial import ConvexHull

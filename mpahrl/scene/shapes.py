@@ -72,7 +72,13 @@ def _triangle_prisms(vertices: np.ndarray, triangles: np.ndarray, name: str) -> 
             continue  # degenerate triangle
         n = n / norm * (TRIANGLE_SHELL / 2)
         prism = np.concatenate([p + n, p - n])
-        out.append(convex_from_vertices(prism, np.array([[0, 1, 2], [3, 5, 4], [0, 3, 4], [0, 4, 1], [1, 4, 5], [1, 5, 2], [2, 5, 3], [2, 3, 0]]), f"{name}_{k}"))
+        out.append(
+            convex_from_vertices(
+                prism,
+                np.array([[0, 1, 2], [3, 5, 4], [0, 3, 4], [0, 4, 1], [1, 4, 5], [1, 5, 2], [2, 5, 3], [2, 3, 0]]),
+                f"{name}_{k}",
+            )
+        )
     return out
 
 

@@ -56,12 +56,15 @@ def from_mshab_plan(plan: dict[str, Any], dataset: str, index: int = 0) -> TaskS
             if not art:
                 raise TaskFileError(f"{where}: subtasks[{k}] ({t}) has no articulation_id")
             kind = s.get("articulation_type", art.split("-")[0])
-            arts.setdefault(art, {
-                "name": art,
-                "joint": int(s.get("articulation_handle_active_joint_idx", 0)),
-                "handle_link": int(s.get("articulation_handle_link_idx", 0)),
-                "open_fraction": OPEN_FRACTION.get(kind, DEFAULT_OPEN_FRACTION),
-            })
+            arts.setdefault(
+                art,
+                {
+                    "name": art,
+                    "joint": int(s.get("articulation_handle_active_joint_idx", 0)),
+                    "handle_link": int(s.get("articulation_handle_link_idx", 0)),
+                    "open_fraction": OPEN_FRACTION.get(kind, DEFAULT_OPEN_FRACTION),
+                },
+            )
             subtasks += [{"type": "navigate", "target": {"articulation": art}}, {"type": t, "articulation": art}]
         else:
             raise TaskFileError(f"{where}: subtasks[{k}] has unknown type {t!r}")

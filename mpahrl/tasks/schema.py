@@ -111,10 +111,13 @@ class TaskSpec:
             "task": self.task,
             "scene": scene,
             "objects": [
-                {"name": o.name, "start_receptacle": o.start_receptacle,
-                 "goal": {"receptacle": o.goal_receptacle, "position": [round(v, 4) for v in o.goal_position]}}
-                if o.start_receptacle is not None else
-                {"name": o.name, "goal": {"position": [round(v, 4) for v in o.goal_position]}}
+                {
+                    "name": o.name,
+                    "start_receptacle": o.start_receptacle,
+                    "goal": {"receptacle": o.goal_receptacle, "position": [round(v, 4) for v in o.goal_position]},
+                }
+                if o.start_receptacle is not None
+                else {"name": o.name, "goal": {"position": [round(v, 4) for v in o.goal_position]}}
                 for o in self.objects
             ],
             "articulations": [asdict(a) for a in self.articulations],
@@ -141,7 +144,10 @@ def _mapping(ctx: _Ctx, value: Any, where: str, required: Iterable[str], optiona
             raise ctx.fail(f"{where}.{k}" if where else k, "missing required field")
     unknown = sorted(set(value) - set(required) - set(optional))
     if unknown:
-        raise ctx.fail(f"{where}.{unknown[0]}" if where else unknown[0], f"unknown field (allowed: {', '.join(required + optional)})")
+        raise ctx.fail(
+            f"{where}.{unknown[0]}" if where else unknown[0],
+            f"unknown field (allowed: {', '.join(required + optional)})",
+        )
     return value
 
 
@@ -162,8 +168,13 @@ def _vec3(ctx: _Ctx, value: Any, where: str) -> tuple[float, float, float]:
     return tuple(out)  # type: ignore[return-value]
 
 
-def parse_task(data: Any, source: str = "<task>", known_objects: Iterable[str] | None = None,
-               known_articulations: Iterable[str] | None = None, known_receptacles: Iterable[str] | None = None) -> TaskSpec:
+def parse_task(
+    data: Any,
+    source: str = "<task>",
+    known_objects: Iterable[str] | None = None,
+    known_articulations: Iterable[str] | None = None,
+    known_receptacles: Iterable[str] | None = None,
+) -> TaskSpec:
     """Validate ``data`` (a parsed YAML/JSON document) and build a :class:`TaskSpec`.
 
     ``known_*`` are what the scene has; names outside them are rejected.
@@ -196,15 +207,25 @@ def parse_task(data: Any, source: str = "<task>", known_objects: Iterable[str] |
     for i, o in enumerate(top["objects"]):
         w = f"objects[{i}]"
         needs_rec = scene.source == "embedded"
-        o = _mapping(ctx, o, w, ("name", "goal") + (("start_receptacle",) if needs_rec else ()),
-                     () if needs_rec else ("start_receptacle",))
+        o = _mapping(
+            ctx,
+            o,
+            w,
+            ("name", "goal") + (("start_receptacle",) if needs_rec else ()),
+            () if needs_rec else ("start_receptacle",),
+        )
         oname = _str(ctx, o["name"], f"{w}.name")
         if known_o is not None and oname not in known_o:
             raise ctx.fail(f"{w}.name", f"unknown object {oname!r} (the scene has: {', '.join(sorted(known_o))})")
         if any(x.name == oname for x in objects):
             raise ctx.fail(f"{w}.name", f"object {oname!r} is listed twice")
-        g = _mapping(ctx, o["goal"], f"{w}.goal", ("position",) + (("receptacle",) if needs_rec else ()),
-                     () if needs_rec else ("receptacle",))
+        g = _mapping(
+            ctx,
+            o["goal"],
+            f"{w}.goal",
+            ("position",) + (("receptacle",) if needs_rec else ()),
+            () if needs_rec else ("receptacle",),
+        )
         start = _str(ctx, o["start_receptacle"], f"{w}.start_receptacle") if "start_receptacle" in o else None
         goal_r = _str(ctx, g["receptacle"], f"{w}.goal.receptacle") if "receptacle" in g else None
         for fld, rec in ((f"{w}.start_receptacle", start), (f"{w}.goal.receptacle", goal_r)):
@@ -250,21 +271,28 @@ def parse_task(data: Any, source: str = "<task>", known_objects: Iterable[str] |
         if t in ("pick", "place"):
             obj = _str(ctx, s.get("object"), f"{w}.object")
             if obj not in obj_names:
-                raise ctx.fail(f"{w}.object", f"unknown object {obj!r} (the task's objects: {', '.join(sorted(obj_names))})")
+                raise ctx.fail(
+                    f"{w}.object", f"unknown object {obj!r} (the task's objects: {', '.join(sorted(obj_names))})"
+                )
             subtasks.append(Subtask(t, object=obj))
         elif t in ("open", "close"):
             art = _str(ctx, s.get("articulation"), f"{w}.articulation")
             if art not in art_names:
-                raise ctx.fail(f"{w}.articulation", f"unknown articulation {art!r} (the task's articulations: {', '.join(sorted(art_names))})")
+                raise ctx.fail(
+                    f"{w}.articulation",
+                    f"unknown articulation {art!r} (the task's articulations: {', '.join(sorted(art_names))})",
+                )
             subtasks.append(Subtask(t, articulation=art))
         else:
             tgt = _mapping(ctx, s.get("target"), f"{w}.target", (), ("object", "goal_of", "articulation"))
             if len(tgt) != 1:
                 raise ctx.fail(f"{w}.target", "give exactly one of object, goal_of, articulation")
-            (kind, ref), = tgt.items()
+            ((kind, ref),) = tgt.items()
             pool = art_names if kind == "articulation" else obj_names
             if ref not in pool:
-                raise ctx.fail(f"{w}.target.{kind}", f"unknown {'articulation' if kind == 'articulation' else 'object'} {ref!r}")
+                raise ctx.fail(
+                    f"{w}.target.{kind}", f"unknown {'articulation' if kind == 'articulation' else 'object'} {ref!r}"
+                )
             subtasks.append(Subtask(t, target={kind: ref}))
         if t in MANIPULATION and (i == 0 or subtasks[i - 1].type != "navigate"):
             raise ctx.fail(f"{w}.type", f"a {t} subtask must follow a navigate subtask")
@@ -282,7 +310,9 @@ def load_task_file(path: Path | str, **known) -> TaskSpec:
     try:
         data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
     except (json.JSONDecodeError, yaml.YAMLError) as e:
-        raise TaskFileError(f"{path}: not valid {'JSON' if path.suffix == '.json' else 'YAML'}: {str(e).splitlines()[0]}") from None
+        raise TaskFileError(
+            f"{path}: not valid {'JSON' if path.suffix == '.json' else 'YAML'}: {str(e).splitlines()[0]}"
+        ) from None
     return parse_task(data, str(path), **known)
 
 

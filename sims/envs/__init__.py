@@ -2,4 +2,9 @@
 
 from sims.envs.apartment_env import ApartmentSceneEnv  # noqa: F401
 from sims.envs.subtask_env import (  # noqa: F401
-    CloseSubtaskEnv, NavigateSubtaskEnv, OpenSubtaskEnv, PickSubtaskEnv, PlaceSubtaskEnv)
+    CloseSubtaskEnv,
+    NavigateSubtaskEnv,
+    OpenSubtaskEnv,
+    PickSubtaskEnv,
+    PlaceSubtaskEnv,
+)

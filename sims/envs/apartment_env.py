@@ -30,8 +30,15 @@ class ApartmentSceneEnv(BaseEnv):
     SUPPORTED_ROBOTS = ["fetch"]
     SUPPORTED_REWARD_MODES = ["none"]
 
-    def __init__(self, *args, robot_uids: str = "fetch", layout: int | list[int] = 0, scene: str = "embedded",
-                 build_config: str | None = None, **kwargs):
+    def __init__(
+        self,
+        *args,
+        robot_uids: str = "fetch",
+        layout: int | list[int] = 0,
+        scene: str = "embedded",
+        build_config: str | None = None,
+        **kwargs,
+    ):
         if scene not in ("embedded", "replicacad"):
             raise ConfigurationError(f"unknown scene source {scene!r}: use 'embedded' or 'replicacad'")
         self._scene_source, self._build_config = scene, build_config

@@ -47,5 +47,7 @@ def grasp_from_finger_forces(agent, forces: dict, min_force: float = 0.5, max_an
         f = torch.as_tensor(forces[link._bodies[0].entity], dtype=torch.float32)[None]
         direction = sign * link.pose.to_transformation_matrix()[..., :3, 1]
         angle = common.compute_angle_between(direction, f.to(direction.device))
-        ok.append((torch.linalg.norm(f, dim=1).to(direction.device) >= min_force) & (torch.rad2deg(angle) <= max_angle_deg))
+        ok.append(
+            (torch.linalg.norm(f, dim=1).to(direction.device) >= min_force) & (torch.rad2deg(angle) <= max_angle_deg)
+        )
     return ok[0] & ok[1]

@@ -52,8 +52,6 @@ I_GAIN, I_SUM_MAX, I_BAND = 0.3, 0.1, 0.03
 summed error (rad) per joint, and the error (rad, max over joints) below which it sums."""
 
 
-
-
 def _world(pose) -> np.ndarray:
     """4x4 world transform of a one-env ManiSkill pose."""
     return pose.to_transformation_matrix()[0].cpu().numpy().astype(np.float64)
@@ -103,7 +101,9 @@ class ScriptedExpert:
         n_base = int(moving[-1]) + 2 if len(moving) else 1
         base = wp[:n_base, :3]
         # turns in place are implied by driving to the next position: keep the positions and the final yaw
-        keep = [0] + [i for i in range(1, len(base)) if np.hypot(*(base[i, :2] - base[i - 1, :2])) > 1e-6 or i == len(base) - 1]
+        keep = [0] + [
+            i for i in range(1, len(base)) if np.hypot(*(base[i, :2] - base[i - 1, :2])) > 1e-6 or i == len(base) - 1
+        ]
         self.base_wp = base[keep]  # the yaw of a drive's end is its heading (zeta keeps yaw continuous)
         # zeta's turn before each kept waypoint (unwrapped, signed): the planner picks the turn
         # direction and the drive direction that clear the furniture, not always the smallest turn
@@ -269,7 +269,9 @@ class ScriptedExpert:
                     S[:3, 3] = p - (back - h) * G[:3, 0]
             # integral action only for the last servo step: while the target still moves 2 cm a
             # step it would wind up and overshoot (measured: a placed apple arrived at 0.6 m/s and rolled off)
-            a = self._joint_action(q, self._servo(env, q, S, T_tcp), precise=float(np.linalg.norm(S[:3, 3] - p)) <= SERVO_STEP)
+            a = self._joint_action(
+                q, self._servo(env, q, S, T_tcp), precise=float(np.linalg.norm(S[:3, 3] - p)) <= SERVO_STEP
+            )
             self.count += 1
             d = G[:3, 3] - p
             if self.sub in ("open", "close"):  # G's z is the bar: an offset along it still grasps the bar
@@ -307,7 +309,9 @@ class ScriptedExpert:
             M = self._joint_motion(env, +1.0 if self.sub == "open" else -1.0, lead)
             T_goal = M @ _world(u.handle_link.pose) @ self.grasp_in_link  # the TCP where the grasp will be
             # a door turns the handle about its bar: that rotation may lag (a drawer's handle does not turn)
-            a = self._joint_action(q, self._ik_pose(env, q, T_goal, soft_axis=self._bar_axis(env) if self._revolute else None))
+            a = self._joint_action(
+                q, self._ik_pose(env, q, T_goal, soft_axis=self._bar_axis(env) if self._revolute else None)
+            )
             a[ACTION_LAYOUT.base] = self._follow_handle(env, q)
             self.count += 1
             if self.sub == "open" and not self.sweeping:  # closing and sweeping push: nothing to slip off
@@ -531,7 +535,11 @@ class ScriptedExpert:
         T_out = _world(u.agent.tcp.pose)
         T_out[:3, 3] = world(x_out + 0.14, float(fix.handle.center[1]))
         poses = [T_out]
-        for x, y in ((x_out + 0.14, y_edge + sgn * 0.10), (x_in - 0.04, y_edge + sgn * 0.10), (x_in - 0.03, y_edge - sgn * 0.06)):
+        for x, y in (
+            (x_out + 0.14, y_edge + sgn * 0.10),
+            (x_in - 0.04, y_edge + sgn * 0.10),
+            (x_in - 0.03, y_edge - sgn * 0.06),
+        ):
             T = T_sweep.copy()
             T[:3, 3] = world(x, y)
             poses.append(T)
@@ -551,8 +559,14 @@ class ScriptedExpert:
     def _revolute(self) -> bool:
         return self._joint_type == "revolute"
 
-    def _ik_pose(self, env, q: np.ndarray, T_goal: np.ndarray, soft_axis: np.ndarray | None = None,
-                 orientation_weight: float = 0.3) -> np.ndarray:
+    def _ik_pose(
+        self,
+        env,
+        q: np.ndarray,
+        T_goal: np.ndarray,
+        soft_axis: np.ndarray | None = None,
+        orientation_weight: float = 0.3,
+    ) -> np.ndarray:
         """Torso + arm putting the TCP at world pose ``T_goal`` from the current base (damped least
         squares from the current configuration; orientation weighted ``orientation_weight`` m/rad,
         0 for position only; rotation about the world ``soft_axis``, e.g. a handle bar's, only
@@ -617,5 +631,12 @@ def run_expert(env, seed: int, max_steps: int | None = None) -> dict:
 
     ex = ScriptedExpert(load_fetch_spec())
     r = run_episode(env, ex, seed, max_steps=max_steps)
-    return {"success_once": r.success_once, "success_at_end": r.success_at_end, "steps": r.steps, "phase": ex.phase,
-            "fail": r.fail, "grasped": bool(r.info["grasped"][0]), "return": r.ret}
+    return {
+        "success_once": r.success_once,
+        "success_at_end": r.success_at_end,
+        "steps": r.steps,
+        "phase": ex.phase,
+        "fail": r.fail,
+        "grasped": bool(r.info["grasped"][0]),
+        "return": r.ret,
+    }

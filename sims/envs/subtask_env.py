@@ -53,7 +53,14 @@ from mpahrl.config_io import from_dict
 from mpahrl.errors import ConfigurationError
 from mpahrl.reward.mp_reward import R_MP_MAX, MPRewardConfig, PathTracker, return_path
 from mpahrl.reward.subtask_rewards import SubtaskState
-from mpahrl.robot.fetch_spec import ACTION_LAYOUT, ARM_JOINTS, FINGER_JOINTS, PLANNING_JOINTS, TORSO_JOINT, load_fetch_spec
+from mpahrl.robot.fetch_spec import (
+    ACTION_LAYOUT,
+    ARM_JOINTS,
+    FINGER_JOINTS,
+    PLANNING_JOINTS,
+    TORSO_JOINT,
+    load_fetch_spec,
+)
 from sims.envs.apartment_env import ApartmentSceneEnv
 from sims.envs.subtasks import RULES
 from sims.scenes.start_state import place_start_state, put
@@ -70,11 +77,28 @@ class SubtaskEnv(ApartmentSceneEnv):
     SUPPORTED_REWARD_MODES = ["normalized_dense", "dense", "sparse", "none"]
     subtask_type = ""
 
-    def __init__(self, *args, layout: int = 0, task: str = "set_table", target: int = 0, init: str = "standard",
-                 mp_reward: bool | None = None, goal_mode: str | None = None, n_spawns: int = 64, spawn_seed: int = 0,
-                 path_dir: str | None = None, region_dir: str | None = None, spawn_dir: str | None = None,
-                 planner=None, region_config=None, rules=None, reward=None, arm_noise: tuple[float, float] = (0.1, 0.2),
-                 robot_uids: str = "fetch", **kwargs):
+    def __init__(
+        self,
+        *args,
+        layout: int = 0,
+        task: str = "set_table",
+        target: int = 0,
+        init: str = "standard",
+        mp_reward: bool | None = None,
+        goal_mode: str | None = None,
+        n_spawns: int = 64,
+        spawn_seed: int = 0,
+        path_dir: str | None = None,
+        region_dir: str | None = None,
+        spawn_dir: str | None = None,
+        planner=None,
+        region_config=None,
+        rules=None,
+        reward=None,
+        arm_noise: tuple[float, float] = (0.1, 0.2),
+        robot_uids: str = "fetch",
+        **kwargs,
+    ):
         from sims.scenes.layout import N_LAYOUTS
         from sims.scenes.spawns import check_init_mode
         from sims.scenes.task_gen import load_embedded_task
@@ -88,21 +112,29 @@ class SubtaskEnv(ApartmentSceneEnv):
         if goal_mode is not None:
             if self.subtask_type != "navigate":
                 raise ConfigurationError(f"goal_mode is a Navigate option; {self.subtask_type} has no goal mode")
-            rules = {**(rules or {}), "goal_mode": goal_mode} if not hasattr(rules, "goal_mode") else \
-                dataclasses.replace(rules, goal_mode=goal_mode)
+            rules = (
+                {**(rules or {}), "goal_mode": goal_mode}
+                if not hasattr(rules, "goal_mode")
+                else dataclasses.replace(rules, goal_mode=goal_mode)
+            )
         self.rules_config = from_dict(rules_cls.Config, rules, "rules")
         reward = dict(reward) if isinstance(reward, dict) else reward
         if mp_reward is not None:
-            reward = {**(reward or {}), "enabled": bool(mp_reward)} if not isinstance(reward, MPRewardConfig) else \
-                dataclasses.replace(reward, enabled=bool(mp_reward))
+            reward = (
+                {**(reward or {}), "enabled": bool(mp_reward)}
+                if not isinstance(reward, MPRewardConfig)
+                else dataclasses.replace(reward, enabled=bool(mp_reward))
+            )
         self.reward_config = from_dict(MPRewardConfig, reward, "reward")
         if init not in INIT_MODES:
             raise ConfigurationError(f"unknown init mode {init!r}; choose one of {', '.join(INIT_MODES)}")
         spec = load_embedded_task(int(layout), task)
         hits = [i for i, s in enumerate(spec.subtasks) if s.type == self.subtask_type]
         if not 0 <= int(target) < len(hits):
-            raise ConfigurationError(f"{task} on layout {layout} has {len(hits)} {self.subtask_type} subtask(s); "
-                                     f"target must be in 0..{len(hits) - 1}, got {target!r}")
+            raise ConfigurationError(
+                f"{task} on layout {layout} has {len(hits)} {self.subtask_type} subtask(s); "
+                f"target must be in 0..{len(hits) - 1}, got {target!r}"
+            )
         s = spec.subtasks[hits[int(target)]]
         check_init_mode(init, self.subtask_type, s.articulation or (s.target or {}).get("articulation"))
         if n_spawns < 1:
@@ -127,9 +159,17 @@ class SubtaskEnv(ApartmentSceneEnv):
         """100 / 20 Hz; sub-scenes 50 m apart (an apartment is 9 x 6 m: ManiSkill's default 5 m
         spacing would overlap parallel envs on the gpu backend) and MS-HAB's enlarged gpu
         contact buffers."""
-        return SimConfig(sim_freq=100, control_freq=20, spacing=50,
-                         gpu_memory_config=GPUMemoryConfig(temp_buffer_capacity=2**24, max_rigid_contact_count=2**23,
-                                                           found_lost_pairs_capacity=2**25, max_rigid_patch_count=2**21))
+        return SimConfig(
+            sim_freq=100,
+            control_freq=20,
+            spacing=50,
+            gpu_memory_config=GPUMemoryConfig(
+                temp_buffer_capacity=2**24,
+                max_rigid_contact_count=2**23,
+                found_lost_pairs_capacity=2**25,
+                max_rigid_patch_count=2**21,
+            ),
+        )
 
     # --- scene ----------------------------------------------------------------------------------
     def _load_scene(self, options: dict):
@@ -146,7 +186,9 @@ class SubtaskEnv(ApartmentSceneEnv):
         self._planning_idx = torch.as_tensor(self.fetch_spec.indices(PLANNING_JOINTS), device=self.device)
         torso = self.fetch_spec.index(TORSO_JOINT)
         self._torso_range = (float(self.fetch_spec.lower[torso]), float(self.fetch_spec.upper[torso]))
-        self.tracker = PathTracker.from_config(self.num_envs, self.device, self.reward_config, time_steps=self.horizon + 1)
+        self.tracker = PathTracker.from_config(
+            self.num_envs, self.device, self.reward_config, time_steps=self.horizon + 1
+        )
         self._cum_force = torch.zeros(self.num_envs, device=self.device)
         self._step_force = torch.zeros(self.num_envs, device=self.device)
         self._spawn_index = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
@@ -160,10 +202,13 @@ class SubtaskEnv(ApartmentSceneEnv):
 
         self.region = self.ctx.region(self.sub, self.region_dir, cfg=self.region_config)
         if self.region.empty:
-            raise ConfigurationError(f"the region goal of {self.sub.type} #{self.sub.index} is empty ({self.region.reason}); "
-                                     "this subtask cannot be solved on this layout")
-        self.spawn_poses = load_or_build_spawns(self.ctx, self.sub, self.init_mode, self.n_spawns, self.region,
-                                                self.spawn_dir, self.spawn_seed)
+            raise ConfigurationError(
+                f"the region goal of {self.sub.type} #{self.sub.index} is empty ({self.region.reason}); "
+                "this subtask cannot be solved on this layout"
+            )
+        self.spawn_poses = load_or_build_spawns(
+            self.ctx, self.sub, self.init_mode, self.n_spawns, self.region, self.spawn_dir, self.spawn_seed
+        )
         self.rules = RULES[self.subtask_type](self, self.sub, self.rules_config)
         self._path_cache: dict = {}
         self._hashes: tuple[str, str] | None = None
@@ -184,7 +229,9 @@ class SubtaskEnv(ApartmentSceneEnv):
             b = len(env_idx)
             if place_start_state(self, self.ctx, self.sub, env_idx) or not self._prepared:
                 self._prepare()
-            k = torch.as_tensor(self._batched_episode_rng[env_idx].randint(0, len(self.spawn_poses)), device=self.device)
+            k = torch.as_tensor(
+                self._batched_episode_rng[env_idx].randint(0, len(self.spawn_poses)), device=self.device
+            )
             self._spawn_index[env_idx] = k
             q = torch.as_tensor(self.fetch_spec.rest_qpos, dtype=torch.float32).repeat(b, 1)
             q[:, :3] = torch.as_tensor(self.spawn_poses, dtype=torch.float32)[k.cpu()]
@@ -260,16 +307,22 @@ class SubtaskEnv(ApartmentSceneEnv):
         if self._hashes is None:  # once per env: the robot model and the subtask's start state
             self.ctx.set_state(self.sub)
             self._hashes = (robot_model_hash(), self.ctx.twin.scene_fingerprint())
-        return load_cached_path(self.path_dir, self.ctx, self.sub, self.init_mode, k, self.spawn_poses[k], *self._hashes)
+        return load_cached_path(
+            self.path_dir, self.ctx, self.sub, self.init_mode, k, self.spawn_poses[k], *self._hashes
+        )
 
     # --- state ----------------------------------------------------------------------------------
     def get_state_dict(self):
         """ManiSkill's sim state plus everything the episode depends on beyond physics (the
         cumulative force, the rules' latches, R_MP's progress, the spawn index, the step count)."""
         d = super().get_state_dict()
-        d["task"] = {"cum_force": self._cum_force.clone(), "spawn_index": self._spawn_index.clone(),
-                     "elapsed_steps": self._elapsed_steps.clone(), "rules": self.rules.state_dict(),
-                     "tracker": self.tracker.state_dict()}
+        d["task"] = {
+            "cum_force": self._cum_force.clone(),
+            "spawn_index": self._spawn_index.clone(),
+            "elapsed_steps": self._elapsed_steps.clone(),
+            "rules": self.rules.state_dict(),
+            "tracker": self.tracker.state_dict(),
+        }
         return d
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None):
@@ -297,7 +350,9 @@ class SubtaskEnv(ApartmentSceneEnv):
         xyyaw = self._base_pose()
         c, s = torch.cos(xyyaw[:, 2]), torch.sin(xyyaw[:, 2])
         bx, by, bz = self.rules_config.ee_rest_base
-        return torch.stack([xyyaw[:, 0] + c * bx - s * by, xyyaw[:, 1] + s * bx + c * by, torch.full_like(c, bz)], dim=1)
+        return torch.stack(
+            [xyyaw[:, 0] + c * bx - s * by, xyyaw[:, 1] + s * bx + c * by, torch.full_like(c, bz)], dim=1
+        )
 
     def _contacts(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(this step's summed robot-link contact force, is_grasped), batched."""
@@ -306,7 +361,11 @@ class SubtaskEnv(ApartmentSceneEnv):
             f = torch.zeros(self.num_envs, device=self.device)
             for link in self._force_links:
                 f = f + torch.linalg.norm(link.get_net_contact_forces(), dim=1)
-            g = self.agent.is_grasping(body, max_angle=30) if body is not None else torch.zeros_like(f, dtype=torch.bool)
+            g = (
+                self.agent.is_grasping(body, max_angle=30)
+                if body is not None
+                else torch.zeros_like(f, dtype=torch.bool)
+            )
             return f, g
         from sims.envs.contacts import cpu_contact_summary, grasp_from_finger_forces
 
@@ -337,12 +396,22 @@ class SubtaskEnv(ApartmentSceneEnv):
         tcp = self.agent.tcp_pos
         ee_rest_pos, goal_pos = self._ee_rest_world(), self.goal_position()  # once per step; obs and rewards reuse them
         under = self._cum_force < cfg.force_limit
-        info = dict(grasped=grasped, ee_rest=torch.linalg.norm(tcp - ee_rest_pos, dim=1) <= cfg.ee_rest_thresh,
-                    robot_rest=self.rules.robot_rest(qpos, self._rest), static=self.rules.is_static(qvel),
-                    cumulative_force=self._cum_force.clone(), force_ok=under, ee_rest_pos=ee_rest_pos, goal_pos=goal_pos,
-                    tcp=tcp, base_pose=qpos[:, :3])
+        info = dict(
+            grasped=grasped,
+            ee_rest=torch.linalg.norm(tcp - ee_rest_pos, dim=1) <= cfg.ee_rest_thresh,
+            robot_rest=self.rules.robot_rest(qpos, self._rest),
+            static=self.rules.is_static(qvel),
+            cumulative_force=self._cum_force.clone(),
+            force_ok=under,
+            ee_rest_pos=ee_rest_pos,
+            goal_pos=goal_pos,
+            tcp=tcp,
+            base_pose=qpos[:, :3],
+        )
         success = self.rules.evaluate(info)
-        horizon_out = (self._elapsed_steps >= self.horizon) & ~success if cfg.fail_on_horizon else torch.zeros_like(success)
+        horizon_out = (
+            (self._elapsed_steps >= self.horizon) & ~success if cfg.fail_on_horizon else torch.zeros_like(success)
+        )
         info["success"], info["fail"], info["horizon_fail"] = success, ~under | horizon_out, horizon_out
         info["mp_has_path"] = self.tracker.has_path.clone()
         if self.mp_reward:
@@ -366,8 +435,12 @@ class SubtaskEnv(ApartmentSceneEnv):
         obj = (inv * body.pose).raw_pose if body is not None else torch.zeros((self.num_envs, 7), device=self.device)
         g = info["goal_pos"]
         goal = (inv * Pose.create_from_pq(p=g)).p if self.sub.type != "pick" else torch.zeros_like(g)
-        return dict(tcp_pose_wrt_base=tcp, obj_pose_wrt_base=obj, goal_pos_wrt_base=goal,
-                    is_grasped=info["grasped"][:, None].float())
+        return dict(
+            tcp_pose_wrt_base=tcp,
+            obj_pose_wrt_base=obj,
+            goal_pos_wrt_base=goal,
+            is_grasped=info["grasped"][:, None].float(),
+        )
 
     # --- actions --------------------------------------------------------------------------------
     def step(self, action):
@@ -383,11 +456,22 @@ class SubtaskEnv(ApartmentSceneEnv):
     # --- rewards --------------------------------------------------------------------------------
     def _reward_state(self, info: dict) -> SubtaskState:
         st = SubtaskState(
-            qpos=self.agent.robot.get_qpos(), qvel=self.agent.robot.get_qvel(), rest=self._rest,
-            torso_range=self._torso_range, tcp=info["tcp"], tcp_vel=self.agent.tcp.linear_velocity,
-            ee_rest=info["ee_rest_pos"], grasped=info["grasped"], success=info["success"], step_force=self._step_force,
-            cum_force=self._cum_force, force_limit=self.rules_config.force_limit, ee_at_rest=info["ee_rest"],
-            robot_at_rest=info["robot_rest"], carrying=self.rules.carrying)
+            qpos=self.agent.robot.get_qpos(),
+            qvel=self.agent.robot.get_qvel(),
+            rest=self._rest,
+            torso_range=self._torso_range,
+            tcp=info["tcp"],
+            tcp_vel=self.agent.tcp.linear_velocity,
+            ee_rest=info["ee_rest_pos"],
+            grasped=info["grasped"],
+            success=info["success"],
+            step_force=self._step_force,
+            cum_force=self._cum_force,
+            force_limit=self.rules_config.force_limit,
+            ee_at_rest=info["ee_rest"],
+            robot_at_rest=info["robot_rest"],
+            carrying=self.rules.carrying,
+        )
         self.rules.fill_reward_state(st, info)
         return st
 

@@ -100,15 +100,25 @@ def add_object_shapes(builder, o: ObjectSpec) -> None:
         for k in range(n):
             a = 2 * math.pi * k / n
             # walls flare outwards: lower ring at 0.6 r, upper at r
-            shapes.append(("box", sapien.Pose(p=[0.8 * r * math.cos(a), 0.8 * r * math.sin(a), 0.0],
-                                              q=(sapien.Pose(q=_yaw_quat(a)) * sapien.Pose(q=[math.cos(-0.5), 0, math.sin(-0.5), 0])).q),
-                           (t / 2, seg, hh * 1.05)))
+            shapes.append(
+                (
+                    "box",
+                    sapien.Pose(
+                        p=[0.8 * r * math.cos(a), 0.8 * r * math.sin(a), 0.0],
+                        q=(sapien.Pose(q=_yaw_quat(a)) * sapien.Pose(q=[math.cos(-0.5), 0, math.sin(-0.5), 0])).q,
+                    ),
+                    (t / 2, seg, hh * 1.05),
+                )
+            )
     else:  # pragma: no cover - OBJECTS is a closed list
         raise ValueError(o.shape)
     volume = 0.0
     for kind, _, a in shapes:
-        volume += {"box": lambda a: 8 * a[0] * a[1] * a[2], "sphere": lambda a: 4 / 3 * math.pi * a[0] ** 3,
-                   "cylinder": lambda a: math.pi * a[0] ** 2 * 2 * a[1]}[kind](a)
+        volume += {
+            "box": lambda a: 8 * a[0] * a[1] * a[2],
+            "sphere": lambda a: 4 / 3 * math.pi * a[0] ** 3,
+            "cylinder": lambda a: math.pi * a[0] ** 2 * 2 * a[1],
+        }[kind](a)
     density = o.mass / volume
     mat = _material(o.color)
     for kind, pose, a in shapes:
@@ -179,8 +189,14 @@ class ApartmentSceneBuilder(SceneBuilder):
                 b.initial_pose = sapien.Pose(p=list(p.position), q=_yaw_quat(p.yaw))
                 parts_by_name.setdefault(o.name, []).append(b.build(name=f"{tag}_{o.name}"))
         for name, items in parts_by_name.items():
-            merged = items[0] if len(items) == 1 else (
-                Articulation.merge(items, name=name) if isinstance(items[0], Articulation) else Actor.merge(items, name=name)
+            merged = (
+                items[0]
+                if len(items) == 1
+                else (
+                    Articulation.merge(items, name=name)
+                    if isinstance(items[0], Articulation)
+                    else Actor.merge(items, name=name)
+                )
             )
             if isinstance(merged, Articulation):
                 self.articulations[name] = merged

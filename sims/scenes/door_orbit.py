@@ -38,8 +38,16 @@ def off_perpendicular(hinge_xy: np.ndarray, poses: np.ndarray) -> np.ndarray:
     return np.abs((poses[:, 2] - np.arctan2(rel[:, 1], rel[:, 0])) % math.pi - math.pi / 2)
 
 
-def orbit_ok(layout: Layout, name: str, poses: np.ndarray, q_from: float, q_to: float, clearance, radius: float,
-             step: float = math.radians(3.0)) -> np.ndarray:
+def orbit_ok(
+    layout: Layout,
+    name: str,
+    poses: np.ndarray,
+    q_from: float,
+    q_to: float,
+    clearance,
+    radius: float,
+    step: float = math.radians(3.0),
+) -> np.ndarray:
     """(M,) True where base pose (x, y, yaw) can orbit the hinge while the door turns from
     ``q_from`` to ``q_to``: heading within ORBIT_HEADING_TOL of perpendicular to the hinge
     direction, and the base disc (``radius``) clear of ``clearance`` (a field without the door)

@@ -233,7 +233,9 @@ FABRIC = (0.35, 0.4, 0.55, 1.0)
 
 
 def _box(name, x0, y0, z0, x1, y1, z1, color=WOOD) -> BoxPart:
-    return BoxPart(name, ((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2), ((x1 - x0) / 2, (y1 - y0) / 2, (z1 - z0) / 2), color)
+    return BoxPart(
+        name, ((x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2), ((x1 - x0) / 2, (y1 - y0) / 2, (z1 - z0) / 2), color
+    )
 
 
 def kitchen_counter(x: float, y: float, yaw: float, name: str = "kitchen_counter") -> Fixture:
@@ -261,7 +263,12 @@ def kitchen_counter(x: float, y: float, yaw: float, name: str = "kitchen_counter
     )
     joint = JointSpec("drawer_joint", "prismatic", (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 0.0, 0.4)
     return Fixture(
-        name, "kitchen_counter", x, y, yaw, parts,
+        name,
+        "kitchen_counter",
+        x,
+        y,
+        yaw,
+        parts,
         links=(LinkSpec("drawer", joint, drawer),),
         receptacles=(
             Receptacle("counter_top", "open", (0.0, 0.6, h), (0.22, 0.32)),
@@ -296,7 +303,12 @@ def fridge(x: float, y: float, yaw: float, name: str = "fridge") -> Fixture:
     # hinge on the right edge; the axis is -z so that a positive angle swings the door out
     joint = JointSpec("door_joint", "revolute", (d + 0.02, -w, 0.0), (0.0, 0.0, -1.0), 0.0, 1.9)
     return Fixture(
-        name, "fridge", x, y, yaw, parts,
+        name,
+        "fridge",
+        x,
+        y,
+        yaw,
+        parts,
         links=(LinkSpec("door", joint, door),),
         receptacles=(Receptacle("fridge_shelf", "fridge", (-0.02, 0.0, 0.95), (0.2, 0.22)),),
         handle=Handle("door", (d + 0.08, w - 0.07, 1.15), (0.01, 0.01, 0.2)),
@@ -313,7 +325,12 @@ def table(x, y, yaw, name, hx, hy, h, category="table", receptacle=None) -> Fixt
         parts.append(_box(f"leg{i}", cx - leg, cy - leg, 0.0, cx + leg, cy + leg, h - 0.04))
     m = ROBOT_RADIUS + 0.25
     return Fixture(
-        name, category, x, y, yaw, tuple(parts),
+        name,
+        category,
+        x,
+        y,
+        yaw,
+        tuple(parts),
         receptacles=(Receptacle(receptacle or name, "open", (0.0, 0.0, h), (hx - 0.06, hy - 0.06)),),
         approach=((hx + m, 0.0), (-hx - m, 0.0), (0.0, hy + m), (0.0, -hy - m)),
     )
@@ -330,7 +347,12 @@ def shelf(x, y, yaw, name="shelf") -> Fixture:
         _box("top", -d, -w, h - 0.02, d, w, h),
     )
     return Fixture(
-        name, "shelf", x, y, yaw, parts,
+        name,
+        "shelf",
+        x,
+        y,
+        yaw,
+        parts,
         receptacles=(Receptacle("shelf_top", "open", (0.0, 0.0, h), (0.1, 0.35)),),
         approach=((d + ROBOT_RADIUS + 0.3, 0.0),),
     )
@@ -353,7 +375,15 @@ def chair(x, y, yaw, name) -> Fixture:
         _box("seat", -d, -d, 0.42, d, d, 0.46),
         _box("backrest", -d, -d, 0.46, -d + 0.04, d, 0.9),
     ) + tuple(
-        _box(f"leg{i}", sx * (d - 0.03) - 0.02, sy * (d - 0.03) - 0.02, 0.0, sx * (d - 0.03) + 0.02, sy * (d - 0.03) + 0.02, 0.42)
+        _box(
+            f"leg{i}",
+            sx * (d - 0.03) - 0.02,
+            sy * (d - 0.03) - 0.02,
+            0.0,
+            sx * (d - 0.03) + 0.02,
+            sy * (d - 0.03) + 0.02,
+            0.42,
+        )
         for i, (sx, sy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1)))
     )
     return Fixture(name, "chair", x, y, yaw, parts)
@@ -374,8 +404,13 @@ def make_walls(doorway: tuple[float, float]) -> tuple[BoxPart, ...]:
     return tuple(walls)
 
 
-def _against_wall(rng: np.random.Generator, room: tuple[float, float, float, float], depth: float, width: float,
-                  sides: tuple[str, ...]) -> tuple[float, float, float]:
+def _against_wall(
+    rng: np.random.Generator,
+    room: tuple[float, float, float, float],
+    depth: float,
+    width: float,
+    sides: tuple[str, ...],
+) -> tuple[float, float, float]:
     """Pose (x, y, yaw) of a fixture whose back touches a wall of ``room`` (x0, y0, x1, y1)."""
     x0, y0, x1, y1 = room
     side = sides[int(rng.integers(len(sides)))]
@@ -407,7 +442,12 @@ def _generate(index: int, rng: np.random.Generator) -> tuple[tuple[float, float]
     fx.append(dining)
     # chairs on the long sides of the dining table, pushed in
     n_chairs = int(rng.integers(2, 5))
-    spots = [(0.0, 0.62, -math.pi / 2), (0.0, -0.62, math.pi / 2), (0.3, 0.62, -math.pi / 2), (-0.3, -0.62, math.pi / 2)]
+    spots = [
+        (0.0, 0.62, -math.pi / 2),
+        (0.0, -0.62, math.pi / 2),
+        (0.3, 0.62, -math.pi / 2),
+        (-0.3, -0.62, math.pi / 2),
+    ]
     for k in range(n_chairs):
         lx, ly, lyaw = spots[k]
         cx, cy = dining.to_world([lx, ly])
@@ -453,7 +493,12 @@ def occupancy_grid(walls, fixtures, inflate: float = ROBOT_RADIUS, res: float = 
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     occ = np.zeros((nx, ny), dtype=bool)
     rects = [
-        (w.center[0] - w.half_size[0], w.center[1] - w.half_size[1], w.center[0] + w.half_size[0], w.center[1] + w.half_size[1])
+        (
+            w.center[0] - w.half_size[0],
+            w.center[1] - w.half_size[1],
+            w.center[0] + w.half_size[0],
+            w.center[1] + w.half_size[1],
+        )
         for w in walls
     ] + [f.footprint() for f in fixtures]
     for x0, y0, x1, y1 in rects:
@@ -531,7 +576,9 @@ def _place_objects(rng: np.random.Generator, fixtures: list[Fixture]) -> list[Pl
             if all(math.hypot(lx - a, ly - b) > o.radius_xy + rad + 0.03 for a, b, rad in taken[rec]):
                 taken[rec].append((lx, ly, o.radius_xy))
                 wx, wy, wz = f.to_world([lx, ly, r.center[2] + o.half_height + 0.002])
-                out.append(Placement(obj, str(rec), (float(wx), float(wy), float(wz)), float(rng.uniform(-math.pi, math.pi))))
+                out.append(
+                    Placement(obj, str(rec), (float(wx), float(wy), float(wz)), float(rng.uniform(-math.pi, math.pi)))
+                )
                 return True
         return False
 
@@ -564,5 +611,7 @@ def make_layout(index: int) -> Layout:
         if placements is None:
             continue
         split = "train" if index in SPLITS["train"] else "val"
-        return Layout(index, split, APARTMENT_SIZE, doorway, walls, tuple(fx), OBJECTS, tuple(placements), attempts=attempt)
+        return Layout(
+            index, split, APARTMENT_SIZE, doorway, walls, tuple(fx), OBJECTS, tuple(placements), attempts=attempt
+        )
     raise RuntimeError(f"layout {index}: no valid arrangement in 1000 attempts")  # pragma: no cover

@@ -18,7 +18,9 @@ def draw_layout(ax, layout: Layout, navigable: bool = True, labels: bool = True)
     W, H = layout.size
     if navigable:
         occ = occupancy_grid(layout.walls, layout.fixtures)
-        ax.imshow(np.where(occ.T, np.nan, 1.0), origin="lower", extent=(0, W, 0, H), cmap="Greens", vmin=0, vmax=4, alpha=0.6)
+        ax.imshow(
+            np.where(occ.T, np.nan, 1.0), origin="lower", extent=(0, W, 0, H), cmap="Greens", vmin=0, vmax=4, alpha=0.6
+        )
     for w in layout.walls:
         (cx, cy, _), (hx, hy, _) = w.center, w.half_size
         ax.add_patch(Rectangle((cx - hx, cy - hy), 2 * hx, 2 * hy, color="0.25"))
@@ -31,7 +33,9 @@ def draw_layout(ax, layout: Layout, navigable: bool = True, labels: bool = True)
             rx0, ry0, rx1, ry1 = f.world_rect(r.center[0] - hx, r.center[1] - hy, r.center[0] + hx, r.center[1] + hy)
             ax.add_patch(Rectangle((rx0, ry0), rx1 - rx0, ry1 - ry0, fill=False, ls="--", ec="tab:blue", lw=0.9))
             if labels:
-                ax.text((rx0 + rx1) / 2, (ry0 + ry1) / 2, r.name, fontsize=5.5, ha="center", va="center", color="tab:blue")
+                ax.text(
+                    (rx0 + rx1) / 2, (ry0 + ry1) / 2, r.name, fontsize=5.5, ha="center", va="center", color="tab:blue"
+                )
         for link in f.links:
             j = link.joint
             if j.type == "prismatic":  # swept volume: the link's footprint over its travel
@@ -40,17 +44,34 @@ def draw_layout(ax, layout: Layout, navigable: bool = True, labels: bool = True)
                 ext = np.array(j.axis) * j.upper
                 corners = [f.world_rect(lo[0], lo[1], hi[0] + max(ext[0], 0), hi[1])]
                 for cx0, cy0, cx1, cy1 in corners:
-                    ax.add_patch(Rectangle((cx0, cy0), cx1 - cx0, cy1 - cy0, fc="tab:orange", alpha=0.25, ec="tab:orange"))
+                    ax.add_patch(
+                        Rectangle((cx0, cy0), cx1 - cx0, cy1 - cy0, fc="tab:orange", alpha=0.25, ec="tab:orange")
+                    )
             else:  # revolute door: the wedge it sweeps about its hinge
                 hinge = f.to_world(j.origin[:2])
-                pts = np.array([[p.center[0] + sx * p.half_size[0], p.center[1] + sy * p.half_size[1]]
-                                for p in link.parts for sx in (-1, 1) for sy in (-1, 1)])
+                pts = np.array(
+                    [
+                        [p.center[0] + sx * p.half_size[0], p.center[1] + sy * p.half_size[1]]
+                        for p in link.parts
+                        for sx in (-1, 1)
+                        for sy in (-1, 1)
+                    ]
+                )
                 radius = float(np.max(np.linalg.norm(pts - np.array(j.origin[:2]), axis=1)))
                 closed_dir = f.yaw + math.pi / 2  # the closed door runs from the hinge along local +y
                 sign = -1.0 if j.axis[2] < 0 else 1.0
                 a0, a1 = closed_dir, closed_dir + sign * j.upper
-                ax.add_patch(Wedge(hinge, radius, math.degrees(min(a0, a1)), math.degrees(max(a0, a1)),
-                                   fc="tab:red", alpha=0.2, ec="tab:red"))
+                ax.add_patch(
+                    Wedge(
+                        hinge,
+                        radius,
+                        math.degrees(min(a0, a1)),
+                        math.degrees(max(a0, a1)),
+                        fc="tab:red",
+                        alpha=0.2,
+                        ec="tab:red",
+                    )
+                )
         if f.handle is not None:
             hx, hy = f.to_world(f.handle.center[:2])
             ax.plot(hx, hy, marker="s", ms=3, color="k")
@@ -84,7 +105,10 @@ def save_layout_map(layout: Layout, path: Path | str, title: str | None = None) 
     for name, pos in nav.reachable.items():
         if pos is not None:
             ax.plot(*pos, marker="x", color="green", ms=5)
-    ax.set_title(title or f"layout {layout.index} ({layout.split}); green: navigable base centres (r = grid {GRID_RES} m), x: approach poses")
+    ax.set_title(
+        title
+        or f"layout {layout.index} ({layout.split}); green: navigable base centres (r = grid {GRID_RES} m), x: approach poses"
+    )
     fig.tight_layout()
     atomic_io.save_figure(fig, path, dpi=130)
     plt.close(fig)

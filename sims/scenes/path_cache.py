@@ -24,7 +24,9 @@ def path_file(out: Path | str, layout: int, task: str, sub, init: str, k: int) -
     return Path(out) / f"layout{layout:02d}" / task / f"{sub.index:02d}_{sub.type}" / init / f"{k:03d}.npz"
 
 
-def check_path_meta(meta: dict, robot_hash: str, scene_hash: str, spawn, goal_rules: tuple[str, ...] = ("region",)) -> None:
+def check_path_meta(
+    meta: dict, robot_hash: str, scene_hash: str, spawn, goal_rules: tuple[str, ...] = ("region",)
+) -> None:
     """Raise StalePathError unless the path was planned for this robot model, scene state and
     spawn, to a goal set named in ``goal_rules`` (paths stored before goal rules existed went to
     every region member: "region")."""
@@ -35,8 +37,10 @@ def check_path_meta(meta: dict, robot_hash: str, scene_hash: str, spawn, goal_ru
     if not np.allclose(meta.get("spawn", []), spawn, atol=1e-9):
         raise StalePathError("reference path starts from another spawn; rebuild with `mpahrl build-paths`")
     if meta.get("goals", "region") not in goal_rules:
-        raise StalePathError(f"reference path was planned to the goal set {meta.get('goals', 'region')!r}, not to "
-                             f"{' or '.join(map(repr, goal_rules))}; rebuild with `mpahrl build-paths`")
+        raise StalePathError(
+            f"reference path was planned to the goal set {meta.get('goals', 'region')!r}, not to "
+            f"{' or '.join(map(repr, goal_rules))}; rebuild with `mpahrl build-paths`"
+        )
 
 
 def load_cached_path(out: Path | str, ctx, sub, init: str, k: int, spawn, robot_hash: str, scene_hash: str):

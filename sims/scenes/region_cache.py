@@ -19,11 +19,19 @@ def map_path(out: Path | str, layout: int, task: str, sub) -> Path:
 
 
 def region_key(layout: int, task: str, sub) -> dict:
-    return {"layout": layout, "task": task, "subtask_index": sub.index, "subtask": sub.type,
-            "articulation_qpos": sub.articulation_qpos, "held_object": sub.held_object}
+    return {
+        "layout": layout,
+        "task": task,
+        "subtask_index": sub.index,
+        "subtask": sub.type,
+        "articulation_qpos": sub.articulation_qpos,
+        "held_object": sub.held_object,
+    }
 
 
-def load_or_build_region(twin, layout: int, task: str, sub, out: Path | str | None = None, cfg=None, build: bool = True):
+def load_or_build_region(
+    twin, layout: int, task: str, sub, out: Path | str | None = None, cfg=None, build: bool = True
+):
     """G_r of ``sub`` for the twin's current scene state (the caller puts the twin in the
     subtask's start state; the map is hashed by it, so a map built for another state is stale).
     A stale or missing map is rebuilt when ``build``; otherwise :class:`StaleRegionMapError` /

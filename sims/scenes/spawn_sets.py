@@ -47,14 +47,23 @@ def load_spawn_set(path: Path | str, robot_hash: str, scene_hash: str, n: int, s
             poses = z["poses"]
     except (OSError, KeyError, ValueError) as e:
         raise StaleSpawnSetError(f"{path}: unreadable spawn set ({e}); rebuild it with `mpahrl build-spawns`") from None
-    for k, want in (("format", FORMAT), ("robot_hash", robot_hash), ("scene_hash", scene_hash), ("n", n), ("seed", seed)):
+    for k, want in (
+        ("format", FORMAT),
+        ("robot_hash", robot_hash),
+        ("scene_hash", scene_hash),
+        ("n", n),
+        ("seed", seed),
+    ):
         if meta.get(k) != want:
-            raise StaleSpawnSetError(f"{path}: spawn set {k} is {meta.get(k)!r}, expected {want!r}; rebuild it with `mpahrl build-spawns`")
+            raise StaleSpawnSetError(
+                f"{path}: spawn set {k} is {meta.get(k)!r}, expected {want!r}; rebuild it with `mpahrl build-spawns`"
+            )
     return poses
 
 
-def load_or_build_spawns(ctx, sub, init: str, n: int, region, out: Path | str | None = None, seed: int = 0,
-                         build: bool = True) -> np.ndarray:
+def load_or_build_spawns(
+    ctx, sub, init: str, n: int, region, out: Path | str | None = None, seed: int = 0, build: bool = True
+) -> np.ndarray:
     """(n, 3) spawns of ``sub`` for ``init``: the stored set when current, else drawn and stored."""
     from mpahrl.region_goal.storage import robot_model_hash
 
@@ -69,10 +78,22 @@ def load_or_build_spawns(ctx, sub, init: str, n: int, region, out: Path | str | 
             if not build:
                 raise
     elif not build:
-        raise FileNotFoundError(f"no spawn set at {path}; build it with `mpahrl build-spawns --layout {ctx.layout_index}`")
+        raise FileNotFoundError(
+            f"no spawn set at {path}; build it with `mpahrl build-spawns --layout {ctx.layout_index}`"
+        )
     poses = ctx.spawns(sub, init, n, np.random.default_rng(s), region)
-    meta = {"format": FORMAT, "robot_hash": robot_hash, "scene_hash": scene_hash, "n": n, "seed": s, "init": init,
-            "layout": ctx.layout_index, "task": ctx.task_name, "subtask_index": sub.index, "subtask": sub.type}
+    meta = {
+        "format": FORMAT,
+        "robot_hash": robot_hash,
+        "scene_hash": scene_hash,
+        "n": n,
+        "seed": s,
+        "init": init,
+        "layout": ctx.layout_index,
+        "task": ctx.task_name,
+        "subtask_index": sub.index,
+        "subtask": sub.type,
+    }
     with atomic_io.atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez(fh, poses=poses, meta=np.array(json.dumps(meta, sort_keys=True)))

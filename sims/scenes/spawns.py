@@ -41,8 +41,10 @@ def check_init_mode(init: str, subtask_type: str, articulation: str | None) -> N
     if init not in INIT_MODES:
         raise SpawnError(f"unknown init mode {init!r}; choose one of {', '.join(INIT_MODES)}")
     if init == "door_compartment" and not (subtask_type == "close" and articulation == "fridge"):
-        raise SpawnError("init 'door_compartment' exists only for Close of the fridge (the robot starts inside the "
-                         f"opened door's swept area); got subtask {subtask_type!r} of {articulation!r}")
+        raise SpawnError(
+            "init 'door_compartment' exists only for Close of the fridge (the robot starts inside the "
+            f"opened door's swept area); got subtask {subtask_type!r} of {articulation!r}"
+        )
 
 
 def door_sector(layout: Layout, name: str, q_open: float) -> tuple[np.ndarray, float, float, float]:
@@ -52,15 +54,29 @@ def door_sector(layout: Layout, name: str, q_open: float) -> tuple[np.ndarray, f
     if link.joint.type != "revolute":
         raise SpawnError(f"{name} has no door (its joint is {link.joint.type})")
     hinge, sign = hinge_of(layout, name)
-    ys = [c for p in link.parts if p.name == "panel" for c in (p.center[1] - p.half_size[1], p.center[1] + p.half_size[1])]
+    ys = [
+        c for p in link.parts if p.name == "panel" for c in (p.center[1] - p.half_size[1], p.center[1] + p.half_size[1])
+    ]
     radius = max(abs(v - link.joint.origin[1]) for v in ys)
     a0 = f.yaw + math.pi / 2  # closed door runs along the fixture's local +y from the hinge
     return hinge, radius, a0, a0 + sign * q_open
 
 
-def sample_spawns(twin, layout: Layout, target_xy, init: str, n: int, rng: np.random.Generator, start_q: np.ndarray,
-                  clearance, region=None, door: tuple[str, float] | None = None, max_tries: int = 20000,
-                  radius: tuple[float, float] | None = None, handoff_share: float = 0.0) -> np.ndarray:
+def sample_spawns(
+    twin,
+    layout: Layout,
+    target_xy,
+    init: str,
+    n: int,
+    rng: np.random.Generator,
+    start_q: np.ndarray,
+    clearance,
+    region=None,
+    door: tuple[str, float] | None = None,
+    max_tries: int = 20000,
+    radius: tuple[float, float] | None = None,
+    handoff_share: float = 0.0,
+) -> np.ndarray:
     """(n, 3) base poses (x, y, yaw) for ``init``; ``start_q`` gives the arm (and its validity
     is checked with the twin as it is: articulations set, held object attached)."""
     from scipy.ndimage import label
@@ -81,6 +97,7 @@ def sample_spawns(twin, layout: Layout, target_xy, init: str, n: int, rng: np.ra
         if door is None:
             raise SpawnError("door_compartment needs the door (articulation name, opening)")
         hinge, radius, a0, a1 = door_sector(layout, *door)
+
     def valid(xy, yaw) -> bool:
         q = np.asarray(start_q, dtype=np.float64).copy()
         q[:3] = (xy[0], xy[1], yaw)
@@ -121,6 +138,8 @@ def sample_spawns(twin, layout: Layout, target_xy, init: str, n: int, rng: np.ra
         if ok:
             out.append((xy[0], xy[1], wrap_angle(yaw)))
     if len(out) < n:
-        raise SpawnError(f"only {len(out)} of {n} {init} spawns found in {max_tries} tries near {target_xy.round(2).tolist()}; "
-                         "the target may be enclosed or its region goal empty")
+        raise SpawnError(
+            f"only {len(out)} of {n} {init} spawns found in {max_tries} tries near {target_xy.round(2).tolist()}; "
+            "the target may be enclosed or its region goal empty"
+        )
     return np.asarray(out)

@@ -44,7 +44,9 @@ class SubtaskContext:
     """subtask index -> SimState: the start state read from the simulation (see record_start_state)."""
 
     @classmethod
-    def from_scene(cls, sapien_scene, robot_articulation, layout_index: int, task: str, meshcat=None) -> "SubtaskContext":
+    def from_scene(
+        cls, sapien_scene, robot_articulation, layout_index: int, task: str, meshcat=None
+    ) -> "SubtaskContext":
         from mpahrl.scene.drake_twin import DrakeSceneTwin
         from sims.scenes.layout import make_layout
         from sims.scenes.subtask_targets import subtask_targets
@@ -72,11 +74,15 @@ class SubtaskContext:
         else:
             idx = int(subtask)
             if not 0 <= idx < len(chain):
-                raise ConfigurationError(f"subtask index {idx} is out of range: {self.task.name} has subtasks 0..{len(chain) - 1}")
+                raise ConfigurationError(
+                    f"subtask index {idx} is out of range: {self.task.name} has subtasks 0..{len(chain) - 1}"
+                )
         s = chain[idx]
         nxt = next((t for t in self.targets if t.index >= idx), None)
         if nxt is None:
-            raise ConfigurationError(f"subtask {idx} ({s.type}) of {self.task.name} has no manipulation subtask after it")
+            raise ConfigurationError(
+                f"subtask {idx} ({s.type}) of {self.task.name} has no manipulation subtask after it"
+            )
         held = nxt.held_object if s.type in ("navigate", "place") else None
         art = s.articulation or (s.target or {}).get("articulation")
         return ResolvedSubtask(idx, s.type, nxt, held, art)
@@ -148,8 +154,9 @@ class SubtaskContext:
         k = sub.target.index
         if k not in self._regions:
             self.set_state(sub)
-            self._regions[k] = load_or_build_region(self.twin, self.layout_index, self.task_name, sub.target, cache_dir,
-                                                    cfg, build)
+            self._regions[k] = load_or_build_region(
+                self.twin, self.layout_index, self.task_name, sub.target, cache_dir, cfg, build
+            )
         return self._regions[k]
 
     def start_config(self, sub: ResolvedSubtask):
@@ -169,9 +176,20 @@ class SubtaskContext:
             door = (sub.articulation, sub.target.articulation_qpos[sub.articulation])
         target_xy = np.asarray(sub.target.target.position[:2])
         with self.carrying(sub, q0, X_GO):
-            return sample_spawns(self.twin, self.layout, target_xy, init, n, rng, q0, self.clearance(sub), region, door,
-                                 radius=NAV_SPAWN_RADIUS if sub.type == "navigate" else None,
-                                 handoff_share=0.0 if sub.type == "navigate" else HANDOFF_SHARE)
+            return sample_spawns(
+                self.twin,
+                self.layout,
+                target_xy,
+                init,
+                n,
+                rng,
+                q0,
+                self.clearance(sub),
+                region,
+                door,
+                radius=NAV_SPAWN_RADIUS if sub.type == "navigate" else None,
+                handoff_share=0.0 if sub.type == "navigate" else HANDOFF_SHARE,
+            )
 
     def carrying(self, sub: ResolvedSubtask, q0, X_GO):
         return _Carry(self.twin, sub.held_object, q0, X_GO)
@@ -193,8 +211,15 @@ class SubtaskContext:
         if cached is None or cached[0] is not region:
             j = self.layout.fixture(sub.articulation).links[0].joint
             q_start = sub.target.articulation_qpos.get(sub.articulation, j.lower)
-            ok = orbit_ok(self.layout, sub.articulation, q[:, :3], q_start, j.lower, self._field_without_door(sub),
-                          BASE_DISC + ORBIT_MARGIN)
+            ok = orbit_ok(
+                self.layout,
+                sub.articulation,
+                q[:, :3],
+                q_start,
+                j.lower,
+                self._field_without_door(sub),
+                BASE_DISC + ORBIT_MARGIN,
+            )
             cached = self._goals[sub.target.index] = (region, q[ok] if ok.any() else q)
         return cached[1]
 
@@ -204,7 +229,9 @@ class SubtaskContext:
         from mpahrl.scene.footprint import scene_footprints
 
         self.set_state(sub)
-        return ClearanceField(scene_footprints(self.twin, exclude=(self.layout.fixture(sub.articulation).links[0].name,)))
+        return ClearanceField(
+            scene_footprints(self.twin, exclude=(self.layout.fixture(sub.articulation).links[0].name,))
+        )
 
     def _is_door(self, name: str | None) -> bool:
         return name is not None and self.layout.fixture(name).links[0].joint.type == "revolute"
@@ -231,7 +258,9 @@ class SubtaskContext:
         if res.ok or len(rules) == 1:
             return res, rules[0]
         self.set_state(sub)
-        return plan(self.twin, self.problem(sub, base_pose, region, preferred=False), cfg, self.clearance(sub)), rules[1]
+        return plan(self.twin, self.problem(sub, base_pose, region, preferred=False), cfg, self.clearance(sub)), rules[
+            1
+        ]
 
     def problem(self, sub: ResolvedSubtask, base_pose, region, preferred: bool = True) -> PlanningProblem:
         """The planning problem from ``base_pose`` to the preferred goals (see goal_configurations),
@@ -240,8 +269,15 @@ class SubtaskContext:
         q0[:3] = base_pose
         allowed = tuple(sub.target.target.ignore_bodies) if sub.type != "navigate" else ()
         goals = self.goal_configurations(sub, region) if preferred else region.q.astype(np.float64)
-        return PlanningProblem(q0, goals, base_only=sub.type == "navigate", allowed_contact=allowed,
-                               held_object=sub.held_object, X_GO=X_GO, name=self.problem_name(sub))
+        return PlanningProblem(
+            q0,
+            goals,
+            base_only=sub.type == "navigate",
+            allowed_contact=allowed,
+            held_object=sub.held_object,
+            X_GO=X_GO,
+            name=self.problem_name(sub),
+        )
 
     def problem_name(self, sub: ResolvedSubtask) -> str:
         return f"layout{self.layout_index:02d}/{self.task_name}/{sub.index:02d}_{sub.type}"

@@ -42,8 +42,13 @@ def _handle_target(twin, layout: Layout, name: str, q: float, kind: str) -> Gras
     p = X_WF[:3, :3] @ np.asarray(f.handle.center) + X_WF[:3, 3]
     normal = X_WF[:3, :3] @ np.array([1.0, 0.0, 0.0])  # out of the fixture front, moved with the link
     approach_az = math.atan2(-normal[1], -normal[0])  # approach points into the handle
-    return GraspTarget(f"{name}_handle", kind, tuple(float(v) for v in p),
-                       (handle_family(approach_az, HANDLE_CLOSING[name]),), (link.name,))
+    return GraspTarget(
+        f"{name}_handle",
+        kind,
+        tuple(float(v) for v in p),
+        (handle_family(approach_az, HANDLE_CLOSING[name]),),
+        (link.name,),
+    )
 
 
 def subtask_targets(twin, layout: Layout, task: TaskSpec) -> list[SubtaskTarget]:
@@ -67,12 +72,22 @@ def subtask_targets(twin, layout: Layout, task: TaskSpec) -> list[SubtaskTarget]
             for n, v in state.items():
                 twin.set_articulation_qpos(n, [v])
             p = object_start(twin, layout, s.object, state)
-            out.append(SubtaskTarget(i, "pick", GraspTarget(s.object, "pick", p, (TOP_DOWN, SIDE), (s.object,)), dict(state)))
+            out.append(
+                SubtaskTarget(i, "pick", GraspTarget(s.object, "pick", p, (TOP_DOWN, SIDE), (s.object,)), dict(state))
+            )
             held = s.object
         else:  # place
             goal = task.object(s.object).goal_position
-            out.append(SubtaskTarget(i, "place", GraspTarget(f"{s.object}_goal", "place", tuple(goal), (TOP_DOWN, SIDE),
-                                                             (s.object,)), dict(state), held, (s.object, tuple(goal))))
+            out.append(
+                SubtaskTarget(
+                    i,
+                    "place",
+                    GraspTarget(f"{s.object}_goal", "place", tuple(goal), (TOP_DOWN, SIDE), (s.object,)),
+                    dict(state),
+                    held,
+                    (s.object, tuple(goal)),
+                )
+            )
             held = None
     for n in state:
         twin.set_articulation_qpos(n, [0.0])

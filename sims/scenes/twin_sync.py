@@ -25,8 +25,9 @@ class SimState:
     def without(self, *names: str | None) -> "SimState":
         """The same state without the objects ``names`` (e.g. a held one)."""
         drop = {n for n in names if n}
-        return SimState({k: v for k, v in self.object_poses.items() if k not in drop}, dict(self.articulation_qpos),
-                        self.robot_q)
+        return SimState(
+            {k: v for k, v in self.object_poses.items() if k not in drop}, dict(self.articulation_qpos), self.robot_q
+        )
 
     def digest(self) -> str:
         """A short hash of the scene part (objects and articulations, rounded to 0.1 mm / 1e-4)."""

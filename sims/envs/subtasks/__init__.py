@@ -7,8 +7,23 @@ from sims.envs.subtasks.navigate import NavigateConfig, NavigateRules
 from sims.envs.subtasks.pick import PickConfig, PickRules
 from sims.envs.subtasks.place import PlaceConfig, PlaceRules
 
-RULES: dict[str, type[SubtaskRules]] = {r.type: r for r in (PickRules, PlaceRules, OpenRules, CloseRules, NavigateRules)}
+RULES: dict[str, type[SubtaskRules]] = {
+    r.type: r for r in (PickRules, PlaceRules, OpenRules, CloseRules, NavigateRules)
+}
 """Rules class by subtask type."""
 
-__all__ = ["RULES", "RulesConfig", "SubtaskRules", "PickConfig", "PlaceConfig", "OpenConfig", "CloseConfig",
-           "NavigateConfig", "PickRules", "PlaceRules", "OpenRules", "CloseRules", "NavigateRules"]
+__all__ = [
+    "RULES",
+    "RulesConfig",
+    "SubtaskRules",
+    "PickConfig",
+    "PlaceConfig",
+    "OpenConfig",
+    "CloseConfig",
+    "NavigateConfig",
+    "PickRules",
+    "PlaceRules",
+    "OpenRules",
+    "CloseRules",
+    "NavigateRules",
+]

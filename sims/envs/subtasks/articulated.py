@@ -148,7 +148,7 @@ def _object_inside(env, sub):
     """The object the chain picks next from this articulation's receptacles (None: none)."""
     chain = env.ctx.task.subtasks
     names = {r.name for r in env.ctx.layout.fixture(sub.articulation).receptacles}
-    for s in chain[sub.index + 1:]:
+    for s in chain[sub.index + 1 :]:
         if s.type == "pick" and env.ctx.task.object(s.object).start_receptacle in names:
             return env.scene_builder.movable_objects.get(s.object)
     return None

@@ -53,9 +53,13 @@ class RulesConfig:
         if not (isinstance(self.horizon, int) and self.horizon >= 1):
             raise ConfigurationError(f"horizon must be a positive integer, got {self.horizon!r}")
         if self.static_check not in STATIC_CHECKS:
-            raise ConfigurationError(f"static_check {self.static_check!r} is unknown; choose one of {', '.join(STATIC_CHECKS)}")
+            raise ConfigurationError(
+                f"static_check {self.static_check!r} is unknown; choose one of {', '.join(STATIC_CHECKS)}"
+            )
         if self.termination not in TERMINATIONS:
-            raise ConfigurationError(f"termination {self.termination!r} is unknown; choose one of {', '.join(TERMINATIONS)}")
+            raise ConfigurationError(
+                f"termination {self.termination!r} is unknown; choose one of {', '.join(TERMINATIONS)}"
+            )
         if not 0.0 < self.discount < 1.0:
             raise ConfigurationError(f"discount must be in (0, 1), got {self.discount!r}")
         for name in ("force_limit", "ee_rest_thresh", "static_qvel", "static_base_vel"):
@@ -63,7 +67,9 @@ class RulesConfig:
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ConfigurationError(f"{name} must be a positive number, got {v!r}")
         if len(self.ee_rest_base) != 3:
-            raise ConfigurationError(f"ee_rest_base must be 3 numbers (x, y, z in the base frame), got {self.ee_rest_base!r}")
+            raise ConfigurationError(
+                f"ee_rest_base must be 3 numbers (x, y, z in the base frame), got {self.ee_rest_base!r}"
+            )
 
 
 class SubtaskRules:
@@ -110,7 +116,9 @@ class SubtaskRules:
         """MS-HAB's two forms (its qpos index ranges: 3..12 torso + head + arm, 4..12 without the torso)."""
         if self.carrying_rest_wide:
             return torch.all(torch.abs(qpos[:, 3:13] - rest[3:13]) <= 0.6, dim=1)
-        return torch.all(torch.abs(qpos[:, 4:13] - rest[4:13]) <= 0.2, dim=1) & (torch.abs(qpos[:, 3] - rest[3]) <= 0.01)
+        return torch.all(torch.abs(qpos[:, 4:13] - rest[4:13]) <= 0.2, dim=1) & (
+            torch.abs(qpos[:, 3] - rest[3]) <= 0.01
+        )
 
     def goal_position(self) -> torch.Tensor:
         """(N, 3) the goal point of the observation (zeros where the subtask has none)."""

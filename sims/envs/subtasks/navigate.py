@@ -38,12 +38,17 @@ class NavigateConfig(RulesConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name, v, ok in (("goal_mode", self.goal_mode, GOAL_MODES), ("point_rule", self.point_rule, POINT_RULES),
-                            ("distance", self.distance, DISTANCES)):
+        for name, v, ok in (
+            ("goal_mode", self.goal_mode, GOAL_MODES),
+            ("point_rule", self.point_rule, POINT_RULES),
+            ("distance", self.distance, DISTANCES),
+        ):
             if v not in ok:
                 raise ConfigurationError(f"unknown {name} {v!r}; choose one of {', '.join(repr(o) for o in ok)}")
         if len(self.point_tolerance) != 2 or min(self.point_tolerance) <= 0:
-            raise ConfigurationError(f"point_tolerance must be two positive numbers (m, rad), got {self.point_tolerance!r}")
+            raise ConfigurationError(
+                f"point_tolerance must be two positive numbers (m, rad), got {self.point_tolerance!r}"
+            )
 
 
 class NavigateRules(SubtaskRules):
@@ -92,7 +97,9 @@ class NavigateRules(SubtaskRules):
             straight = self.region.distance(pose)
         elif c.point_rule == "pose":
             dxy = torch.linalg.norm(pose[:, :2] - self._pgoal[:2], dim=1)
-            at_goal = (dxy <= c.point_tolerance[0]) & (wrap_angle(pose[:, 2] - self._pgoal[2]).abs() <= c.point_tolerance[1])
+            at_goal = (dxy <= c.point_tolerance[0]) & (
+                wrap_angle(pose[:, 2] - self._pgoal[2]).abs() <= c.point_tolerance[1]
+            )
             straight = dxy
         else:
             d = self._target[:2] - pose[:, :2]

@@ -64,7 +64,9 @@ class PlaceRules(SubtaskRules):
 
     def fill_reward_state(self, st, info):
         st.obj = self.obj.pose.p
-        st.obj_vel = torch.linalg.norm(self.obj.linear_velocity, dim=1) + torch.linalg.norm(self.obj.angular_velocity, dim=1)
+        st.obj_vel = torch.linalg.norm(self.obj.linear_velocity, dim=1) + torch.linalg.norm(
+            self.obj.angular_velocity, dim=1
+        )
         st.goal, st.obj_at_goal = info["goal_pos"], info["obj_at_goal"]
 
     def reward(self, st):
