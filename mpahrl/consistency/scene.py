@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from mpahrl.robot.fetch_spec import BASE_JOINTS, HEAD_JOINTS, TORSO_JOINT
 from mpahrl.scene.drake_twin import DrakeSceneTwin, canonical_name
 
 
@@ -95,22 +96,8 @@ def sample_scene_configs(spec, rng: np.random.Generator, n: int, floor_box, arm_
     Q[:, iy] = rng.uniform(y0, y1, n)
     Q[:, iyaw] = rng.uniform(-np.pi, np.pi, n)
     lo, hi = spec.sample_bounds()
-    arm = spec.indices(
-        ("torso_lift_joint",)
-        + tuple(
-            j
-            for j in spec.joint_names
-            if j
-            not in (
-                "root_x_axis_joint",
-                "root_y_axis_joint",
-                "root_z_rotation_joint",
-                "torso_lift_joint",
-                "head_pan_joint",
-                "head_tilt_joint",
-            )
-        )
-    )
+    fixed = set(BASE_JOINTS) | {TORSO_JOINT} | set(HEAD_JOINTS)
+    arm = spec.indices((TORSO_JOINT,) + tuple(j for j in spec.joint_names if j not in fixed))
     rand = rng.random(n) < arm_random_fraction
     Q[np.ix_(rand, arm)] = rng.uniform(lo[arm], hi[arm], size=(int(rand.sum()), len(arm)))
     return Q
