@@ -194,6 +194,55 @@ def cmd_build_spawns(args: argparse.Namespace) -> int:
 INIT_CHOICES = ("standard", "challenging", "door_compartment")
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mpahrl.apps.train.config import load_train_config, resolve_config_path
+    from mpahrl.apps.train.run import train
+    from mpahrl.errors import ConfigurationError
+
+    progress = sys.stderr.isatty() and not args.no_progress
+    if args.resume:
+        if args.config or args.overrides:
+            raise ConfigurationError("--resume continues a run with its stored config: give no --config or overrides")
+        summary = train(None, Path(args.resume), resume=True, progress=progress)
+    else:
+        if not args.config:
+            raise ConfigurationError("give --config FILE (or a shipped name such as pick_ppo) or --resume RUN_DIR")
+        cfg = load_train_config(args.config, args.overrides)
+        out = (
+            Path(args.out)
+            if args.out
+            else Path("outputs/runs") / f"{resolve_config_path(args.config).stem}-s{cfg.seed}"
+        )
+        summary = train(cfg, out, progress=progress)
+    print(json.dumps(summary, default=float))
+    return 0
+
+
+def cmd_evaluate_policy(args: argparse.Namespace) -> int:
+    from mpahrl.apps.train.policy_eval import evaluate_checkpoint
+
+    res = evaluate_checkpoint(
+        args.checkpoint,
+        episodes=args.episodes,
+        layouts=args.layouts,
+        init=args.init,
+        spawn_seed=args.spawn_seed,
+        video_dir=args.video,
+        videos=args.videos,
+        progress=sys.stderr.isatty() and not args.json,
+    )
+    if args.json:
+        print(json.dumps(res, default=float))
+    else:
+        print(
+            f"{res['checkpoint']} (step {res['step']:,}): success_once {res['success_once']:.2f}  "
+            f"success_at_end {res['success_at_end']:.2f}  over {res['episodes']} episodes"
+        )
+    return 0
+
+
 def _layout_args(p: argparse.ArgumentParser) -> None:
     """--layout N | --layouts N.. | --all, and --tasks."""
     g = p.add_mutually_exclusive_group(required=True)
@@ -295,6 +344,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="folder (default: outputs/spawns or $MPAHRL_SPAWN_DIR)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_build_spawns)
+
+    p = sub.add_parser("train", help="train a subtask policy with SB3 PPO / SAC (resumable, TensorBoard, checkpoints)")
+    p.add_argument("--config", default=None, help="YAML file or shipped name (pick_ppo, navigate_sac, ...)")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="dotted overrides, e.g. ppo.n_steps=512 seed=1")
+    p.add_argument("--out", default=None, help="run folder (default: outputs/runs/<config>-s<seed>)")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run after an interruption")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate-policy", help="evaluate a trained checkpoint on held-out spawns of the val layouts")
+    p.add_argument("--checkpoint", required=True, help="a checkpoint folder or a run folder (its best checkpoint)")
+    p.add_argument("--episodes", type=_positive_int, default=20, help="episodes per layout (default: %(default)s)")
+    p.add_argument("--layouts", type=int, nargs="+", default=[8, 9])
+    p.add_argument("--init", choices=INIT_CHOICES, default=None, help="default: the run's training init")
+    p.add_argument("--spawn-seed", type=int, default=None, help="spawn set (default: the run's eval spawn set)")
+    p.add_argument("--video", default=None, metavar="DIR", help="write MP4s of the first --videos episodes here")
+    p.add_argument("--videos", type=int, default=2)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_evaluate_policy)
 
     p = sub.add_parser(
         "demo", help="the main job on the embedded default (currently: consistency check + scripted Fetch demo)"

@@ -23,3 +23,8 @@ class ConfigurationError(MpahrlError, ValueError):
 
 class EnvironmentSetupError(MpahrlError):
     """The machine lacks something the simulator needs (e.g. a Vulkan device)."""
+
+
+class CacheMissingError(MpahrlError):
+    """A cached artifact (region map, spawn set) is missing or stale where building it is not
+    allowed (training workers never build); the message names the command that builds it."""

@@ -21,7 +21,9 @@ Keyword arguments (all validated, errors name the bad value):
 * ``path_dir``: offline reference paths (``mpahrl build-paths``); missing or stale ones are
   planned online at reset; ``planner``: a PlannerConfig for online planning;
 * ``region_dir`` / ``region_config`` / ``spawn_dir``: where region maps and spawn sets are
-  cached and how missing maps are built (defaults: outputs/, the default RegionBuildConfig).
+  cached and how missing maps are built (defaults: outputs/, the default RegionBuildConfig);
+  ``build_caches`` (default True): with False a missing or stale map or spawn set is a
+  ``CacheMissingError`` naming the command that builds it (training workers never build);
 
 Control: ``pd_joint_delta_pos``, 13-D action (arm and torso deltas, gripper target, base
 forward velocity and yaw rate); the head dims are zeroed (MS-HAB's stationary head). Sim 100 Hz,
@@ -50,7 +52,7 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 from mpahrl.config_io import from_dict
-from mpahrl.errors import ConfigurationError
+from mpahrl.errors import ConfigurationError, MpahrlError
 from mpahrl.reward.mp_reward import R_MP_MAX, MPRewardConfig, PathTracker, return_path
 from mpahrl.reward.subtask_rewards import SubtaskState
 from mpahrl.robot.fetch_spec import (
@@ -96,6 +98,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         rules=None,
         reward=None,
         arm_noise: tuple[float, float] = (0.1, 0.2),
+        build_caches: bool = True,
         robot_uids: str = "fetch",
         **kwargs,
     ):
@@ -148,6 +151,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         self.n_spawns, self.spawn_seed = int(n_spawns), int(spawn_seed)
         self.path_dir, self.region_dir, self.spawn_dir = path_dir, region_dir, spawn_dir
         self.planner_config, self.region_config = planner, region_config
+        self.build_caches = bool(build_caches)
         self.fetch_spec = load_fetch_spec()
         self.episodes_without_mp = 0
         self.episodes = 0
@@ -198,17 +202,41 @@ class SubtaskEnv(ApartmentSceneEnv):
     def _prepare(self) -> None:
         """G_r, the spawn set and the rules for the start state recorded from the simulation
         (loaded when cached for that state, else built), and a fresh path cache."""
+        from mpahrl.errors import CacheMissingError
         from sims.scenes.spawn_sets import load_or_build_spawns
 
-        self.region = self.ctx.region(self.sub, self.region_dir, cfg=self.region_config)
+        try:
+            self.region = self.ctx.region(self.sub, self.region_dir, build=self.build_caches, cfg=self.region_config)
+        except (FileNotFoundError, MpahrlError) as e:
+            if self.build_caches or isinstance(e, ConfigurationError):
+                raise
+            raise CacheMissingError(
+                f"{e}. Workers do not build caches: build them first (e.g. `mpahrl build-regions --layout "
+                f"{self.layout_index}`, or run once with build_caches=True)"
+            ) from None
         if self.region.empty:
             raise ConfigurationError(
                 f"the region goal of {self.sub.type} #{self.sub.index} is empty ({self.region.reason}); "
                 "this subtask cannot be solved on this layout"
             )
-        self.spawn_poses = load_or_build_spawns(
-            self.ctx, self.sub, self.init_mode, self.n_spawns, self.region, self.spawn_dir, self.spawn_seed
-        )
+        try:
+            self.spawn_poses = load_or_build_spawns(
+                self.ctx,
+                self.sub,
+                self.init_mode,
+                self.n_spawns,
+                self.region,
+                self.spawn_dir,
+                self.spawn_seed,
+                build=self.build_caches,
+            )
+        except (FileNotFoundError, MpahrlError) as e:
+            if self.build_caches or isinstance(e, ConfigurationError):
+                raise
+            raise CacheMissingError(
+                f"{e}. Workers do not build caches: build them first (e.g. `mpahrl build-spawns --layout "
+                f"{self.layout_index} --n {self.n_spawns} --seed {self.spawn_seed}`, or run once with build_caches=True)"
+            ) from None
         self.rules = RULES[self.subtask_type](self, self.sub, self.rules_config)
         self._path_cache: dict = {}
         self._hashes: tuple[str, str] | None = None
@@ -309,6 +337,26 @@ class SubtaskEnv(ApartmentSceneEnv):
             self._hashes = (robot_model_hash(), self.ctx.twin.scene_fingerprint())
         return load_cached_path(
             self.path_dir, self.ctx, self.sub, self.init_mode, k, self.spawn_poses[k], *self._hashes
+        )
+
+    def cache_fingerprint(self) -> dict:
+        """What the episode distribution stands on (stored with training checkpoints): the
+        robot model's and the start state's hashes, the spawn set's, and the size of G_r."""
+        import hashlib
+
+        from mpahrl.region_goal.storage import robot_model_hash
+
+        if not self._prepared:
+            raise RuntimeError("cache_fingerprint() needs a reset first")
+        self.ctx.set_state(self.sub)
+        spawns = np.ascontiguousarray(self.spawn_poses, dtype=np.float64).tobytes()
+        return dict(
+            layout=self.layout_index,
+            robot_hash=robot_model_hash(),
+            scene_hash=self.ctx.twin.scene_fingerprint(),
+            spawn_hash=hashlib.sha256(spawns).hexdigest()[:16],
+            n_spawns=len(self.spawn_poses),
+            region_members=int(self.region.n_poses),
         )
 
     # --- state ----------------------------------------------------------------------------------

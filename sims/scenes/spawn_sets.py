@@ -36,8 +36,11 @@ def spawn_seed(layout: int, task: str, index: int, init: str, seed: int) -> int:
     return zlib.crc32(f"{layout}/{task}/{index}/{stream}/{seed}".encode())
 
 
-def spawn_set_path(out: Path | str, layout: int, task: str, sub, init: str) -> Path:
-    return Path(out) / f"layout{layout:02d}" / task / f"{sub.index:02d}_{sub.type}_{init}.npz"
+def spawn_set_path(out: Path | str, layout: int, task: str, sub, init: str, seed: int = 0) -> Path:
+    """Each spawn seed has its own file (training on set 0 and evaluating on held-out set 1 of
+    the same layout must not overwrite each other); set 0 keeps the plain name."""
+    tail = f"_s{seed}" if seed else ""
+    return Path(out) / f"layout{layout:02d}" / task / f"{sub.index:02d}_{sub.type}_{init}{tail}.npz"
 
 
 def load_spawn_set(path: Path | str, robot_hash: str, scene_hash: str, n: int, seed: int) -> np.ndarray:
@@ -67,7 +70,7 @@ def load_or_build_spawns(
     """(n, 3) spawns of ``sub`` for ``init``: the stored set when current, else drawn and stored."""
     from mpahrl.region_goal.storage import robot_model_hash
 
-    path = spawn_set_path(out or DEFAULT_SPAWN_DIR, ctx.layout_index, ctx.task_name, sub, init)
+    path = spawn_set_path(out or DEFAULT_SPAWN_DIR, ctx.layout_index, ctx.task_name, sub, init, seed)
     ctx.set_state(sub)
     robot_hash, scene_hash = robot_model_hash(), ctx.twin.scene_fingerprint()
     s = spawn_seed(ctx.layout_index, ctx.task_name, sub.index, init, seed)

@@ -1,0 +1,187 @@
+"""``mpahrl train``: one linear run (config -> caches -> envs -> model -> learn -> checkpoint).
+
+A new run writes its resolved config to ``<run>/config.yaml`` and refuses a folder that holds
+one; ``resume(run)`` reads it back, removes what a killed write left half done, loads the
+latest complete checkpoint (model, VecNormalize statistics, SAC's replay buffer when stored)
+and continues with the same step counter until ``total_timesteps``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+from mpahrl.apps.train import checkpoints as ckpt
+from mpahrl.apps.train.config import TrainConfig, config_to_yaml, load_train_config
+from mpahrl.atomic_io import write_json, write_text
+from mpahrl.errors import ConfigurationError
+
+
+def _versions() -> dict:
+    import stable_baselines3
+    import torch
+
+    import mani_skill
+
+    return {"sb3": stable_baselines3.__version__, "torch": torch.__version__, "mani_skill": mani_skill.__version__}
+
+
+def build_model(cfg: TrainConfig, venv, tb_dir: Path):
+    """A fresh SB3 model of ``cfg.algo`` on ``venv``."""
+    from stable_baselines3 import PPO, SAC
+
+    if cfg.algo == "ppo":
+        p = cfg.ppo
+        return PPO(
+            "MlpPolicy",
+            venv,
+            learning_rate=p.learning_rate,
+            n_steps=p.n_steps,
+            batch_size=p.batch_size,
+            n_epochs=p.n_epochs,
+            gamma=p.gamma,
+            gae_lambda=p.gae_lambda,
+            clip_range=p.clip_range,
+            ent_coef=p.ent_coef,
+            vf_coef=p.vf_coef,
+            max_grad_norm=p.max_grad_norm,
+            target_kl=p.target_kl,
+            policy_kwargs=dict(net_arch=list(p.net_arch), log_std_init=p.log_std_init, ortho_init=p.ortho_init),
+            seed=cfg.seed,
+            device=cfg.device,
+            verbose=0,
+        )
+    s = cfg.sac
+    return SAC(
+        "MlpPolicy",
+        venv,
+        learning_rate=s.learning_rate,
+        buffer_size=s.buffer_size,
+        learning_starts=s.learning_starts,
+        batch_size=s.batch_size,
+        tau=s.tau,
+        gamma=s.gamma,
+        train_freq=s.train_freq,
+        gradient_steps=s.gradient_steps,
+        ent_coef=s.ent_coef,
+        policy_kwargs=dict(net_arch=list(s.net_arch)),
+        seed=cfg.seed,
+        device=cfg.device,
+        verbose=0,
+    )
+
+
+def _with_discount(cfg: TrainConfig) -> TrainConfig:
+    """The env's absorbing-success bonus discounts as the algorithm does (one gamma)."""
+    import dataclasses
+
+    rules = dict(cfg.env.rules)
+    if "discount" in rules and abs(float(rules["discount"]) - cfg.gamma) > 1e-12:
+        raise ConfigurationError(
+            f"env.rules.discount={rules['discount']} differs from the algorithm's gamma {cfg.gamma}; "
+            "leave env.rules.discount out (it follows gamma)"
+        )
+    rules["discount"] = cfg.gamma
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, rules=rules))
+
+
+def train(cfg: TrainConfig | None, run_dir: Path | str, *, resume: bool = False, progress: bool = True) -> dict:
+    """Train (or, with ``resume``, continue) the run in ``run_dir``; returns a summary."""
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from mpahrl.apps.train.callbacks import EpisodeMetricsCallback, EvalCheckpointCallback, TqdmCallback
+    from mpahrl.apps.train.envs import make_vec_env, prepare_caches
+    from mpahrl.apps.train.evaluation import EvalEnvs, SB3Policy, evaluate
+
+    run = Path(run_dir)
+    if resume:
+        if not (run / "config.yaml").is_file():
+            raise ckpt.CheckpointError(f"{run} is not a run folder (no config.yaml); start one with --config")
+        cfg = load_train_config(run / "config.yaml")
+        ckpt.remove_partial(run)
+        start = ckpt.latest_checkpoint(run)
+    else:
+        if cfg is None:
+            raise ConfigurationError("train() needs a config for a new run")
+        if (run / "config.yaml").exists():
+            raise ConfigurationError(
+                f"{run} already holds a run; continue it with --resume {run}, or choose another --out"
+            )
+        cfg = _with_discount(cfg)
+        run.mkdir(parents=True, exist_ok=True)
+        write_text(run / "config.yaml", config_to_yaml(cfg))
+        write_text(run / "command.txt", " ".join(["mpahrl", *sys.argv[1:]]) + "\n")
+        start = None
+    config_yaml = config_to_yaml(cfg)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    torch.set_num_threads(cfg.torch_threads)
+
+    fingerprints = prepare_caches(cfg, progress=progress)
+    venv = make_vec_env(cfg)
+    eval_envs = EvalEnvs(cfg.env, cfg.eval.spawn_seed, cfg.eval.init or cfg.env.init)
+    try:
+        if start is None:
+            if cfg.normalize_obs:
+                venv = VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=cfg.gamma)
+            model = build_model(cfg, venv, run / "tb")
+        else:
+            if cfg.normalize_obs:
+                if start.vecnormalize is None:
+                    raise ckpt.CheckpointError(f"{start.path} lacks {ckpt.VECNORM} although normalize_obs is on")
+                venv = VecNormalize.load(str(start.vecnormalize), venv)
+                venv.training = True
+            algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
+            model = algo.load(start.model, env=venv, device=cfg.device)
+            if start.replay_buffer is not None and cfg.algo == "sac":
+                model.load_replay_buffer(start.replay_buffer)
+            model.set_random_seed(cfg.seed + model.num_timesteps)  # fresh worker seeds after the resume point
+        model.set_logger(configure(str(run / "tb"), ["tensorboard"]))
+
+        def meta(step: int) -> dict:
+            return {
+                "step": int(step),
+                "algo": cfg.algo,
+                "env_id": cfg.env.env_id,
+                "caches": fingerprints,
+                **_versions(),
+            }
+
+        def eval_fn(model_, vecnorm):
+            return evaluate(SB3Policy(model_, vecnorm), eval_envs, cfg.eval.layouts, cfg.eval.episodes)
+
+        from tqdm import tqdm
+
+        metrics = EpisodeMetricsCallback()
+        saver = EvalCheckpointCallback(run, eval_fn, meta, config_yaml, cfg, console=tqdm.write)
+        callbacks = [metrics, TqdmCallback(cfg.total_timesteps, metrics, enabled=progress), saver]
+        remaining = cfg.total_timesteps - model.num_timesteps
+        t0 = time.perf_counter()
+        if remaining > 0:
+            model.learn(total_timesteps=remaining, reset_num_timesteps=False, callback=callbacks)
+        wall = time.perf_counter() - t0
+        saver.init_callback(model)  # (learn() may not have run: nothing remained)
+        saver.num_timesteps = model.num_timesteps
+        last = ckpt.latest_checkpoint(run)
+        if last is None or last.step != model.num_timesteps:
+            saver.save_periodic()
+        final = saver.history[-1] if saver.history else None
+        if final is None or final["step"] != model.num_timesteps:
+            final = saver.evaluate_now()
+        summary = {
+            "run": str(run),
+            "steps": int(model.num_timesteps),
+            "resumed_from": start.step if start is not None else None,
+            "seconds": wall,
+            "success_once": final["success_once"],
+            "success_at_end": final["success_at_end"],
+        }
+        write_json(run / "summary.json", summary)
+        return summary
+    finally:
+        venv.close()
+        eval_envs.close()

@@ -1,0 +1,235 @@
+"""mpahrl train / evaluate-policy: typed configs, the env factory, metrics, checkpoints that
+survive a kill mid-write, resume with the same step counter, deterministic evaluation."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mpahrl.apps.train.config import TrainConfig, config_to_yaml, load_train_config, shipped_configs
+from mpahrl.errors import ConfigurationError
+
+TINY = {
+    "algo": "ppo",
+    "total_timesteps": 768,
+    "n_envs": 2,
+    "env": {
+        "env_id": "mpahrl/PickSubtask-v0",
+        "layouts": [0],
+        "task": "tidy_house",
+        "init": "challenging",
+        "n_spawns": 4,
+        "rules": {"horizon": 50},
+        "region": {"res": 0.1, "n_yaw": 18},
+    },
+    "ppo": {"n_steps": 128, "batch_size": 64, "n_epochs": 2},
+    "eval": {"every_steps": 512, "episodes": 1, "layouts": [0]},
+    "checkpoint": {"every_steps": 256, "keep": 2},
+}
+
+
+@pytest.fixture(scope="module")
+def cache_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("train_cache")
+
+
+def _tiny(cache_dir: Path, **over) -> dict:
+    import copy
+
+    d = copy.deepcopy(TINY)
+    d["env"]["cache_dir"] = str(cache_dir)
+    for k, v in over.items():
+        d[k] = {**d[k], **v} if isinstance(v, dict) and isinstance(d.get(k), dict) else v
+    return d
+
+
+# --- configs ------------------------------------------------------------------------------------
+def test_every_shipped_config_loads_and_round_trips():
+    names = shipped_configs()
+    for sub in ("pick", "place", "open", "close", "navigate"):
+        assert f"{sub}_ppo" in names and f"{sub}_sac" in names
+    for n in names:
+        cfg = load_train_config(n)
+        again = load_train_config(__import__("yaml").safe_load(config_to_yaml(cfg)))
+        assert again == cfg, n
+
+
+def test_unknown_keys_are_rejected_naming_the_key():
+    with pytest.raises(ConfigurationError, match="ppo.n_stepz"):
+        load_train_config("pick_ppo", ["ppo.n_stepz=10"])
+    with pytest.raises(ConfigurationError, match="horizn"):
+        load_train_config("pick_ppo", ["env.rules.horizn=10"])
+    with pytest.raises(ConfigurationError, match="weigth"):
+        load_train_config("pick_ppo", ["env.reward.weigth=2"])
+    with pytest.raises(ConfigurationError, match="pick_ppo"):
+        load_train_config("no_such_config")
+
+
+def test_overrides_apply_and_bad_values_fail():
+    cfg = load_train_config("open_ppo", ["seed=3", "ppo.n_steps=512", "env.reward.enabled=false", "env.layouts=[4]"])
+    assert (cfg.seed, cfg.ppo.n_steps, cfg.env.reward["enabled"], cfg.env.layouts) == (3, 512, False, (4,))
+    with pytest.raises(ConfigurationError, match="algo"):
+        load_train_config("open_ppo", ["algo=a2c"])
+    with pytest.raises(ConfigurationError, match="never be trained"):
+        load_train_config("open_ppo", ["env.layouts=[0,1,2]"])
+    with pytest.raises(ConfigurationError, match="not a subtask env"):
+        TrainConfig(env=__import__("mpahrl.apps.train.config", fromlist=["EnvConfig"]).EnvConfig(env_id="PickCube-v1"))
+
+
+def test_cli_errors_are_typed(tmp_path):
+    from mpahrl.cli import main
+
+    assert main(["train"]) == 2
+    assert main(["train", "--config", "pick_ppo", "ppo.bad=1"]) == 2
+    assert main(["train", "--resume", str(tmp_path)]) == 2
+    assert main(["evaluate-policy", "--checkpoint", str(tmp_path)]) == 2
+
+
+# --- metrics ------------------------------------------------------------------------------------
+def test_episode_stats_report_success_once_and_at_end_per_env():
+    from mpahrl.apps.train.envs import EpisodeStats
+
+    st = EpisodeStats(2, "cpu")
+
+    def info(success, fail=(False, False)):
+        return {
+            "success": torch.tensor(success),
+            "fail": torch.tensor(fail),
+            "reward_mp": torch.tensor([0.5, 0.0]),
+            "cumulative_force": torch.tensor([1.0, 2.0]),
+        }
+
+    assert st.update(torch.tensor([1.0, 1.0]), torch.tensor([False, False]), info([True, False])) == [None, None]
+    out = st.update(torch.tensor([1.0, 3.0]), torch.tensor([True, False]), info([False, False]))
+    assert out[1] is None
+    assert out[0]["success_once"] and not out[0]["success_at_end"]
+    assert out[0]["ret"] == 2.0 and out[0]["length"] == 2 and out[0]["mp_share"] == pytest.approx(0.5)
+    st.reset(torch.tensor([0]))
+    out = st.update(torch.tensor([1.0, 1.0]), torch.tensor([True, True]), info([True, True]))
+    assert out[0]["length"] == 1 and out[1]["length"] == 3 and out[1]["ret"] == 5.0
+    assert out[0]["success_at_end"] and out[1]["success_once"]
+
+
+def test_batched_vec_env_autoresets_and_trains_ppo(cache_dir):
+    """The gpu path's VecEnv adapter, run with one env on the cpu backend: partial auto-reset,
+    terminal observations, per-episode metrics, and an SB3 PPO update on it."""
+    from stable_baselines3 import PPO
+
+    from mpahrl.apps.train.envs import EPISODE_KEY, BatchedVecEnv, make_subtask_env
+
+    cfg = load_train_config(_tiny(cache_dir, env={"rules": {"horizon": 10}}))
+    venv = BatchedVecEnv(make_subtask_env(cfg.env, 0, build_caches=True))
+    try:
+        venv.seed(5)
+        obs = venv.reset()
+        assert obs.shape == (1, venv.observation_space.shape[0])
+        ends = []
+        for t in range(25):
+            obs, rew, done, infos = venv.step(np.zeros((1, venv.action_space.shape[0]), dtype=np.float32))
+            if done[0]:
+                ends.append(t)
+                assert infos[0]["terminal_observation"].shape == obs.shape[1:]
+                assert infos[0][EPISODE_KEY]["length"] == 10
+        assert ends == [9, 19]
+        model = PPO("MlpPolicy", venv, n_steps=32, batch_size=16, n_epochs=1, seed=0)
+        model.learn(64)
+        assert model.num_timesteps == 64
+    finally:
+        venv.close()
+
+
+def test_workers_never_build_caches(tmp_path):
+    from mpahrl.apps.train.envs import prepare_caches
+    from mpahrl.errors import CacheMissingError
+
+    cfg = load_train_config(_tiny(tmp_path / "empty", env={"build_caches": False}))
+    with pytest.raises(CacheMissingError, match="mpahrl build-regions --layout 0"):
+        prepare_caches(cfg)
+
+
+def test_subproc_workers_get_their_own_seeds(cache_dir):
+    from mpahrl.apps.train.envs import make_vec_env, prepare_caches
+
+    cfg = load_train_config(_tiny(cache_dir))
+    prepare_caches(cfg)
+    venv = make_vec_env(cfg)
+    try:
+        venv.seed(0)
+        obs = venv.reset()
+        assert obs.shape[0] == 2 and not np.allclose(obs[0], obs[1])  # other spawn / arm noise per worker
+    finally:
+        venv.close()
+
+
+# --- a run: kill mid-write, resume, finish --------------------------------------------------------
+def _mpahrl(*args, env=None, timeout=600):
+    return subprocess.run(
+        [sys.executable, "-m", "mpahrl.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "OMP_NUM_THREADS": "1", **(env or {})},
+    )
+
+
+def test_a_run_killed_mid_checkpoint_resumes_and_finishes(cache_dir, tmp_path):
+    from stable_baselines3 import PPO
+
+    from mpahrl.apps.train import checkpoints as ckpt
+
+    cfg_file = tmp_path / "tiny.yaml"
+    cfg_file.write_text(json.dumps(_tiny(cache_dir, n_envs=1, vec_env="dummy")))  # JSON is YAML
+    run = tmp_path / "run"
+    # the second checkpoint write (best/ after the eval at step 512) is killed after model.zip
+    # is written, before the folder is renamed into place
+    p = _mpahrl("train", "--config", str(cfg_file), "--out", str(run), env={ckpt.KILL_ENV: "2"})
+    assert p.returncode == -9, p.stderr[-2000:]
+    assert [c.step for c in ckpt.periodic_checkpoints(run)] == [256]
+    assert not (run / "best").exists()
+    assert [x.name for x in run.iterdir() if x.name.startswith(ckpt.PARTIAL_PREFIX + "best")]
+    assert not (run / "summary.json").exists()
+
+    p = _mpahrl("train", "--config", str(cfg_file), "--out", str(run))
+    assert p.returncode == 2 and "--resume" in p.stderr  # a run folder is never overwritten
+
+    p = _mpahrl("train", "--resume", str(run))
+    assert p.returncode == 0, p.stderr[-2000:]
+    summary = json.loads(p.stdout.strip().splitlines()[-1])
+    assert summary["steps"] == 768 and summary["resumed_from"] == 256
+    cps = ckpt.periodic_checkpoints(run)
+    assert [c.step for c in cps] == [512, 768]  # keep=2 (one worker: rollouts of 128 steps)
+    for d in (run, run / "checkpoints"):
+        assert not any(x.name.startswith(ckpt.PARTIAL_PREFIX) for x in d.iterdir())
+    for c in cps:
+        assert PPO.load(c.model).num_timesteps == c.step
+        assert c.vecnormalize is not None and c.meta["caches"]["0/train"]["robot_hash"]
+    evals = json.loads((run / "evals.json").read_text())
+    assert [e["step"] for e in evals] == [512, 768]
+    assert (run / "best" / "model.zip").is_file()
+    assert list((run / "tb").glob("events.out.tfevents.*"))
+
+    # deterministic evaluation of a stored checkpoint, twice the same
+    a = _mpahrl("evaluate-policy", "--checkpoint", str(cps[-1].path), "--episodes", "2", "--layouts", "0", "--json")
+    b = _mpahrl("evaluate-policy", "--checkpoint", str(cps[-1].path), "--episodes", "2", "--layouts", "0", "--json")
+    assert a.returncode == 0, a.stderr[-2000:]
+    ra, rb = (json.loads(x.stdout.strip().splitlines()[-1]) for x in (a, b))
+    assert ra["episodes"] == 2 and ra["step"] == 768
+    assert (ra["mean_return"], ra["success_once"]) == (rb["mean_return"], rb["success_once"])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device: the gpu training path cannot run here")
+def test_gpu_training_runs(cache_dir, tmp_path):
+    from mpahrl.apps.train.run import train
+
+    cfg = load_train_config(
+        _tiny(cache_dir, n_envs=4, total_timesteps=1024, env={"sim_backend": "gpu"}, eval={"every_steps": 10**6})
+    )
+    summary = train(cfg, tmp_path / "gpu_run", progress=False)
+    assert summary["steps"] >= 1024
