@@ -220,6 +220,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_collect_demos(args: argparse.Namespace) -> int:
+    from mpahrl.apps.train.config import load_train_config
+    from mpahrl.apps.train.demos import collect_demos
+
+    cfg = load_train_config(args.config, args.overrides)
+    res = collect_demos(
+        cfg, args.out, args.episodes, successes_only=not args.all_episodes, progress=sys.stderr.isatty()
+    )
+    print(json.dumps(res))
+    return 0
+
+
 def cmd_evaluate_policy(args: argparse.Namespace) -> int:
     from mpahrl.apps.train.policy_eval import evaluate_checkpoint
 
@@ -352,6 +364,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run after an interruption")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser(
+        "collect-demos", help="record scripted-expert demonstrations of a training env (ManiSkill h5 + json)"
+    )
+    p.add_argument("--config", required=True, help="the training config whose env the demos are for")
+    p.add_argument("overrides", nargs="*", metavar="key=value")
+    p.add_argument("--episodes", type=_positive_int, default=50, help="episodes per training layout")
+    p.add_argument("--out", required=True, help="demo folder (then: demos.path=<out> in the training config)")
+    p.add_argument("--all-episodes", action="store_true", help="keep failed episodes too")
+    p.set_defaults(func=cmd_collect_demos)
 
     p = sub.add_parser("evaluate-policy", help="evaluate a trained checkpoint on held-out spawns of the val layouts")
     p.add_argument("--checkpoint", required=True, help="a checkpoint folder or a run folder (its best checkpoint)")

@@ -233,3 +233,97 @@ def test_gpu_training_runs(cache_dir, tmp_path):
     )
     summary = train(cfg, tmp_path / "gpu_run", progress=False)
     assert summary["steps"] >= 1024
+
+
+# --- demonstrations ------------------------------------------------------------------------------
+def _nav(cache_dir: Path, demo_path: Path | None = None, **over) -> dict:
+    d = {
+        "algo": "ppo",
+        "total_timesteps": 256,
+        "n_envs": 1,
+        "vec_env": "dummy",
+        "env": {
+            "env_id": "mpahrl/NavigateSubtask-v0",
+            "layouts": [0],
+            "task": "set_table",
+            "init": "standard",
+            "n_spawns": 4,
+            "rules": {"horizon": 120},
+            "region": {"res": 0.1, "n_yaw": 18},
+            "cache_dir": str(cache_dir),
+        },
+        "ppo": {"n_steps": 128, "batch_size": 64, "n_epochs": 1},
+        "eval": {"every_steps": 10**6, "episodes": 1, "layouts": [0]},
+        "demos": {"path": str(demo_path) if demo_path else None},
+    }
+    for k, v in over.items():
+        d[k] = {**d[k], **v} if isinstance(v, dict) and isinstance(d.get(k), dict) else v
+    return d
+
+
+@pytest.fixture(scope="module")
+def nav_demos(cache_dir, tmp_path_factory) -> Path:
+    from mpahrl.apps.train.demos import collect_demos
+
+    out = tmp_path_factory.mktemp("demos")
+    res = collect_demos(load_train_config(_nav(cache_dir)), out, episodes=2)
+    assert res["per_layout"]["0"] == {"attempted": 2, "kept": res["kept"]} and res["kept"] >= 1
+    return out
+
+
+def test_demos_are_maniskill_trajectories_and_resume(nav_demos, cache_dir):
+    from mani_skill.trajectory.dataset import ManiSkillTrajectoryDataset
+
+    from mpahrl.apps.train.demos import collect_demos, load_demos
+
+    ds = ManiSkillTrajectoryDataset(str(nav_demos / "layout00" / "trajectory.h5"))
+    assert ds.env_id == "mpahrl/NavigateSubtask-v0" and len(ds) > 0
+    assert ds[0]["obs"].shape == (42,) and tuple(ds[0]["action"].shape) == (13,)
+    cfg = load_train_config(_nav(cache_dir))
+    demos = load_demos(nav_demos, __import__("mpahrl.apps.train.config", fromlist=["x"]).with_discount(cfg).env)
+    assert len(demos) == len(ds) and demos.truncated.sum() + demos.terminated.sum() >= 1
+    # a complete layout is not collected again; another env section is refused
+    assert (
+        collect_demos(cfg, nav_demos, episodes=2)["kept"]
+        == json.loads((nav_demos / "layout00" / "summary.json").read_text())["kept"]
+    )
+    other = load_train_config(_nav(cache_dir, env={"init": "challenging"}))
+    with pytest.raises(ConfigurationError, match="init"):
+        load_demos(nav_demos, other.env)
+
+
+def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cache_dir, tmp_path):
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from mpahrl.apps.train.config import with_discount
+    from mpahrl.apps.train.demos import add_to_replay, bc_pretrain, fit_obs_normalizer, load_demos
+    from mpahrl.apps.train.envs import make_worker_env
+    from mpahrl.apps.train.run import build_model, train
+
+    cfg = with_discount(load_train_config(_nav(cache_dir, nav_demos)))
+    demos = load_demos(nav_demos, cfg.env)
+    venv = VecNormalize(DummyVecEnv([lambda: make_worker_env(cfg.env, 0, build_caches=False)]), norm_reward=False)
+    try:
+        fit_obs_normalizer(venv, demos)
+        ppo = build_model(cfg, venv, tmp_path)
+        obs = torch.as_tensor(venv.normalize_obs(demos.obs))
+        act = torch.as_tensor(np.clip(demos.actions, -1, 1))
+        with torch.no_grad():
+            err0 = float(((ppo.policy.get_distribution(obs).distribution.mean - act) ** 2).mean())
+        losses = bc_pretrain(ppo, demos, venv, epochs=40, lr=3e-3, batch_size=64)
+        with torch.no_grad():
+            err1 = float(((ppo.policy.get_distribution(obs).distribution.mean - act) ** 2).mean())
+        assert losses[-1] < losses[0] and err1 < 0.5 * err0
+        sac_cfg = with_discount(load_train_config(_nav(cache_dir, nav_demos, algo="sac")))
+        sac = build_model(sac_cfg, venv, tmp_path)
+        assert add_to_replay(sac, demos, venv) == len(demos) == sac.replay_buffer.size()
+        assert np.abs(sac.replay_buffer.actions[: len(demos)]).max() <= 1.0
+    finally:
+        venv.close()
+    # algo bc: a run of BC alone ends in a checkpoint at step 0 that evaluates
+    summary = train(
+        load_train_config(_nav(cache_dir, nav_demos, algo="bc", demos={"bc_epochs": 5})),
+        tmp_path / "bc",
+        progress=False,
+    )
+    assert summary["steps"] == 0 and (tmp_path / "bc" / "best" / "model.zip").is_file()

@@ -21,7 +21,8 @@ Keyword arguments (all validated, errors name the bad value):
 * ``path_dir``: offline reference paths (``mpahrl build-paths``); missing or stale ones are
   planned online at reset; ``planner``: a PlannerConfig for online planning;
 * ``region_dir`` / ``region_config`` / ``spawn_dir``: where region maps and spawn sets are
-  cached and how missing maps are built (defaults: outputs/, the default RegionBuildConfig);
+  cached and how missing maps are built (defaults: outputs/, the default RegionBuildConfig;
+  ``region_config`` may be a RegionBuildConfig or a mapping of its fields);
   ``build_caches`` (default True): with False a missing or stale map or spawn set is a
   ``CacheMissingError`` naming the command that builds it (training workers never build);
 
@@ -150,6 +151,10 @@ class SubtaskEnv(ApartmentSceneEnv):
         self.horizon = self.rules_config.horizon
         self.n_spawns, self.spawn_seed = int(n_spawns), int(spawn_seed)
         self.path_dir, self.region_dir, self.spawn_dir = path_dir, region_dir, spawn_dir
+        if isinstance(region_config, dict):  # a mapping keeps the env's kwargs JSON (recorded demos)
+            from mpahrl.region_goal.builder import RegionBuildConfig
+
+            region_config = from_dict(RegionBuildConfig, region_config, "region_config")
         self.planner_config, self.region_config = planner, region_config
         self.build_caches = bool(build_caches)
         self.fetch_spec = load_fetch_spec()

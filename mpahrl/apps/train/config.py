@@ -16,7 +16,7 @@ from typing import Any
 from mpahrl.config_io import load_config, to_dict
 from mpahrl.errors import ConfigurationError
 
-ALGOS = ("ppo", "sac")
+ALGOS = ("ppo", "sac", "bc")
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 SUBTASK_IDS = {
     "pick": "mpahrl/PickSubtask-v0",
@@ -125,6 +125,21 @@ class CheckpointConfig:
 
 
 @dataclass(frozen=True)
+class DemoConfig:
+    """Learning from the scripted expert's demonstrations (``mpahrl collect-demos``)."""
+
+    path: str | None = None
+    """A collect-demos folder; None: no demonstrations."""
+    bc_epochs: int = 0
+    """Behaviour-cloning epochs of the actor before RL (PPO started from the BC policy; SAC's
+    actor likewise); algo "bc" trains only this (and needs > 0)."""
+    bc_lr: float = 1e-3
+    bc_batch_size: int = 256
+    replay: bool = True
+    """SAC: the demo transitions go into the replay buffer before learning."""
+
+
+@dataclass(frozen=True)
 class TrainConfig:
     """A training run: algorithm, budget, workers, env and the algorithm's arguments."""
 
@@ -145,6 +160,7 @@ class TrainConfig:
     sac: SACConfig = field(default_factory=SACConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    demos: DemoConfig = field(default_factory=DemoConfig)
 
     def __post_init__(self):
         if self.algo not in ALGOS:
@@ -166,10 +182,17 @@ class TrainConfig:
                 "scene, so the extra layouts would never be trained; raise n_envs or drop layouts"
             )
         self.env.subtask_type  # noqa: B018  (validates env_id)
+        if self.algo == "bc" and (self.demos.path is None or self.demos.bc_epochs < 1):
+            raise ConfigurationError("algo bc needs demos.path (mpahrl collect-demos) and demos.bc_epochs >= 1")
 
     @property
     def gamma(self) -> float:
-        return self.ppo.gamma if self.algo == "ppo" else self.sac.gamma
+        return self.sac.gamma if self.algo == "sac" else self.ppo.gamma
+
+    @property
+    def model_algo(self) -> str:
+        """The SB3 class of the policy: BC trains PPO's actor-critic network (so PPO can start from it)."""
+        return "sac" if self.algo == "sac" else "ppo"
 
 
 def _ids() -> str:
@@ -220,3 +243,18 @@ def config_to_yaml(cfg: TrainConfig) -> str:
     import yaml
 
     return yaml.safe_dump(to_dict(cfg), sort_keys=False)
+
+
+def with_discount(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` with env.rules.discount = the algorithm's gamma: the env's absorbing-success bonus
+    discounts as training does (one gamma; a different explicit value is an error)."""
+    import dataclasses
+
+    rules = dict(cfg.env.rules)
+    if "discount" in rules and abs(float(rules["discount"]) - cfg.gamma) > 1e-12:
+        raise ConfigurationError(
+            f"env.rules.discount={rules['discount']} differs from the algorithm's gamma {cfg.gamma}; "
+            "leave env.rules.discount out (it follows gamma)"
+        )
+    rules["discount"] = cfg.gamma
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, rules=rules))

@@ -28,8 +28,6 @@ EPISODE_KEY = "mpahrl_episode"
 
 def env_kwargs(env: EnvConfig, layout: int, *, spawn_seed: int | None = None, init: str | None = None) -> dict:
     """Keyword arguments of ``make_maniskill_env`` for one layout of ``env``."""
-    from mpahrl.region_goal.builder import RegionBuildConfig
-
     kw: dict[str, Any] = dict(
         layout=int(layout),
         task=env.task,
@@ -41,7 +39,7 @@ def env_kwargs(env: EnvConfig, layout: int, *, spawn_seed: int | None = None, in
         spawn_seed=env.spawn_seed if spawn_seed is None else spawn_seed,
         region_dir=str(Path(env.cache_dir) / "region_maps"),
         spawn_dir=str(Path(env.cache_dir) / "spawns"),
-        region_config=RegionBuildConfig(**env.region) if env.region else None,
+        region_config=dict(env.region) if env.region else None,
         obs_mode="state",
         reward_mode=env.reward_mode,
         render_backend="none",

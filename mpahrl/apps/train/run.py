@@ -8,13 +8,14 @@ and continues with the same step counter until ``total_timesteps``.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 import time
 from pathlib import Path
 
 from mpahrl.apps.train import checkpoints as ckpt
-from mpahrl.apps.train.config import TrainConfig, config_to_yaml, load_train_config
+from mpahrl.apps.train.config import TrainConfig, config_to_yaml, load_train_config, with_discount
 from mpahrl.atomic_io import write_json, write_text
 from mpahrl.errors import ConfigurationError
 
@@ -29,10 +30,10 @@ def _versions() -> dict:
 
 
 def build_model(cfg: TrainConfig, venv, tb_dir: Path):
-    """A fresh SB3 model of ``cfg.algo`` on ``venv``."""
+    """A fresh SB3 model of ``cfg.model_algo`` on ``venv``."""
     from stable_baselines3 import PPO, SAC
 
-    if cfg.algo == "ppo":
+    if cfg.model_algo == "ppo":
         p = cfg.ppo
         return PPO(
             "MlpPolicy",
@@ -73,18 +74,23 @@ def build_model(cfg: TrainConfig, venv, tb_dir: Path):
     )
 
 
-def _with_discount(cfg: TrainConfig) -> TrainConfig:
-    """The env's absorbing-success bonus discounts as the algorithm does (one gamma)."""
-    import dataclasses
+def _learn_from_demos(cfg: TrainConfig, model, vecnorm) -> None:
+    """Observation statistics from the demos, then BC of the actor and (SAC) the demos in the
+    replay buffer, as ``cfg.demos`` asks."""
+    from mpahrl.apps.train.demos import add_to_replay, bc_pretrain, fit_obs_normalizer, load_demos
 
-    rules = dict(cfg.env.rules)
-    if "discount" in rules and abs(float(rules["discount"]) - cfg.gamma) > 1e-12:
-        raise ConfigurationError(
-            f"env.rules.discount={rules['discount']} differs from the algorithm's gamma {cfg.gamma}; "
-            "leave env.rules.discount out (it follows gamma)"
-        )
-    rules["discount"] = cfg.gamma
-    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, rules=rules))
+    demos = load_demos(cfg.demos.path, cfg.env)
+    if vecnorm is not None:
+        fit_obs_normalizer(vecnorm, demos)
+    if cfg.demos.bc_epochs > 0:
+
+        def log(epoch, loss):
+            model.logger.record("bc/nll", loss)
+            model.logger.dump(epoch)
+
+        bc_pretrain(model, demos, vecnorm, cfg.demos.bc_epochs, cfg.demos.bc_lr, cfg.demos.bc_batch_size, cfg.seed, log)
+    if cfg.model_algo == "sac" and cfg.demos.replay:
+        add_to_replay(model, demos, vecnorm)
 
 
 def train(cfg: TrainConfig | None, run_dir: Path | str, *, resume: bool = False, progress: bool = True) -> dict:
@@ -112,7 +118,11 @@ def train(cfg: TrainConfig | None, run_dir: Path | str, *, resume: bool = False,
             raise ConfigurationError(
                 f"{run} already holds a run; continue it with --resume {run}, or choose another --out"
             )
-        cfg = _with_discount(cfg)
+        cfg = with_discount(cfg)
+        if cfg.algo == "bc":  # no RL steps: one in-process env only gives the network its spaces
+            cfg = dataclasses.replace(
+                cfg, n_envs=1, vec_env="dummy", env=dataclasses.replace(cfg.env, layouts=cfg.env.layouts[:1])
+            )
         run.mkdir(parents=True, exist_ok=True)
         write_text(run / "config.yaml", config_to_yaml(cfg))
         write_text(run / "command.txt", " ".join(["mpahrl", *sys.argv[1:]]) + "\n")
@@ -129,23 +139,31 @@ def train(cfg: TrainConfig | None, run_dir: Path | str, *, resume: bool = False,
             if cfg.normalize_obs:
                 venv = VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=cfg.gamma)
             model = build_model(cfg, venv, run / "tb")
+            model.set_logger(configure(str(run / "tb"), ["tensorboard"]))
+            if cfg.demos.path:
+                _learn_from_demos(cfg, model, venv if cfg.normalize_obs else None)
         else:
             if cfg.normalize_obs:
                 if start.vecnormalize is None:
                     raise ckpt.CheckpointError(f"{start.path} lacks {ckpt.VECNORM} although normalize_obs is on")
                 venv = VecNormalize.load(str(start.vecnormalize), venv)
                 venv.training = True
-            algo = {"ppo": PPO, "sac": SAC}[cfg.algo]
+            algo = {"ppo": PPO, "sac": SAC}[cfg.model_algo]
             model = algo.load(start.model, env=venv, device=cfg.device)
-            if start.replay_buffer is not None and cfg.algo == "sac":
+            if start.replay_buffer is not None and cfg.model_algo == "sac":
                 model.load_replay_buffer(start.replay_buffer)
             model.set_random_seed(cfg.seed + model.num_timesteps)  # fresh worker seeds after the resume point
-        model.set_logger(configure(str(run / "tb"), ["tensorboard"]))
+            if cfg.model_algo == "sac" and cfg.demos.path and cfg.demos.replay and start.replay_buffer is None:
+                from mpahrl.apps.train.demos import add_to_replay, load_demos
+
+                add_to_replay(model, load_demos(cfg.demos.path, cfg.env), None)
+            model.set_logger(configure(str(run / "tb"), ["tensorboard"]))
 
         def meta(step: int) -> dict:
             return {
                 "step": int(step),
-                "algo": cfg.algo,
+                "algo": cfg.model_algo,
+                "trained_by": cfg.algo,
                 "env_id": cfg.env.env_id,
                 "caches": fingerprints,
                 **_versions(),
@@ -159,7 +177,7 @@ def train(cfg: TrainConfig | None, run_dir: Path | str, *, resume: bool = False,
         metrics = EpisodeMetricsCallback()
         saver = EvalCheckpointCallback(run, eval_fn, meta, config_yaml, cfg, console=tqdm.write)
         callbacks = [metrics, TqdmCallback(cfg.total_timesteps, metrics, enabled=progress), saver]
-        remaining = cfg.total_timesteps - model.num_timesteps
+        remaining = 0 if cfg.algo == "bc" else cfg.total_timesteps - model.num_timesteps
         t0 = time.perf_counter()
         if remaining > 0:
             model.learn(total_timesteps=remaining, reset_num_timesteps=False, callback=callbacks)

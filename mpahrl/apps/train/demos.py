@@ -1,0 +1,212 @@
+"""Demonstrations of the scripted expert in ManiSkill's trajectory format, and learning from them.
+
+``collect_demos`` runs the expert (sims/envs/scripted_expert.py) on the training env of a config
+(same rules, reward and init, spawn set 0 of each training layout) through ManiSkill's
+``RecordEpisode``, so ``<out>/layoutNN/trajectory.{h5,json}`` is what ManiSkill's replay tools
+read. Only successful episodes are kept by default. Each layout's folder is written under a
+hidden name and renamed when complete, so a killed collection resumes at the first missing
+layout. ``demos.json`` records the env section the demos were collected with; learning from
+demos of another env section is refused.
+
+``bc_pretrain`` fits an SB3 policy's action distribution to the demo actions (maximum
+likelihood, the observation normalized as training will normalize it); ``add_to_replay`` puts
+the demo transitions into SAC's replay buffer.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mpahrl.apps.train.config import EnvConfig, TrainConfig, with_discount
+from mpahrl.atomic_io import write_json
+from mpahrl.config_io import to_dict
+from mpahrl.errors import ConfigurationError
+
+PARTIAL = ".partial-"
+TRAJ = "trajectory"
+
+
+def _env_record(env: EnvConfig) -> dict:
+    """The parts of the env section that decide what a demo is (not where caches live)."""
+    d = to_dict(env)
+    for k in ("layouts", "cache_dir", "build_caches", "sim_backend", "region"):
+        d.pop(k)
+    return d
+
+
+def collect_demos(cfg: TrainConfig, out: Path | str, episodes: int, successes_only: bool = True, progress=False):
+    """``episodes`` expert episodes (reset seeds 0..episodes-1) per training layout; returns a
+    summary with the kept and attempted counts per layout."""
+    from mani_skill.utils.wrappers import RecordEpisode
+    from tqdm import tqdm
+
+    from mpahrl.apps.train.envs import make_subtask_env, train_layouts
+    from mpahrl.robot.fetch_spec import load_fetch_spec
+    from sims.envs.scripted_expert import ScriptedExpert
+    from sims.policies import run_episode
+
+    cfg = with_discount(cfg)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    record = _env_record(cfg.env)
+    meta_path = out / "demos.json"
+    if meta_path.is_file():
+        old = json.loads(meta_path.read_text())
+        if old["env"] != record:
+            raise ConfigurationError(f"{out} holds demos of another env section; use another --out")
+    write_json(meta_path, {"env": record, "episodes": episodes, "successes_only": successes_only})
+    for p in out.glob(PARTIAL + "*"):
+        shutil.rmtree(p, ignore_errors=True)
+    summary = {}
+    expert = ScriptedExpert(load_fetch_spec())
+    for layout in dict.fromkeys(train_layouts(cfg)):
+        dest = out / f"layout{layout:02d}"
+        if (dest / f"{TRAJ}.json").is_file():
+            summary[str(layout)] = json.loads((dest / "summary.json").read_text())
+            continue
+        tmp = out / f"{PARTIAL}layout{layout:02d}"
+        env = make_subtask_env(cfg.env, layout, build_caches=True)
+        env = RecordEpisode(
+            env,
+            str(tmp),
+            save_trajectory=True,
+            save_video=False,
+            save_on_reset=False,
+            trajectory_name=TRAJ,
+            record_reward=True,
+            record_env_state=True,
+            source_type="scripted_expert",
+            source_desc="mpahrl ScriptedExpert tracking the planned reference path zeta",
+        )
+        kept = 0
+        try:
+            for seed in tqdm(range(episodes), desc=f"demos layout {layout}", unit="ep", disable=not progress):
+                r = run_episode(env, expert, seed=seed, gamma=cfg.gamma)
+                keep = r.success_at_end or not successes_only
+                env.flush_trajectory(save=keep)
+                kept += int(keep)
+        finally:
+            env.close()
+        row = {"attempted": episodes, "kept": kept}
+        (tmp / "summary.json").write_text(json.dumps(row) + "\n")
+        os.replace(tmp, dest)
+        summary[str(layout)] = row
+    return {"out": str(out), "per_layout": summary, "kept": sum(r["kept"] for r in summary.values())}
+
+
+@dataclass
+class Transitions:
+    obs: np.ndarray
+    next_obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+def load_demos(path: Path | str, env: EnvConfig) -> Transitions:
+    """All transitions of a ``collect_demos`` folder, refused when collected for another env."""
+    import h5py
+
+    path = Path(path)
+    meta = path / "demos.json"
+    if not meta.is_file():
+        raise ConfigurationError(f"{path} is not a demo folder (no demos.json); make one with `mpahrl collect-demos`")
+    rec = json.loads(meta.read_text())["env"]
+    want = _env_record(env)
+    diff = sorted(k for k in set(rec) | set(want) if rec.get(k) != want.get(k))
+    if diff:
+        raise ConfigurationError(f"the demos in {path} were collected with another env: {', '.join(diff)} differ")
+    parts: dict[str, list] = {k: [] for k in Transitions.__dataclass_fields__}
+    for h5 in sorted(path.glob(f"layout*/{TRAJ}.h5")):
+        with h5py.File(h5, "r") as f:
+            for key in sorted(f.keys(), key=lambda k: int(k.split("_")[-1])):
+                g = f[key]
+                obs = np.asarray(g["obs"], dtype=np.float32)
+                parts["obs"].append(obs[:-1])
+                parts["next_obs"].append(obs[1:])
+                parts["actions"].append(np.asarray(g["actions"], dtype=np.float32))
+                parts["rewards"].append(np.asarray(g["rewards"], dtype=np.float32))
+                parts["terminated"].append(np.asarray(g["terminated"], dtype=bool))
+                parts["truncated"].append(np.asarray(g["truncated"], dtype=bool))
+    if not parts["obs"]:
+        raise ConfigurationError(f"no demonstrations under {path}: every episode failed, or none was collected")
+    return Transitions(**{k: np.concatenate(v) for k, v in parts.items()})
+
+
+def fit_obs_normalizer(vecnorm, demos: Transitions) -> None:
+    """Start VecNormalize's observation statistics from the demos (BC trains on them)."""
+    vecnorm.obs_rms.update(demos.obs.astype(np.float64))
+
+
+def bc_pretrain(
+    model, demos: Transitions, vecnorm, epochs: int, lr: float, batch_size: int, seed: int = 0, log=None
+) -> list[float]:
+    """Maximum-likelihood fit of ``model``'s policy (PPO's Gaussian or SAC's squashed Gaussian)
+    to the demo actions; returns the mean loss per epoch."""
+    import torch
+
+    obs = demos.obs if vecnorm is None else vecnorm.normalize_obs(demos.obs)
+    lo, hi = model.action_space.low, model.action_space.high
+    act = np.clip(demos.actions, lo, hi)
+    sac = hasattr(model, "actor") and model.actor is not None and not hasattr(model.policy, "mlp_extractor")
+    if sac:  # a squashed Gaussian has no density on the bounds; SAC's actor acts in [-1, 1]
+        act = 2.0 * (act - lo) / (hi - lo) - 1.0
+        act = np.clip(act, -0.999, 0.999)
+    dev = model.device
+    o_t = torch.as_tensor(obs, dtype=torch.float32, device=dev)
+    a_t = torch.as_tensor(act, dtype=torch.float32, device=dev)
+    net = model.actor if sac else model.policy
+    params = list(net.parameters()) if sac else [p for n, p in net.named_parameters() if "value" not in n]
+    opt = torch.optim.Adam(params, lr=lr)
+    g = torch.Generator().manual_seed(seed)
+    losses = []
+    model.policy.set_training_mode(True)
+    for epoch in range(epochs):
+        perm = torch.randperm(len(o_t), generator=g)
+        total, n = 0.0, 0
+        for i in range(0, len(perm), batch_size):
+            b = perm[i : i + batch_size]
+            if sac:
+                mean, log_std, kw = net.get_action_dist_params(o_t[b])
+                dist = net.action_dist.proba_distribution(mean, log_std, **kw)
+            else:
+                dist = net.get_distribution(o_t[b])
+            loss = -dist.log_prob(a_t[b]).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(b)
+            n += len(b)
+        losses.append(total / n)
+        if log is not None:
+            log(epoch, losses[-1])
+    model.policy.set_training_mode(False)
+    return losses
+
+
+def add_to_replay(model, demos: Transitions, vecnorm) -> int:
+    """Every demo transition into SAC's replay buffer (raw observations: SB3 stores them
+    unnormalized and normalizes at sampling through the VecNormalize env); returns the count."""
+    buf = model.replay_buffer
+    lo, hi = model.action_space.low, model.action_space.high
+    for i in range(len(demos)):
+        a = model.policy.scale_action(np.clip(demos.actions[i], lo, hi))  # SAC stores actions in [-1, 1]
+        buf.add(
+            demos.obs[i][None],
+            demos.next_obs[i][None],
+            a[None],
+            np.array([demos.rewards[i]]),
+            np.array([demos.terminated[i]]),
+            [{"TimeLimit.truncated": bool(demos.truncated[i] and not demos.terminated[i])}],
+        )
+    return len(demos)
