@@ -232,6 +232,22 @@ def cmd_collect_demos(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_ablate(args: argparse.Namespace) -> int:
+    import shlex
+
+    from mpahrl.apps.train.ablate import ablate, load_ablate_config, summarize
+
+    cfg = load_ablate_config(args.config, args.overrides)
+    command = " ".join(["mpahrl", *map(shlex.quote, sys.argv[1:])])
+    progress = sys.stderr.isatty()
+    if args.summarize_only:
+        res = summarize(cfg, command)
+    else:
+        res = ablate(cfg, jobs=args.jobs, ray_address=args.ray_address, progress=progress, command=command)
+    print(json.dumps({"results": f"{cfg.results_dir}/{cfg.name}", "groups": list(res["groups"])}))
+    return 0
+
+
 def cmd_evaluate_policy(args: argparse.Namespace) -> int:
     from mpahrl.apps.train.policy_eval import evaluate_checkpoint
 
@@ -364,6 +380,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run after an interruption")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser(
+        "ablate", help="run a grid of training runs (arms x inits x warm starts x seeds) and summarise it"
+    )
+    p.add_argument("--config", required=True, help="experiment YAML (schema: mpahrl.apps.train.ablate.AblateConfig)")
+    p.add_argument("overrides", nargs="*", metavar="key=value")
+    p.add_argument("--jobs", type=_positive_int, default=1, help="cells at once (each uses its config's n_envs cores)")
+    _ray_arg(p)
+    p.add_argument("--summarize-only", action="store_true", help="only rewrite the results from the cells' runs")
+    p.set_defaults(func=cmd_ablate)
 
     p = sub.add_parser(
         "collect-demos", help="record scripted-expert demonstrations of a training env (ManiSkill h5 + json)"

@@ -327,3 +327,46 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
         progress=False,
     )
     assert summary["steps"] == 0 and (tmp_path / "bc" / "best" / "model.zip").is_file()
+
+
+# --- ablation grid -------------------------------------------------------------------------------
+def test_ablate_runs_cells_on_ray_resumes_cell_by_cell_and_summarises(cache_dir, tmp_path):
+    from mpahrl.apps.train.ablate import AblateConfig, ablate, cells
+
+    base = tmp_path / "base.yaml"
+    base.write_text(
+        json.dumps(
+            _tiny(
+                cache_dir,
+                n_envs=1,
+                vec_env="dummy",
+                total_timesteps=256,
+                eval={"every_steps": 128, "episodes": 1},
+                checkpoint={"every_steps": 128},
+            )
+        )
+    )
+    cfg = AblateConfig(
+        name="tiny",
+        base=str(base),
+        arms={"mp": ["env.reward.enabled=true"], "base": ["env.reward.enabled=false"]},
+        seeds=(0,),
+        runs_dir=str(tmp_path / "runs"),
+        results_dir=str(tmp_path / "results"),
+    )
+    res = ablate(cfg, jobs=2, ray_address="local", progress=False, command="mpahrl ablate --config x")
+    out = tmp_path / "results" / "tiny"
+    for f in ("summary.json", "curves.png", "table.md", "command.txt"):
+        assert (out / f).is_file(), f
+    g = res["groups"]["challenging/scratch"]
+    assert set(g) == {"mp", "base"} and g["mp"]["steps"] == [128, 256]
+    assert "| challenging/scratch | base | 1 |" in (out / "table.md").read_text()
+    mp_run, base_run = (Path(c.run) for c in cells(cfg))
+    assert load_train_config(mp_run / "config.yaml").env.reward["enabled"] is True
+    assert load_train_config(base_run / "config.yaml").env.reward["enabled"] is False
+    # a lost cell is redone alone; a finished one is not touched
+    (mp_run / "summary.json").unlink()
+    base_log = base_run.parent / f"{base_run.name}.log"
+    before = base_log.stat().st_size
+    ablate(cfg, jobs=1, progress=False)
+    assert (mp_run / "summary.json").is_file() and base_log.stat().st_size == before

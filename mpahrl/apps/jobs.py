@@ -25,10 +25,24 @@ def run_layout_jobs(
 ) -> list[R]:
     """``fn`` over ``work`` (picklable jobs) with ``jobs`` worker processes, or as Ray tasks
     when ``ray_address`` is given; results sorted by ``.layout``."""
+    return sorted(run_jobs(fn, work, jobs, desc, progress, ray_address, unit="layout"), key=lambda r: r.layout)
+
+
+def run_jobs(
+    fn: Callable[[J], R],
+    work: Sequence[J],
+    jobs: int,
+    desc: str,
+    progress: bool = True,
+    ray_address: str | None = None,
+    unit: str = "job",
+) -> list[R]:
+    """``fn`` over ``work`` in this process (jobs <= 1), a pool of spawned processes, or as Ray
+    tasks of one CPU each; results in the order they finish."""
     from tqdm import tqdm
 
     results: list[R] = []
-    bar = tqdm(total=len(work), desc=desc, unit="layout", disable=not progress)
+    bar = tqdm(total=len(work), desc=desc, unit=unit, disable=not progress)
     try:
         if ray_address:
             for r in _ray_imap(fn, work, ray_address, jobs):
@@ -45,7 +59,7 @@ def run_layout_jobs(
                     bar.update()
     finally:
         bar.close()
-    return sorted(results, key=lambda r: r.layout)
+    return results
 
 
 def _import_ray():
