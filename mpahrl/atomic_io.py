@@ -8,10 +8,16 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import zipfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
+
+UNREADABLE = (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile)
+"""What reading a damaged ``.npz`` cache file can raise (a file cut short is a BadZipFile):
+readers turn these into their typed stale-file error, so a damaged cache is reported and
+rebuilt like a stale one."""
 
 TMP_SUFFIX = ".partial"
 """Temporary files end in this; a killed writer may leave one, which no reader ever opens."""

@@ -217,11 +217,26 @@ def test_a_run_killed_mid_checkpoint_resumes_and_finishes(cache_dir, tmp_path):
 
     # deterministic evaluation of a stored checkpoint, twice the same
     a = _mpahrl("evaluate-policy", "--checkpoint", str(cps[-1].path), "--episodes", "2", "--layouts", "0", "--json")
-    b = _mpahrl("evaluate-policy", "--checkpoint", str(cps[-1].path), "--episodes", "2", "--layouts", "0", "--json")
+    vid = tmp_path / "videos"
+    b = _mpahrl(
+        "evaluate-policy",
+        "--checkpoint",
+        str(cps[-1].path),
+        "--episodes",
+        "2",
+        "--layouts",
+        "0",
+        "--json",
+        "--video",
+        str(vid),
+        "--videos",
+        "1",
+    )
     assert a.returncode == 0, a.stderr[-2000:]
     ra, rb = (json.loads(x.stdout.strip().splitlines()[-1]) for x in (a, b))
     assert ra["episodes"] == 2 and ra["step"] == 768
     assert (ra["mean_return"], ra["success_once"]) == (rb["mean_return"], rb["success_once"])
+    assert rb["videos"] == [str(vid / "0.mp4")] and (vid / "0.mp4").stat().st_size > 1000
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device: the gpu training path cannot run here")
@@ -370,3 +385,25 @@ def test_ablate_runs_cells_on_ray_resumes_cell_by_cell_and_summarises(cache_dir,
     before = base_log.stat().st_size
     ablate(cfg, jobs=1, progress=False)
     assert (mp_run / "summary.json").is_file() and base_log.stat().st_size == before
+
+
+def test_a_damaged_cache_file_is_reported_and_rebuilt(cache_dir, tmp_path):
+    """A region map or spawn set cut short (a killed copy, a full disk) is a typed error naming
+    the build command where building is not allowed, and is rebuilt where it is."""
+    import shutil
+
+    from mpahrl.apps.train.envs import prepare_caches
+    from mpahrl.errors import CacheMissingError
+
+    prepare_caches(load_train_config(_tiny(cache_dir)))
+    mine = tmp_path / "cache"
+    shutil.copytree(cache_dir, mine)
+    files = [p for p in mine.rglob("*.npz") if "layout00" in str(p) and "tidy_house" in str(p)]
+    assert any("region_maps" in str(p) for p in files) and any("spawns" in str(p) for p in files)
+    for p in files:
+        p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+    strict = load_train_config(_tiny(mine, env={"build_caches": False}))
+    with pytest.raises(CacheMissingError, match="not a readable"):
+        prepare_caches(strict)
+    prepare_caches(load_train_config(_tiny(mine)))  # rebuilt
+    assert prepare_caches(strict)["0/train"]["n_spawns"] == 4

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from mpahrl import atomic_io
+from mpahrl.atomic_io import UNREADABLE
 from mpahrl.errors import MpahrlError
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 
@@ -76,7 +77,7 @@ def read_meta(path: Path | str) -> dict[str, Any]:
     try:
         with np.load(path) as z:
             return json.loads(bytes(z["meta"]).decode())
-    except (OSError, KeyError, ValueError, json.JSONDecodeError) as e:
+    except UNREADABLE as e:  # (json.JSONDecodeError is a ValueError)
         raise StaleRegionMapError(f"{path}: not a readable region map ({type(e).__name__}: {e}); rebuild it") from None
 
 
@@ -112,10 +113,13 @@ def load_region(
             )
     g = meta["grid"]
     grid = RegionGrid(tuple(g["center"]), g["half_size"], g["res"], g["n_yaw"])
-    with np.load(path) as z:
-        n = grid.n_xy * grid.n_xy * grid.n_yaw
-        mask = np.unpackbits(z["mask"])[:n].astype(bool).reshape(grid.n_xy, grid.n_xy, grid.n_yaw)
-        q = z["q"]
+    try:
+        with np.load(path) as z:
+            n = grid.n_xy * grid.n_xy * grid.n_yaw
+            mask = np.unpackbits(z["mask"])[:n].astype(bool).reshape(grid.n_xy, grid.n_xy, grid.n_yaw)
+            q = z["q"]
+    except UNREADABLE as e:
+        raise StaleRegionMapError(f"{path}: not a readable region map ({type(e).__name__}: {e}); rebuild it") from None
     if int(mask.sum()) != len(q) or int(mask.sum()) != meta["n_poses"]:
         raise StaleRegionMapError(f"{path}: {int(mask.sum())} members but {len(q)} configurations; rebuild it")
     return RegionGoal(grid, mask, q, meta["target"], meta.get("reason", ""), {"stored": meta})

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mpahrl.atomic_io import UNREADABLE
 from mpahrl.errors import MpahrlError
 from mpahrl.paths import REPO_ROOT
 
@@ -55,5 +56,5 @@ def load_cached_path(out: Path | str, ctx, sub, init: str, k: int, spawn, robot_
         p = ReferencePath.load(f)
         check_path_meta(p.meta, robot_hash, scene_hash, spawn, ctx.goal_rules(sub))
         return p
-    except (StalePathError, PlanningError, OSError, ValueError):
+    except (StalePathError, PlanningError, *UNREADABLE):
         return None

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mpahrl import atomic_io
+from mpahrl.atomic_io import UNREADABLE
 from mpahrl.errors import MpahrlError
 from mpahrl.paths import REPO_ROOT
 
@@ -48,7 +49,7 @@ def load_spawn_set(path: Path | str, robot_hash: str, scene_hash: str, n: int, s
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             poses = z["poses"]
-    except (OSError, KeyError, ValueError) as e:
+    except UNREADABLE as e:
         raise StaleSpawnSetError(f"{path}: unreadable spawn set ({e}); rebuild it with `mpahrl build-spawns`") from None
     for k, want in (
         ("format", FORMAT),
