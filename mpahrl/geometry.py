@@ -14,3 +14,42 @@ def wrap_angle(a):
     import numpy as np
 
     return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
+
+
+def quat_mul(a, b):
+    """Hamilton product of (..., 4) wxyz quaternion tensors (broadcasting)."""
+    import torch
+
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack(
+        (
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ),
+        -1,
+    )
+
+
+def quat_rotate(q, v):
+    """(..., 3) vectors ``v`` rotated by unit wxyz quaternions ``q`` (broadcasting)."""
+    import torch
+
+    w, u = q[..., :1], q[..., 1:]
+    t = 2.0 * torch.linalg.cross(u, v, dim=-1)
+    return v + w * t + torch.linalg.cross(u, t, dim=-1)
+
+
+def poses_in_frame(X_WF, X_WP):
+    """Poses (..., k, 7) [p, q wxyz] of world poses ``X_WP`` expressed in the frames ``X_WF``
+    (..., 7): X_FP = X_WF^-1 X_WP, for all k poses in one batched pass (the per-step
+    observation transforms several poses into the base frame)."""
+    import torch
+
+    p_F, q_F = X_WF[..., None, :3], X_WF[..., None, 3:]
+    q_inv = q_F * torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=q_F.dtype, device=q_F.device)
+    p = quat_rotate(q_inv, X_WP[..., :3] - p_F)
+    q = quat_mul(q_inv.expand_as(X_WP[..., 3:]), X_WP[..., 3:])
+    return torch.cat((p, q), -1)

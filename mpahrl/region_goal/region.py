@@ -137,9 +137,16 @@ class RegionGoal:
     def distance(self, poses):
         """Distance of (N, 3) poses to G_r (0 inside); outside the window the distance to the
         window is added. numpy or torch, batched."""
+        return self.contains_and_distance(poses)[1]
+
+    def contains_and_distance(self, poses):
+        """``(contains(poses), distance(poses))`` from one cell lookup (the per-step Navigate
+        check needs both)."""
         L = _lib(poses)
         ix, iy, ik, inside = self._index(poses)
+        mask = self.mask if L is np else self._torch("mask", poses.device)
         grid = self.distance_grid() if L is np else self._torch("dist", poses.device)
+        member = inside & mask[ix, iy, ik]
         d = grid[ix, iy, ik]
         g = self.grid
         lo_x, lo_y = g.origin
@@ -148,10 +155,10 @@ class RegionGoal:
         if L is np:
             ox = np.maximum(np.maximum(lo_x - poses[..., 0], poses[..., 0] - hi_x), zero)
             oy = np.maximum(np.maximum(lo_y - poses[..., 1], poses[..., 1] - hi_y), zero)
-            return d + np.hypot(ox, oy)
+            return member, d + np.hypot(ox, oy)
         ox = (poses[..., 0] - hi_x).clamp(min=0) + (lo_x - poses[..., 0]).clamp(min=0)
         oy = (poses[..., 1] - hi_y).clamp(min=0) + (lo_y - poses[..., 1]).clamp(min=0)
-        return d + L.sqrt(ox * ox + oy * oy)
+        return member, d + L.sqrt(ox * ox + oy * oy)
 
     # --- sampling ---------------------------------------------------------------------------
     def member_poses(self) -> np.ndarray:

@@ -50,7 +50,6 @@ import numpy as np
 import torch
 
 from mani_skill.utils.registration import register_env
-from mani_skill.utils.structs.pose import Pose
 from mani_skill.utils.structs.types import GPUMemoryConfig, SimConfig
 from mpahrl.config_io import from_dict
 from mpahrl.errors import ConfigurationError, MpahrlError
@@ -481,15 +480,19 @@ class SubtaskEnv(ApartmentSceneEnv):
         return dict(qpos=self.agent.robot.get_qpos()[:, 3:], qvel=self.agent.robot.get_qvel()[:, 3:])
 
     def _get_obs_extra(self, info: dict):
-        base = self.agent.base_link.pose
-        inv = base.inv()
-        tcp = (inv * self.agent.tcp.pose).raw_pose
+        from mpahrl.geometry import poses_in_frame
+
         body = self.rules.observed_object()
-        obj = (inv * body.pose).raw_pose if body is not None else torch.zeros((self.num_envs, 7), device=self.device)
+        world = [self.agent.tcp.pose.raw_pose]
+        if body is not None:
+            world.append(body.pose.raw_pose)
         g = info["goal_pos"]
-        goal = (inv * Pose.create_from_pq(p=g)).p if self.sub.type != "pick" else torch.zeros_like(g)
+        world.append(torch.cat((g, torch.tensor([[1.0, 0.0, 0.0, 0.0]], device=g.device).expand(len(g), 4)), 1))
+        in_base = poses_in_frame(self.agent.base_link.pose.raw_pose, torch.stack(world, 1))  # one batched pass
+        obj = in_base[:, 1] if body is not None else torch.zeros((self.num_envs, 7), device=self.device)
+        goal = in_base[:, -1, :3] if self.sub.type != "pick" else torch.zeros_like(g)
         return dict(
-            tcp_pose_wrt_base=tcp,
+            tcp_pose_wrt_base=in_base[:, 0],
             obj_pose_wrt_base=obj,
             goal_pos_wrt_base=goal,
             is_grasped=info["grasped"][:, None].float(),

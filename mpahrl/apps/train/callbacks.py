@@ -100,6 +100,8 @@ class EvalCheckpointCallback(BaseCallback):
         self.next_ckpt = (self.num_timesteps // ck + 1) * ck
         # evaluations from a killed segment past the resumed step are redone
         self.history = [h for h in self.history if h["step"] <= self.num_timesteps]
+        if self.cfg.eval.at_start and self.num_timesteps == 0 and not self.history:
+            self.evaluate_now()
 
     def _vecnorm(self):
         from stable_baselines3.common.vec_env import VecNormalize

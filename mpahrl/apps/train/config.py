@@ -82,6 +82,9 @@ class PPOConfig:
     target_kl: float | None = 0.2
     net_arch: tuple[int, ...] = (256, 256)
     log_std_init: float = -0.5
+    log_std_init_groups: dict[str, float] = field(default_factory=dict)
+    """Per action group (arm, gripper, body, base of fetch_spec.ACTION_LAYOUT): a log-std
+    that replaces ``log_std_init`` for its dims (an exploration prior; the std stays learned)."""
     ortho_init: bool = True
 
 
@@ -115,6 +118,8 @@ class EvalConfig:
     spawn_seed: int = 1
     init: str | None = None
     """Default: the training init."""
+    at_start: bool = False
+    """Also evaluate before the first step (e.g. the BC policy a warm-started run starts from)."""
 
 
 @dataclass(frozen=True)
@@ -182,6 +187,11 @@ class TrainConfig:
                 "scene, so the extra layouts would never be trained; raise n_envs or drop layouts"
             )
         self.env.subtask_type  # noqa: B018  (validates env_id)
+        unknown = sorted(set(self.ppo.log_std_init_groups) - {"arm", "gripper", "body", "base"})
+        if unknown:
+            raise ConfigurationError(
+                f"ppo.log_std_init_groups: unknown action group {unknown[0]!r}; the groups are arm, gripper, body, base"
+            )
         if self.algo == "bc" and (self.demos.path is None or self.demos.bc_epochs < 1):
             raise ConfigurationError("algo bc needs demos.path (mpahrl collect-demos) and demos.bc_epochs >= 1")
 

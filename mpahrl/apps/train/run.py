@@ -35,7 +35,7 @@ def build_model(cfg: TrainConfig, venv, tb_dir: Path):
 
     if cfg.model_algo == "ppo":
         p = cfg.ppo
-        return PPO(
+        model = PPO(
             "MlpPolicy",
             venv,
             learning_rate=p.learning_rate,
@@ -54,6 +54,14 @@ def build_model(cfg: TrainConfig, venv, tb_dir: Path):
             device=cfg.device,
             verbose=0,
         )
+        import torch
+
+        from mpahrl.robot.fetch_spec import ACTION_LAYOUT
+
+        with torch.no_grad():
+            for group, v in p.log_std_init_groups.items():
+                model.policy.log_std[getattr(ACTION_LAYOUT, group)] = float(v)
+        return model
     s = cfg.sac
     return SAC(
         "MlpPolicy",

@@ -93,8 +93,7 @@ class NavigateRules(SubtaskRules):
         pose = info["base_pose"]
         c = self.cfg
         if c.goal_mode == "region":
-            at_goal = self.region.contains(pose)
-            straight = self.region.distance(pose)
+            at_goal, straight = self.region.contains_and_distance(pose)
         elif c.point_rule == "pose":
             dxy = torch.linalg.norm(pose[:, :2] - self._pgoal[:2], dim=1)
             at_goal = (dxy <= c.point_tolerance[0]) & (

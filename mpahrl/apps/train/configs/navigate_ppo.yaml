@@ -36,6 +36,10 @@ ppo:
   target_kl: 0.2          # MS-HAB
   net_arch: [256, 256]    # MS-HAB: 256-unit heads on a 256-D state encoding; no cameras here
   log_std_init: -0.5      # MS-HAB
+  log_std_init_groups:    # Navigate succeeds only with the arm at rest (robot_rest: 0.2 rad, torso 0.01 m):
+    arm: -2.5             # at std 0.6 the arm random-walks away and success is never seen (a PPO run
+    body: -2.5            # reached G_r in 162-359 of 500 steps, robot_rest in 3-5); std 0.08 here,
+    gripper: -2.5         # still learned; the base keeps 0.6
   ortho_init: true
 eval:
   every_steps: 50000

@@ -1,0 +1,41 @@
+"""The small geometry helpers: one frame transform for the per-step observation."""
+
+from __future__ import annotations
+
+import torch
+
+
+def _random_poses(n, k, gen):
+    p = torch.randn(n, k, 3, generator=gen)
+    q = torch.randn(n, k, 4, generator=gen)
+    return torch.cat((p, q / q.norm(dim=-1, keepdim=True)), -1)
+
+
+def test_poses_in_frame_matches_maniskill_pose_algebra():
+    from mani_skill.utils.structs.pose import Pose
+
+    from mpahrl.geometry import poses_in_frame
+
+    gen = torch.Generator().manual_seed(0)
+    X_WF = _random_poses(5, 1, gen)[:, 0]
+    X_WP = _random_poses(5, 3, gen)
+    got = poses_in_frame(X_WF, X_WP)
+    inv = Pose.create_from_pq(p=X_WF[:, :3], q=X_WF[:, 3:]).inv()
+    for j in range(3):
+        want = (inv * Pose.create_from_pq(p=X_WP[:, j, :3], q=X_WP[:, j, 3:])).raw_pose
+        sign = torch.sign((want[:, 3:] * got[:, j, 3:]).sum(-1, keepdim=True))  # q and -q are one rotation
+        assert torch.allclose(got[:, j, :3], want[:, :3], atol=1e-5)
+        assert torch.allclose(got[:, j, 3:] * sign, want[:, 3:], atol=1e-5)
+
+
+def test_wrap_angle_is_one_formula_for_floats_arrays_and_tensors():
+    import math
+
+    import numpy as np
+
+    from mpahrl.geometry import wrap_angle
+
+    for a in (3 * math.pi, -math.pi, 0.5):
+        w = wrap_angle(a)
+        assert -math.pi <= w < math.pi and math.isclose(math.cos(w), math.cos(a), abs_tol=1e-12)
+    assert np.allclose(wrap_angle(np.array([4.0, -4.0])), wrap_angle(torch.tensor([4.0, -4.0])).numpy())
