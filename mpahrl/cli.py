@@ -205,7 +205,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.resume:
         if args.config or args.overrides:
             raise ConfigurationError("--resume continues a run with its stored config: give no --config or overrides")
-        summary = train(None, Path(args.resume), resume=True, progress=progress)
+        summary = train(
+            None, Path(args.resume), resume=True, progress=progress, allow_cache_change=args.allow_cache_change
+        )
     else:
         if not args.config:
             raise ConfigurationError("give --config FILE (or a shipped name such as pick_ppo) or --resume RUN_DIR")
@@ -379,6 +381,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="run folder (default: outputs/runs/<config>-s<seed>)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run after an interruption")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--allow-cache-change",
+        action="store_true",
+        help="resume although a region map or spawn set changed since the checkpoint (another episode distribution)",
+    )
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser(

@@ -115,6 +115,7 @@ def test_episode_stats_report_success_once_and_at_end_per_env():
     out = st.update(torch.tensor([1.0, 1.0]), torch.tensor([True, True]), info([True, True]))
     assert out[0]["length"] == 1 and out[1]["length"] == 3 and out[1]["ret"] == 5.0
     assert out[0]["success_at_end"] and out[1]["success_once"]
+    assert out[1]["flags"]["success"] == pytest.approx(1 / 3) and out[0]["flags"]["fail"] == 0.0
 
 
 def test_batched_vec_env_autoresets_and_trains_ppo(cache_dir):
@@ -214,6 +215,13 @@ def test_a_run_killed_mid_checkpoint_resumes_and_finishes(cache_dir, tmp_path):
     assert [e["step"] for e in evals] == [512, 768]
     assert (run / "best" / "model.zip").is_file()
     assert list((run / "tb").glob("events.out.tfevents.*"))
+
+    # a resumed run refuses caches that changed since its checkpoint (another episode distribution)
+    meta = json.loads((cps[-1].path / "meta.json").read_text())
+    meta["caches"]["0/train"]["spawn_hash"] = "0" * 16
+    (cps[-1].path / "meta.json").write_text(json.dumps(meta))
+    p = _mpahrl("train", "--resume", str(run))
+    assert p.returncode == 2 and "spawn_hash" in p.stderr and "--allow-cache-change" in p.stderr
 
     # deterministic evaluation of a stored checkpoint, twice the same
     a = _mpahrl("evaluate-policy", "--checkpoint", str(cps[-1].path), "--episodes", "2", "--layouts", "0", "--json")

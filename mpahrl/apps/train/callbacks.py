@@ -18,8 +18,9 @@ METRICS = ("success_once", "success_at_end", "fail_once", "ret", "length", "mp_s
 
 
 class EpisodeMetricsCallback(BaseCallback):
-    """Every finished training episode's metrics as ``episode/<name>`` scalars (means over the
-    log interval); ``recent`` keeps the last 50 for the progress bar."""
+    """Every finished training episode's metrics as ``episode/<name>`` scalars, and the share of
+    its steps each boolean condition held as ``conditions/<name>`` (means over the log
+    interval); ``recent`` keeps the last 50 for the progress bar."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -33,6 +34,8 @@ class EpisodeMetricsCallback(BaseCallback):
             self.recent.append(ep)
             for k in METRICS:
                 self.logger.record_mean(f"episode/{k}", float(ep[k]))
+            for k, v in ep.get("flags", {}).items():
+                self.logger.record_mean(f"conditions/{k}", v)
         return True
 
     def success_rate(self) -> float | None:

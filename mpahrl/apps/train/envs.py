@@ -67,9 +67,12 @@ class EpisodeStats:
         z = lambda dt=torch.float32: torch.zeros(n, dtype=dt, device=device)  # noqa: E731
         self.ret, self.ret_mp, self.length = z(), z(), z(torch.long)
         self.success_once, self.fail_once = z(torch.bool), z(torch.bool)
+        self.flags: dict[str, torch.Tensor] = {}
+        """Steps each boolean condition of the info (at_goal, grasped, robot_rest, ...) held:
+        which success condition a policy never meets."""
 
     def reset(self, idx=None) -> None:
-        for t in (self.ret, self.ret_mp, self.length, self.success_once, self.fail_once):
+        for t in (self.ret, self.ret_mp, self.length, self.success_once, self.fail_once, *self.flags.values()):
             if idx is None:
                 t.zero_()
             else:
@@ -82,6 +85,11 @@ class EpisodeStats:
         self.length += 1
         self.success_once |= info["success"].reshape(-1).to(self.ret.device)
         self.fail_once |= info["fail"].reshape(-1).to(self.ret.device)
+        for k, v in info.items():
+            if isinstance(v, torch.Tensor) and v.dtype == torch.bool and v.shape == self.ret.shape:
+                if k not in self.flags:
+                    self.flags[k] = torch.zeros_like(self.length)
+                self.flags[k] += v.to(self.ret.device).long()
         out: list[dict | None] = [None] * len(reward)
         done = torch.as_tensor(done, device=self.ret.device).reshape(-1)
         for i in torch.nonzero(done).flatten().tolist():
@@ -95,6 +103,7 @@ class EpisodeStats:
                 ret_mp=float(self.ret_mp[i]),
                 mp_share=float(self.ret_mp[i]) / ret if ret > 0 else 0.0,
                 cumulative_force=float(info["cumulative_force"].reshape(-1)[i]),
+                flags={k: float(c[i]) / int(self.length[i]) for k, c in self.flags.items()},
             )
         return out
 

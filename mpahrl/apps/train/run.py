@@ -101,7 +101,26 @@ def _learn_from_demos(cfg: TrainConfig, model, vecnorm) -> None:
         add_to_replay(model, demos, vecnorm)
 
 
-def train(cfg: TrainConfig | None, run_dir: Path | str, *, resume: bool = False, progress: bool = True) -> dict:
+def _check_caches(start, fingerprints: dict) -> None:
+    """A resumed run continues on the episode distribution it was trained on."""
+    old = start.meta.get("caches", {})
+    for key, fp in fingerprints.items():
+        if key in old and old[key] != fp:
+            diff = sorted(k for k in fp if old[key].get(k) != fp.get(k))
+            raise ckpt.CheckpointError(
+                f"the caches of {key} changed since {start.path} was written ({', '.join(diff)}): the robot model, "
+                "start state or spawn set differs; start a new run, or resume anyway with --allow-cache-change"
+            )
+
+
+def train(
+    cfg: TrainConfig | None,
+    run_dir: Path | str,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    allow_cache_change: bool = False,
+) -> dict:
     """Train (or, with ``resume``, continue) the run in ``run_dir``; returns a summary."""
     import torch
     from stable_baselines3 import PPO, SAC
@@ -140,6 +159,8 @@ def train(cfg: TrainConfig | None, run_dir: Path | str, *, resume: bool = False,
     torch.set_num_threads(cfg.torch_threads)
 
     fingerprints = prepare_caches(cfg, progress=progress)
+    if start is not None and not allow_cache_change:
+        _check_caches(start, fingerprints)
     venv = make_vec_env(cfg)
     eval_envs = EvalEnvs(cfg.env, cfg.eval.spawn_seed, cfg.eval.init or cfg.env.init)
     try:
