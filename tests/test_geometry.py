@@ -39,3 +39,22 @@ def test_wrap_angle_is_one_formula_for_floats_arrays_and_tensors():
         w = wrap_angle(a)
         assert -math.pi <= w < math.pi and math.isclose(math.cos(w), math.cos(a), abs_tol=1e-12)
     assert np.allclose(wrap_angle(np.array([4.0, -4.0])), wrap_angle(torch.tensor([4.0, -4.0])).numpy())
+
+
+def test_grasp_target_approach_families():
+    import math
+
+    import numpy as np
+
+    from mpahrl.ik.targets import SIDE, TOP_DOWN, GraspTarget, handle_family
+
+    down, level = np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0])
+    tilt = lambda deg: np.array([math.cos(math.radians(deg)), 0.0, -math.sin(math.radians(deg))])  # noqa: E731
+    pick = GraspTarget("o", "pick", (0, 0, 0), (TOP_DOWN,))
+    assert pick.admits_approach(down, 0.05) and not pick.admits_approach(level, 0.05)
+    both = GraspTarget("o", "pick", (0, 0, 0), (TOP_DOWN, SIDE))
+    assert both.admits_approach(tilt(4.0), math.radians(5)) and not both.admits_approach(tilt(45.0), math.radians(5))
+    handle = GraspTarget("h", "open", (0, 0, 0), (handle_family(0.0, "vertical", math.radians(45)),))
+    assert handle.admits_approach(np.array([math.cos(0.7), math.sin(0.7), 0.0]), 0.1)
+    assert not handle.admits_approach(np.array([math.cos(1.2), math.sin(1.2), 0.0]), 0.1)
+    assert not handle.admits_approach(down, 0.1)

@@ -102,7 +102,6 @@ def verify(twin, target: GraspTarget, q: np.ndarray, tol_pos: float = 0.01, tol_
     """Independent check of a configuration: within limits, TCP on target with an allowed
     approach, and collision-free (the gripper may touch ``target.ignore_bodies``)."""
     from mpahrl.errors import ConfigurationError
-    from mpahrl.region_goal.builder import _approach_ok
 
     try:
         twin.spec.validate(q)
@@ -112,7 +111,7 @@ def verify(twin, target: GraspTarget, q: np.ndarray, tol_pos: float = 0.01, tol_
     X = twin.plant.GetFrameByName("tcp", twin.robot).CalcPoseInWorld(twin.plant_context)
     if np.linalg.norm(X.translation() - target.p) > tol_pos:
         return False
-    if not _approach_ok(X.rotation().matrix()[:, 0], target, tol_ang):
+    if not target.admits_approach(X.rotation().matrix()[:, 0], tol_ang):
         return False
     with twin.allow_gripper_contact(target.ignore_bodies):
         return not twin.has_collisions()

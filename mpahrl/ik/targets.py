@@ -50,3 +50,21 @@ class GraspTarget:
     @property
     def p(self) -> np.ndarray:
         return np.asarray(self.position, dtype=np.float64)
+
+    def admits_approach(self, x_axis: np.ndarray, tol: float) -> bool:
+        """Whether a gripper whose approach axis (gripper x, world frame) is ``x_axis`` matches
+        one of the target's approach families within ``tol`` rad."""
+        from mpahrl.geometry import wrap_angle
+
+        elevation = math.asin(min(1.0, max(-1.0, float(x_axis[2]))))
+        for f in self.families:
+            if f.mode == "down":
+                if math.acos(min(1.0, max(-1.0, -float(x_axis[2])))) <= tol:
+                    return True
+            elif abs(elevation) <= tol:
+                if f.mode == "horizontal":
+                    return True
+                az = math.atan2(x_axis[1], x_axis[0])
+                if abs(wrap_angle(az - f.azimuth)) <= f.half_width + tol:
+                    return True
+        return False

@@ -324,7 +324,7 @@ def build_region(
                 X = X_tcp.CalcPoseInWorld(twin.plant_context)
                 if np.linalg.norm(X.translation() - target.p) > cfg.tol_pos:
                     continue
-                if not _approach_ok(X.rotation().matrix()[:, 0], target, cfg.tol_ang):
+                if not target.admits_approach(X.rotation().matrix()[:, 0], cfg.tol_ang):
                     continue
                 if twin.has_collisions():
                     if tries[pi] == 1 and any(
@@ -436,19 +436,3 @@ class _BallTest:
             hit[live[h]] = True
             live = live[~h]
         return hit
-
-
-def _approach_ok(x_axis: np.ndarray, target: GraspTarget, tol: float) -> bool:
-    for f in target.families:
-        if f.mode == "down":
-            if math.acos(min(1.0, max(-1.0, -x_axis[2]))) <= tol:
-                return True
-        elif f.mode == "horizontal":
-            if abs(math.asin(min(1.0, max(-1.0, x_axis[2])))) <= tol:
-                return True
-        else:
-            if abs(math.asin(min(1.0, max(-1.0, x_axis[2])))) <= tol:
-                az = math.atan2(x_axis[1], x_axis[0])
-                if abs(wrap_angle(az - f.azimuth)) <= f.half_width + tol:
-                    return True
-    return False
