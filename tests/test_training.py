@@ -302,8 +302,10 @@ def test_demos_are_maniskill_trajectories_and_resume(nav_demos, cache_dir):
     ds = ManiSkillTrajectoryDataset(str(nav_demos / "layout00" / "trajectory.h5"))
     assert ds.env_id == "mpahrl/NavigateSubtask-v0" and len(ds) > 0
     assert ds[0]["obs"].shape == (42,) and tuple(ds[0]["action"].shape) == (13,)
+    from mpahrl.apps.train.config import with_discount
+
     cfg = load_train_config(_nav(cache_dir))
-    demos = load_demos(nav_demos, __import__("mpahrl.apps.train.config", fromlist=["x"]).with_discount(cfg).env)
+    demos = load_demos(nav_demos, with_discount(cfg).env)
     assert len(demos) == len(ds) and demos.truncated.sum() + demos.terminated.sum() >= 1
     # a complete layout is not collected again; another env section is refused
     assert (
@@ -313,6 +315,10 @@ def test_demos_are_maniskill_trajectories_and_resume(nav_demos, cache_dir):
     other = load_train_config(_nav(cache_dir, env={"init": "challenging"}))
     with pytest.raises(ConfigurationError, match="init"):
         load_demos(nav_demos, other.env)
+    base = with_discount(load_train_config(_nav(cache_dir, env={"reward": {"enabled": False}})))
+    with pytest.raises(ConfigurationError, match="reward"):
+        load_demos(nav_demos, base.env)  # SAC's replay needs the demos' rewards to be this env's
+    assert len(load_demos(nav_demos, base.env, rewards=False)) == len(demos)  # BC: obs and actions only
 
 
 def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cache_dir, tmp_path):

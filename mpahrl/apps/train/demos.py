@@ -113,8 +113,10 @@ class Transitions:
         return len(self.actions)
 
 
-def load_demos(path: Path | str, env: EnvConfig) -> Transitions:
-    """All transitions of a ``collect_demos`` folder, refused when collected for another env."""
+def load_demos(path: Path | str, env: EnvConfig, rewards: bool = True) -> Transitions:
+    """All transitions of a ``collect_demos`` folder, refused when collected for another env;
+    with ``rewards=False`` (behaviour cloning: observations and actions only) the reward
+    section may differ (the R_MP on and off arms of an ablation share one demo set)."""
     import h5py
 
     path = Path(path)
@@ -123,7 +125,7 @@ def load_demos(path: Path | str, env: EnvConfig) -> Transitions:
         raise ConfigurationError(f"{path} is not a demo folder (no demos.json); make one with `mpahrl collect-demos`")
     rec = json.loads(meta.read_text())["env"]
     want = _env_record(env)
-    diff = sorted(k for k in set(rec) | set(want) if rec.get(k) != want.get(k))
+    diff = sorted(k for k in set(rec) | set(want) if rec.get(k) != want.get(k) and (rewards or k != "reward"))
     if diff:
         raise ConfigurationError(f"the demos in {path} were collected with another env: {', '.join(diff)} differ")
     parts: dict[str, list] = {k: [] for k in Transitions.__dataclass_fields__}

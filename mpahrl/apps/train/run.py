@@ -87,7 +87,8 @@ def _learn_from_demos(cfg: TrainConfig, model, vecnorm) -> None:
     replay buffer, as ``cfg.demos`` asks."""
     from mpahrl.apps.train.demos import add_to_replay, bc_pretrain, fit_obs_normalizer, load_demos
 
-    demos = load_demos(cfg.demos.path, cfg.env)
+    replay = cfg.model_algo == "sac" and cfg.demos.replay
+    demos = load_demos(cfg.demos.path, cfg.env, rewards=replay)  # BC needs observations and actions only
     if vecnorm is not None:
         fit_obs_normalizer(vecnorm, demos)
     if cfg.demos.bc_epochs > 0:
@@ -97,7 +98,7 @@ def _learn_from_demos(cfg: TrainConfig, model, vecnorm) -> None:
             model.logger.dump(epoch)
 
         bc_pretrain(model, demos, vecnorm, cfg.demos.bc_epochs, cfg.demos.bc_lr, cfg.demos.bc_batch_size, cfg.seed, log)
-    if cfg.model_algo == "sac" and cfg.demos.replay:
+    if replay:
         add_to_replay(model, demos, vecnorm)
 
 
