@@ -243,6 +243,7 @@ def test_a_run_killed_mid_checkpoint_resumes_and_finishes(cache_dir, tmp_path):
     assert a.returncode == 0, a.stderr[-2000:]
     ra, rb = (json.loads(x.stdout.strip().splitlines()[-1]) for x in (a, b))
     assert ra["episodes"] == 2 and ra["step"] == 768
+    assert 0.0 <= ra["conditions"]["grasped"] <= 1.0 and "robot_rest" in ra["conditions"]
     assert (ra["mean_return"], ra["success_once"]) == (rb["mean_return"], rb["success_once"])
     assert rb["videos"] == [str(vid / "0.mp4")] and (vid / "0.mp4").stat().st_size > 1000
 

@@ -51,9 +51,11 @@ class EpisodeResult:
     """The last step's info (env 0)."""
 
 
-def run_episode(env, policy: Policy, seed: int, gamma: float = 0.99, max_steps: int | None = None) -> EpisodeResult:
+def run_episode(
+    env, policy: Policy, seed: int, gamma: float = 0.99, max_steps: int | None = None, on_step=None
+) -> EpisodeResult:
     """One episode of env 0 from ``env.reset(seed=seed)`` until termination, truncation or
-    ``max_steps`` (default: the env's horizon)."""
+    ``max_steps`` (default: the env's horizon); ``on_step(info)`` sees every step's info."""
     obs, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
     policy.reset(env)
@@ -62,6 +64,8 @@ def run_episode(env, policy: Policy, seed: int, gamma: float = 0.99, max_steps: 
     disc, success_once, info = 1.0, False, {}
     for t in range(horizon):
         obs, r, term, trunc, info = env.step(policy.act(obs, env))
+        if on_step is not None:
+            on_step(info)
         ret += float(r[0])
         disc_ret += disc * float(r[0])
         disc *= gamma

@@ -58,6 +58,9 @@ class EvalResult:
     mean_length: float
     seconds: float
     per_layout: dict = field(default_factory=dict)
+    conditions: dict = field(default_factory=dict)
+    """Share of all steps each boolean condition of the info held (at_goal, robot_rest, ...):
+    which success condition the policy misses."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -101,12 +104,21 @@ def evaluate(policy, envs: EvalEnvs, layouts, episodes: int, progress: bool = Fa
     t0 = time.perf_counter()
     rows = []
     per_layout = {}
+    counts: dict[str, int] = {}
+    steps = [0]
+
+    def count(info):
+        steps[0] += 1
+        for k, v in info.items():
+            if isinstance(v, torch.Tensor) and v.dtype == torch.bool and v.ndim == 1:
+                counts[k] = counts.get(k, 0) + int(v[0])
+
     bar = tqdm(total=len(layouts) * episodes, desc="eval", unit="ep", disable=not progress, leave=False)
     for layout in layouts:
         env = envs.get(layout)
         mine = []
         for seed in range(episodes):
-            r = run_episode(env, policy, seed=seed)
+            r = run_episode(env, policy, seed=seed, on_step=count)
             mine.append(r)
             bar.update()
         rows += mine
@@ -123,4 +135,5 @@ def evaluate(policy, envs: EvalEnvs, layouts, episodes: int, progress: bool = Fa
         mean_length=float(np.mean([r.steps for r in rows])),
         seconds=time.perf_counter() - t0,
         per_layout=per_layout,
+        conditions={k: c / max(steps[0], 1) for k, c in sorted(counts.items())},
     )
