@@ -44,6 +44,7 @@ holds from the previous episode.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 
 import numpy as np
@@ -206,24 +207,17 @@ class SubtaskEnv(ApartmentSceneEnv):
     def _prepare(self) -> None:
         """G_r, the spawn set and the rules for the start state recorded from the simulation
         (loaded when cached for that state, else built), and a fresh path cache."""
-        from mpahrl.errors import CacheMissingError
         from sims.scenes.spawn_sets import load_or_build_spawns
 
-        try:
+        with self._cache_error(f"mpahrl build-regions --layout {self.layout_index}"):
             self.region = self.ctx.region(self.sub, self.region_dir, build=self.build_caches, cfg=self.region_config)
-        except (FileNotFoundError, MpahrlError) as e:
-            if self.build_caches or isinstance(e, ConfigurationError):
-                raise
-            raise CacheMissingError(
-                f"{e}. Workers do not build caches: build them first (e.g. `mpahrl build-regions --layout "
-                f"{self.layout_index}`, or run once with build_caches=True)"
-            ) from None
         if self.region.empty:
             raise ConfigurationError(
                 f"the region goal of {self.sub.type} #{self.sub.index} is empty ({self.region.reason}); "
                 "this subtask cannot be solved on this layout"
             )
-        try:
+        build = f"mpahrl build-spawns --layout {self.layout_index} --n {self.n_spawns} --seed {self.spawn_seed}"
+        with self._cache_error(build):
             self.spawn_poses = load_or_build_spawns(
                 self.ctx,
                 self.sub,
@@ -234,17 +228,24 @@ class SubtaskEnv(ApartmentSceneEnv):
                 self.spawn_seed,
                 build=self.build_caches,
             )
-        except (FileNotFoundError, MpahrlError) as e:
-            if self.build_caches or isinstance(e, ConfigurationError):
-                raise
-            raise CacheMissingError(
-                f"{e}. Workers do not build caches: build them first (e.g. `mpahrl build-spawns --layout "
-                f"{self.layout_index} --n {self.n_spawns} --seed {self.spawn_seed}`, or run once with build_caches=True)"
-            ) from None
         self.rules = RULES[self.subtask_type](self, self.sub, self.rules_config)
         self._path_cache: dict = {}
         self._hashes: tuple[str, str] | None = None
         self._prepared = True
+
+    @contextlib.contextmanager
+    def _cache_error(self, command: str):
+        """With ``build_caches=False``, a missing or stale cache file is a CacheMissingError naming ``command``."""
+        from mpahrl.errors import CacheMissingError
+
+        try:
+            yield
+        except (FileNotFoundError, MpahrlError) as e:
+            if self.build_caches or isinstance(e, ConfigurationError):
+                raise
+            raise CacheMissingError(
+                f"{e}. Workers do not build caches: build them first (e.g. `{command}`, or run once with build_caches=True)"
+            ) from None
 
     # the subtask's bodies and fixture facts, as the rules hold them (read by the scripted expert)
     obj = property(lambda self: getattr(self.rules, "obj", None))
