@@ -126,8 +126,9 @@ def _first(x):
 
 
 class SingleEnv(gym.Wrapper):
-    """A one-env ManiSkill env as a plain gymnasium env (numpy, unbatched) for one SB3 worker,
-    with :class:`EpisodeStats` in ``info["mpahrl_episode"]`` at the episode's last step."""
+    """A one-env ManiSkill env as a plain gymnasium env (numpy, unbatched) for one SB3 worker:
+    its info holds ``success``, ``fail`` and, at the episode's last step, the
+    :class:`EpisodeStats` summary in ``info["mpahrl_episode"]``."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
@@ -146,10 +147,11 @@ class SingleEnv(gym.Wrapper):
     def step(self, action):
         obs, rew, term, trunc, info = self.env.step(torch.as_tensor(np.asarray(action), dtype=torch.float32)[None])
         ep = self.stats.update(rew.cpu(), (term | trunc).cpu(), {k: v.cpu() for k, v in _tensors(info).items()})[0]
-        info = _first(_np(info))
+        # a slim info: SubprocVecEnv pickles it through a pipe every step; the rest is in the episode summary
+        out = {"success": bool(info["success"][0]), "fail": bool(info["fail"][0])}
         if ep is not None:
-            info[EPISODE_KEY] = ep
-        return _first(_np(obs)).astype(np.float32), float(rew[0]), bool(term[0]), bool(trunc[0]), info
+            out[EPISODE_KEY] = ep
+        return _first(_np(obs)).astype(np.float32), float(rew[0]), bool(term[0]), bool(trunc[0]), out
 
 
 def _tensors(info: dict) -> dict:
