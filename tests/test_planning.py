@@ -475,3 +475,26 @@ def test_turn_drive_turn_is_differential_and_avoids_a_blocked_turn():
     )
     _, ok = turn_drive_turn(holonomic, edge_ok=lambda a, b: False)  # nothing passes: flagged
     assert not ok
+
+
+def test_a_long_way_turn_is_split_so_every_reader_turns_the_checked_way():
+    """turn_drive_turn turns the long way round where the short way is blocked, and the planner
+    checked that edge moving linearly in yaw; verification and zeta(t) interpolate along the
+    short way, so an edge of more than pi is cut into pieces under pi along the checked line
+    (this was the systematic verification failure of the fridge Open, challenging, layout 0)."""
+    from mpahrl.geometry import wrap_angle
+    from mpahrl.planning.base_motion import is_differential, split_long_turns
+    from mpahrl.planning.reference_path import interpolate
+
+    path = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 4.9], [1.0 * math.cos(4.9), math.sin(4.9), 4.9]])
+    out = split_long_turns(path)
+    assert np.allclose(out[0], path[0]) and np.allclose(out[-1], path[-1]) and is_differential(out)
+    assert np.all(np.abs(np.diff(out[:, 2])) <= math.pi / 2 + 1e-12)
+    # the short-way reading of the split path sweeps the yaws the linear (checked) edge sweeps
+    swept = np.concatenate(
+        [interpolate(a, b, np.linspace(0, 1, 9)[:, None], 2)[:, 2] for a, b in zip(out[:-1], out[1:])]
+    )
+    assert swept.min() >= -1e-9 and swept.max() == pytest.approx(4.9) and np.all(np.diff(swept) >= -1e-9)
+    unsplit = interpolate(path[0], path[1], np.linspace(0, 1, 50)[:, None], 2)[:, 2]
+    assert unsplit.min() == pytest.approx(wrap_angle(4.9))  # read the short way, the unsplit edge turns backwards
+    assert len(split_long_turns(path[[0, 2]] * [1, 1, 0])) == 2  # nothing to split: unchanged

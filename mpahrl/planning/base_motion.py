@@ -73,6 +73,21 @@ def turn_drive_turn(
     return res, ok
 
 
+def split_long_turns(path: np.ndarray, yaw_col: int = 2, max_turn: float = math.pi / 2) -> np.ndarray:
+    """``path`` with every edge whose yaw changes by more than ``max_turn`` cut into equal
+    pieces along the same straight line. The planner checks an edge by moving linearly in yaw
+    (and turn_drive_turn turns the long way round where the short way hits something), while
+    verification, R_MP's time-indexed zeta(t) and the expert interpolate along the short way:
+    with every yaw step under pi both readings are the same motion."""
+    path = np.asarray(path, dtype=np.float64)
+    out = [path[0]]
+    for a, b in zip(path[:-1], path[1:]):
+        n = max(1, math.ceil(abs(float(b[yaw_col] - a[yaw_col])) / max_turn - 1e-12))
+        for k in range(1, n + 1):
+            out.append(a + (b - a) * (k / n))
+    return np.asarray(out)
+
+
 def is_differential(path: np.ndarray, tol: float = 1e-6) -> bool:
     """True when every edge of (n, 3) ``path`` is a pure rotation or a drive along its heading."""
     for a, b in zip(path[:-1], path[1:]):

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mpahrl.planning.config import PlannerConfig
-from mpahrl.planning.base_motion import turn_drive_turn
+from mpahrl.planning.base_motion import split_long_turns, turn_drive_turn
 from mpahrl.planning.ompl_stage import ANYTIME, edge_valid, plan_stage
 from mpahrl.planning.reference_path import PlannerStats, PlanningFailure, ReferencePath, planning_distance
 from mpahrl.planning.validity import ConfigValidity
@@ -141,6 +141,7 @@ def plan(
                 )
                 if stats.base_executable:  # else: keep the holonomic path (still collision-free, reward-only)
                     s1.path = dd
+                s1.path = split_long_turns(s1.path)  # every consumer then turns the way that was checked
                 stats.checks += v1.n_drake
                 stats.prefilter_free += v1.n_prefilter
                 stats.prefilter_blocked += v1.n_blocked
