@@ -335,7 +335,7 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
     venv = VecNormalize(DummyVecEnv([lambda: make_worker_env(cfg.env, 0, build_caches=False)]), norm_reward=False)
     try:
         fit_obs_normalizer(venv, demos)
-        ppo = build_model(cfg, venv, tmp_path)
+        ppo = build_model(cfg, venv)
         obs = torch.as_tensor(venv.normalize_obs(demos.obs))
         act = torch.as_tensor(np.clip(demos.actions, -1, 1))
         with torch.no_grad():
@@ -345,10 +345,10 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
             err1 = float(((ppo.policy.get_distribution(obs).distribution.mean - act) ** 2).mean())
         assert losses[-1] < losses[0] and err1 < 0.5 * err0
         grouped = with_discount(load_train_config(_nav(cache_dir, ppo={"log_std_init_groups": {"arm": -2.5}})))
-        ls = build_model(grouped, venv, tmp_path).policy.log_std.detach()
+        ls = build_model(grouped, venv).policy.log_std.detach()
         assert torch.allclose(ls[0:7], torch.tensor(-2.5)) and torch.allclose(ls[7:], torch.tensor(-0.5))
         sac_cfg = with_discount(load_train_config(_nav(cache_dir, nav_demos, algo="sac")))
-        sac = build_model(sac_cfg, venv, tmp_path)
+        sac = build_model(sac_cfg, venv)
         assert add_to_replay(sac, demos, venv) == len(demos) == sac.replay_buffer.size()
         assert np.abs(sac.replay_buffer.actions[: len(demos)]).max() <= 1.0
     finally:

@@ -29,7 +29,7 @@ def _versions() -> dict:
     return {"sb3": stable_baselines3.__version__, "torch": torch.__version__, "mani_skill": mani_skill.__version__}
 
 
-def build_model(cfg: TrainConfig, venv, tb_dir: Path):
+def build_model(cfg: TrainConfig, venv):
     """A fresh SB3 model of ``cfg.model_algo`` on ``venv``."""
     from stable_baselines3 import PPO, SAC
 
@@ -168,7 +168,7 @@ def train(
         if start is None:
             if cfg.normalize_obs:
                 venv = VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=cfg.gamma)
-            model = build_model(cfg, venv, run / "tb")
+            model = build_model(cfg, venv)
             model.set_logger(configure(str(run / "tb"), ["tensorboard"]))
             if cfg.demos.path:
                 _learn_from_demos(cfg, model, venv if cfg.normalize_obs else None)
