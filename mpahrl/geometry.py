@@ -49,7 +49,7 @@ def poses_in_frame(X_WF, X_WP):
     import torch
 
     p_F, q_F = X_WF[..., None, :3], X_WF[..., None, 3:]
-    q_inv = q_F * torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=q_F.dtype, device=q_F.device)
+    q_inv = torch.cat((q_F[..., :1], -q_F[..., 1:]), -1)  # the conjugate: the inverse rotation
     p = quat_rotate(q_inv, X_WP[..., :3] - p_F)
     q = quat_mul(q_inv.expand_as(X_WP[..., 3:]), X_WP[..., 3:])
     return torch.cat((p, q), -1)

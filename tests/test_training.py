@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 
-from mpahrl.apps.train.config import TrainConfig, config_to_yaml, load_train_config, shipped_configs
+from mpahrl.apps.train.config import EnvConfig, TrainConfig, config_to_yaml, load_train_config, shipped_configs
 from mpahrl.errors import ConfigurationError
 
 TINY = {
@@ -57,7 +58,7 @@ def test_every_shipped_config_loads_and_round_trips():
         assert f"{sub}_ppo" in names and f"{sub}_sac" in names
     for n in names:
         cfg = load_train_config(n)
-        again = load_train_config(__import__("yaml").safe_load(config_to_yaml(cfg)))
+        again = load_train_config(yaml.safe_load(config_to_yaml(cfg)))
         assert again == cfg, n
 
 
@@ -80,7 +81,7 @@ def test_overrides_apply_and_bad_values_fail():
     with pytest.raises(ConfigurationError, match="never be trained"):
         load_train_config("open_ppo", ["env.layouts=[0,1,2]"])
     with pytest.raises(ConfigurationError, match="not a subtask env"):
-        TrainConfig(env=__import__("mpahrl.apps.train.config", fromlist=["EnvConfig"]).EnvConfig(env_id="PickCube-v1"))
+        TrainConfig(env=EnvConfig(env_id="PickCube-v1"))
 
 
 def test_cli_errors_are_typed(tmp_path):

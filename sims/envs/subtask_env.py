@@ -193,6 +193,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         self._noise_i = self.fetch_spec.indices(ARM_NOISE_JOINTS)
         self._rest = torch.as_tensor(self.fetch_spec.rest_qpos, dtype=torch.float32, device=self.device)
         self._planning_idx = torch.as_tensor(self.fetch_spec.indices(PLANNING_JOINTS), device=self.device)
+        self._identity_q = torch.tensor([[1.0, 0.0, 0.0, 0.0]], device=self.device)
         torso = self.fetch_spec.index(TORSO_JOINT)
         self._torso_range = (float(self.fetch_spec.lower[torso]), float(self.fetch_spec.upper[torso]))
         self.tracker = PathTracker.from_config(
@@ -488,7 +489,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         if body is not None:
             world.append(body.pose.raw_pose)
         g = info["goal_pos"]
-        world.append(torch.cat((g, torch.tensor([[1.0, 0.0, 0.0, 0.0]], device=g.device).expand(len(g), 4)), 1))
+        world.append(torch.cat((g, self._identity_q.expand(len(g), 4)), 1))  # the goal point as a pose
         in_base = poses_in_frame(self.agent.base_link.pose.raw_pose, torch.stack(world, 1))  # one batched pass
         obj = in_base[:, 1] if body is not None else torch.zeros((self.num_envs, 7), device=self.device)
         goal = in_base[:, -1, :3] if self.sub.type != "pick" else torch.zeros_like(g)

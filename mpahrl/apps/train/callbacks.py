@@ -3,6 +3,7 @@ periodic evaluation + checkpointing (best by eval success kept apart)."""
 
 from __future__ import annotations
 
+import json
 import time
 from collections import deque
 from pathlib import Path
@@ -91,8 +92,6 @@ class EvalCheckpointCallback(BaseCallback):
         self.history: list[dict] = []
         p = self.run / "evals.json"
         if p.is_file():
-            import json
-
             self.history = json.loads(p.read_text())
         best = ckpt.read_checkpoint(self.run / "best") if (self.run / "best" / ckpt.META).is_file() else None
         self.best_key = tuple(best.meta["eval"]["key"]) if best is not None else None

@@ -19,7 +19,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from mpahrl.atomic_io import write_json, write_text
+from mpahrl.atomic_io import write_json
 from mpahrl.errors import MpahrlError
 
 MODEL, VECNORM, REPLAY, META, CONFIG = "model.zip", "vecnormalize.pkl", "replay_buffer.pkl", "meta.json", "config.yaml"
@@ -149,17 +149,3 @@ def prune(run: Path, keep: int) -> None:
 
 def write_latest(run: Path, cp: Checkpoint) -> None:
     write_json(checkpoint_dir(run) / "latest.json", {"dir": cp.path.name, "step": cp.step})
-
-
-__all__ = [
-    "Checkpoint",
-    "CheckpointError",
-    "save_checkpoint",
-    "read_checkpoint",
-    "latest_checkpoint",
-    "periodic_checkpoints",
-    "remove_partial",
-    "prune",
-    "write_latest",
-    "write_text",
-]

@@ -160,7 +160,9 @@ def bc_pretrain(
     obs = demos.obs if vecnorm is None else vecnorm.normalize_obs(demos.obs)
     lo, hi = model.action_space.low, model.action_space.high
     act = np.clip(demos.actions, lo, hi)
-    sac = hasattr(model, "actor") and model.actor is not None and not hasattr(model.policy, "mlp_extractor")
+    from stable_baselines3 import SAC
+
+    sac = isinstance(model, SAC)
     if sac:  # a squashed Gaussian has no density on the bounds; SAC's actor acts in [-1, 1]
         act = 2.0 * (act - lo) / (hi - lo) - 1.0
         act = np.clip(act, -0.999, 0.999)

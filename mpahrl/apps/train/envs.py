@@ -58,6 +58,11 @@ def make_subtask_env(env: EnvConfig, layout: int, *, build_caches: bool, sim_bac
     return make_maniskill_env(env.env_id, sim_backend=sim_backend, build_caches=build_caches, **kw)
 
 
+def condition_flags(info: dict, n: int) -> dict[str, torch.Tensor]:
+    """The boolean (n,) conditions of a step's info (success, at_goal, grasped, robot_rest, ...)."""
+    return {k: v for k, v in info.items() if isinstance(v, torch.Tensor) and v.dtype == torch.bool and v.shape == (n,)}
+
+
 class EpisodeStats:
     """Per-env running sums of one episode, on batched torch tensors; ``update`` returns the
     finished episodes' summaries (success_once / success_at_end as MS-HAB reports them, return,
@@ -85,11 +90,10 @@ class EpisodeStats:
         self.length += 1
         self.success_once |= info["success"].reshape(-1).to(self.ret.device)
         self.fail_once |= info["fail"].reshape(-1).to(self.ret.device)
-        for k, v in info.items():
-            if isinstance(v, torch.Tensor) and v.dtype == torch.bool and v.shape == self.ret.shape:
-                if k not in self.flags:
-                    self.flags[k] = torch.zeros_like(self.length)
-                self.flags[k] += v.to(self.ret.device).long()
+        for k, v in condition_flags(info, len(self.ret)).items():
+            if k not in self.flags:
+                self.flags[k] = torch.zeros_like(self.length)
+            self.flags[k] += v.to(self.ret.device).long()
         out: list[dict | None] = [None] * len(reward)
         done = torch.as_tensor(done, device=self.ret.device).reshape(-1)
         for i in torch.nonzero(done).flatten().tolist():

@@ -99,6 +99,7 @@ def evaluate(policy, envs: EvalEnvs, layouts, episodes: int, progress: bool = Fa
     held-out spawns) with ``policy``; returns the success rates over all of them."""
     from tqdm import tqdm
 
+    from mpahrl.apps.train.envs import condition_flags
     from sims.policies import run_episode
 
     t0 = time.perf_counter()
@@ -109,9 +110,8 @@ def evaluate(policy, envs: EvalEnvs, layouts, episodes: int, progress: bool = Fa
 
     def count(info):
         steps[0] += 1
-        for k, v in info.items():
-            if isinstance(v, torch.Tensor) and v.dtype == torch.bool and v.ndim == 1:
-                counts[k] = counts.get(k, 0) + int(v[0])
+        for k, v in condition_flags(info, 1).items():
+            counts[k] = counts.get(k, 0) + int(v[0])
 
     bar = tqdm(total=len(layouts) * episodes, desc="eval", unit="ep", disable=not progress, leave=False)
     for layout in layouts:
