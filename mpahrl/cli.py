@@ -34,6 +34,16 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _json_object(text: str) -> dict:
+    try:
+        v = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"not JSON: {e}") from None
+    if not isinstance(v, dict):
+        raise argparse.ArgumentTypeError("expected a JSON object of keyword arguments")
+    return v
+
+
 def cmd_check_kinematics(args: argparse.Namespace) -> int:
     from mpahrl.consistency.kinematics import KinematicsCheckConfig, check_kinematics
     from mpahrl.robot.drake_fetch import DrakeFetch
@@ -273,6 +283,32 @@ def cmd_evaluate_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from mpahrl.apps.chain.evaluate import TaskEvalConfig, evaluate_task
+
+    cfg = TaskEvalConfig(
+        task=args.task,
+        layouts=tuple(args.layouts),
+        episodes=args.episodes,
+        seed=args.seed,
+        policies=args.policies,
+        handoff=args.handoff,
+        init=args.init,
+        workers=args.workers,
+        max_steps=args.max_steps,
+        env=args.env,
+        out=args.out or f"outputs/evaluate/{args.task}",
+    )
+    m = evaluate_task(cfg, progress=sys.stderr.isatty())
+    if not args.json:
+        prog = "  ".join(f"{r:.2f}" for r in m["progressive_completion"])
+        print(f"{m['task']}: task success {m['task_success']:.2f} over {m['episodes']} episodes; progressive {prog}")
+        print(f"failures: {m['failure_causes']}; results in {cfg.out}")
+    else:
+        print(json.dumps({k: v for k, v in m.items() if k != "config"}, default=float))
+    return 0
+
+
 def _layout_args(p: argparse.ArgumentParser) -> None:
     """--layout N | --layouts N.. | --all, and --tasks."""
     g = p.add_mutually_exclusive_group(required=True)
@@ -418,6 +454,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--videos", type=int, default=2)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_evaluate_policy)
+
+    p = sub.add_parser("evaluate", help="run whole tasks teleport-free with per-subtask policies (resumable)")
+    p.add_argument("--task", required=True, choices=["set_table", "tidy_house"])
+    p.add_argument("--layouts", type=int, nargs="+", default=[8, 9])
+    p.add_argument("--episodes", type=_positive_int, default=4, help="episodes per layout (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="first episode seed")
+    p.add_argument(
+        "--policies",
+        default="expert",
+        help="expert | TYPE=expert|PATH,... | PATH (a train run/checkpoint); a bare 'expert' covers the rest",
+    )
+    p.add_argument("--handoff", choices=["region", "point"], default="region", help="Navigate's goal")
+    p.add_argument(
+        "--init", choices=["standard", "challenging"], default="standard", help="the first Navigate's spawns"
+    )
+    p.add_argument("--workers", type=_positive_int, default=1, help="parallel episode processes")
+    p.add_argument("--max-steps", type=_positive_int, default=None, help="cap on an episode's steps (smoke runs)")
+    p.add_argument(
+        "--env", type=_json_object, default={}, metavar="JSON", help="more task env kwargs, e.g. '{\"n_spawns\": 16}'"
+    )
+    p.add_argument("--out", default=None, help="results folder (default: outputs/evaluate/<task>)")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser(
         "demo", help="the main job on the embedded default (currently: consistency check + scripted Fetch demo)"

@@ -80,3 +80,18 @@ def make_subtask_env(env_cache):
         )
 
     return make
+
+
+@pytest.fixture(scope="session")
+def task_env_kwargs(env_cache):
+    """Keyword arguments of a cpu task env (mpahrl/TidyHouse-v0 ...) on the coarse test maps."""
+    from dataclasses import asdict
+
+    from mpahrl.region_goal.builder import RegionBuildConfig
+
+    return {
+        "region_dir": str(env_cache / "regions"),
+        "spawn_dir": str(env_cache / "spawns"),
+        "region_config": asdict(RegionBuildConfig(res=0.1, n_yaw=18)),
+        "n_spawns": 4,
+    }

@@ -176,6 +176,17 @@ class RegionGoal:
         k = rng.integers(0, self.n_poses, size=n)
         return self.member_poses()[k], self.q[k].astype(np.float64)
 
+    def subset(self, keep: np.ndarray, note: str = "") -> "RegionGoal":
+        """The region of the members where ``keep`` (M,) is True (e.g. those that suit the grasp
+        the robot really holds); the grid, the target and the meta stay."""
+        keep = np.asarray(keep, dtype=bool)
+        if keep.shape != (self.n_poses,):
+            raise ValueError(f"keep must be one flag per member ({self.n_poses}), got shape {keep.shape}")
+        mask = np.zeros_like(self.mask)
+        ix, iy, ik = np.nonzero(self.mask)
+        mask[ix[keep], iy[keep], ik[keep]] = True
+        return RegionGoal(self.grid, mask, self.q[keep], self.target, note or self.reason, dict(self.meta))
+
     def yaw_fraction(self) -> np.ndarray:
         """(n, n) fraction of feasible yaws per xy cell (for pictures)."""
         return self.mask.mean(axis=2)

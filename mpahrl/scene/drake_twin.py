@@ -326,6 +326,11 @@ class DrakeSceneTwin:
         self._attached = (name, X_GO)
         self._owner.update({g: ("held", name) for g in tb.geometries})
 
+    @property
+    def attached(self):
+        """(name, X_GO) of the object held in the gripper, None when nothing is attached."""
+        return self._attached
+
     def attach_upright(self, name: str) -> None:
         """Attach ``name`` upright (world-aligned) with its origin at the TCP of the current
         configuration: the grasp that sets an object straight down on a goal under the TCP."""

@@ -8,3 +8,4 @@ from sims.envs.subtask_env import (  # noqa: F401
     PickSubtaskEnv,
     PlaceSubtaskEnv,
 )
+from sims.envs.task_env import SetTableEnv, TidyHouseEnv  # noqa: F401

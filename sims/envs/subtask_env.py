@@ -202,6 +202,8 @@ class SubtaskEnv(ApartmentSceneEnv):
         self._cum_force = torch.zeros(self.num_envs, device=self.device)
         self._step_force = torch.zeros(self.num_envs, device=self.device)
         self._spawn_index = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self._sub_start = torch.zeros(self.num_envs, dtype=torch.int32, device=self.device)
+        """The episode step at which the current subtask began (0 here; a chain advances it)."""
         self._force_links = [l for l in self.agent.robot.get_links() if "finger" not in l.name]
         self._robot_entities = {b.entity for l in self.agent.robot.get_links() for b in l._bodies}
 
@@ -288,6 +290,7 @@ class SubtaskEnv(ApartmentSceneEnv):
                 put(self.obj, env_idx, self.agent.tcp.pose.p[env_idx], torch.tensor([1.0, 0.0, 0.0, 0.0]))
             self._cum_force[env_idx] = 0.0
             self._step_force[env_idx] = 0.0
+            self._sub_start[env_idx] = 0
             self.rules.reset(env_idx)
             self._install_paths(env_idx, k)
 
@@ -374,6 +377,7 @@ class SubtaskEnv(ApartmentSceneEnv):
             "cum_force": self._cum_force.clone(),
             "spawn_index": self._spawn_index.clone(),
             "elapsed_steps": self._elapsed_steps.clone(),
+            "sub_start": self._sub_start.clone(),
             "rules": self.rules.state_dict(),
             "tracker": self.tracker.state_dict(),
         }
@@ -387,6 +391,7 @@ class SubtaskEnv(ApartmentSceneEnv):
             return
         self._cum_force = task["cum_force"].clone().to(self.device)
         self._elapsed_steps = task["elapsed_steps"].clone().to(self._elapsed_steps.device)
+        self._sub_start = task.get("sub_start", torch.zeros_like(self._sub_start)).clone().to(self.device)
         k = task["spawn_index"].to(self.device)
         self._spawn_index = k.clone()
         all_envs = torch.arange(self.num_envs, device=self.device)
@@ -395,6 +400,10 @@ class SubtaskEnv(ApartmentSceneEnv):
         self.episodes, self.episodes_without_mp = episodes, without
         self.tracker.load_state_dict(task["tracker"])
         self.rules.load_state_dict(task["rules"])
+
+    def subtask_steps(self) -> torch.Tensor:
+        """(N,) control steps since the current subtask began."""
+        return self._elapsed_steps.to(self._sub_start.device) - self._sub_start
 
     def _base_pose(self) -> torch.Tensor:
         return self.agent.robot.get_qpos()[:, :3]
@@ -443,7 +452,8 @@ class SubtaskEnv(ApartmentSceneEnv):
         qpos, qvel = self.agent.robot.get_qpos(), self.agent.robot.get_qvel()
         cfg = self.rules_config
         force, grasped = self._contacts()
-        fresh = self._elapsed_steps == 0  # at reset: PhysX still holds the previous episode's contacts
+        steps = self.subtask_steps()
+        fresh = steps == 0  # at reset: PhysX still holds the previous episode's contacts
         self._step_force = torch.where(fresh, torch.zeros_like(force), force)
         grasped = torch.where(fresh, torch.full_like(grasped, self.rules.carrying), grasped)
         self._cum_force = self._cum_force + self._step_force
@@ -463,9 +473,7 @@ class SubtaskEnv(ApartmentSceneEnv):
             base_pose=qpos[:, :3],
         )
         success = self.rules.evaluate(info)
-        horizon_out = (
-            (self._elapsed_steps >= self.horizon) & ~success if cfg.fail_on_horizon else torch.zeros_like(success)
-        )
+        horizon_out = (steps >= self.horizon) & ~success if cfg.fail_on_horizon else torch.zeros_like(success)
         info["success"], info["fail"], info["horizon_fail"] = success, ~under | horizon_out, horizon_out
         info["mp_has_path"] = self.tracker.has_path.clone()
         if self.mp_reward:
@@ -508,7 +516,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         obs, reward, terminated, _, info = super().step(action)
         if self.rules_config.termination == "continuous":
             terminated = torch.zeros_like(terminated)
-        truncated = self._elapsed_steps >= self.horizon
+        truncated = self.subtask_steps() >= self.horizon
         return obs, reward, terminated, truncated, info
 
     # --- rewards --------------------------------------------------------------------------------

@@ -159,6 +159,20 @@ class SubtaskContext:
             )
         return self._regions[k]
 
+    def live_region(self, sub: ResolvedSubtask, cfg=None):
+        """G_r of ``sub`` built in memory for its recorded live start state (a chain's hand-off:
+        such states are one-off, so their maps are not written to the cache folder); reused
+        while the state's digest and the target are the same."""
+        from mpahrl.region_goal.builder import RegionBuildConfig, build_region
+
+        live = self._live.get(sub.index)
+        key = ("live", sub.target.index, live.digest() if live is not None else None, sub.target.target)
+        if key not in self._regions:
+            self.set_state(sub)
+            self._regions = {k: v for k, v in self._regions.items() if not (isinstance(k, tuple) and k[0] == "live")}
+            self._regions[key] = build_region(self.twin, sub.target.target, cfg or RegionBuildConfig())
+        return self._regions[key]
+
     def start_config(self, sub: ResolvedSubtask):
         """(15-D start configuration with the base at 0, X_GO of the held object). X_GO None:
         the planner picks the grasp that sets the object upright on its goal."""
@@ -244,28 +258,35 @@ class SubtaskContext:
             return ("orbit", "orbit-fallback")
         return ("region",)
 
-    def plan(self, sub: ResolvedSubtask, base_pose, region, cfg=None):
+    def plan(self, sub: ResolvedSubtask, base_pose, region, cfg=None, q_start=None, X_GO=None):
         """(zeta or the PlanningFailure, the goal rule it was planned with) from ``base_pose``:
         to the preferred goals first (see goal_configurations), to every member of the region
-        when that fails."""
+        when that fails. ``q_start`` (15-D) and ``X_GO`` (the held object in gripper_link):
+        the robot's live configuration and grasp, as a chain hands them over (default: the arm
+        at rest, the upright grasp)."""
         from mpahrl.planning.config import PlannerConfig
         from mpahrl.planning.hierarchical import plan
 
         cfg = cfg or PlannerConfig()
         rules = self.goal_rules(sub)
         self.set_state(sub)
-        res = plan(self.twin, self.problem(sub, base_pose, region), cfg, self.clearance(sub))
+        live = dict(q_start=q_start, X_GO=X_GO)
+        res = plan(self.twin, self.problem(sub, base_pose, region, **live), cfg, self.clearance(sub))
         if res.ok or len(rules) == 1:
             return res, rules[0]
         self.set_state(sub)
-        return plan(self.twin, self.problem(sub, base_pose, region, preferred=False), cfg, self.clearance(sub)), rules[
-            1
-        ]
+        fallback = self.problem(sub, base_pose, region, preferred=False, **live)
+        return plan(self.twin, fallback, cfg, self.clearance(sub)), rules[1]
 
-    def problem(self, sub: ResolvedSubtask, base_pose, region, preferred: bool = True) -> PlanningProblem:
+    def problem(
+        self, sub: ResolvedSubtask, base_pose, region, preferred: bool = True, q_start=None, X_GO=None
+    ) -> PlanningProblem:
         """The planning problem from ``base_pose`` to the preferred goals (see goal_configurations),
-        or with ``preferred=False`` to every member of ``region``."""
-        q0, X_GO = self.start_config(sub)
+        or with ``preferred=False`` to every member of ``region``; ``q_start`` / ``X_GO`` as in plan."""
+        q0, X_GO0 = self.start_config(sub)
+        if q_start is not None:
+            q0 = np.asarray(q_start, dtype=np.float64).copy()
+        X_GO = X_GO if X_GO is not None else X_GO0
         q0[:3] = base_pose
         allowed = tuple(sub.target.target.ignore_bodies) if sub.type != "navigate" else ()
         goals = self.goal_configurations(sub, region) if preferred else region.q.astype(np.float64)

@@ -127,3 +127,24 @@ def reset_state(twin, layout: Layout) -> None:
             twin.set_articulation_qpos(f.name, [0.0])
     for p in layout.placements:
         twin.set_object_pose(p.object, RigidTransform(RollPitchYaw(0, 0, p.yaw), np.asarray(p.position)))
+
+
+def live_target(twin, layout: Layout, st: SubtaskTarget, state) -> SubtaskTarget:
+    """``st`` in the live state ``state`` (a SimState read from the simulation): articulations
+    where the simulation holds them (an Open that stopped at 0.93 of the range leaves the
+    Close there), a Pick's object where it lies, a handle where its link is. Place goals are the
+    task's and stay. The twin's articulations are left in ``state``."""
+    import dataclasses
+
+    arts = {n: float(np.atleast_1d(state.articulation_qpos[n])[0]) for n in st.articulation_qpos}
+    target = st.target
+    if st.type == "pick":
+        X = state.object_poses[target.ignore_bodies[0]]
+        target = dataclasses.replace(target, position=tuple(float(v) for v in X[:3, 3]))
+    elif st.type in ("open", "close"):
+        name = target.name.removesuffix("_handle")
+        for n, v in arts.items():
+            twin.set_articulation_qpos(n, [v])
+        q = float(np.atleast_1d(state.articulation_qpos[name])[0])
+        target = _handle_target(twin, layout, name, q, st.type)
+    return dataclasses.replace(st, target=target, articulation_qpos=arts)

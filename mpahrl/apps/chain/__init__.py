@@ -1,0 +1,1 @@
+"""Teleport-free execution of whole tasks: the episode runner, evaluation and its metrics."""

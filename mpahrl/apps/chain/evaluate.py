@@ -1,0 +1,198 @@
+"""``mpahrl evaluate``: whole tasks executed teleport-free, as the main measurement.
+
+Each episode is one job (a spawned worker process each, ``workers``), written atomically to
+``<out>/episodes/layoutNN_seedS.json`` as it finishes, so that a killed evaluation resumes
+where it stopped; ``<out>/metrics.json`` and ``<out>/progressive.png`` are written from all the
+stored episodes at the end (see mpahrl.apps.chain.metrics).
+
+Policies (``policies``): comma-separated items, each ``expert``, ``TYPE=expert``,
+``TYPE=PATH`` (a checkpoint or run folder of ``mpahrl train``) or ``PATH`` (its type read from
+the run's config); a bare ``expert`` covers every type not named otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from mpahrl.errors import ConfigurationError
+
+TASK_ENVS = {"set_table": "mpahrl/SetTable-v0", "tidy_house": "mpahrl/TidyHouse-v0"}
+SUBTASK_TYPES = ("navigate", "pick", "place", "open", "close")
+HANDOFFS = ("region", "point")
+
+
+@dataclass(frozen=True)
+class TaskEvalConfig:
+    task: str = "set_table"
+    """set_table | tidy_house."""
+    layouts: tuple[int, ...] = (8, 9)
+    """Embedded layouts to run on (8 and 9 are the held-out val layouts)."""
+    episodes: int = 4
+    """Episodes per layout (seeds ``seed`` .. ``seed + episodes - 1``)."""
+    seed: int = 0
+    policies: str = "expert"
+    """See the module docstring."""
+    handoff: str = "region"
+    """Navigate's goal: G_r of the next subtask ("region") or one pose of it ("point")."""
+    init: str = "standard"
+    """The first Navigate's spawn set (standard | challenging)."""
+    max_steps: int | None = None
+    """Cap on an episode's control steps (default: the task's, every subtask's horizon summed)."""
+    workers: int = 1
+    """Parallel worker processes (one episode each at a time)."""
+    out: str = "outputs/evaluate"
+    env: dict = field(default_factory=dict)
+    """More keyword arguments of the task env (``rules``, ``reward``, ``region_config``,
+    ``region_dir``, ``spawn_dir``, ``n_spawns``, ...)."""
+
+    def __post_init__(self) -> None:
+        if self.task not in TASK_ENVS:
+            raise ConfigurationError(f"unknown task {self.task!r}; choose one of {', '.join(TASK_ENVS)}")
+        if self.handoff not in HANDOFFS:
+            raise ConfigurationError(f"unknown hand-off {self.handoff!r}; choose one of {', '.join(HANDOFFS)}")
+        if self.episodes < 1 or self.workers < 1:
+            raise ConfigurationError("episodes and workers must be >= 1")
+        parse_policies(self.policies)
+
+
+@dataclass(frozen=True)
+class EpisodeJob:
+    cfg: TaskEvalConfig
+    layout: int
+    seed: int
+
+    @property
+    def path(self) -> Path:
+        return Path(self.cfg.out) / "episodes" / f"layout{self.layout:02d}_seed{self.seed}.json"
+
+
+def parse_policies(spec: str) -> dict[str, str]:
+    """``{type: "expert" | checkpoint path}`` for every subtask type, from ``spec``."""
+    out: dict[str, str] = {}
+    default = None
+    for item in (s.strip() for s in spec.split(",")):
+        if not item:
+            continue
+        if item == "expert":
+            default = "expert"
+            continue
+        typ, eq, what = item.partition("=")
+        if eq:
+            if typ not in SUBTASK_TYPES:
+                raise ConfigurationError(
+                    f"policies: unknown subtask type {typ!r} in {item!r}; types: {', '.join(SUBTASK_TYPES)}"
+                )
+            out[typ] = what
+        else:
+            out[_checkpoint_type(item)] = item
+    for t in SUBTASK_TYPES:
+        if t not in out:
+            if default is None:
+                raise ConfigurationError(
+                    f"policies {spec!r} names no policy for {t}; add {t}=expert|PATH or a bare 'expert' for the rest"
+                )
+            out[t] = default
+    for t, what in out.items():
+        if what != "expert" and not Path(what).exists():
+            raise ConfigurationError(f"policies: the {t} checkpoint {what!r} does not exist")
+    return out
+
+
+def _checkpoint_type(path: str) -> str:
+    from mpahrl.apps.train import checkpoints as ckpt
+    from mpahrl.apps.train.policy_eval import _config_of
+
+    if not Path(path).exists():
+        raise ConfigurationError(f"policies: {path!r} is neither 'expert', TYPE=..., nor an existing checkpoint")
+    env_id = _config_of(ckpt.read_checkpoint(path)).env.env_id
+    for t in SUBTASK_TYPES:
+        if t in env_id.lower():
+            return t
+    raise ConfigurationError(f"policies: cannot tell the subtask type of {path!r} from its env id {env_id!r}")
+
+
+def make_policies(env, spec: dict[str, str]) -> dict:
+    from mpahrl.apps.chain.runner import expert_policies
+    from mpahrl.apps.train import checkpoints as ckpt
+    from mpahrl.apps.train.evaluation import SB3Policy
+
+    experts = expert_policies(env)
+    return {
+        t: experts[t] if what == "expert" else SB3Policy.from_checkpoint(ckpt.read_checkpoint(what))
+        for t, what in spec.items()
+    }
+
+
+def make_task_env(cfg: TaskEvalConfig, layout: int):
+    import gymnasium as gym
+
+    import sims.envs  # noqa: F401  (registers the env ids)
+
+    return gym.make(
+        TASK_ENVS[cfg.task],
+        layout=layout,
+        num_envs=1,
+        init=cfg.init,
+        goal_mode=cfg.handoff,
+        render_mode="rgb_array",
+        **cfg.env,
+    )
+
+
+def run_episode_job(job: EpisodeJob) -> dict:
+    """One episode, stored at ``job.path`` (atomically); returns its record."""
+    import torch
+
+    from mpahrl.apps.chain.runner import run_task_episode
+    from mpahrl.atomic_io import write_json
+
+    torch.set_num_threads(1)
+    env = make_task_env(job.cfg, job.layout)
+    try:
+        ep = run_task_episode(env, make_policies(env, parse_policies(job.cfg.policies)), job.seed, job.cfg.max_steps)
+    finally:
+        env.close()
+    rec = ep.to_json()
+    write_json(job.path, rec)
+    return rec
+
+
+def evaluate_task(cfg: TaskEvalConfig, progress: bool = True) -> dict:
+    """Run the missing episodes of ``cfg`` and return (and store) the metrics of all of them."""
+    from mpahrl.apps.chain.metrics import summarize, write_plots
+    from mpahrl.apps.jobs import run_jobs
+    from mpahrl.config_io import from_dict
+    from mpahrl.atomic_io import write_json
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stored = out / "config.json"
+    if stored.is_file() and _canonical(
+        from_dict(TaskEvalConfig, json.loads(stored.read_text()), "config")
+    ) != _canonical(cfg):
+        raise ConfigurationError(
+            f"{out} holds an evaluation with another config ({stored}); use another --out or delete it"
+        )
+    write_json(stored, _jsonable(cfg))
+    jobs = [EpisodeJob(cfg, L, cfg.seed + k) for L in cfg.layouts for k in range(cfg.episodes)]
+    todo = [j for j in jobs if not j.path.is_file()]
+    run_jobs(run_episode_job, todo, cfg.workers, f"evaluate {cfg.task}", progress, unit="episode")
+    episodes = [json.loads(j.path.read_text()) for j in jobs]
+    metrics = summarize(episodes)
+    metrics["config"] = _jsonable(cfg)
+    write_json(out / "metrics.json", metrics)
+    write_plots(episodes, metrics, out)
+    return metrics
+
+
+def _jsonable(cfg: TaskEvalConfig) -> dict:
+    d = asdict(cfg)
+    d["layouts"] = list(d["layouts"])
+    return d
+
+
+def _canonical(cfg: TaskEvalConfig) -> dict:
+    """The config as its JSON file holds it (tuples as lists), for comparing a stored one."""
+    return json.loads(json.dumps(_jsonable(cfg)))

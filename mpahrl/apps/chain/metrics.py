@@ -1,0 +1,87 @@
+"""Metrics of whole-task episodes (records of mpahrl.apps.chain.runner), as MS-HAB reports
+them and beyond: the progressive completion rate per subtask index (the share of episodes
+whose final pointer passed it), full-task success, the failure breakdown by subtask and cause,
+the conditional success of each subtask given that it was reached (their product is the
+chained rate), and seconds per episode."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+
+def summarize(episodes: list[dict]) -> dict:
+    if not episodes:
+        raise ValueError("no episodes to summarize")
+    n = len(episodes)
+    n_sub = episodes[0]["n_subtasks"]
+    names = _subtask_names(episodes, n_sub)
+    completed = np.array([e["completed"] for e in episodes])
+    progressive = [float(np.mean(completed > i)) for i in range(n_sub)]
+    reached = [int(np.sum(completed >= i)) for i in range(n_sub)]
+    conditional = [float(np.sum(completed > i) / reached[i]) if reached[i] else None for i in range(n_sub)]
+    failures: Counter = Counter()
+    causes: Counter = Counter()
+    outside = 0
+    for e in episodes:
+        if e["success"]:
+            continue
+        last = e["subtasks"][-1] if e["subtasks"] else None
+        cause = (last or {}).get("cause") or e["end_reason"]
+        if last is not None and not last.get("handoff_in_region", True):
+            outside += 1
+            cause = f"handoff_outside_region/{cause}"
+        causes[cause] += 1
+        where = last["name"] if last is not None else "reset"
+        failures[f"{where}: {cause}"] += 1
+    return {
+        "task": episodes[0]["task"],
+        "episodes": n,
+        "layouts": sorted({e["layout"] for e in episodes}),
+        "task_success": float(np.mean([e["success"] for e in episodes])),
+        "mean_completed": float(completed.mean()),
+        "progressive_completion": progressive,
+        "subtasks": names,
+        "conditional_success": conditional,
+        "failure_causes": dict(causes.most_common()),
+        "failures_by_subtask": dict(failures.most_common()),
+        "handoffs_outside_region": outside,
+        "seconds_per_episode": float(np.mean([e["seconds"] for e in episodes])),
+        "steps_per_episode": float(np.mean([e["steps"] for e in episodes])),
+    }
+
+
+def _subtask_names(episodes: list[dict], n_sub: int) -> list[str]:
+    names = [f"{i}" for i in range(n_sub)]
+    for e in episodes:
+        for s in e["subtasks"]:
+            names[s["index"]] = s["name"]
+    return names
+
+
+def write_plots(episodes: list[dict], metrics: dict, out: Path | str) -> Path:
+    """``<out>/progressive.png``: the progressive completion rate per subtask index."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mpahrl.atomic_io import save_figure
+
+    rate = metrics["progressive_completion"]
+    fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(rate)), 3.6))
+    x = np.arange(len(rate))
+    ax.plot(x, rate, "o-", label=f"chained ({metrics['episodes']} episodes)")
+    ax.set_xticks(x, metrics["subtasks"], rotation=60, ha="right", fontsize=7)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_ylabel("progressive completion")
+    ax.set_title(f"{metrics['task']}: task success {metrics['task_success']:.2f}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(out) / "progressive.png"
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,301 @@
+"""Whole tasks in one continuous simulation: ``mpahrl/SetTable-v0`` and ``mpahrl/TidyHouse-v0``.
+
+Task: the task's chain of subtasks (TidyHouse: [Navigate, Pick, Navigate, Place] x 5; SetTable:
+[Navigate, Open, Navigate, Pick, Navigate, Place, Navigate, Close] x 2), executed in order in one
+scene. Each subtask starts from the exact physical end state of the one before: nothing is
+teleported. At every hand-off the Drake twin is synced from SAPIEN, the subtask's target is
+read from the live scene (the object where it lies, the handle where its link is), G_r of the
+coming manipulation is built for that state (in memory; reused while the state is unchanged,
+as from a Navigate to its manipulation), and zeta is planned from the robot's actual
+configuration with the grasp the simulation holds.
+
+Randomization: the first Navigate's stored spawn set (``init`` as in the subtask envs) and
+MS-HAB's arm noise; everything after is what the policies make of it.
+
+Per step (MS-HAB's SequentialTask): the current subtask's observation, reward, success and
+fail come from the same rule classes as the subtask envs; success of the current subtask
+advances the pointer (the cumulative force is reset and the subtask's own horizon starts);
+the progressive check fails the episode when an object already placed leaves its goal
+(``progressive_thresh``). The episode ends (terminated) at task success, at a fail (force
+limit, the subtask's horizon, the progressive check) or with ``env.stop(reason)``.
+
+Info adds ``subtask`` (the pointer), ``subtask_type_id`` (MS-HAB's ids, 100 when done),
+``subtask_success``, ``task_success``, ``progressive_ok``, ``handoff_in_region`` (the current
+manipulation began with the base inside its live G_r) and ``end_reason`` (an index into
+``END_REASONS``, -1 while running); ``success`` / ``fail`` are the task's. ``env.current``
+names the current subtask and ``env.end_reason`` why the episode ended.
+
+One env per process (``num_envs=1``): live hand-offs build a map per state; evaluation runs
+episodes in parallel processes instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from mani_skill.utils.registration import register_env
+from mpahrl.config_io import from_dict
+from mpahrl.errors import ConfigurationError
+from sims.envs.subtask_env import SubtaskEnv
+from sims.envs.subtasks import RULES
+
+MSHAB_TYPE_ID = {"pick": 0, "place": 1, "navigate": 2, "open": 3, "close": 4}
+DONE_TYPE_ID = 100
+END_REASONS = (
+    "success",
+    "timeout",
+    "force_limit",
+    "object_dropped",
+    "progressive_check",
+    "planning_failure",
+    "stopped",
+)
+"""Why an episode ended; ``info["end_reason"]`` indexes this tuple."""
+
+
+class SequentialTaskEnv(SubtaskEnv):
+    """A task's whole chain in one scene; subclasses fix ``task_name_default``.
+
+    ``rules`` maps a subtask type to its rules config or fields (e.g. ``{"navigate":
+    {"goal_mode": "point"}}``: the point hand-off); ``reward`` and ``planner`` apply to every
+    subtask; ``progressive_thresh`` (m) is how far a placed object may leave its goal."""
+
+    task_name_default = ""
+
+    def __init__(self, *args, rules=None, goal_mode=None, progressive_thresh: float = 0.15, **kwargs):
+        rules = dict(rules or {})
+        unknown = set(rules) - set(RULES)
+        if unknown:
+            raise ConfigurationError(
+                f"rules has unknown subtask type(s) {sorted(unknown)}; keys are subtask types: {', '.join(RULES)}"
+            )
+        if goal_mode is not None:
+            rules["navigate"] = {**dict(rules.get("navigate") or {}), "goal_mode": goal_mode}
+        self.rule_configs = {t: from_dict(cls.Config, rules.get(t), f"rules.{t}") for t, cls in RULES.items()}
+        if kwargs.get("num_envs", 1) != 1:
+            raise ConfigurationError(
+                "the sequential task envs run one env per process (num_envs=1): every hand-off builds G_r for "
+                "its own live state; run episodes in parallel processes (mpahrl evaluate --workers N)"
+            )
+        if not progressive_thresh > 0:
+            raise ConfigurationError(f"progressive_thresh must be a positive distance (m), got {progressive_thresh!r}")
+        self.progressive_thresh = float(progressive_thresh)
+        self.subtask_type = "navigate"  # every chain begins with a Navigate
+        task = kwargs.setdefault("task", self.task_name_default)
+        if task != self.task_name_default:
+            raise ConfigurationError(f"this env runs {self.task_name_default}, not {task!r}: use its own env id")
+        super().__init__(*args, rules=self.rule_configs["navigate"], target=0, **kwargs)
+
+    # --- the chain ------------------------------------------------------------------------------
+    def _load_scene(self, options: dict):
+        super()._load_scene(options)
+        self.chain = self.ctx.task.subtasks
+        self.step_cap = sum(self.rule_configs[s.type].horizon for s in self.chain)
+        """The most control steps an episode can take: every subtask's horizon, summed."""
+        self.pointer = 0
+        self.end_reason: str | None = None
+        self._placed: list[tuple[object, torch.Tensor]] = []
+        self._handoff_in_region = torch.ones(1, dtype=torch.bool, device=self.device)
+        self._live_q: np.ndarray | None = None
+        self._live_X_GO = None
+        self.planning_failures = 0
+        self.ideal_grasp_paths = 0
+        """Hand-offs whose zeta had to assume the ideal (upright) grasp: none was found with the real one."""
+        from mpahrl.ik.arm_kinematics import ArmChain
+        from mpahrl.robot.fetch_spec import ARM_JOINTS, TORSO_JOINT
+
+        self._arm_chain = ArmChain(self.fetch_spec)
+        self._torso_arm = np.r_[self.fetch_spec.index(TORSO_JOINT), self.fetch_spec.indices(ARM_JOINTS)]
+
+    @property
+    def current(self) -> str:
+        """The current subtask, e.g. ``"3:pick(chef_can)"``; ``"done"`` after the last."""
+        if self.pointer >= len(self.chain):
+            return "done"
+        s = self.chain[self.pointer]
+        what = getattr(s, "object", None) or s.articulation
+        return f"{self.pointer}:{s.type}" + (f"({what})" if what else "")
+
+    def _prepare(self) -> None:
+        super()._prepare()
+        self._first = (self.sub, self.region, self.spawn_poses, self.rules)
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        if getattr(self, "_first", None) is not None:  # back to the first Navigate, as prepared
+            self.sub, self.region, self.spawn_poses, self.rules = self._first
+            self.subtask_type, self.rules_config = "navigate", self.rule_configs["navigate"]
+            self.horizon = self.rules_config.horizon
+            self._path_cache = self._first_paths
+        self.pointer, self.end_reason, self._placed = 0, None, []
+        self._live_q, self._live_X_GO = None, None
+        self._handoff_in_region[:] = True
+        super()._initialize_episode(env_idx, options)
+        self._first_paths = self._path_cache
+
+    def _set_subtask_rules(self, typ: str) -> None:
+        self.subtask_type = typ
+        self.rules_config = self.rule_configs[typ]
+        self.horizon = self.rules_config.horizon
+        self.rules = RULES[typ](self, self.sub, self.rules_config)
+
+    def advance(self) -> None:
+        """Hand over to the next subtask from the live state (see the module docstring): what a
+        success of the current subtask does; tools and tests may call it to skip ahead."""
+        from mpahrl.region_goal.held_grasp import upright_members
+        from sims.scenes.subtask_targets import live_target
+        from sims.scenes.twin_sync import read_sim_state
+
+        if self.sub.type == "place":
+            self._placed.append((self.rules.obj, self.rules.goal_position()[0].clone()))
+        self.pointer += 1
+        if self.pointer >= len(self.chain):
+            return
+        sb = self.scene_builder
+        state = read_sim_state(sb.movable_objects, sb.articulations, self.agent.robot)
+        sub = self.ctx.resolve(self.pointer)
+        sub = dataclasses.replace(sub, target=live_target(self.ctx.twin, self.ctx.layout, sub.target, state))
+        self.ctx.record_start_state(sub, state)
+        self.sub = sub
+        self.region = self.ctx.live_region(sub, self.region_config)
+        self._live_q = state.robot_q
+        self._live_X_GO = self._held_grasp(state) if sub.held_object else None
+        if self._live_X_GO is not None:  # only the members that set the object down upright with this grasp
+            keep = upright_members(self.region, self._live_X_GO, self._arm_chain, self._torso_arm)
+            if keep.any():
+                self.region = self.region.subset(keep, "members upright with the held grasp")
+        self.spawn_poses = state.robot_q[None, :3].copy()
+        self._set_subtask_rules(sub.type)
+        all_envs = torch.arange(self.num_envs, device=self.device)
+        self._path_cache = {}
+        self._spawn_index[:] = 0
+        self._sub_start[:] = self._elapsed_steps.to(self._sub_start.device)
+        self._cum_force[:] = 0.0
+        self._step_force[:] = 0.0
+        self.rules.reset(all_envs)
+        if sub.type != "navigate":
+            self._handoff_in_region = self.region.contains(self._base_pose()).to(self.device)
+        self._install_paths(all_envs, self._spawn_index)
+
+    def _held_grasp(self, state):
+        """X_GO of the object in the hand as the simulation has it (gripper_link frame)."""
+        from sims.scenes.twin_sync import sync_twin
+
+        twin = self.ctx.twin
+        sync_twin(twin, state, self.sub.held_object)
+        X_GO = twin.attached[1]
+        twin.detach()
+        return X_GO
+
+    def _reference_path(self, k: int):
+        """zeta from the robot's live configuration and grasp (the first Navigate: its spawn)."""
+        if self._live_q is None:
+            return super()._reference_path(k)
+        from mpahrl.planning.config import PlannerConfig
+
+        if k not in self._path_cache:
+            cfg = self.planner_config or PlannerConfig()
+            res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self.region, cfg, self._live_q, self._live_X_GO)
+            if not res.ok and self._live_X_GO is not None:  # the real grasp: nothing found; the ideal one
+                res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self.region, cfg, self._live_q, None)
+                self.ideal_grasp_paths += res.ok
+            self._path_cache[k] = res if res.ok else None
+            self.planning_failures += not res.ok
+            self.last_planning_failure = None if res.ok else res
+        return self._path_cache[k]
+
+    def stop(self, reason: str = "stopped") -> None:
+        """End the episode now with ``reason`` (one of END_REASONS), e.g. when the policy of the
+        current subtask cannot act (no reference path for a path-tracking expert)."""
+        if reason not in END_REASONS:
+            raise ConfigurationError(f"unknown end reason {reason!r}; choose one of {', '.join(END_REASONS)}")
+        self.end_reason = reason
+
+    # --- evaluation -------------------------------------------------------------------------------
+    def _progressive_ok(self) -> torch.Tensor:
+        ok = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        for obj, goal in self._placed:
+            ok &= torch.linalg.norm(obj.pose.p - goal, dim=1) <= self.progressive_thresh
+        return ok
+
+    def evaluate(self):
+        info = super().evaluate()
+        info["subtask_success"], info["subtask_fail"] = info["success"], info["fail"]
+        prog = self._progressive_ok()
+        info["progressive_ok"] = prog
+        info["subtask"] = torch.full((self.num_envs,), self.pointer, dtype=torch.int32, device=self.device)
+        typ = MSHAB_TYPE_ID[self.sub.type] if self.pointer < len(self.chain) else DONE_TYPE_ID
+        info["subtask_type_id"] = torch.full_like(info["subtask"], typ)
+        info["handoff_in_region"] = self._handoff_in_region.clone()
+        return info
+
+    def _end_cause(self, info: dict) -> str | None:
+        if not bool(info["progressive_ok"][0]):
+            return "progressive_check"
+        if not bool(info["force_ok"][0]):
+            return "force_limit"
+        if bool(info["horizon_fail"][0]):
+            if self.rules.carrying and not bool(info["grasped"][0]):
+                return "object_dropped"
+            return "timeout"
+        return None
+
+    def step(self, action):
+        obs, reward, _, _, info = super().step(action)
+        if self.end_reason is None:
+            self.end_reason = self._end_cause(info)
+        if self.end_reason is None and bool(info["subtask_success"][0]):
+            self.advance()
+            if self.pointer >= len(self.chain):
+                self.end_reason = "success"
+            info = self.get_info()  # the new subtask's view of the same physical state
+            obs = self.get_obs(info)
+        done = self.end_reason is not None
+        success = self.end_reason == "success"
+        info["task_success"] = info["success"] = torch.full((1,), success, device=self.device)
+        info["fail"] = torch.full((1,), done and not success, device=self.device)
+        info["end_reason"] = torch.full((1,), END_REASONS.index(self.end_reason) if done else -1, device=self.device)
+        terminated = torch.full((1,), done, device=self.device)
+        return obs, reward, terminated, torch.zeros_like(terminated), info
+
+    def get_info(self):
+        info = super().get_info()
+        info.setdefault("task_success", torch.full((1,), self.end_reason == "success", device=self.device))
+        return info
+
+    # --- state ------------------------------------------------------------------------------------
+    def get_state_dict(self):
+        d = super().get_state_dict()
+        d["task"]["pointer"] = self.pointer
+        return d
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None):
+        """Restore a state of the current subtask (a later or earlier subtask's state would need
+        its live hand-off rebuilt: replay the episode's actions from its reset seed instead)."""
+        task = state.get("task")
+        if task is not None and task.get("pointer", self.pointer) != self.pointer:
+            raise NotImplementedError(
+                f"the state is of subtask {task['pointer']}, the episode is at {self.pointer}; "
+                "replay the episode's actions from its reset seed to reach it"
+            )
+        super().set_state_dict(state, env_idx)
+
+
+def _chain_cap(task: str) -> int:
+    """Default step cap: each subtask's default horizon summed over the chain (MS-HAB's HEAD
+    protocol caps: TidyHouse 7000, SetTable 5600)."""
+    from sims.scenes.task_gen import load_embedded_task
+
+    return sum(RULES[s.type].Config().horizon for s in load_embedded_task(0, task).subtasks)
+
+
+@register_env("mpahrl/SetTable-v0", max_episode_steps=_chain_cap("set_table"))
+class SetTableEnv(SequentialTaskEnv):
+    task_name_default = "set_table"
+
+
+@register_env("mpahrl/TidyHouse-v0", max_episode_steps=_chain_cap("tidy_house"))
+class TidyHouseEnv(SequentialTaskEnv):
+    task_name_default = "tidy_house"

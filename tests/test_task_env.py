@@ -1,0 +1,168 @@
+"""The sequential task envs: live hand-offs, the progressive check, the episode runner with the
+scripted expert, and ``mpahrl evaluate`` (resumable, JSON, metrics)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mpahrl.errors import ConfigurationError
+
+
+@pytest.fixture(scope="module")
+def tidy(task_env_kwargs):
+    import sims.envs  # noqa: F401
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+
+    env = make_maniskill_env(
+        "mpahrl/TidyHouse-v0", obs_mode="state", render_backend="none", sim_backend="cpu", **task_env_kwargs
+    )
+    yield env
+    env.close()
+
+
+def _zero(env):
+    return torch.zeros(env.action_space.shape)
+
+
+def test_a_hand_off_takes_the_live_state(tidy):
+    from sims.scenes.start_state import put
+
+    u = tidy.unwrapped
+    tidy.reset(seed=1)
+    assert (u.pointer, u.sub.type, u.current) == (0, "navigate", "0:navigate")
+    can = u.scene_builder.movable_objects["chef_can"]
+    planned = np.asarray(u.sub.target.target.position)
+    moved = torch.as_tensor(planned + np.array([0.03, -0.02, 0.0]), dtype=torch.float32)
+    put(can, torch.arange(1), moved, can.pose.q)  # as if the Navigate had bumped it
+    for _ in range(3):
+        tidy.step(_zero(tidy))
+    u.advance()
+    assert (u.pointer, u.sub.type) == (1, "pick")
+    live = can.pose.p[0].numpy()
+    assert np.allclose(u.sub.target.target.position, live, atol=1e-4)  # the object where it lies
+    assert np.allclose(u.region.target["position"][:2], live[:2], atol=1e-4)
+    assert int(u.subtask_steps()[0]) == 0 and float(u._cum_force[0]) == 0.0
+    zeta = u.reference_path(0)
+    assert zeta is not None
+    q = u.agent.robot.get_qpos()[0].numpy().astype(np.float64)
+    from mpahrl.robot.fetch_spec import PLANNING_JOINTS
+
+    assert np.allclose(zeta.planning_q[0], q[u.fetch_spec.indices(PLANNING_JOINTS)], atol=1e-5)  # from where it is
+    _, _, term, _, info = tidy.step(_zero(tidy))
+    assert int(info["subtask"][0]) == 1 and int(info["subtask_type_id"][0]) == 0 and not bool(term[0])
+    assert int(u.subtask_steps()[0]) == 1
+
+
+def test_a_placed_object_that_leaves_its_goal_fails_the_episode(tidy):
+    from sims.scenes.start_state import put
+
+    u = tidy.unwrapped
+    tidy.reset(seed=0)
+    for _ in range(4):  # to the Navigate after Place(chef_can), skipping the subtasks
+        u.advance()
+    assert u.current == "4:navigate" and len(u._placed) == 1
+    can = u.scene_builder.movable_objects["chef_can"]
+    goal = torch.as_tensor(u.ctx.task.object("chef_can").goal_position, dtype=torch.float32)
+    put(can, torch.arange(1), goal, can.pose.q)
+    _, _, term, _, info = tidy.step(_zero(tidy))
+    assert bool(info["progressive_ok"][0]) and not bool(term[0])
+    put(can, torch.arange(1), goal + torch.tensor([0.3, 0.0, 0.0]), can.pose.q)
+    _, _, term, _, info = tidy.step(_zero(tidy))
+    assert bool(term[0]) and bool(info["fail"][0]) and not bool(info["success"][0])
+    assert u.end_reason == "progressive_check"
+
+
+def test_the_expert_chains_subtasks_without_teleporting(tidy):
+    """Navigate -> Pick -> Navigate carrying: each subtask starts where the last one ended."""
+    from mpahrl.apps.chain.runner import expert_policies, run_task_episode
+
+    u = tidy.unwrapped
+    ends = {}
+
+    def on_step(env, info):
+        ends.setdefault(u.pointer, u.agent.robot.get_qpos()[0].numpy().copy())
+
+    ep = run_task_episode(tidy, expert_policies(tidy), seed=1, max_steps=230, on_step=on_step)
+    assert ep.completed >= 2, ep.subtasks
+    assert [s.type for s in ep.subtasks[:3]] == ["navigate", "pick", "navigate"]
+    assert ep.subtasks[0].success and ep.subtasks[1].success
+    assert u.rules.carrying and bool(u.grasped()[0])  # the can is in the hand, from the real grasp
+    assert u._live_X_GO is not None
+    assert len(ep.base_xy) > 10
+
+
+def test_bad_task_env_arguments_are_named():
+    import gymnasium as gym
+
+    import sims.envs  # noqa: F401
+
+    with pytest.raises(ConfigurationError, match="num_envs=1"):
+        gym.make("mpahrl/TidyHouse-v0", num_envs=2)
+    with pytest.raises(ConfigurationError, match="unknown subtask type"):
+        gym.make("mpahrl/SetTable-v0", rules={"grab": {}})
+    with pytest.raises(ConfigurationError, match="horizon"):
+        gym.make("mpahrl/SetTable-v0", rules={"pick": {"horizonn": 3}})
+
+
+def test_policy_specs():
+    from mpahrl.apps.chain.evaluate import parse_policies
+
+    assert set(parse_policies("expert").values()) == {"expert"}
+    with pytest.raises(ConfigurationError, match="names no policy for"):
+        parse_policies("pick=expert")
+    with pytest.raises(ConfigurationError, match="unknown subtask type"):
+        parse_policies("grab=expert,expert")
+    with pytest.raises(ConfigurationError, match="does not exist"):
+        parse_policies("pick=/no/such/run,expert")
+
+
+def test_metrics_count_progress_and_causes():
+    from mpahrl.apps.chain.metrics import summarize
+
+    def ep(completed, reason, in_region=True):
+        subs = [{"index": i, "name": f"{i}:t", "cause": None, "handoff_in_region": True} for i in range(completed + 1)]
+        subs[-1].update(cause=None if reason == "success" else reason, handoff_in_region=in_region)
+        return dict(
+            task="t",
+            layout=0,
+            seed=0,
+            n_subtasks=4,
+            completed=completed,
+            success=reason == "success",
+            end_reason=reason,
+            steps=10,
+            seconds=1.0,
+            subtasks=subs[:4],
+        )
+
+    m = summarize([ep(4, "success"), ep(1, "timeout"), ep(2, "timeout", in_region=False), ep(0, "force_limit")])
+    assert m["task_success"] == 0.25
+    assert m["progressive_completion"] == [0.75, 0.5, 0.25, 0.25]
+    assert m["conditional_success"] == [0.75, 2 / 3, 0.5, 1.0]
+    assert m["failure_causes"] == {"timeout": 1, "handoff_outside_region/timeout": 1, "force_limit": 1}
+    assert m["handoffs_outside_region"] == 1
+
+
+def test_evaluate_cli_writes_metrics_and_resumes(tmp_path, task_env_kwargs, monkeypatch):
+    from mpahrl.cli import main
+
+    out = tmp_path / "eval"
+    env = json.dumps(task_env_kwargs)
+    args = ["evaluate", "--task", "tidy_house", "--layouts", "0", "--episodes", "1", "--max-steps", "40"]
+    args += ["--out", str(out), "--env", env, "--json"]
+    assert main(args) == 0
+    ep_file = out / "episodes" / "layout00_seed0.json"
+    rec = json.loads(ep_file.read_text())
+    assert rec["steps"] == 40 and rec["end_reason"] == "timeout" and rec["subtasks"][0]["type"] == "navigate"
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["episodes"] == 1 and len(m["progressive_completion"]) == 20 and (out / "progressive.png").is_file()
+    mtime = ep_file.stat().st_mtime_ns
+    assert main(args) == 0  # resumed: the stored episode is not run again
+    assert ep_file.stat().st_mtime_ns == mtime
+    with pytest.raises(SystemExit):
+        main(args[:-5] + ["--out", str(out), "--handoff", "sideways"])
+    assert main(args[:-5] + ["--handoff", "point", "--out", str(out), "--env", env]) == 2  # another config
