@@ -297,6 +297,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         workers=args.workers,
         max_steps=args.max_steps,
         env=args.env,
+        videos=args.videos,
         out=args.out or f"outputs/evaluate/{args.task}",
     )
     m = evaluate_task(cfg, progress=sys.stderr.isatty())
@@ -471,6 +472,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=_positive_int, default=1, help="parallel episode processes")
     p.add_argument("--max-steps", type=_positive_int, default=None, help="cap on an episode's steps (smoke runs)")
+    p.add_argument("--videos", type=int, default=1, help="MP4s: episodes per layout recorded (default: %(default)s)")
     p.add_argument(
         "--env", type=_json_object, default={}, metavar="JSON", help="more task env kwargs, e.g. '{\"n_spawns\": 16}'"
     )

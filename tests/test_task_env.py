@@ -92,7 +92,10 @@ def test_the_expert_chains_subtasks_without_teleporting(tidy):
     assert ep.subtasks[0].success and ep.subtasks[1].success
     assert u.rules.carrying and bool(u.grasped()[0])  # the can is in the hand, from the real grasp
     assert u._live_X_GO is not None
-    assert len(ep.base_xy) > 10
+    assert sum(len(s.base) for s in ep.subtasks) > 10
+    a, b = ep.subtasks[0], ep.subtasks[1]
+    assert np.allclose(b.base[0][:2], a.base[-1][:2], atol=0.05)  # no jump at the hand-off
+    assert b.region_xy and b.zeta_xy and np.allclose(b.zeta_xy[0], b.base[0][:2], atol=0.02)
 
 
 def test_bad_task_env_arguments_are_named():
@@ -160,6 +163,11 @@ def test_evaluate_cli_writes_metrics_and_resumes(tmp_path, task_env_kwargs, monk
     assert rec["steps"] == 40 and rec["end_reason"] == "timeout" and rec["subtasks"][0]["type"] == "navigate"
     m = json.loads((out / "metrics.json").read_text())
     assert m["episodes"] == 1 and len(m["progressive_completion"]) == 20 and (out / "progressive.png").is_file()
+    assert (out / "plots" / "layout00_seed0.png").stat().st_size > 10_000
+    import imageio
+
+    frames = imageio.mimread(out / "videos" / "layout00_seed0.mp4", memtest=False)
+    assert len(frames) >= 10 and frames[0].shape[2] == 3
     mtime = ep_file.stat().st_mtime_ns
     assert main(args) == 0  # resumed: the stored episode is not run again
     assert ep_file.stat().st_mtime_ns == mtime

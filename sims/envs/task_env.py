@@ -7,7 +7,8 @@ teleported. At every hand-off the Drake twin is synced from SAPIEN, the subtask'
 read from the live scene (the object where it lies, the handle where its link is), G_r of the
 coming manipulation is built for that state (in memory; reused while the state is unchanged,
 as from a Navigate to its manipulation), and zeta is planned from the robot's actual
-configuration with the grasp the simulation holds.
+configuration with the grasp the simulation holds, to the members of G_r that set a held
+object down upright with that grasp (success is still judged on all of G_r).
 
 Randomization: the first Navigate's stored spawn set (``init`` as in the subtask envs) and
 MS-HAB's arm noise; everything after is what the policies make of it.
@@ -162,10 +163,11 @@ class SequentialTaskEnv(SubtaskEnv):
         self.region = self.ctx.live_region(sub, self.region_config)
         self._live_q = state.robot_q
         self._live_X_GO = self._held_grasp(state) if sub.held_object else None
-        if self._live_X_GO is not None:  # only the members that set the object down upright with this grasp
+        self._plan_region = self.region
+        if self._live_X_GO is not None:  # zeta goes to the members that set the object down upright with this grasp
             keep = upright_members(self.region, self._live_X_GO, self._arm_chain, self._torso_arm)
             if keep.any():
-                self.region = self.region.subset(keep, "members upright with the held grasp")
+                self._plan_region = self.region.subset(keep, "members upright with the held grasp")
         self.spawn_poses = state.robot_q[None, :3].copy()
         self._set_subtask_rules(sub.type)
         all_envs = torch.arange(self.num_envs, device=self.device)
@@ -197,7 +199,7 @@ class SequentialTaskEnv(SubtaskEnv):
 
         if k not in self._path_cache:
             cfg = self.planner_config or PlannerConfig()
-            res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self.region, cfg, self._live_q, self._live_X_GO)
+            res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self._plan_region, cfg, self._live_q, self._live_X_GO)
             if not res.ok and self._live_X_GO is not None:  # the real grasp: nothing found; the ideal one
                 res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self.region, cfg, self._live_q, None)
                 self.ideal_grasp_paths += res.ok

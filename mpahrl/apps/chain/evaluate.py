@@ -38,6 +38,8 @@ class TaskEvalConfig:
     """Navigate's goal: G_r of the next subtask ("region") or one pose of it ("point")."""
     init: str = "standard"
     """The first Navigate's spawn set (standard | challenging)."""
+    videos: int = 1
+    """Episodes per layout (the first seeds) recorded as MP4s under ``<out>/videos``."""
     max_steps: int | None = None
     """Cap on an episode's control steps (default: the task's, every subtask's horizon summed)."""
     workers: int = 1
@@ -64,8 +66,12 @@ class EpisodeJob:
     seed: int
 
     @property
+    def name(self) -> str:
+        return f"layout{self.layout:02d}_seed{self.seed}"
+
+    @property
     def path(self) -> Path:
-        return Path(self.cfg.out) / "episodes" / f"layout{self.layout:02d}_seed{self.seed}.json"
+        return Path(self.cfg.out) / "episodes" / f"{self.name}.json"
 
 
 def parse_policies(spec: str) -> dict[str, str]:
@@ -142,20 +148,29 @@ def make_task_env(cfg: TaskEvalConfig, layout: int):
 
 
 def run_episode_job(job: EpisodeJob) -> dict:
-    """One episode, stored at ``job.path`` (atomically); returns its record."""
+    """One episode, stored at ``job.path`` (atomically) with its top-down picture (and MP4
+    for the first ``videos`` seeds); returns its record."""
     import torch
 
-    from mpahrl.apps.chain.runner import run_task_episode
+    from mpahrl.apps.chain.metrics import plot_episode
+    from mpahrl.apps.chain.runner import VideoRecorder, run_task_episode
     from mpahrl.atomic_io import write_json
+    from sims.scenes.layout import make_layout
 
     torch.set_num_threads(1)
+    out = Path(job.cfg.out)
+    video = VideoRecorder() if job.seed - job.cfg.seed < job.cfg.videos else None
     env = make_task_env(job.cfg, job.layout)
     try:
-        ep = run_task_episode(env, make_policies(env, parse_policies(job.cfg.policies)), job.seed, job.cfg.max_steps)
+        policies = make_policies(env, parse_policies(job.cfg.policies))
+        ep = run_task_episode(env, policies, job.seed, job.cfg.max_steps, on_step=video)
     finally:
         env.close()
     rec = ep.to_json()
-    write_json(job.path, rec)
+    if video is not None and video.frames:
+        video.write(out / "videos" / f"{job.name}.mp4")
+    plot_episode(rec, make_layout(job.layout), out / "plots" / f"{job.name}.png")
+    write_json(job.path, rec)  # last: a stored episode is a finished one
     return rec
 
 

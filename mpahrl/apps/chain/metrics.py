@@ -85,3 +85,42 @@ def write_plots(episodes: list[dict], metrics: dict, out: Path | str) -> Path:
     save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_episode(ep: dict, layout, path: Path | str) -> Path:
+    """Top-down picture of one episode: the layout, each subtask's live G_r cells and zeta, and
+    the base trajectory coloured by subtask."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mpahrl.atomic_io import save_figure
+    from sims.scenes.map_plot import draw_layout
+
+    W, H = layout.size
+    fig, ax = plt.subplots(figsize=(W * 1.1, H * 1.1))
+    draw_layout(ax, layout, navigable=False, labels=True)
+    colors = plt.cm.tab20(np.linspace(0, 1, max(2, ep["n_subtasks"])))
+    for s in ep["subtasks"]:
+        c = colors[s["index"] % len(colors)]
+        if s["type"] != "navigate" and s["region_xy"]:
+            r = np.asarray(s["region_xy"])
+            ax.scatter(r[:, 0], r[:, 1], s=3, color=c, alpha=0.25, lw=0)
+        if s["zeta_xy"]:
+            z = np.asarray(s["zeta_xy"])
+            ax.plot(z[:, 0], z[:, 1], "--", color=c, lw=0.8)
+        seg = np.asarray(s["base"], dtype=float).reshape(-1, 3)
+        if len(seg):
+            ax.plot(seg[:, 0], seg[:, 1], "-", color=c, lw=2, label=s["name"] + ("" if s["success"] else " (failed)"))
+    ax.set_xlim(0, W)
+    ax.set_ylim(0, H)
+    ax.set_aspect("equal")
+    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.set_title(
+        f"{ep['task']} layout {ep['layout']} seed {ep['seed']}: {ep['completed']}/{ep['n_subtasks']} ({ep['end_reason']})"
+    )
+    fig.tight_layout()
+    save_figure(fig, path, dpi=100)
+    plt.close(fig)
+    return Path(path)

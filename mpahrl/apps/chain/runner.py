@@ -29,6 +29,12 @@ class SubtaskRecord:
     """A manipulation began with the base inside its live G_r (Navigate: True)."""
     has_path: bool = True
     seconds: float = 0.0
+    region_xy: list[list[float]] = field(default_factory=list)
+    """The xy cells of its live G_r (the manipulation's: a Navigate's is the next one's)."""
+    zeta_xy: list[list[float]] = field(default_factory=list)
+    """The base waypoints of its reference path zeta."""
+    base: list[list[float]] = field(default_factory=list)
+    """The base pose (x, y, yaw) at its start and every 5 control steps after."""
 
 
 @dataclass
@@ -44,8 +50,6 @@ class TaskEpisode:
     steps: int
     seconds: float
     subtasks: list[SubtaskRecord] = field(default_factory=list)
-    base_xy: list[list[float]] = field(default_factory=list)
-    """Base (x, y, yaw) every 5 control steps, for the top-down plot."""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -67,7 +71,6 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
     obs, info = env.reset(seed=seed)
     cap = max_steps or u.step_cap
     records: list[SubtaskRecord] = []
-    base = []
     pointer, t_sub = -1, time.perf_counter()
     steps = 0
     while True:
@@ -78,12 +81,15 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
             pointer, t_sub = u.pointer, time.perf_counter()
             if pointer >= len(u.chain):
                 break
+            zeta = u.reference_path(0)
             rec = SubtaskRecord(
                 pointer,
                 u.sub.type,
                 u.current,
                 handoff_in_region=bool(u._handoff_in_region[0]),
-                has_path=u.reference_path(0) is not None,
+                has_path=zeta is not None,
+                region_xy=_cells_xy(u.region),
+                zeta_xy=[] if zeta is None else np.round(zeta.waypoints[:, :2], 3).tolist(),
             )
             records.append(rec)
             policy = policies[u.sub.type]
@@ -92,8 +98,8 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
             except RuntimeError:  # the policy needs zeta and planning found none
                 u.stop("planning_failure")
                 break
-        if steps % 5 == 0:
-            base.append([round(float(v), 4) for v in u.agent.robot.get_qpos()[0, :3].tolist()])
+        if records[-1].steps % 5 == 0:
+            records[-1].base.append([round(float(v), 4) for v in u.agent.robot.get_qpos()[0, :3].tolist()])
         obs, _, term, trunc, info = env.step(policy.act(obs, env))
         steps += 1
         records[-1].steps += 1
@@ -120,8 +126,52 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
         steps,
         time.perf_counter() - t0,
         records,
-        base,
     )
+
+
+def _cells_xy(region, most: int = 1500) -> list[list[float]]:
+    """The distinct xy cells of ``region``'s members (at most ``most``, evenly thinned)."""
+    if region.empty:
+        return []
+    xy = np.unique(np.round(region.member_poses()[:, :2], 3), axis=0)
+    return xy[:: max(1, len(xy) // most)].tolist()
+
+
+class VideoRecorder:
+    """An ``on_step`` hook that keeps every ``every``-th rendered frame (the env's human render
+    camera) with the current subtask written on it; ``write(path)`` makes the MP4."""
+
+    def __init__(self, every: int = 3) -> None:
+        self.every, self.frames, self._n = every, [], 0
+
+    def __call__(self, env, info) -> None:
+        import cv2
+
+        self._n += 1
+        if self._n % self.every:
+            return
+        u = env.unwrapped
+        img = env.render()
+        img = np.ascontiguousarray((img[0] if img.ndim == 4 else img).cpu().numpy() if hasattr(img, "cpu") else img)
+        text = f"{u.current}   step {int(u.subtask_steps()[0])}   t {int(u.elapsed_steps[0])}"
+        cv2.rectangle(img, (0, 0), (img.shape[1], 34), (0, 0, 0), -1)
+        cv2.putText(img, text, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2, cv2.LINE_AA)
+        self.frames.append(img)
+
+    def write(self, path) -> None:
+        import os
+        from pathlib import Path
+
+        import imageio
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.partial.mp4")  # ffmpeg picks its muxer by the extension
+        try:
+            imageio.mimwrite(tmp, self.frames, fps=20 // self.every * 2, codec="libx264", quality=6)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
 
 
 def expert_policies(env) -> dict:
@@ -130,7 +180,3 @@ def expert_policies(env) -> dict:
 
     expert = ScriptedExpert(env.unwrapped.fetch_spec)
     return {t: expert for t in ("navigate", "pick", "place", "open", "close")}
-
-
-def base_trajectory(ep: TaskEpisode) -> np.ndarray:
-    return np.asarray(ep.base_xy, dtype=np.float64).reshape(-1, 3)
