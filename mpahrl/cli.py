@@ -271,6 +271,7 @@ def cmd_evaluate_policy(args: argparse.Namespace) -> int:
         spawn_seed=args.spawn_seed,
         video_dir=args.video,
         videos=args.videos,
+        recovery=args.recovery,
         progress=sys.stderr.isatty() and not args.json,
     )
     if args.json:
@@ -298,6 +299,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         env=args.env,
         videos=args.videos,
+        recovery=args.recovery,
         out=args.out or f"outputs/evaluate/{args.task}",
     )
     m = evaluate_task(cfg, progress=sys.stderr.isatty())
@@ -472,6 +474,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=_positive_int, default=1, help="parallel episode processes")
     p.add_argument("--max-steps", type=_positive_int, default=None, help="cap on an episode's steps (smoke runs)")
+    p.add_argument(
+        "--recovery",
+        type=int,
+        nargs="?",
+        const=2,
+        default=0,
+        metavar="N",
+        help="retry a failed subtask from the live state, at most N times each (default N: 2)",
+    )
     p.add_argument("--videos", type=int, default=1, help="MP4s: episodes per layout recorded (default: %(default)s)")
     p.add_argument(
         "--env", type=_json_object, default={}, metavar="JSON", help="more task env kwargs, e.g. '{\"n_spawns\": 16}'"

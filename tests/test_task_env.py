@@ -160,7 +160,7 @@ def test_evaluate_cli_writes_metrics_and_resumes(tmp_path, task_env_kwargs, monk
     assert main(args) == 0
     ep_file = out / "episodes" / "layout00_seed0.json"
     rec = json.loads(ep_file.read_text())
-    assert rec["steps"] == 40 and rec["end_reason"] == "timeout" and rec["subtasks"][0]["type"] == "navigate"
+    assert rec["steps"] == 40 and rec["end_reason"] == "step_cap" and rec["subtasks"][0]["type"] == "navigate"
     m = json.loads((out / "metrics.json").read_text())
     assert m["episodes"] == 1 and len(m["progressive_completion"]) == 20 and (out / "progressive.png").is_file()
     assert (out / "plots" / "layout00_seed0.png").stat().st_size > 10_000
@@ -174,3 +174,23 @@ def test_evaluate_cli_writes_metrics_and_resumes(tmp_path, task_env_kwargs, monk
     with pytest.raises(SystemExit):
         main(args[:-5] + ["--out", str(out), "--handoff", "sideways"])
     assert main(args[:-5] + ["--handoff", "point", "--out", str(out), "--env", env]) == 2  # another config
+
+
+def test_recovery_retries_a_failed_subtask_from_its_navigate(tidy):
+    u = tidy.unwrapped
+    u.max_retries = 1
+    try:
+        tidy.reset(seed=2)
+        u.advance()
+        assert u.current == "1:pick(chef_can)"
+        for _ in range(u.horizon):  # doing nothing: the Pick times out ...
+            _, _, term, _, info = tidy.step(_zero(tidy))
+        assert not bool(term[0]) and u.current == "0:navigate"  # ... and is retried from its Navigate
+        assert u.retries_used == 1 and u.first_failure == (1, "timeout") and int(info["retries"][0]) == 1
+        assert int(u.subtask_steps()[0]) == 0 and u.reference_path(0) is not None
+        u.advance()
+        for _ in range(u.horizon):
+            _, _, term, _, info = tidy.step(_zero(tidy))
+        assert bool(term[0]) and u.end_reason == "timeout"  # one retry per subtask, then the episode ends
+    finally:
+        u.max_retries = 0

@@ -26,6 +26,12 @@ manipulation began with the base inside its live G_r) and ``end_reason`` (an ind
 ``END_REASONS``, -1 while running); ``success`` / ``fail`` are the task's. ``env.current``
 names the current subtask and ``env.end_reason`` why the episode ended.
 
+Recovery (``max_retries`` > 0, the paper's future work): a subtask that fails (timeout, force
+limit, object dropped, no reference path) is interrupted and retried from the live state: back
+to the Navigate before it (or before the Pick of an object that fell), which re-navigates to
+the G_r of the live scene and re-plans zeta; at most ``max_retries`` times per subtask.
+``env.first_failure`` keeps where the episode would have ended without recovery.
+
 One env per process (``num_envs=1``): live hand-offs build a map per state; evaluation runs
 episodes in parallel processes instead.
 """
@@ -45,6 +51,8 @@ from sims.envs.subtasks import RULES
 
 MSHAB_TYPE_ID = {"pick": 0, "place": 1, "navigate": 2, "open": 3, "close": 4}
 DONE_TYPE_ID = 100
+RECOVERABLE = ("timeout", "force_limit", "object_dropped", "planning_failure")
+"""End reasons a retry may follow (a broken progressive check needs the placed object put back: not one)."""
 END_REASONS = (
     "success",
     "timeout",
@@ -66,7 +74,9 @@ class SequentialTaskEnv(SubtaskEnv):
 
     task_name_default = ""
 
-    def __init__(self, *args, rules=None, goal_mode=None, progressive_thresh: float = 0.15, **kwargs):
+    def __init__(
+        self, *args, rules=None, goal_mode=None, progressive_thresh: float = 0.15, max_retries: int = 0, **kwargs
+    ):
         rules = dict(rules or {})
         unknown = set(rules) - set(RULES)
         if unknown:
@@ -84,6 +94,9 @@ class SequentialTaskEnv(SubtaskEnv):
         if not progressive_thresh > 0:
             raise ConfigurationError(f"progressive_thresh must be a positive distance (m), got {progressive_thresh!r}")
         self.progressive_thresh = float(progressive_thresh)
+        if not (isinstance(max_retries, int) and max_retries >= 0):
+            raise ConfigurationError(f"max_retries must be an integer >= 0, got {max_retries!r}")
+        self.max_retries = max_retries
         self.subtask_type = "navigate"  # every chain begins with a Navigate
         task = kwargs.setdefault("task", self.task_name_default)
         if task != self.task_name_default:
@@ -94,8 +107,9 @@ class SequentialTaskEnv(SubtaskEnv):
     def _load_scene(self, options: dict):
         super()._load_scene(options)
         self.chain = self.ctx.task.subtasks
-        self.step_cap = sum(self.rule_configs[s.type].horizon for s in self.chain)
-        """The most control steps an episode can take: every subtask's horizon, summed."""
+        self.step_cap = (1 + self.max_retries) * sum(self.rule_configs[s.type].horizon for s in self.chain)
+        """The most control steps an episode may take: every subtask's horizon, summed (times
+        1 + max_retries)."""
         self.pointer = 0
         self.end_reason: str | None = None
         self._placed: list[tuple[object, torch.Tensor]] = []
@@ -131,6 +145,10 @@ class SequentialTaskEnv(SubtaskEnv):
             self.horizon = self.rules_config.horizon
             self._path_cache = self._first_paths
         self.pointer, self.end_reason, self._placed = 0, None, []
+        self._retries: dict[int, int] = {}
+        self.retries_used = 0
+        self.first_failure: tuple[int, str] | None = None
+        """(pointer, cause) of the episode's first failure: where it would have ended without recovery."""
         self._live_q, self._live_X_GO = None, None
         self._handoff_in_region[:] = True
         super()._initialize_episode(env_idx, options)
@@ -145,15 +163,39 @@ class SequentialTaskEnv(SubtaskEnv):
     def advance(self) -> None:
         """Hand over to the next subtask from the live state (see the module docstring): what a
         success of the current subtask does; tools and tests may call it to skip ahead."""
+        if self.sub.type == "place":
+            self._placed.append((self.rules.obj, self.rules.goal_position()[0].clone()))
+        if self.pointer + 1 >= len(self.chain):
+            self.pointer += 1
+            return
+        self._hand_off(self.pointer + 1)
+
+    def retry(self, cause: str) -> bool:
+        """Recovery: after the current subtask failed with ``cause``, start over from the live
+        state at the Navigate before it (re-navigate to its G_r of the live scene, re-plan
+        zeta), or before the Pick of an object that was dropped on the way; False (nothing
+        done) when the subtask has used its ``max_retries`` or ``cause`` is not recoverable."""
+        if cause not in RECOVERABLE or self._retries.get(self.pointer, 0) >= self.max_retries:
+            return False
+        self._retries[self.pointer] = self._retries.get(self.pointer, 0) + 1
+        self.last_retry = (self.pointer, cause)
+        back = self.pointer
+        held = self.sub.held_object
+        if held is not None and not bool(self.grasped()[0]):  # dropped: pick it up again
+            back = max(i for i in range(self.pointer) if self.chain[i].type == "pick" and self.chain[i].object == held)
+        if self.chain[back].type != "navigate":
+            back -= 1  # every manipulation follows a Navigate
+        self.retries_used += 1
+        self._hand_off(back)
+        return True
+
+    def _hand_off(self, index: int) -> None:
+        """Make subtask ``index`` current, from the live state of the simulation."""
         from mpahrl.region_goal.held_grasp import upright_members
         from sims.scenes.subtask_targets import live_target
         from sims.scenes.twin_sync import read_sim_state
 
-        if self.sub.type == "place":
-            self._placed.append((self.rules.obj, self.rules.goal_position()[0].clone()))
-        self.pointer += 1
-        if self.pointer >= len(self.chain):
-            return
+        self.pointer = index
         sb = self.scene_builder
         state = read_sim_state(sb.movable_objects, sb.articulations, self.agent.robot)
         sub = self.ctx.resolve(self.pointer)
@@ -208,12 +250,18 @@ class SequentialTaskEnv(SubtaskEnv):
             self.last_planning_failure = None if res.ok else res
         return self._path_cache[k]
 
-    def stop(self, reason: str = "stopped") -> None:
-        """End the episode now with ``reason`` (one of END_REASONS), e.g. when the policy of the
-        current subtask cannot act (no reference path for a path-tracking expert)."""
+    def stop(self, reason: str = "stopped") -> bool:
+        """The current subtask cannot go on with ``reason`` (one of END_REASONS), e.g. its policy
+        cannot act (no reference path for a path-tracking expert): a retry when recovery allows
+        one (True), else the episode ends (False)."""
         if reason not in END_REASONS:
             raise ConfigurationError(f"unknown end reason {reason!r}; choose one of {', '.join(END_REASONS)}")
+        if self.first_failure is None:
+            self.first_failure = (self.pointer, reason)
+        if self.retry(reason):
+            return True
         self.end_reason = reason
+        return False
 
     # --- evaluation -------------------------------------------------------------------------------
     def _progressive_ok(self) -> torch.Tensor:
@@ -231,6 +279,7 @@ class SequentialTaskEnv(SubtaskEnv):
         typ = MSHAB_TYPE_ID[self.sub.type] if self.pointer < len(self.chain) else DONE_TYPE_ID
         info["subtask_type_id"] = torch.full_like(info["subtask"], typ)
         info["handoff_in_region"] = self._handoff_in_region.clone()
+        info["retries"] = torch.full_like(info["subtask"], getattr(self, "retries_used", 0))
         return info
 
     def _end_cause(self, info: dict) -> str | None:
@@ -247,7 +296,14 @@ class SequentialTaskEnv(SubtaskEnv):
     def step(self, action):
         obs, reward, _, _, info = super().step(action)
         if self.end_reason is None:
-            self.end_reason = self._end_cause(info)
+            cause = self._end_cause(info)
+            if cause is not None and self.first_failure is None:
+                self.first_failure = (self.pointer, cause)
+            if cause is not None and self.retry(cause):
+                info = self.get_info()
+                obs = self.get_obs(info)
+            else:
+                self.end_reason = cause
         if self.end_reason is None and bool(info["subtask_success"][0]):
             self.advance()
             if self.pointer >= len(self.chain):

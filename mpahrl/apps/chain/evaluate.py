@@ -38,6 +38,8 @@ class TaskEvalConfig:
     """Navigate's goal: G_r of the next subtask ("region") or one pose of it ("point")."""
     init: str = "standard"
     """The first Navigate's spawn set (standard | challenging)."""
+    recovery: int = 0
+    """Retries per subtask after a failure (0: none; see SequentialTaskEnv.retry)."""
     videos: int = 1
     """Episodes per layout (the first seeds) recorded as MP4s under ``<out>/videos``."""
     max_steps: int | None = None
@@ -131,18 +133,24 @@ def make_policies(env, spec: dict[str, str]) -> dict:
     }
 
 
-def make_task_env(cfg: TaskEvalConfig, layout: int):
+VIDEO_SIZE = (640, 480)
+"""Pixels of the recorded frames (the overview camera of the apartment)."""
+
+
+def make_task_env(cfg: TaskEvalConfig, layout: int, render: bool = False):
     import gymnasium as gym
 
     import sims.envs  # noqa: F401  (registers the env ids)
 
+    kw = dict(render_mode="rgb_array", human_render_camera_configs=dict(width=VIDEO_SIZE[0], height=VIDEO_SIZE[1]))
     return gym.make(
         TASK_ENVS[cfg.task],
         layout=layout,
         num_envs=1,
         init=cfg.init,
         goal_mode=cfg.handoff,
-        render_mode="rgb_array",
+        max_retries=cfg.recovery,
+        **(kw if render else {}),
         **cfg.env,
     )
 
@@ -159,16 +167,16 @@ def run_episode_job(job: EpisodeJob) -> dict:
 
     torch.set_num_threads(1)
     out = Path(job.cfg.out)
-    video = VideoRecorder() if job.seed - job.cfg.seed < job.cfg.videos else None
-    env = make_task_env(job.cfg, job.layout)
+    video = VideoRecorder(out / "videos" / f"{job.name}.mp4") if job.seed - job.cfg.seed < job.cfg.videos else None
+    env = make_task_env(job.cfg, job.layout, video is not None)
     try:
         policies = make_policies(env, parse_policies(job.cfg.policies))
         ep = run_task_episode(env, policies, job.seed, job.cfg.max_steps, on_step=video)
+        if video is not None:
+            video.close()
     finally:
         env.close()
     rec = ep.to_json()
-    if video is not None and video.frames:
-        video.write(out / "videos" / f"{job.name}.mp4")
     plot_episode(rec, make_layout(job.layout), out / "plots" / f"{job.name}.png")
     write_json(job.path, rec)  # last: a stored episode is a finished one
     return rec

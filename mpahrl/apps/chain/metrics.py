@@ -19,6 +19,7 @@ def summarize(episodes: list[dict]) -> dict:
     n_sub = episodes[0]["n_subtasks"]
     names = _subtask_names(episodes, n_sub)
     completed = np.array([e["completed"] for e in episodes])
+    without = np.array([e.get("completed_without_recovery", e["completed"]) for e in episodes])
     progressive = [float(np.mean(completed > i)) for i in range(n_sub)]
     reached = [int(np.sum(completed >= i)) for i in range(n_sub)]
     conditional = [float(np.sum(completed > i) / reached[i]) if reached[i] else None for i in range(n_sub)]
@@ -48,6 +49,17 @@ def summarize(episodes: list[dict]) -> dict:
         "failure_causes": dict(causes.most_common()),
         "failures_by_subtask": dict(failures.most_common()),
         "handoffs_outside_region": outside,
+        "retries_per_episode": float(np.mean([e.get("retries", 0) for e in episodes])),
+        "recovered_failures": dict(
+            Counter(
+                s["cause"]
+                for e in episodes
+                for s in e["subtasks"][:-1]  # an attempt that failed and was retried
+                if s.get("cause")
+            ).most_common()
+        ),
+        "task_success_without_recovery": float(np.mean(without >= n_sub)),
+        "progressive_completion_without_recovery": [float(np.mean(without > i)) for i in range(n_sub)],
         "seconds_per_episode": float(np.mean([e["seconds"] for e in episodes])),
         "steps_per_episode": float(np.mean([e["steps"] for e in episodes])),
     }
@@ -74,6 +86,10 @@ def write_plots(episodes: list[dict], metrics: dict, out: Path | str) -> Path:
     fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(rate)), 3.6))
     x = np.arange(len(rate))
     ax.plot(x, rate, "o-", label=f"chained ({metrics['episodes']} episodes)")
+    if metrics["retries_per_episode"] > 0:
+        ax.plot(
+            x, metrics["progressive_completion_without_recovery"], "s--", label="before the first failure (no recovery)"
+        )
     ax.set_xticks(x, metrics["subtasks"], rotation=60, ha="right", fontsize=7)
     ax.set_ylim(-0.02, 1.02)
     ax.set_ylabel("progressive completion")
@@ -102,11 +118,13 @@ def plot_episode(ep: dict, layout, path: Path | str) -> Path:
     fig, ax = plt.subplots(figsize=(W * 1.1, H * 1.1))
     draw_layout(ax, layout, navigable=False, labels=True)
     colors = plt.cm.tab20(np.linspace(0, 1, max(2, ep["n_subtasks"])))
+    prev = None
     for s in ep["subtasks"]:
         c = colors[s["index"] % len(colors)]
-        if s["type"] != "navigate" and s["region_xy"]:
+        if s["region_xy"] and s["region_xy"] != prev:  # a Navigate's G_r is its manipulation's: drawn once
             r = np.asarray(s["region_xy"])
             ax.scatter(r[:, 0], r[:, 1], s=3, color=c, alpha=0.25, lw=0)
+        prev = s["region_xy"]
         if s["zeta_xy"]:
             z = np.asarray(s["zeta_xy"])
             ax.plot(z[:, 0], z[:, 1], "--", color=c, lw=0.8)

@@ -24,7 +24,7 @@ class SubtaskRecord:
     success: bool = False
     cause: str | None = None
     """Why it ended without success (timeout, force_limit, object_dropped, progressive_check,
-    planning_failure, stopped); None when it succeeded or the episode ran out of steps."""
+    planning_failure, stopped, step_cap: the episode's step cap); None when it succeeded."""
     handoff_in_region: bool = True
     """A manipulation began with the base inside its live G_r (Navigate: True)."""
     has_path: bool = True
@@ -35,6 +35,8 @@ class SubtaskRecord:
     """The base waypoints of its reference path zeta."""
     base: list[list[float]] = field(default_factory=list)
     """The base pose (x, y, yaw) at its start and every 5 control steps after."""
+    attempt: int = 0
+    """Retries of this subtask before this attempt (recovery)."""
 
 
 @dataclass
@@ -50,6 +52,10 @@ class TaskEpisode:
     steps: int
     seconds: float
     subtasks: list[SubtaskRecord] = field(default_factory=list)
+    retries: int = 0
+    """Retries recovery made (0 without it)."""
+    completed_without_recovery: int = 0
+    """Subtasks completed before the first failure: the episode's result without recovery."""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -63,7 +69,8 @@ class TaskEpisode:
 
 def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = None, on_step=None) -> TaskEpisode:
     """Run one episode of ``env`` (a sequential task env, wrapped or not) from ``reset(seed)``;
-    ``policies`` maps a subtask type to a Policy; ``on_step(env, info)`` sees every step."""
+    ``policies`` maps a subtask type to a Policy; ``on_step(env, info)`` sees every step. Every
+    attempt at a subtask (a retry under recovery too) gets its own record."""
     from sims.envs.task_env import END_REASONS
 
     u = env.unwrapped
@@ -71,32 +78,39 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
     obs, info = env.reset(seed=seed)
     cap = max_steps or u.step_cap
     records: list[SubtaskRecord] = []
-    pointer, t_sub = -1, time.perf_counter()
-    steps = 0
+    seen = (-1, 0)  # (pointer, retries) of the current record
+    steps, t_sub, policy = 0, time.perf_counter(), None
     while True:
-        if u.pointer != pointer:  # a new subtask: its policy takes over
+        if (u.pointer, u.retries_used) != seen:  # a new subtask or a retry: its policy takes over
             if records:
-                records[-1].seconds = time.perf_counter() - t_sub
-                records[-1].success = True
-            pointer, t_sub = u.pointer, time.perf_counter()
-            if pointer >= len(u.chain):
+                last = records[-1]
+                last.seconds = time.perf_counter() - t_sub
+                if u.retries_used != seen[1]:
+                    last.cause = u.last_retry[1]
+                else:
+                    last.success = True
+            seen, t_sub = (u.pointer, u.retries_used), time.perf_counter()
+            if u.pointer >= len(u.chain):
                 break
             zeta = u.reference_path(0)
-            rec = SubtaskRecord(
-                pointer,
-                u.sub.type,
-                u.current,
-                handoff_in_region=bool(u._handoff_in_region[0]),
-                has_path=zeta is not None,
-                region_xy=_cells_xy(u.region),
-                zeta_xy=[] if zeta is None else np.round(zeta.waypoints[:, :2], 3).tolist(),
+            records.append(
+                SubtaskRecord(
+                    u.pointer,
+                    u.sub.type,
+                    u.current,
+                    handoff_in_region=bool(u._handoff_in_region[0]),
+                    has_path=zeta is not None,
+                    region_xy=_cells_xy(u.region),
+                    zeta_xy=[] if zeta is None else np.round(zeta.waypoints[:, :2], 3).tolist(),
+                    attempt=u._retries.get(u.pointer, 0),
+                )
             )
-            records.append(rec)
             policy = policies[u.sub.type]
             try:
                 policy.reset(env)
             except RuntimeError:  # the policy needs zeta and planning found none
-                u.stop("planning_failure")
+                if u.stop("planning_failure"):
+                    continue  # recovery: retried from the Navigate before it
                 break
         if records[-1].steps % 5 == 0:
             records[-1].base.append([round(float(v), 4) for v in u.agent.robot.get_qpos()[0, :3].tolist()])
@@ -106,15 +120,17 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
         if on_step is not None:
             on_step(env, info)
         if bool(term[0]) or bool(trunc[0]) or steps >= cap:
-            if u.pointer != pointer and u.pointer >= len(u.chain):
+            if u.pointer >= len(u.chain):
                 records[-1].success = True
             break
-    if records and u.end_reason not in (None, "success"):
-        records[-1].cause = u.end_reason
-    if records:
-        records[-1].seconds = records[-1].seconds or time.perf_counter() - t_sub
-    reason = u.end_reason or ("timeout" if steps >= cap else "stopped")
-    assert reason in END_REASONS
+    last = records[-1] if records else None
+    if last is not None and not last.success and last.cause is None:
+        last.cause = u.end_reason or "step_cap"
+    if last is not None and not last.seconds:
+        last.seconds = time.perf_counter() - t_sub
+    reason = u.end_reason or ("step_cap" if steps >= cap else "stopped")
+    assert reason in (*END_REASONS, "step_cap")
+    first = u.first_failure
     return TaskEpisode(
         u.task_name,
         u.layout_index,
@@ -126,6 +142,8 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
         steps,
         time.perf_counter() - t0,
         records,
+        retries=u.retries_used,
+        completed_without_recovery=int(min(u.pointer, len(u.chain))) if first is None else first[0],
     )
 
 
@@ -138,14 +156,20 @@ def _cells_xy(region, most: int = 1500) -> list[list[float]]:
 
 
 class VideoRecorder:
-    """An ``on_step`` hook that keeps every ``every``-th rendered frame (the env's human render
-    camera) with the current subtask written on it; ``write(path)`` makes the MP4."""
+    """An ``on_step`` hook that streams every ``every``-th rendered frame (the env's human
+    render camera) with the current subtask written on it into an MP4 at ``path``; the file
+    appears (atomically) at ``close()``."""
 
-    def __init__(self, every: int = 3) -> None:
-        self.every, self.frames, self._n = every, [], 0
+    def __init__(self, path, every: int = 4) -> None:
+        from pathlib import Path
+
+        self.path, self.every = Path(path), every
+        self.tmp = self.path.with_name(f".{self.path.stem}.partial.mp4")  # ffmpeg picks its muxer by the extension
+        self.frames, self._n, self._writer = 0, 0, None
 
     def __call__(self, env, info) -> None:
         import cv2
+        import imageio
 
         self._n += 1
         if self._n % self.every:
@@ -154,24 +178,25 @@ class VideoRecorder:
         img = env.render()
         img = np.ascontiguousarray((img[0] if img.ndim == 4 else img).cpu().numpy() if hasattr(img, "cpu") else img)
         text = f"{u.current}   step {int(u.subtask_steps()[0])}   t {int(u.elapsed_steps[0])}"
-        cv2.rectangle(img, (0, 0), (img.shape[1], 34), (0, 0, 0), -1)
-        cv2.putText(img, text, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2, cv2.LINE_AA)
-        self.frames.append(img)
+        cv2.rectangle(img, (0, 0), (img.shape[1], 30), (0, 0, 0), -1)
+        cv2.putText(img, text, (8, 21), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
+        if self._writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = imageio.get_writer(self.tmp, fps=10, codec="libx264", quality=6, macro_block_size=8)
+        self._writer.append_data(img)
+        self.frames += 1
 
-    def write(self, path) -> None:
+    def close(self) -> None:
         import os
-        from pathlib import Path
 
-        import imageio
-
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.partial.mp4")  # ffmpeg picks its muxer by the extension
+        if self._writer is None:
+            return
         try:
-            imageio.mimwrite(tmp, self.frames, fps=20 // self.every * 2, codec="libx264", quality=6)
-            os.replace(tmp, path)
+            self._writer.close()
+            os.replace(self.tmp, self.path)
         finally:
-            tmp.unlink(missing_ok=True)
+            self._writer = None
+            self.tmp.unlink(missing_ok=True)
 
 
 def expert_policies(env) -> dict:
