@@ -272,6 +272,7 @@ def cmd_evaluate_policy(args: argparse.Namespace) -> int:
         video_dir=args.video,
         videos=args.videos,
         recovery=args.recovery,
+        teleport=args.teleport,
         progress=sys.stderr.isatty() and not args.json,
     )
     if args.json:
@@ -300,6 +301,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         env=args.env,
         videos=args.videos,
         recovery=args.recovery,
+        teleport=args.teleport,
         out=args.out or f"outputs/evaluate/{args.task}",
     )
     m = evaluate_task(cfg, progress=sys.stderr.isatty())
@@ -474,6 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=_positive_int, default=1, help="parallel episode processes")
     p.add_argument("--max-steps", type=_positive_int, default=None, help="cap on an episode's steps (smoke runs)")
+    p.add_argument(
+        "--teleport", action="store_true", help="HAB's protocol: no Navigate, the robot is put at the next spawn"
+    )
     p.add_argument(
         "--recovery",
         type=int,

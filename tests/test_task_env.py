@@ -194,3 +194,22 @@ def test_recovery_retries_a_failed_subtask_from_its_navigate(tidy):
         assert bool(term[0]) and u.end_reason == "timeout"  # one retry per subtask, then the episode ends
     finally:
         u.max_retries = 0
+
+
+def test_teleport_skips_navigate_and_puts_the_robot_at_a_spawn(tidy):
+    u = tidy.unwrapped
+    u.teleport = True
+    try:
+        tidy.reset(seed=0)
+        assert u.current == "1:pick(chef_can)" and u.teleports == 1
+        q = u.agent.robot.get_qpos()[0].numpy()
+        target = np.asarray(u.sub.target.target.position)
+        assert np.hypot(*(q[:2] - target[:2])) < 3.5  # a standard spawn of the Pick, not the Navigate's
+        zeta = u.reference_path(0)
+        assert zeta is not None and np.allclose(zeta.planning_q[0, :3], q[:3], atol=1e-5)
+        _, _, term, _, info = tidy.step(_zero(tidy))
+        assert not bool(term[0]) and float(info["cumulative_force"][0]) < 1.0  # put down clear of the furniture
+        u.advance()
+        assert u.current == "3:place(chef_can)" and u.teleports == 2
+    finally:
+        u.teleport = False

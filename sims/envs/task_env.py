@@ -32,6 +32,11 @@ to the Navigate before it (or before the Pick of an object that fell), which re-
 the G_r of the live scene and re-plans zeta; at most ``max_retries`` times per subtask.
 ``env.first_failure`` keeps where the episode would have ended without recovery.
 
+``teleport=True`` reproduces the HAB protocol for comparison: no Navigate is executed; at its
+hand-off the robot is put at a standard spawn of the next subtask (the subtask envs' spawn
+distribution, drawn for the live scene), arm and torso kept, a held object carried along at the
+grasp it has, and the pointer moves past the Navigate.
+
 One env per process (``num_envs=1``): live hand-offs build a map per state; evaluation runs
 episodes in parallel processes instead.
 """
@@ -75,7 +80,14 @@ class SequentialTaskEnv(SubtaskEnv):
     task_name_default = ""
 
     def __init__(
-        self, *args, rules=None, goal_mode=None, progressive_thresh: float = 0.15, max_retries: int = 0, **kwargs
+        self,
+        *args,
+        rules=None,
+        goal_mode=None,
+        progressive_thresh: float = 0.15,
+        max_retries: int = 0,
+        teleport: bool = False,
+        **kwargs,
     ):
         rules = dict(rules or {})
         unknown = set(rules) - set(RULES)
@@ -97,6 +109,7 @@ class SequentialTaskEnv(SubtaskEnv):
         if not (isinstance(max_retries, int) and max_retries >= 0):
             raise ConfigurationError(f"max_retries must be an integer >= 0, got {max_retries!r}")
         self.max_retries = max_retries
+        self.teleport = bool(teleport)
         self.subtask_type = "navigate"  # every chain begins with a Navigate
         task = kwargs.setdefault("task", self.task_name_default)
         if task != self.task_name_default:
@@ -145,6 +158,7 @@ class SequentialTaskEnv(SubtaskEnv):
             self.horizon = self.rules_config.horizon
             self._path_cache = self._first_paths
         self.pointer, self.end_reason, self._placed = 0, None, []
+        self.teleports = 0
         self._retries: dict[int, int] = {}
         self.retries_used = 0
         self.first_failure: tuple[int, str] | None = None
@@ -153,6 +167,8 @@ class SequentialTaskEnv(SubtaskEnv):
         self._handoff_in_region[:] = True
         super()._initialize_episode(env_idx, options)
         self._first_paths = self._path_cache
+        if self.teleport:  # the first Navigate too
+            self._hand_off(0)
 
     def _set_subtask_rules(self, typ: str) -> None:
         self.subtask_type = typ
@@ -195,6 +211,9 @@ class SequentialTaskEnv(SubtaskEnv):
         from sims.scenes.subtask_targets import live_target
         from sims.scenes.twin_sync import read_sim_state
 
+        if self.teleport and self.chain[index].type == "navigate" and index + 1 < len(self.chain):
+            index += 1  # the HAB protocol: no Navigate; the robot is put at a spawn of the next subtask
+            self._teleport_for(index)
         self.pointer = index
         sb = self.scene_builder
         state = read_sim_state(sb.movable_objects, sb.articulations, self.agent.robot)
@@ -222,6 +241,39 @@ class SequentialTaskEnv(SubtaskEnv):
         if sub.type != "navigate":
             self._handoff_in_region = self.region.contains(self._base_pose()).to(self.device)
         self._install_paths(all_envs, self._spawn_index)
+
+    def _teleport_for(self, index: int) -> None:
+        """Put the robot at a standard spawn of subtask ``index`` (drawn as the subtask envs draw
+        theirs, for the live scene), arm and torso kept, a held object carried along at the grasp
+        it has: HAB's teleporting Navigate, for comparison."""
+        from mani_skill.utils.structs.pose import Pose
+        from sims.scenes.start_state import put
+        from sims.scenes.subtask_targets import live_target
+        from sims.scenes.twin_sync import read_sim_state
+
+        sb = self.scene_builder
+        state = read_sim_state(sb.movable_objects, sb.articulations, self.agent.robot)
+        sub = self.ctx.resolve(index)
+        sub = dataclasses.replace(sub, target=live_target(self.ctx.twin, self.ctx.layout, sub.target, state))
+        self.ctx.record_start_state(sub, state)
+        region = self.ctx.live_region(sub, self.region_config)
+        rng = np.random.default_rng([int(self._episode_seed[0]) if self._episode_seed is not None else 0, index])
+        pose = self.ctx.spawns(sub, "standard", 1, rng, region)[0]
+        held = sub.held_object and bool(self.grasped()[0])  # what the hand really holds goes along
+        obj = sb.movable_objects[sub.held_object] if held else None
+        X_GO = self.agent.tcp.pose.inv() * obj.pose if obj is not None else None
+        q = self.agent.robot.get_qpos().clone()
+        q[:, :3] = torch.as_tensor(pose, dtype=q.dtype, device=q.device)
+        self.agent.robot.set_qpos(q)
+        self.agent.robot.set_qvel(torch.zeros_like(q))
+        if self.gpu_sim_enabled:
+            self.scene._gpu_apply_all()
+            self.scene.px.gpu_update_articulation_kinematics()
+            self.scene._gpu_fetch_all()
+        if obj is not None:
+            X_WO: Pose = self.agent.tcp.pose * X_GO
+            put(obj, torch.arange(1, device=self.device), X_WO.p, X_WO.q)
+        self.teleports += 1
 
     def _held_grasp(self, state):
         """X_GO of the object in the hand as the simulation has it (gripper_link frame)."""

@@ -162,14 +162,16 @@ class SubtaskContext:
     def live_region(self, sub: ResolvedSubtask, cfg=None):
         """G_r of ``sub`` built in memory for its recorded live start state (a chain's hand-off:
         such states are one-off, so their maps are not written to the cache folder); reused
-        while the state's digest and the target are the same."""
+        while the state's digest and the target are the same (the last LIVE_REGIONS_KEPT)."""
         from mpahrl.region_goal.builder import RegionBuildConfig, build_region
 
         live = self._live.get(sub.index)
         key = ("live", sub.target.index, live.digest() if live is not None else None, sub.target.target)
         if key not in self._regions:
             self.set_state(sub)
-            self._regions = {k: v for k, v in self._regions.items() if not (isinstance(k, tuple) and k[0] == "live")}
+            live_keys = [k for k in self._regions if isinstance(k, tuple) and k[0] == "live"]
+            for k in live_keys[: max(0, len(live_keys) - LIVE_REGIONS_KEPT + 1)]:  # the oldest go
+                del self._regions[k]
             self._regions[key] = build_region(self.twin, sub.target.target, cfg or RegionBuildConfig())
         return self._regions[key]
 
@@ -304,6 +306,8 @@ class SubtaskContext:
         return f"layout{self.layout_index:02d}/{self.task_name}/{sub.index:02d}_{sub.type}"
 
 
+LIVE_REGIONS_KEPT = 8
+"""Live-state maps kept in memory (a retry or the next episode may meet the same state)."""
 NAV_SPAWN_RADIUS = (1.5, 3.5)
 ORBIT_MARGIN = 0.04
 """m of clearance beyond the base disc along a door orbit (see goal_configurations)."""

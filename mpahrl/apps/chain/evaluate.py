@@ -38,6 +38,9 @@ class TaskEvalConfig:
     """Navigate's goal: G_r of the next subtask ("region") or one pose of it ("point")."""
     init: str = "standard"
     """The first Navigate's spawn set (standard | challenging)."""
+    teleport: bool = False
+    """HAB's protocol for comparison: Navigate is not run; the robot is put at a spawn of the
+    next subtask (see SequentialTaskEnv)."""
     recovery: int = 0
     """Retries per subtask after a failure (0: none; see SequentialTaskEnv.retry)."""
     videos: int = 1
@@ -150,6 +153,7 @@ def make_task_env(cfg: TaskEvalConfig, layout: int, render: bool = False):
         init=cfg.init,
         goal_mode=cfg.handoff,
         max_retries=cfg.recovery,
+        teleport=cfg.teleport,
         **(kw if render else {}),
         **cfg.env,
     )
