@@ -340,8 +340,9 @@ class SequentialTaskEnv(SubtaskEnv):
         if not bool(info["force_ok"][0]):
             return "force_limit"
         if bool(info["horizon_fail"][0]):
-            if self.rules.carrying and not bool(info["grasped"][0]):
-                return "object_dropped"
+            released_on_goal = self.sub.type == "place" and bool(info["obj_at_goal"][0])
+            if self.rules.carrying and not bool(info["grasped"][0]) and not released_on_goal:
+                return "object_dropped"  # fell or was let go of away from its goal
             return "timeout"
         return None
 
