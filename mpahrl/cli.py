@@ -61,7 +61,18 @@ def cmd_check_kinematics(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from mpahrl.apps.demo import DemoConfig, run_demo
 
-    return run_demo(DemoConfig(out_dir=args.out, n_check=args.n_check, steps=args.steps, layout=args.layout))
+    return run_demo(
+        DemoConfig(
+            out_dir=args.out,
+            task=args.task,
+            layout=args.layout,
+            seed=args.seed,
+            recovery=args.recovery,
+            n_check=args.n_check,
+            max_steps=args.max_steps,
+            page_check=not args.no_page_check,
+        )
+    )
 
 
 def cmd_check_scene(args: argparse.Namespace) -> int:
@@ -497,12 +508,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser(
-        "demo", help="the main job on the embedded default (currently: consistency check + scripted Fetch demo)"
+        "demo", help="the main job: one whole task, teleport-free, with a checked report page (outputs/demo)"
     )
     p.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")
+    p.add_argument("--task", choices=["set_table", "tidy_house"], default="set_table")
+    p.add_argument("--layout", type=int, default=0, help="embedded apartment (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--recovery", type=int, default=2, help="retries per failed subtask (default: %(default)s)")
     p.add_argument("--n-check", type=_positive_int, default=200, help="configurations for the kinematics check")
-    p.add_argument("--steps", type=_positive_int, default=180, help="control steps of the scripted demo")
-    p.add_argument("--layout", type=int, default=0, help="embedded apartment to show (default: %(default)s)")
+    p.add_argument("--max-steps", type=_positive_int, default=None, help="cap on the episode's control steps")
+    p.add_argument("--no-page-check", action="store_true", help="skip the headless-Chromium check of report.html")
     p.set_defaults(func=cmd_demo)
     return ap
 

@@ -1,346 +1,173 @@
-"""``mpahrl demo``: the main job on the embedded default.
+"""``mpahrl demo`` (``make demo``): the main job on the embedded default.
 
-So far it (1) proves that the Drake and SAPIEN Fetch agree, (2) drives
-ManiSkill's Fetch through a short scripted routine with the same 13-D ``pd_joint_delta_pos``
-action the RL policies use: lower the torso, drive forward, turn around, raise the torso, reach, open and close
-the gripper, checking that each phase did what it should, and (3) builds an embedded
-apartment, draws its map and a camera image and checks its Drake twin against SAPIEN, and
-(4) builds the region goal G_r of the kitchen drawer's handle with the paper's 16 ring
-candidates, and (5) opens the Open-drawer subtask environment from the challenging start:
-the reference path zeta is planned at reset and drawn, and R_MP is reported. It writes
-plots, images and a JSON summary. Later stages grow this into the long-horizon demo.
+One whole task (SetTable by default) runs teleport-free on an embedded apartment with the
+best shipped policy of each subtask type (the scripted expert until learned ones beat it,
+see ``best_policies``), recovery on. Before it, the Drake and SAPIEN Fetch are checked to
+agree. It writes ``<out>/report.html`` with the episode's video, the progressive completion
+plot, the top-down pictures (every live G_r, zeta, the base path), a 3-D page of zeta of the
+task's first manipulation and the learning curves of the shipped runs, and checks the page in
+headless Chromium. The task's result is reported as measured; the demo passes when
+everything ran and the page loads clean.
 """
 
 from __future__ import annotations
 
-import math
+import json
+import shutil
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
+from mpahrl.paths import REPO_ROOT
 
-from mpahrl import atomic_io
-from mpahrl.robot.fetch_spec import ACTION_LAYOUT, load_fetch_spec
+RESULTS = REPO_ROOT / "results"
+POLICIES_FILE = RESULTS / "policies.json"
+"""Shipped learned policies, ``{subtask type: run folder}``, for types where one beats the expert."""
 
 
 @dataclass(frozen=True)
 class DemoConfig:
     out_dir: Path | str = "outputs/demo"
-    n_check: int = 200
-    steps: int = 180
-    seed: int = 0
+    task: str = "set_table"
     layout: int = 0
+    seed: int = 0
+    recovery: int = 2
+    """Retries per failed subtask (0: none)."""
+    n_check: int = 200
+    """Configurations of the kinematics consistency check."""
+    max_steps: int | None = None
+    """Cap on the episode's control steps (default: the task's)."""
+    page_check: bool = True
 
 
-@dataclass(frozen=True)
-class Phase:
-    name: str
-    steps: int
-    action: dict[str, float]  # joint group -> normalized command
+def best_policies() -> tuple[str, str]:
+    """(policy spec for mpahrl evaluate, what it says in words)."""
+    if not POLICIES_FILE.is_file():
+        return "expert", "the scripted expert for every subtask (no learned policy beats it yet)"
+    shipped = json.loads(POLICIES_FILE.read_text())
+    spec = ",".join([f"{t}={REPO_ROOT / p}" for t, p in shipped.items()] + ["expert"])
+    return spec, "learned: " + ", ".join(f"{t} ({p})" for t, p in shipped.items()) + "; the scripted expert elsewhere"
 
 
-def scripted_phases() -> list[Phase]:
-    """The routine, in normalized action units ([-1, 1] per dimension)."""
-    return [
-        Phase("lower torso", 20, {"torso": -1.0}),
-        Phase("drive forward", 40, {"forward": 0.6}),
-        Phase("turn around", 40, {"yaw_rate": 0.5}),
-        Phase("raise torso", 20, {"torso": 1.0}),
-        Phase("reach", 20, {"shoulder_lift_joint": 0.5, "elbow_flex_joint": -0.5}),
-        Phase("open gripper", 10, {"gripper": 1.0}),
-        Phase("close gripper", 10, {"gripper": -1.0}),
-        Phase("settle", 20, {}),
-    ]
-
-
-def phase_action(phase: Phase) -> np.ndarray:
-    """Build the 13-D action of a phase from :data:`ACTION_LAYOUT` (no hard-coded indices)."""
-    a = np.zeros(ACTION_LAYOUT.dim, dtype=np.float32)
-    arm, body, base = ACTION_LAYOUT.arm.start, ACTION_LAYOUT.body.start, ACTION_LAYOUT.base.start
-    for key, v in phase.action.items():
-        if key in ACTION_LAYOUT.arm_joints:
-            a[arm + ACTION_LAYOUT.arm_joints.index(key)] = v
-        elif key == "torso":
-            a[body + ACTION_LAYOUT.body_joints.index("torso_lift_joint")] = v
-        elif key == "gripper":
-            a[ACTION_LAYOUT.gripper.start] = v
-        elif key == "forward":
-            a[base] = v
-        elif key == "yaw_rate":
-            a[base + 1] = v
-        else:
-            raise KeyError(key)
-    return a
-
-
-def run_scripted_fetch(steps: int, seed: int, render: bool = True) -> dict:
-    """Run the routine in ManiSkill (Empty-v1, Fetch, pd_joint_delta_pos); return the log."""
-    import torch
-    from mani_skill.utils.sapien_utils import look_at
-
-    from mpahrl.robot.sapien_fetch import make_maniskill_env
-
-    spec = load_fetch_spec()
-    env = make_maniskill_env(
-        "Empty-v1",
-        robot_uids="fetch",
-        obs_mode="state",
-        control_mode="pd_joint_delta_pos",
-        sim_backend="cpu",
-        render_mode="rgb_array" if render else None,
-        human_render_camera_configs=dict(width=640, height=480, pose=look_at([3.2, -2.2, 2.0], [1.0, 0.0, 0.6])),
-    )
-    try:
-        env.reset(seed=seed)
-        env.unwrapped.agent.reset(torch.as_tensor(spec.rest_qpos, dtype=torch.float32)[None])  # rest keyframe
-        robot = env.unwrapped.agent.robot
-        qs, tcps, names = [], [], []
-        tcp_link = env.unwrapped.agent.tcp
-        phases = scripted_phases()
-        schedule = [(p, phase_action(p)) for p in phases for _ in range(p.steps)][:steps]
-        qs.append(robot.get_qpos()[0].numpy().astype(np.float64))
-        tcps.append(tcp_link.pose.p[0].numpy().astype(np.float64))
-        for phase, action in schedule:
-            env.step(action)
-            qs.append(robot.get_qpos()[0].numpy().astype(np.float64))
-            tcps.append(tcp_link.pose.p[0].numpy().astype(np.float64))
-            names.append(phase.name)
-        frame = None
-        if render:
-            img = env.render()
-            frame = np.asarray(img[0] if getattr(img, "ndim", 0) == 4 else img)
-    finally:
-        env.close()
-    return {"q": np.stack(qs), "tcp": np.stack(tcps), "phase": names, "frame": frame, "spec": spec}
-
-
-def evaluate_routine(log: dict) -> dict[str, dict]:
-    """What each phase achieved, and whether that is what it was meant to do."""
-    spec, q, names = log["spec"], log["q"], log["phase"]
-    ix, iy, iyaw = (spec.index(n) for n in ("root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"))
-    it, il, igr = (
-        spec.index("torso_lift_joint"),
-        spec.index("shoulder_lift_joint"),
-        spec.index("l_gripper_finger_joint"),
-    )
-
-    def span(name):
-        idx = [i for i, n in enumerate(names) if n == name]
-        return (idx[0], idx[-1] + 1) if idx else None
-
-    out: dict[str, dict] = {}
-    checks = {
-        "lower torso": (lambda a, b: q[a, it] - q[b, it], 0.25, "torso drop (m)"),
-        "raise torso": (lambda a, b: q[b, it] - q[a, it], 0.25, "torso rise (m)"),
-        "drive forward": (lambda a, b: float(np.hypot(q[b, ix] - q[a, ix], q[b, iy] - q[a, iy])), 0.8, "distance (m)"),
-        "turn around": (lambda a, b: abs(q[b, iyaw] - q[a, iyaw]), 2.5, "yaw change (rad)"),
-        "reach": (lambda a, b: q[b, il] - q[a, il], 0.3, "shoulder lift travel (rad)"),
-        "open gripper": (lambda a, b: q[b, igr] - q[a, igr], 0.02, "finger opening (m)"),
-        "close gripper": (lambda a, b: q[a, igr] - q[b, igr], 0.02, "finger closing (m)"),
-    }
-    for name, (measure, minimum, what) in checks.items():
-        s = span(name)
-        if s is None:
-            continue
-        v = float(measure(*s))
-        out[name] = {"measured": v, "minimum": minimum, "what": what, "ok": bool(v >= minimum)}
-    return out
-
-
-def plot_routine(log: dict, path: Path) -> None:
+def learning_curves(png: Path) -> Path | None:
+    """Eval success vs env steps of every shipped run in results/runs (None: there are none)."""
+    runs = sorted(p for p in (RESULTS / "runs").glob("*/evals.json"))
+    if not runs:
+        return None
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    spec, q, tcp = log["spec"], log["q"], log["tcp"]
-    ix, iy, iyaw = (spec.index(n) for n in ("root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"))
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5))
-    ax0.plot(q[:, ix], q[:, iy], "-", color="tab:blue", label="base")
-    ax0.plot(tcp[:, 0], tcp[:, 1], "-", color="tab:orange", label="TCP (gripper_link)")
-    for k in range(0, len(q), 20):
-        ax0.arrow(
-            q[k, ix],
-            q[k, iy],
-            0.15 * math.cos(q[k, iyaw]),
-            0.15 * math.sin(q[k, iyaw]),
-            head_width=0.04,
-            color="tab:blue",
-        )
-    ax0.set_aspect("equal")
-    ax0.set_xlabel("x (m)")
-    ax0.set_ylabel("y (m)")
-    ax0.set_title("scripted Fetch: top-down")
-    ax0.legend(loc="best")
-    t = np.arange(len(q)) / 20.0
-    for name in (
-        "torso_lift_joint",
-        "root_z_rotation_joint",
-        "shoulder_lift_joint",
-        "elbow_flex_joint",
-        "l_gripper_finger_joint",
-    ):
-        ax1.plot(t, q[:, spec.index(name)], label=name)
-    ax1.set_xlabel("time (s)")
-    ax1.set_ylabel("position (m or rad)")
-    ax1.legend(fontsize=8)
-    ax1.set_title("joint positions")
+    from mpahrl.atomic_io import save_figure
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.4))
+    for p in runs:
+        evals = json.loads(p.read_text())
+        ax.plot([e["step"] for e in evals], [e["success_once"] for e in evals], "o-", ms=3, label=p.parent.name)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("eval success_once")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
     fig.tight_layout()
-    atomic_io.save_figure(fig, path, dpi=110)
+    save_figure(fig, png, dpi=110)
     plt.close(fig)
+    return png
 
 
-def demo_region_goal(layout: int, png: Path) -> dict:
-    """G_r of the drawer handle (SetTable's first Open), from the region cache or built now,
-    drawn with the ring candidates."""
-    import time
+def zeta_page(layout: int, task: str, seed: int, out: Path) -> Path | None:
+    """The 3-D page (Meshcat's static export) of zeta for the task's first manipulation from a
+    standard spawn (None when planning failed)."""
+    from mpahrl.apps.planning import run_plan
+    from mpahrl.planning.config import PlannerConfig
+    from sims.scenes.task_gen import load_embedded_task
 
-    from mpahrl.apps.planning import open_context
-    from mpahrl.region_goal.plot import save_region_png
-    from mpahrl.region_goal.ring import select_ring_target
-    from sims.scenes.map_plot import draw_layout
-
-    env, ctx = open_context(layout, "set_table")
-    try:
-        sub = ctx.resolve("open")
-        t0 = time.perf_counter()
-        region = ctx.region(sub)
-        secs = time.perf_counter() - t0
-        ctx.set_state(sub)
-        start = env.unwrapped.agent.robot.get_qpos()[0].numpy()[:3]
-        ring = select_ring_target(ctx.twin, sub.target.target, start, region=region)
-        save_region_png(region, png, lambda ax: draw_layout(ax, ctx.layout, navigable=False, labels=False), ring)
-    finally:
-        env.close()
-    return {
-        "target": sub.target.target.name,
-        "n_poses": region.n_poses,
-        "seconds": secs,
-        "ring_feasible": sum(c.feasible for c in ring.candidates),
-        "best_ring_in_region": None if ring.best is None else ring.best.in_region,
-    }
-
-
-def demo_subtask_env(layout: int, png: Path, steps: int = 40) -> dict:
-    """The Open (drawer) subtask env with the challenging start: the reference path zeta
-    planned at reset, drawn, and R_MP over a few zero-action steps."""
-    import torch
-
-    import sims.envs  # noqa: F401
-    from mpahrl.planning.plot import save_path_png
-    from mpahrl.robot.sapien_fetch import make_maniskill_env
-    from sims.scenes.map_plot import draw_layout
-
-    env = make_maniskill_env(
-        "mpahrl/OpenSubtask-v0",
-        layout=layout,
-        init="challenging",
-        obs_mode="state",
-        sim_backend="cpu",
-        render_backend="none",
-        reward_mode="normalized_dense",
-    )
-    try:
-        obs, info = env.reset(seed=0)
-        u = env.unwrapped
-        path = u.reference_path(0)
-        r_mp = []
-        for _ in range(steps):
-            obs, r, term, trunc, info = env.step(torch.zeros(13))
-            r_mp.append(float(info["r_mp"][0]))
-        ok = path is not None and bool(torch.isfinite(obs).all())
-        if path is not None:
-            save_path_png(
-                path,
-                png,
-                lambda ax: draw_layout(ax, u.ctx.layout, navigable=False, labels=False),
-                u.region,
-                f"Open drawer, challenging start: zeta planned at reset in {path.stats.total_s * 1e3:.0f} ms",
-            )
-        return {
-            "ok": ok,
-            "obs_dim": int(obs.shape[-1]),
-            "path_length": None if path is None else path.length,
-            "plan_ms": None if path is None else path.stats.total_s * 1e3,
-            "r_mp_first": r_mp[0],
-            "r_mp_last": r_mp[-1],
-        }
-    finally:
-        env.close()
+    first = next(s.type for s in load_embedded_task(layout, task).subtasks if s.type != "navigate")
+    if run_plan(layout, task, first, "standard", seed, PlannerConfig(), out, as_json=False) != 0:
+        return None
+    pages = sorted(out.glob("*.html"))
+    return pages[0] if pages else None
 
 
 def run_demo(cfg: DemoConfig) -> int:
+    from mpahrl import atomic_io
+    from mpahrl.apps import report as rp
+    from mpahrl.apps.chain.evaluate import TaskEvalConfig, evaluate_task
     from mpahrl.consistency.kinematics import KinematicsCheckConfig, check_kinematics
 
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"[demo] 1/5 kinematics consistency on {cfg.n_check} random configurations", flush=True)
-    report = check_kinematics(KinematicsCheckConfig(n=cfg.n_check, seed=cfg.seed), progress=sys.stderr.isatty())
-    print(report.to_table(), flush=True)
+    print(f"[demo] 1/4 kinematics consistency on {cfg.n_check} random configurations", flush=True)
+    kin = check_kinematics(KinematicsCheckConfig(n=cfg.n_check, seed=cfg.seed), progress=False)
+    print(kin.to_table(), flush=True)
 
-    print(f"[demo] 2/5 scripted Fetch in ManiSkill ({cfg.steps} control steps at 20 Hz)", flush=True)
-    log = run_scripted_fetch(cfg.steps, cfg.seed)
-    results = evaluate_routine(log)
-    for name, r in results.items():
-        print(
-            f"  {name:14s} {r['what']:28s} {r['measured']:7.3f}  (need >= {r['minimum']})  {'ok' if r['ok'] else 'FAILED'}"
-        )
-    plot_routine(log, out / "scripted_fetch.png")
-    if log["frame"] is not None:
-        import matplotlib.pyplot as plt
+    spec, who = best_policies()
+    print(f"[demo] 2/4 {cfg.task} on layout {cfg.layout}, teleport-free; policies: {who}", flush=True)
+    episode_dir = out / "episode"
+    shutil.rmtree(episode_dir, ignore_errors=True)  # a demo runs its episode, it never resumes one
+    ev = TaskEvalConfig(
+        task=cfg.task,
+        layouts=(cfg.layout,),
+        episodes=1,
+        seed=cfg.seed,
+        policies=spec,
+        recovery=cfg.recovery,
+        videos=1,
+        max_steps=cfg.max_steps,
+        out=str(episode_dir),
+    )
+    m = evaluate_task(ev, progress=sys.stderr.isatty())
+    name = f"layout{cfg.layout:02d}_seed{cfg.seed}"
+    ep = json.loads((episode_dir / "episodes" / f"{name}.json").read_text())
+    line = (
+        f"{ep['completed']}/{ep['n_subtasks']} subtasks, ended by {ep['end_reason']} "
+        f"({ep['steps']} control steps, {ep['retries']} retries, {ep['seconds']:.0f} s)"
+    )
+    print(f"  {line}", flush=True)
+    for s in ep["subtasks"]:
+        print(f"    {s['name']:24s} {s['steps']:4d} steps  {'ok' if s['success'] else s['cause']}", flush=True)
 
-        with atomic_io.atomic_path(out / "camera.png") as tmp:
-            plt.imsave(tmp, log["frame"], format="png")
-    from mpahrl.apps.scenes import format_scene_summary, run_check_scene, run_show_scene
+    print("[demo] 3/4 zeta of the first manipulation (3-D page) and learning curves", flush=True)
+    zeta = zeta_page(cfg.layout, cfg.task, cfg.seed, out / "zeta")
+    curves = learning_curves(out / "learning_curves.png")
 
-    print(f"[demo] 3/5 embedded apartment layout {cfg.layout}: map, camera image, Drake-twin consistency", flush=True)
-    scene_pngs = run_show_scene(cfg.layout, out / f"layout{cfg.layout:02d}.png", camera=True)
-    scene = run_check_scene([cfg.layout], cfg.n_check, cfg.seed, progress=False)
-    print(format_scene_summary(scene), flush=True)
-    print(f"[demo] 4/5 region goal G_r of the kitchen drawer handle (SetTable Open) in layout {cfg.layout}", flush=True)
-    region = demo_region_goal(cfg.layout, out / f"layout{cfg.layout:02d}_region_drawer.png")
-    print(
-        f"  {region['n_poses']} confirmed base poses ({region['seconds']:.1f} s: built, or read from the region cache when current); ring candidates feasible: "
-        f"{region['ring_feasible']}/16; best ring pose in G_r: {region['best_ring_in_region']}",
-        flush=True,
-    )
-    print("[demo] 5/5 Open subtask env (drawer, challenging start): reference path planned at reset, R_MP", flush=True)
-    sub_env = demo_subtask_env(cfg.layout, out / f"layout{cfg.layout:02d}_open_path.png")
-    print(
-        f"  zeta: length {sub_env['path_length']:.2f}, planned in {sub_env['plan_ms']:.0f} ms; state obs {sub_env['obs_dim']}-D; "
-        f"R_MP standing still: {sub_env['r_mp_first']:.3f} -> {sub_env['r_mp_last']:.3f}",
-        flush=True,
-    )
-    ok = (
-        report.passed
-        and all(r["ok"] for r in results.values())
-        and scene["passed"]
-        and region["n_poses"] > 0
-        and sub_env["ok"]
-    )
+    print("[demo] 4/4 report.html, checked in headless Chromium", flush=True)
+    rel = lambda p: str(Path(p).relative_to(out))  # noqa: E731
+    sections = [
+        ("Episode", f"<p>{line}; policies: {who}.</p>" + rp.video(rel(episode_dir / "videos" / f"{name}.mp4"))),
+        ("Progressive completion", rp.img(rel(episode_dir / "progressive.png"), "progressive completion")),
+        (
+            "Region goals, reference paths and the base path",
+            rp.img(rel(episode_dir / "plots" / f"{name}.png"), "top-down episode"),
+        ),
+        (
+            "Subtasks",
+            rp.json_block({s["name"]: {k: s[k] for k in ("steps", "success", "cause")} for s in ep["subtasks"]}),
+        ),
+    ]
+    if zeta is not None:
+        sections.append(("zeta in 3-D (Meshcat)", f"<iframe src='{rel(zeta)}'></iframe>"))
+    if curves is not None:
+        sections.append(("Learning curves (results/runs)", rp.img(rel(curves), "learning curves")))
+    summary = {
+        "task": cfg.task,
+        "layout": cfg.layout,
+        "seed": cfg.seed,
+        "completed": f"{ep['completed']}/{ep['n_subtasks']}",
+        "task success": ep["success"],
+        "end reason": ep["end_reason"],
+        "retries": ep["retries"],
+        "completed without recovery": ep["completed_without_recovery"],
+        "kinematics check": "passed" if kin.passed else "FAILED",
+    }
+    page = rp.write_report(out, f"mpahrl demo: {cfg.task}, layout {cfg.layout}", summary, sections)
+    check = rp.check_page(page) if cfg.page_check else {"ok": True, "skipped": True}
+    print(f"  {page}: {json.dumps(check)}", flush=True)
+    ok = kin.passed and check["ok"]
     atomic_io.write_json(
         out / "summary.json",
-        {
-            "kinematics": {k: v for k, v in report.to_dict().items() if k != "disagreements"},
-            "routine": results,
-            "scene": {k: v for k, v in scene.items() if k != "disagreements"},
-            "region_goal": region,
-            "subtask_env": sub_env,
-            "passed": ok,
-        },
+        {"episode": {k: v for k, v in ep.items() if k != "subtasks"}, "metrics": m, "page": check, "passed": ok},
     )
-    names = ", ".join(
-        p.name
-        for p in [
-            out / "scripted_fetch.png",
-            out / "camera.png",
-            *scene_pngs,
-            out / f"layout{cfg.layout:02d}_region_drawer.png",
-            out / f"layout{cfg.layout:02d}_open_path.png",
-            out / "summary.json",
-        ]
-    )
-    print(f"[demo] wrote {out}/: {names}", flush=True)
     print("[demo] PASS" if ok else "[demo] FAIL", flush=True)
     return 0 if ok else 1

@@ -10,7 +10,8 @@ and arm: joint deltas pursuing zeta's arm waypoints), then runs a scripted phase
   where it was at the grasp (backing up, following, turning with a door); when opening, fingers
   that slip off grasp again, or, on a door already ajar, go around its free edge as a fist and
   push its inner face; release and retract;
-* Navigate: stop at the end of zeta (a pose of G_r) with the arm at rest.
+* Navigate: stop at the end of zeta (a pose of G_r) with the arm at rest (an arm left out by a
+  failed manipulation, as a chain's recovery hands it over, is first brought to rest).
 
 It proves that the success conditions can be reached and gives learning an upper reference.
 """
@@ -129,6 +130,9 @@ class ScriptedExpert:
         self.approach_R = R[-1]  # zeta's final TCP orientation in the base frame (x: the approach)
         self.bi, self.ai = 1, 0
         self.phase, self.count = "base", 0
+        q0 = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        if u.sub.type == "navigate" and not self._arm_reached(q0, self.rest_arm, 0.05):
+            self.phase = "stow"  # a retry after a failed manipulation: the arm to rest before driving
         self._e_phase = None
         self.sub = u.sub.type
         self.grip = -1.0 if u.sub.held_object else 1.0
@@ -239,7 +243,12 @@ class ScriptedExpert:
         q = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
         a = np.zeros(ACTION_LAYOUT.dim)
         g = ACTION_LAYOUT.gripper.start
-        if self.phase == "base":
+        if self.phase == "stow":
+            a = self._joint_action(q, self.rest_arm)
+            self.count += 1
+            if self._arm_reached(q, self.rest_arm, 0.03) or self.count > 60:
+                self.phase, self.count = "base", 0
+        elif self.phase == "base":
             a[ACTION_LAYOUT.base], done = self._base_action(q)
             if done:
                 self.phase = "arm" if self.sub != "navigate" else "hold"

@@ -141,11 +141,13 @@ class SequentialTaskEnv(SubtaskEnv):
     @property
     def current(self) -> str:
         """The current subtask, e.g. ``"3:pick(chef_can)"``; ``"done"`` after the last."""
-        if self.pointer >= len(self.chain):
-            return "done"
-        s = self.chain[self.pointer]
+        return self.subtask_name(self.pointer) if self.pointer < len(self.chain) else "done"
+
+    def subtask_name(self, index: int) -> str:
+        """``"index:type(object or articulation)"`` of subtask ``index`` of the chain."""
+        s = self.chain[index]
         what = getattr(s, "object", None) or s.articulation
-        return f"{self.pointer}:{s.type}" + (f"({what})" if what else "")
+        return f"{index}:{s.type}" + (f"({what})" if what else "")
 
     def _prepare(self) -> None:
         super()._prepare()
@@ -293,9 +295,15 @@ class SequentialTaskEnv(SubtaskEnv):
 
         if k not in self._path_cache:
             cfg = self.planner_config or PlannerConfig()
-            res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self._plan_region, cfg, self._live_q, self._live_X_GO)
+            q0 = self._live_q
+            if (
+                self.sub.type == "navigate"
+            ):  # the base moves with the arm at rest (a retry may hand over an arm that is out)
+                q0 = q0.copy()
+                q0[self._torso_arm] = self.fetch_spec.rest_qpos[self._torso_arm]
+            res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self._plan_region, cfg, q0, self._live_X_GO)
             if not res.ok and self._live_X_GO is not None:  # the real grasp: nothing found; the ideal one
-                res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self.region, cfg, self._live_q, None)
+                res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self.region, cfg, q0, None)
                 self.ideal_grasp_paths += res.ok
             self._path_cache[k] = res if res.ok else None
             self.planning_failures += not res.ok

@@ -66,6 +66,8 @@ def summarize(episodes: list[dict]) -> dict:
 
 
 def _subtask_names(episodes: list[dict], n_sub: int) -> list[str]:
+    if episodes[0].get("names"):
+        return list(episodes[0]["names"])
     names = [f"{i}" for i in range(n_sub)]
     for e in episodes:
         for s in e["subtasks"]:

@@ -56,6 +56,8 @@ class TaskEpisode:
     """Retries recovery made (0 without it)."""
     completed_without_recovery: int = 0
     """Subtasks completed before the first failure: the episode's result without recovery."""
+    names: list[str] = field(default_factory=list)
+    """Every subtask of the chain, by index."""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -144,6 +146,7 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
         records,
         retries=u.retries_used,
         completed_without_recovery=int(min(u.pointer, len(u.chain))) if first is None else first[0],
+        names=[u.subtask_name(i) for i in range(len(u.chain))],
     )
 
 
