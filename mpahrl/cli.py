@@ -284,6 +284,7 @@ def cmd_evaluate_policy(args: argparse.Namespace) -> int:
         videos=args.videos,
         recovery=args.recovery,
         teleport=args.teleport,
+        isolated=args.isolated,
         progress=sys.stderr.isatty() and not args.json,
     )
     if args.json:
@@ -313,6 +314,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         videos=args.videos,
         recovery=args.recovery,
         teleport=args.teleport,
+        isolated=args.isolated,
         out=args.out or f"outputs/evaluate/{args.task}",
     )
     m = evaluate_task(cfg, progress=sys.stderr.isatty())
@@ -498,6 +500,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
         metavar="N",
         help="retry a failed subtask from the live state, at most N times each (default N: 2)",
+    )
+    p.add_argument(
+        "--isolated", type=int, default=0, metavar="N", help="also N episodes of each subtask alone per layout"
     )
     p.add_argument("--videos", type=int, default=1, help="MP4s: episodes per layout recorded (default: %(default)s)")
     p.add_argument(

@@ -148,6 +148,18 @@ def test_metrics_count_progress_and_causes():
     assert m["conditional_success"] == [0.75, 2 / 3, 0.5, 1.0]
     assert m["failure_causes"] == {"timeout": 1, "handoff_outside_region/timeout": 1, "force_limit": 1}
     assert m["handoffs_outside_region"] == 1
+    iso = [dict(layout=0, index=i, episodes=2, success_once=r) for i, r in enumerate([1.0, 0.5, 1.0, 0.5])]
+    m = summarize([ep(4, "success")], iso)
+    assert m["isolated_success"] == [1.0, 0.5, 1.0, 0.5] and m["isolated_product"] == [1.0, 0.5, 0.5, 0.25]
+
+
+def test_an_isolated_subtask_runs_in_its_subtask_env(tmp_path, task_env_kwargs):
+    from mpahrl.apps.chain.evaluate import IsolatedJob, TaskEvalConfig, run_isolated_job
+
+    cfg = TaskEvalConfig(task="tidy_house", layouts=(0,), isolated=1, out=str(tmp_path), env=task_env_kwargs)
+    rec = run_isolated_job(IsolatedJob(cfg, 0, 1))  # the first Pick (chef_can), alone
+    assert rec["type"] == "pick" and rec["episodes"] == 1 and rec["success_once"] in (0.0, 1.0)
+    assert IsolatedJob(cfg, 0, 1).path.is_file()
 
 
 def test_evaluate_cli_writes_metrics_and_resumes(tmp_path, task_env_kwargs, monkeypatch):

@@ -16,6 +16,8 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from mpahrl.errors import ConfigurationError
 
 TASK_ENVS = {"set_table": "mpahrl/SetTable-v0", "tidy_house": "mpahrl/TidyHouse-v0"}
@@ -43,6 +45,10 @@ class TaskEvalConfig:
     next subtask (see SequentialTaskEnv)."""
     recovery: int = 0
     """Retries per subtask after a failure (0: none; see SequentialTaskEnv.retry)."""
+    isolated: int = 0
+    """Also run each subtask of the chain alone in its subtask env (standard spawns) for this
+    many episodes per layout: the product of those success rates stands next to the chained
+    rate (0: not measured)."""
     videos: int = 1
     """Episodes per layout (the first seeds) recorded as MP4s under ``<out>/videos``."""
     max_steps: int | None = None
@@ -186,6 +192,62 @@ def run_episode_job(job: EpisodeJob) -> dict:
     return rec
 
 
+@dataclass(frozen=True)
+class IsolatedJob:
+    """``cfg.isolated`` episodes of subtask ``index`` of the chain alone, in its subtask env."""
+
+    cfg: TaskEvalConfig
+    layout: int
+    index: int
+
+    @property
+    def path(self) -> Path:
+        return (
+            Path(self.cfg.out) / "isolated" / f"n{self.cfg.isolated}" / f"layout{self.layout:02d}_{self.index:02d}.json"
+        )
+
+
+SUBTASK_ENV_KEYS = ("region_dir", "spawn_dir", "region_config", "n_spawns", "reward", "planner", "path_dir")
+"""Task env kwargs that the subtask envs take as they are (``rules`` is per type in the task env)."""
+
+
+def run_isolated_job(job: IsolatedJob) -> dict:
+    import gymnasium as gym
+    import torch
+
+    import sims.envs  # noqa: F401
+    from mpahrl.atomic_io import write_json
+    from sims.policies import run_episode
+    from sims.scenes.task_gen import load_embedded_task
+
+    torch.set_num_threads(1)
+    chain = load_embedded_task(job.layout, job.cfg.task).subtasks
+    typ = chain[job.index].type
+    target = sum(s.type == typ for s in chain[: job.index])
+    kw = {k: v for k, v in job.cfg.env.items() if k in SUBTASK_ENV_KEYS}
+    if typ in (job.cfg.env.get("rules") or {}):
+        kw["rules"] = job.cfg.env["rules"][typ]
+    if typ == "navigate":
+        kw["goal_mode"] = job.cfg.handoff
+    env = gym.make(
+        f"mpahrl/{typ.capitalize()}Subtask-v0", layout=job.layout, task=job.cfg.task, target=target, num_envs=1, **kw
+    )
+    try:
+        policy = make_policies(env, parse_policies(job.cfg.policies))[typ]
+        runs = [run_episode(env, policy, job.cfg.seed + k) for k in range(job.cfg.isolated)]
+    finally:
+        env.close()
+    rec = {
+        "layout": job.layout,
+        "index": job.index,
+        "type": typ,
+        "episodes": len(runs),
+        "success_once": float(np.mean([r.success_once for r in runs])),
+    }
+    write_json(job.path, rec)
+    return rec
+
+
 def evaluate_task(cfg: TaskEvalConfig, progress: bool = True) -> dict:
     """Run the missing episodes of ``cfg`` and return (and store) the metrics of all of them."""
     from mpahrl.apps.chain.metrics import summarize, write_plots
@@ -207,7 +269,19 @@ def evaluate_task(cfg: TaskEvalConfig, progress: bool = True) -> dict:
     todo = [j for j in jobs if not j.path.is_file()]
     run_jobs(run_episode_job, todo, cfg.workers, f"evaluate {cfg.task}", progress, unit="episode")
     episodes = [json.loads(j.path.read_text()) for j in jobs]
-    metrics = summarize(episodes)
+    isolated = []
+    if cfg.isolated:
+        iso = [IsolatedJob(cfg, L, i) for L in cfg.layouts for i in range(len(episodes[0]["names"]))]
+        run_jobs(
+            run_isolated_job,
+            [j for j in iso if not j.path.is_file()],
+            cfg.workers,
+            "isolated",
+            progress,
+            unit="subtask",
+        )
+        isolated = [json.loads(j.path.read_text()) for j in iso]
+    metrics = summarize(episodes, isolated)
     metrics["config"] = _jsonable(cfg)
     write_json(out / "metrics.json", metrics)
     write_plots(episodes, metrics, out)
@@ -220,6 +294,11 @@ def _jsonable(cfg: TaskEvalConfig) -> dict:
     return d
 
 
+RESULT_NEUTRAL = ("workers", "videos", "isolated")
+"""Config fields that do not change an episode's result (a resumed evaluation may change them)."""
+
+
 def _canonical(cfg: TaskEvalConfig) -> dict:
-    """The config as its JSON file holds it (tuples as lists), for comparing a stored one."""
-    return json.loads(json.dumps(_jsonable(cfg)))
+    """The config as its JSON file holds it (tuples as lists) without RESULT_NEUTRAL, for
+    comparing a stored one."""
+    return {k: v for k, v in json.loads(json.dumps(_jsonable(cfg))).items() if k not in RESULT_NEUTRAL}

@@ -12,7 +12,10 @@ from pathlib import Path
 import numpy as np
 
 
-def summarize(episodes: list[dict]) -> dict:
+def summarize(episodes: list[dict], isolated: list[dict] | None = None) -> dict:
+    """The metrics of ``episodes``; with ``isolated`` (records of each subtask run alone: layout,
+    index, success_once) also each subtask's isolated success and their running product, the
+    chained rate one would predict from isolated evaluations."""
     if not episodes:
         raise ValueError("no episodes to summarize")
     n = len(episodes)
@@ -37,7 +40,16 @@ def summarize(episodes: list[dict]) -> dict:
         causes[cause] += 1
         where = last["name"] if last is not None else "reset"
         failures[f"{where}: {cause}"] += 1
+    iso = {}
+    if isolated:
+        rate = [float(np.mean([r["success_once"] for r in isolated if r["index"] == i])) for i in range(n_sub)]
+        iso = {
+            "isolated_success": rate,
+            "isolated_product": [float(v) for v in np.cumprod(rate)],
+            "isolated_episodes_per_subtask": int(sum(r["episodes"] for r in isolated if r["index"] == 0)),
+        }
     return {
+        **iso,
         "task": episodes[0]["task"],
         "episodes": n,
         "layouts": sorted({e["layout"] for e in episodes}),
@@ -88,6 +100,8 @@ def write_plots(episodes: list[dict], metrics: dict, out: Path | str) -> Path:
     fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(rate)), 3.6))
     x = np.arange(len(rate))
     ax.plot(x, rate, "o-", label=f"chained ({metrics['episodes']} episodes)")
+    if "isolated_product" in metrics:
+        ax.plot(x, metrics["isolated_product"], "^:", label="product of isolated subtask rates")
     if metrics["retries_per_episode"] > 0:
         ax.plot(
             x, metrics["progressive_completion_without_recovery"], "s--", label="before the first failure (no recovery)"
