@@ -45,7 +45,7 @@ def test_a_hand_off_takes_the_live_state(tidy):
     live = can.pose.p[0].numpy()
     assert np.allclose(u.sub.target.target.position, live, atol=1e-4)  # the object where it lies
     assert np.allclose(u.region.target["position"][:2], live[:2], atol=1e-4)
-    assert int(u.subtask_steps()[0]) == 0 and float(u._cum_force[0]) == 0.0
+    assert int(u.subtask_steps()[0]) == 0
     zeta = u.reference_path(0)
     assert zeta is not None
     q = u.agent.robot.get_qpos()[0].numpy().astype(np.float64)
@@ -64,7 +64,7 @@ def test_a_placed_object_that_leaves_its_goal_fails_the_episode(tidy):
     tidy.reset(seed=0)
     for _ in range(4):  # to the Navigate after Place(chef_can), skipping the subtasks
         u.advance()
-    assert u.current == "4:navigate" and len(u._placed) == 1
+    assert u.current == "4:navigate" and u.placed == ["chef_can"]
     can = u.scene_builder.movable_objects["chef_can"]
     goal = torch.as_tensor(u.ctx.task.object("chef_can").goal_position, dtype=torch.float32)
     put(can, torch.arange(1), goal, can.pose.q)
@@ -91,7 +91,7 @@ def test_the_expert_chains_subtasks_without_teleporting(tidy):
     assert [s.type for s in ep.subtasks[:3]] == ["navigate", "pick", "navigate"]
     assert ep.subtasks[0].success and ep.subtasks[1].success
     assert u.rules.carrying and bool(u.grasped()[0])  # the can is in the hand, from the real grasp
-    assert u._live_X_GO is not None
+    assert u.held_grasp is not None
     assert sum(len(s.base) for s in ep.subtasks) > 10
     a, b = ep.subtasks[0], ep.subtasks[1]
     assert np.allclose(b.base[0][:2], a.base[-1][:2], atol=0.05)  # no jump at the hand-off

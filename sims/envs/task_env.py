@@ -125,7 +125,7 @@ class SequentialTaskEnv(SubtaskEnv):
         1 + max_retries)."""
         self.pointer = 0
         self.end_reason: str | None = None
-        self._placed: list[tuple[object, torch.Tensor]] = []
+        self._placed: list[tuple[str, object, torch.Tensor]] = []
         self._handoff_in_region = torch.ones(1, dtype=torch.bool, device=self.device)
         self._live_q: np.ndarray | None = None
         self._live_X_GO = None
@@ -142,6 +142,26 @@ class SequentialTaskEnv(SubtaskEnv):
     def current(self) -> str:
         """The current subtask, e.g. ``"3:pick(chef_can)"``; ``"done"`` after the last."""
         return self.subtask_name(self.pointer) if self.pointer < len(self.chain) else "done"
+
+    @property
+    def handoff_in_region(self) -> bool:
+        """The current manipulation began with the base inside its live G_r (Navigate: True)."""
+        return bool(self._handoff_in_region[0])
+
+    @property
+    def attempt(self) -> int:
+        """Retries of the current subtask so far (recovery)."""
+        return self._retries.get(self.pointer, 0)
+
+    @property
+    def placed(self) -> list[str]:
+        """Objects placed so far, which the progressive check holds at their goals."""
+        return [name for name, _, _ in self._placed]
+
+    @property
+    def held_grasp(self):
+        """X_GO (gripper_link frame) of the held object as read at the hand-off; None when none."""
+        return self._live_X_GO
 
     def subtask_name(self, index: int) -> str:
         """``"index:type(object or articulation)"`` of subtask ``index`` of the chain."""
@@ -163,6 +183,8 @@ class SequentialTaskEnv(SubtaskEnv):
         self.teleports = 0
         self._retries: dict[int, int] = {}
         self.retries_used = 0
+        self.last_retry: tuple[int, str] | None = None
+        """(pointer, cause) of the failure the last retry followed."""
         self.first_failure: tuple[int, str] | None = None
         """(pointer, cause) of the episode's first failure: where it would have ended without recovery."""
         self._live_q, self._live_X_GO = None, None
@@ -182,7 +204,7 @@ class SequentialTaskEnv(SubtaskEnv):
         """Hand over to the next subtask from the live state (see the module docstring): what a
         success of the current subtask does; tools and tests may call it to skip ahead."""
         if self.sub.type == "place":
-            self._placed.append((self.rules.obj, self.rules.goal_position()[0].clone()))
+            self._placed.append((self.sub.held_object, self.rules.obj, self.rules.goal_position()[0].clone()))
         if self.pointer + 1 >= len(self.chain):
             self.pointer += 1
             return
@@ -326,7 +348,7 @@ class SequentialTaskEnv(SubtaskEnv):
     # --- evaluation -------------------------------------------------------------------------------
     def _progressive_ok(self) -> torch.Tensor:
         ok = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
-        for obj, goal in self._placed:
+        for _, obj, goal in self._placed:
             ok &= torch.linalg.norm(obj.pose.p - goal, dim=1) <= self.progressive_thresh
         return ok
 

@@ -100,11 +100,11 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
                     u.pointer,
                     u.sub.type,
                     u.current,
-                    handoff_in_region=bool(u._handoff_in_region[0]),
+                    handoff_in_region=u.handoff_in_region,
                     has_path=zeta is not None,
                     region_xy=_cells_xy(u.region),
                     zeta_xy=[] if zeta is None else np.round(zeta.waypoints[:, :2], 3).tolist(),
-                    attempt=u._retries.get(u.pointer, 0),
+                    attempt=u.attempt,
                 )
             )
             policy = policies[u.sub.type]
