@@ -195,12 +195,15 @@ def test_recovery_retries_a_failed_subtask_from_its_navigate(tidy):
         tidy.reset(seed=2)
         u.advance()
         assert u.current == "1:pick(chef_can)"
+        failed = np.asarray(u.reference_path(0).waypoints[-1])  # the grasp this attempt went for
         for _ in range(u.horizon):  # doing nothing: the Pick times out ...
             _, _, term, _, info = tidy.step(_zero(tidy))
         assert not bool(term[0]) and u.current == "0:navigate"  # ... and is retried from its Navigate
         assert u.retries_used == 1 and u.first_failure == (1, "timeout") and int(info["retries"][0]) == 1
         assert int(u.subtask_steps()[0]) == 0 and u.reference_path(0) is not None
         u.advance()
+        again = np.asarray(u.reference_path(0).waypoints[-1])
+        assert not _same_grasp(u, again, failed)  # the retry goes in another way
         for _ in range(u.horizon):
             _, _, term, _, info = tidy.step(_zero(tidy))
         assert bool(term[0]) and u.end_reason == "timeout"  # one retry per subtask, then the episode ends
@@ -225,3 +228,16 @@ def test_teleport_skips_navigate_and_puts_the_robot_at_a_spawn(tidy):
         assert u.current == "3:place(chef_can)" and u.teleports == 2
     finally:
         u.teleport = False
+
+
+def _same_grasp(u, q1, q2) -> bool:
+    """The same approach (from above or the side) with the base within 0.3 m and 0.6 rad."""
+    from mpahrl.geometry import wrap_angle
+    from mpahrl.ik.arm_kinematics import ArmChain
+    from mpahrl.robot.fetch_spec import ARM_JOINTS, TORSO_JOINT
+
+    cols = [u.fetch_spec.index(TORSO_JOINT), *u.fetch_spec.indices(ARM_JOINTS)]
+    chain = ArmChain(u.fetch_spec)
+    down = [chain.forward(np.asarray(q, dtype=np.float64)[cols][None])[1][0, 2, 0] < -0.7 for q in (q1, q2)]
+    near = np.hypot(*(q1[:2] - q2[:2])) <= 0.3 and abs(float(wrap_angle(q1[2] - q2[2]))) <= 0.6
+    return down[0] == down[1] and near

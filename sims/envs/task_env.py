@@ -29,7 +29,8 @@ names the current subtask and ``env.end_reason`` why the episode ended.
 Recovery (``max_retries`` > 0, the paper's future work): a subtask that fails (timeout, force
 limit, object dropped, no reference path) is interrupted and retried from the live state: back
 to the Navigate before it (or before the Pick of an object that fell), which re-navigates to
-the G_r of the live scene and re-plans zeta; at most ``max_retries`` times per subtask.
+the G_r of the live scene and re-plans zeta, to members unlike the goals of the failed
+attempts (another approach, or another base pose); at most ``max_retries`` times per subtask.
 ``env.first_failure`` keeps where the episode would have ended without recovery.
 
 ``teleport=True`` reproduces the HAB protocol for comparison: no Navigate is executed; at its
@@ -51,6 +52,7 @@ import torch
 from mani_skill.utils.registration import register_env
 from mpahrl.config_io import from_dict
 from mpahrl.errors import ConfigurationError
+from mpahrl.geometry import wrap_angle
 from sims.envs.subtask_env import SubtaskEnv
 from sims.envs.subtasks import RULES
 
@@ -58,6 +60,9 @@ MSHAB_TYPE_ID = {"pick": 0, "place": 1, "navigate": 2, "open": 3, "close": 4}
 DONE_TYPE_ID = 100
 RECOVERABLE = ("timeout", "force_limit", "object_dropped", "planning_failure")
 """End reasons a retry may follow (a broken progressive check needs the placed object put back: not one)."""
+RETRY_AVOID = (0.3, 0.6)
+"""A retry plans to members unlike the failed attempts' goals: not the same approach with the
+base within this distance (m) and heading (rad) of theirs (when any such member is left)."""
 END_REASONS = (
     "success",
     "timeout",
@@ -182,6 +187,8 @@ class SequentialTaskEnv(SubtaskEnv):
         self.pointer, self.end_reason, self._placed = 0, None, []
         self.teleports = 0
         self._retries: dict[int, int] = {}
+        self._failed_goals: dict[int, list[np.ndarray]] = {}
+        """Target index -> the goal configurations (zeta's ends) of its failed attempts."""
         self.retries_used = 0
         self.last_retry: tuple[int, str] | None = None
         """(pointer, cause) of the failure the last retry followed."""
@@ -219,6 +226,9 @@ class SequentialTaskEnv(SubtaskEnv):
             return False
         self._retries[self.pointer] = self._retries.get(self.pointer, 0) + 1
         self.last_retry = (self.pointer, cause)
+        zeta = self.reference_path(0)
+        if zeta is not None and self.sub.type != "navigate":  # remember the grasp that failed
+            self._failed_goals.setdefault(self.sub.target.index, []).append(np.asarray(zeta.waypoints[-1]))
         back = self.pointer
         held = self.sub.held_object
         if held is not None and not bool(self.grasped()[0]):  # dropped: pick it up again
@@ -253,6 +263,11 @@ class SequentialTaskEnv(SubtaskEnv):
             keep = upright_members(self.region, self._live_X_GO, self._arm_chain, self._torso_arm)
             if keep.any():
                 self._plan_region = self.region.subset(keep, "members upright with the held grasp")
+        failed = self._failed_goals.get(sub.target.index)
+        if failed and not self._plan_region.empty:  # a retry: another way in than the grasps that failed
+            keep = ~self._like_failed(self._plan_region, failed)
+            if keep.any():
+                self._plan_region = self._plan_region.subset(keep, "members unlike the failed attempts")
         self.spawn_poses = state.robot_q[None, :3].copy()
         self._set_subtask_rules(sub.type)
         all_envs = torch.arange(self.num_envs, device=self.device)
@@ -298,6 +313,20 @@ class SequentialTaskEnv(SubtaskEnv):
             X_WO: Pose = self.agent.tcp.pose * X_GO
             put(obj, torch.arange(1, device=self.device), X_WO.p, X_WO.q)
         self.teleports += 1
+
+    def _like_failed(self, region, failed: list[np.ndarray]) -> np.ndarray:
+        """(M,) bool: members of ``region`` like a failed goal: the same approach (from above or
+        from the side) with the base within RETRY_AVOID (m, rad) of the failed goal's."""
+        _, R = self._arm_chain.forward(region.q[:, self._torso_arm].astype(np.float64))
+        down = R[:, 2, 0] < -0.7  # gripper x (the approach) pointing down
+        pose = region.member_poses()
+        like = np.zeros(region.n_poses, dtype=bool)
+        for q in failed:
+            _, Rf = self._arm_chain.forward(q[self._torso_arm][None].astype(np.float64))
+            d = np.hypot(*(pose[:, :2] - q[:2]).T)
+            dyaw = np.abs(wrap_angle(pose[:, 2] - q[2]))
+            like |= (down == (Rf[0, 2, 0] < -0.7)) & (d <= RETRY_AVOID[0]) & (dyaw <= RETRY_AVOID[1])
+        return like
 
     def _held_grasp(self, state):
         """X_GO of the object in the hand as the simulation has it (gripper_link frame)."""
