@@ -175,6 +175,7 @@ def test_evaluate_cli_writes_metrics_and_resumes(tmp_path, task_env_kwargs, monk
     assert rec["steps"] == 40 and rec["end_reason"] == "step_cap" and rec["subtasks"][0]["type"] == "navigate"
     m = json.loads((out / "metrics.json").read_text())
     assert m["episodes"] == 1 and len(m["progressive_completion"]) == 20 and (out / "progressive.png").is_file()
+    assert "region_xy" not in json.loads((out / "episodes.json").read_text())[0]["subtasks"][0]
     assert (out / "plots" / "layout00_seed0.png").stat().st_size > 10_000
     import imageio
 

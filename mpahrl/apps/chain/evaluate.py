@@ -250,7 +250,7 @@ def run_isolated_job(job: IsolatedJob) -> dict:
 
 def evaluate_task(cfg: TaskEvalConfig, progress: bool = True) -> dict:
     """Run the missing episodes of ``cfg`` and return (and store) the metrics of all of them."""
-    from mpahrl.apps.chain.metrics import summarize, write_plots
+    from mpahrl.apps.chain.metrics import compact, summarize, write_plots
     from mpahrl.apps.jobs import run_jobs
     from mpahrl.config_io import from_dict
     from mpahrl.atomic_io import write_json
@@ -284,6 +284,7 @@ def evaluate_task(cfg: TaskEvalConfig, progress: bool = True) -> dict:
     metrics = summarize(episodes, isolated)
     metrics["config"] = _jsonable(cfg)
     write_json(out / "metrics.json", metrics)
+    write_json(out / "episodes.json", [compact(e) for e in episodes])
     write_plots(episodes, metrics, out)
     return metrics
 

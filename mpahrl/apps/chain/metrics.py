@@ -77,6 +77,15 @@ def summarize(episodes: list[dict], isolated: list[dict] | None = None) -> dict:
     }
 
 
+GEOMETRY = ("region_xy", "zeta_xy", "base")
+"""Per-subtask fields of an episode record that only the pictures need."""
+
+
+def compact(ep: dict) -> dict:
+    """``ep`` without the geometry of its subtasks (what a results table needs)."""
+    return {**ep, "subtasks": [{k: v for k, v in s.items() if k not in GEOMETRY} for s in ep["subtasks"]]}
+
+
 def _subtask_names(episodes: list[dict], n_sub: int) -> list[str]:
     if episodes[0].get("names"):
         return list(episodes[0]["names"])

@@ -150,11 +150,11 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
     )
 
 
-def _cells_xy(region, most: int = 1500) -> list[list[float]]:
+def _cells_xy(region, most: int = 600) -> list[list[float]]:
     """The distinct xy cells of ``region``'s members (at most ``most``, evenly thinned)."""
     if region.empty:
         return []
-    xy = np.unique(np.round(region.member_poses()[:, :2], 3), axis=0)
+    xy = np.unique(np.round(region.member_poses()[:, :2], 2), axis=0)
     return xy[:: max(1, len(xy) // most)].tolist()
 
 
