@@ -242,3 +242,18 @@ def _same_grasp(u, q1, q2) -> bool:
     down = [chain.forward(np.asarray(q, dtype=np.float64)[cols][None])[1][0, 2, 0] < -0.7 for q in (q1, q2)]
     near = np.hypot(*(q1[:2] - q2[:2])) <= 0.3 and abs(float(wrap_angle(q1[2] - q2[2]))) <= 0.6
     return down[0] == down[1] and near
+
+
+def test_an_object_out_of_reach_ends_the_episode_as_unreachable(tidy):
+    from sims.scenes.start_state import put
+
+    u = tidy.unwrapped
+    tidy.reset(seed=3)
+    can = u.scene_builder.movable_objects["chef_can"]
+    p = can.pose.p[0].clone()
+    p[2] = 2.6  # above any reach (it falls, but the hand-off reads it where it is)
+    put(can, torch.arange(1), p, can.pose.q)
+    u.advance()
+    assert u.end_reason == "unreachable" and u.region.empty and u.first_failure == (1, "unreachable")
+    _, _, term, _, info = tidy.step(_zero(tidy))
+    assert bool(term[0]) and bool(info["fail"][0])

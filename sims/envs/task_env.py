@@ -70,6 +70,7 @@ END_REASONS = (
     "object_dropped",
     "progressive_check",
     "planning_failure",
+    "unreachable",
     "stopped",
 )
 """Why an episode ended; ``info["end_reason"]`` indexes this tuple."""
@@ -256,6 +257,11 @@ class SequentialTaskEnv(SubtaskEnv):
         self.ctx.record_start_state(sub, state)
         self.sub = sub
         self.region = self.ctx.live_region(sub, self.region_config)
+        if self.region.empty:  # e.g. the object fell where the arm cannot reach it from any base pose
+            self.end_reason = "unreachable"
+            if self.first_failure is None:
+                self.first_failure = (index, "unreachable")
+            return
         self._live_q = state.robot_q
         self._live_X_GO = self._held_grasp(state) if sub.held_object else None
         self._plan_region = self.region
@@ -367,6 +373,8 @@ class SequentialTaskEnv(SubtaskEnv):
         one (True), else the episode ends (False)."""
         if reason not in END_REASONS:
             raise ConfigurationError(f"unknown end reason {reason!r}; choose one of {', '.join(END_REASONS)}")
+        if self.end_reason is not None:  # already over
+            return False
         if self.first_failure is None:
             self.first_failure = (self.pointer, reason)
         if self.retry(reason):

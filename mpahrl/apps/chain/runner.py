@@ -107,6 +107,8 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
                     attempt=u.attempt,
                 )
             )
+            if u.end_reason is not None:  # the hand-off found the subtask cannot be done (an empty live G_r)
+                break
             policy = policies[u.sub.type]
             try:
                 policy.reset(env)
