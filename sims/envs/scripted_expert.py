@@ -118,7 +118,7 @@ class ScriptedExpert:
             if n0 > 1e-6 and n1 > 1e-6 and float(seg[i - 1] @ seg[i]) / (n0 * n1) > math.cos(0.5):
                 self.base_carry[i] = n1
         cols = np.r_[self.torso_i, self.arm_i]
-        self.rest_arm = self.path.start[cols]  # torso + arm at the start (the rest pose)
+        self.rest_arm = self.spec.rest_qpos[cols]  # torso + arm at rest (zeta may start elsewhere in a chain)
         arm = self.path.densify(0.08).waypoints[:, cols]
         arm = arm[np.any(np.abs(arm - wp[n_base - 1, cols]) > 1e-9, axis=1) | (np.arange(len(arm)) == len(arm) - 1)]
         # stop tracking zeta's arm part 10 cm short of the target, then approach along the
