@@ -71,6 +71,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
             n_check=args.n_check,
             max_steps=args.max_steps,
             page_check=not args.no_page_check,
+            env=args.env,
         )
     )
 
@@ -523,6 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-check", type=_positive_int, default=200, help="configurations for the kinematics check")
     p.add_argument("--max-steps", type=_positive_int, default=None, help="cap on the episode's control steps")
     p.add_argument("--no-page-check", action="store_true", help="skip the headless-Chromium check of report.html")
+    p.add_argument("--env", type=_json_object, default={}, metavar="JSON", help="more task env kwargs")
     p.set_defaults(func=cmd_demo)
     return ap
 

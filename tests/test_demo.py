@@ -3,24 +3,30 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
 import pytest
 
 
-def test_demo_command_runs_a_task_and_writes_a_checked_report(tmp_path):
+def test_demo_command_runs_a_task_and_writes_a_checked_report(tmp_path, task_env_kwargs):
     from mpahrl.apps.report import chromium_path
 
     try:
         chromium_path()
     except Exception as e:  # noqa: BLE001
         pytest.skip(f"no Chromium here: {e}")
+    caches = {"MPAHRL_REGION_DIR": str(tmp_path / "regions"), "MPAHRL_SPAWN_DIR": str(tmp_path / "spawns")}
     p = subprocess.run(
-        [sys.executable, "-m", "mpahrl.cli", "demo", "--out", str(tmp_path), "--n-check", "10", "--max-steps", "80"],
+        [
+            *(sys.executable, "-m", "mpahrl.cli", "demo", "--out", str(tmp_path), "--n-check", "10"),
+            *("--max-steps", "80", "--env", json.dumps(task_env_kwargs)),  # the coarse test maps
+        ],
         capture_output=True,
         text=True,
         timeout=900,
+        env={**os.environ, **caches},  # the maps it builds go to the test's folder, not the repo's outputs/
     )
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "[demo] PASS" in p.stdout

@@ -364,7 +364,8 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
 
 
 # --- ablation grid -------------------------------------------------------------------------------
-def test_ablate_runs_cells_on_ray_resumes_cell_by_cell_and_summarises(cache_dir, tmp_path):
+def test_ablate_runs_cells_in_parallel_resumes_cell_by_cell_and_summarises(cache_dir, tmp_path):
+    """(The Ray path of the shared job driver is tested with the region builds.)"""
     from mpahrl.apps.train.ablate import AblateConfig, ablate, cells
 
     base = tmp_path / "base.yaml"
@@ -388,7 +389,7 @@ def test_ablate_runs_cells_on_ray_resumes_cell_by_cell_and_summarises(cache_dir,
         runs_dir=str(tmp_path / "runs"),
         results_dir=str(tmp_path / "results"),
     )
-    res = ablate(cfg, jobs=2, ray_address="local", progress=False, command="mpahrl ablate --config x")
+    res = ablate(cfg, jobs=2, progress=False, command="mpahrl ablate --config x")
     out = tmp_path / "results" / "tiny"
     for f in ("summary.json", "curves.png", "table.md", "command.txt"):
         assert (out / f).is_file(), f

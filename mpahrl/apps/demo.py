@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import shutil
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from mpahrl.paths import REPO_ROOT
@@ -38,6 +38,8 @@ class DemoConfig:
     max_steps: int | None = None
     """Cap on the episode's control steps (default: the task's)."""
     page_check: bool = True
+    env: dict = field(default_factory=dict)
+    """More keyword arguments of the task env (see TaskEvalConfig.env)."""
 
 
 def best_policies() -> tuple[str, str]:
@@ -116,6 +118,7 @@ def run_demo(cfg: DemoConfig) -> int:
         videos=1,
         max_steps=cfg.max_steps,
         out=str(episode_dir),
+        env=dict(cfg.env),
     )
     m = evaluate_task(ev, progress=sys.stderr.isatty())
     name = f"layout{cfg.layout:02d}_seed{cfg.seed}"
