@@ -295,7 +295,7 @@ def _jsonable(cfg: TaskEvalConfig) -> dict:
     return d
 
 
-RESULT_NEUTRAL = ("workers", "videos", "isolated")
+RESULT_NEUTRAL = ("workers", "videos", "isolated", "out")
 """Config fields that do not change an episode's result (a resumed evaluation may change them)."""
 
 
