@@ -283,9 +283,6 @@ def cmd_evaluate_policy(args: argparse.Namespace) -> int:
         spawn_seed=args.spawn_seed,
         video_dir=args.video,
         videos=args.videos,
-        recovery=args.recovery,
-        teleport=args.teleport,
-        isolated=args.isolated,
         progress=sys.stderr.isatty() and not args.json,
     )
     if args.json:
