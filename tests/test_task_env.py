@@ -182,7 +182,7 @@ def test_evaluate_cli_writes_metrics_and_resumes(tmp_path, task_env_kwargs, monk
     frames = imageio.mimread(out / "videos" / "layout00_seed0.mp4", memtest=False)
     assert len(frames) >= 10 and frames[0].shape[2] == 3
     mtime = ep_file.stat().st_mtime_ns
-    assert main(args) == 0  # resumed: the stored episode is not run again
+    assert main(args + ["--workers", "2"]) == 0  # resumed: the stored episode is not run again
     assert ep_file.stat().st_mtime_ns == mtime
     with pytest.raises(SystemExit):
         main(args[:-5] + ["--out", str(out), "--handoff", "sideways"])

@@ -42,6 +42,8 @@ def run_jobs(
     from tqdm import tqdm
 
     results: list[R] = []
+    if not work:  # e.g. a resumed run with nothing left to do
+        return results
     bar = tqdm(total=len(work), desc=desc, unit=unit, disable=not progress)
     try:
         if ray_address:

@@ -152,6 +152,7 @@ def make_task_env(cfg: TaskEvalConfig, layout: int, render: bool = False):
     import sims.envs  # noqa: F401  (registers the env ids)
 
     kw = dict(render_mode="rgb_array", human_render_camera_configs=dict(width=VIDEO_SIZE[0], height=VIDEO_SIZE[1]))
+    cap = (1 + cfg.recovery) * gym.spec(TASK_ENVS[cfg.task]).max_episode_steps  # retries take steps too
     return gym.make(
         TASK_ENVS[cfg.task],
         layout=layout,
@@ -160,6 +161,7 @@ def make_task_env(cfg: TaskEvalConfig, layout: int, render: bool = False):
         goal_mode=cfg.handoff,
         max_retries=cfg.recovery,
         teleport=cfg.teleport,
+        max_episode_steps=cap,
         **(kw if render else {}),
         **cfg.env,
     )

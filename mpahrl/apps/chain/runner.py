@@ -81,7 +81,7 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
     cap = max_steps or u.step_cap
     records: list[SubtaskRecord] = []
     seen = (-1, 0)  # (pointer, retries) of the current record
-    steps, t_sub, policy = 0, time.perf_counter(), None
+    steps, t_sub, policy, capped = 0, time.perf_counter(), None, False
     while True:
         if (u.pointer, u.retries_used) != seen:  # a new subtask or a retry: its policy takes over
             if records:
@@ -124,6 +124,7 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
         if on_step is not None:
             on_step(env, info)
         if bool(term[0]) or bool(trunc[0]) or steps >= cap:
+            capped = steps >= cap or bool(trunc[0])  # the runner's cap, or a TimeLimit wrapper's
             if u.pointer >= len(u.chain):
                 records[-1].success = True
             break
@@ -132,7 +133,7 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
         last.cause = u.end_reason or "step_cap"
     if last is not None and not last.seconds:
         last.seconds = time.perf_counter() - t_sub
-    reason = u.end_reason or ("step_cap" if steps >= cap else "stopped")
+    reason = u.end_reason or ("step_cap" if capped else "stopped")
     assert reason in (*END_REASONS, "step_cap")
     first = u.first_failure
     return TaskEpisode(
