@@ -234,17 +234,24 @@ def run_isolated_job(job: IsolatedJob) -> dict:
     env = gym.make(
         f"mpahrl/{typ.capitalize()}Subtask-v0", layout=job.layout, task=job.cfg.task, target=target, num_envs=1, **kw
     )
+    successes, no_path = [], 0
     try:
         policy = make_policies(env, parse_policies(job.cfg.policies))[typ]
-        runs = [run_episode(env, policy, job.cfg.seed + k) for k in range(job.cfg.isolated)]
+        for k in range(job.cfg.isolated):
+            try:
+                successes.append(bool(run_episode(env, policy, job.cfg.seed + k).success_once))
+            except RuntimeError:  # the policy cannot act (the expert without a reference path): a failure
+                successes.append(False)
+                no_path += 1
     finally:
         env.close()
     rec = {
         "layout": job.layout,
         "index": job.index,
         "type": typ,
-        "episodes": len(runs),
-        "success_once": float(np.mean([r.success_once for r in runs])),
+        "episodes": len(successes),
+        "success_once": float(np.mean(successes)),
+        "no_reference_path": no_path,
     }
     write_json(job.path, rec)
     return rec
