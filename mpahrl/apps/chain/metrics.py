@@ -87,8 +87,11 @@ def compact(ep: dict) -> dict:
 
 
 def _subtask_names(episodes: list[dict], n_sub: int) -> list[str]:
-    if episodes[0].get("names"):
-        return list(episodes[0]["names"])
+    named = [tuple(e["names"]) for e in episodes if e.get("names")]
+    if named and len(set(named)) == 1:
+        return list(named[0])
+    if named:  # layouts move other objects at the same index: the type only
+        return [n.split("(")[0] for n in named[0]]
     names = [f"{i}" for i in range(n_sub)]
     for e in episodes:
         for s in e["subtasks"]:
