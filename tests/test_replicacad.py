@@ -32,10 +32,11 @@ def test_the_env_fails_cleanly_without_assets(tmp_path):
         "import sims.envs\n"
         "from mpahrl.robot.sapien_fetch import make_maniskill_env\n"
         "from sims.scenes.replicacad import AssetMissingError\n"
-        "try:\n"
-        "    make_maniskill_env('mpahrl/ApartmentScene-v0', scene='replicacad', sim_backend='cpu', render_backend='none')\n"
-        "except AssetMissingError as e:\n"
-        "    print('OK', e)\n"
+        "for env_id in ('mpahrl/ApartmentScene-v0', 'mpahrl/PickSubtask-v0', 'mpahrl/TidyHouse-v0', 'mpahrl/SetTable-v0'):\n"
+        "    try:\n"
+        "        make_maniskill_env(env_id, scene='replicacad', sim_backend='cpu', render_backend='none')\n"
+        "    except AssetMissingError as e:\n"
+        "        print('OK', env_id, str(e).replace(chr(10), ' '))\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", code],
@@ -44,5 +45,6 @@ def test_the_env_fails_cleanly_without_assets(tmp_path):
         timeout=300,
         env={**__import__("os").environ, "MS_ASSET_DIR": str(tmp_path)},
     )
-    assert out.stdout.startswith("OK"), out.stdout + out.stderr
-    assert str(tmp_path) in out.stdout and "download_asset ReplicaCAD" in out.stdout
+    lines = out.stdout.splitlines()
+    assert len(lines) == 4 and all(l.startswith("OK") for l in lines), out.stdout + out.stderr  # the task envs too
+    assert all(str(tmp_path) in l and "download_asset ReplicaCAD" in l for l in lines)
