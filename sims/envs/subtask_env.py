@@ -281,10 +281,7 @@ class SubtaskEnv(ApartmentSceneEnv):
                 half = next(o for o in OBJECTS if o.name == self.sub.held_object).radius_xy
                 q[:, self._finger_i] = float(np.clip(half, 0.0, self.fetch_spec.upper[self._finger_i.cpu()].min()))
             self.agent.reset(q)
-            if self.gpu_sim_enabled:  # the gripper pose below must be the reset one, not last step's
-                self.scene._gpu_apply_all()
-                self.scene.px.gpu_update_articulation_kinematics()
-                self.scene._gpu_fetch_all()
+            self._refresh_kinematics()  # the gripper pose below must be the reset one, not last step's
             if self.sub.held_object:
                 # upright with its origin at the TCP: the grasp the planner assumed
                 put(self.obj, env_idx, self.agent.tcp.pose.p[env_idx], torch.tensor([1.0, 0.0, 0.0, 0.0]))
@@ -293,6 +290,13 @@ class SubtaskEnv(ApartmentSceneEnv):
             self._sub_start[env_idx] = 0
             self.rules.reset(env_idx)
             self._install_paths(env_idx, k)
+
+    def _refresh_kinematics(self) -> None:
+        """Link poses for joint positions just set (the gpu backend updates them only on request)."""
+        if self.gpu_sim_enabled:
+            self.scene._gpu_apply_all()
+            self.scene.px.gpu_update_articulation_kinematics()
+            self.scene._gpu_fetch_all()
 
     def _install_paths(self, env_idx: torch.Tensor, spawn_idx: torch.Tensor) -> None:
         self.episodes += len(env_idx)

@@ -135,9 +135,6 @@ class SequentialTaskEnv(SubtaskEnv):
         self._handoff_in_region = torch.ones(1, dtype=torch.bool, device=self.device)
         self._live_q: np.ndarray | None = None
         self._live_X_GO = None
-        self.planning_failures = 0
-        self.ideal_grasp_paths = 0
-        """Hand-offs whose zeta had to assume the ideal (upright) grasp: none was found with the real one."""
         from mpahrl.ik.arm_kinematics import ArmChain
         from mpahrl.robot.fetch_spec import ARM_JOINTS, TORSO_JOINT
 
@@ -187,6 +184,8 @@ class SequentialTaskEnv(SubtaskEnv):
             self._path_cache = self._first_paths
         self.pointer, self.end_reason, self._placed = 0, None, []
         self.teleports = 0
+        self.ideal_grasp_paths = 0
+        """Hand-offs whose zeta had to assume the ideal (upright) grasp: none was found with the real one."""
         self._retries: dict[int, int] = {}
         self._failed_goals: dict[int, list[np.ndarray]] = {}
         """Target index -> the goal configurations (zeta's ends) of its failed attempts."""
@@ -242,40 +241,20 @@ class SequentialTaskEnv(SubtaskEnv):
 
     def _hand_off(self, index: int) -> None:
         """Make subtask ``index`` current, from the live state of the simulation."""
-        from mpahrl.region_goal.held_grasp import upright_members
-        from sims.scenes.subtask_targets import live_target
-        from sims.scenes.twin_sync import read_sim_state
-
         if self.teleport and self.chain[index].type == "navigate" and index + 1 < len(self.chain):
             index += 1  # the HAB protocol: no Navigate; the robot is put at a spawn of the next subtask
             self._teleport_for(index)
         self.pointer = index
-        sb = self.scene_builder
-        state = read_sim_state(sb.movable_objects, sb.articulations, self.agent.robot)
-        sub = self.ctx.resolve(self.pointer)
-        sub = dataclasses.replace(sub, target=live_target(self.ctx.twin, self.ctx.layout, sub.target, state))
-        self.ctx.record_start_state(sub, state)
-        self.sub = sub
-        self.region = self.ctx.live_region(sub, self.region_config)
+        self.sub, state, self.region = self._live_subtask(index)
         if self.region.empty:  # e.g. the object fell where the arm cannot reach it from any base pose
             self.end_reason = "unreachable"
-            if self.first_failure is None:
-                self.first_failure = (index, "unreachable")
+            self._note_failure(index, "unreachable")
             return
         self._live_q = state.robot_q
-        self._live_X_GO = self._held_grasp(state) if sub.held_object else None
-        self._plan_region = self.region
-        if self._live_X_GO is not None:  # zeta goes to the members that set the object down upright with this grasp
-            keep = upright_members(self.region, self._live_X_GO, self._arm_chain, self._torso_arm)
-            if keep.any():
-                self._plan_region = self.region.subset(keep, "members upright with the held grasp")
-        failed = self._failed_goals.get(sub.target.index)
-        if failed and not self._plan_region.empty:  # a retry: another way in than the grasps that failed
-            keep = ~self._like_failed(self._plan_region, failed)
-            if keep.any():
-                self._plan_region = self._plan_region.subset(keep, "members unlike the failed attempts")
+        self._live_X_GO = self._held_grasp(state) if self.sub.held_object else None
+        self._plan_region = self._planning_region()
         self.spawn_poses = state.robot_q[None, :3].copy()
-        self._set_subtask_rules(sub.type)
+        self._set_subtask_rules(self.sub.type)
         all_envs = torch.arange(self.num_envs, device=self.device)
         self._path_cache = {}
         self._spawn_index[:] = 0
@@ -283,16 +262,13 @@ class SequentialTaskEnv(SubtaskEnv):
         self._cum_force[:] = 0.0
         self._step_force[:] = 0.0
         self.rules.reset(all_envs)
-        if sub.type != "navigate":
+        if self.sub.type != "navigate":
             self._handoff_in_region = self.region.contains(self._base_pose()).to(self.device)
         self._install_paths(all_envs, self._spawn_index)
 
-    def _teleport_for(self, index: int) -> None:
-        """Put the robot at a standard spawn of subtask ``index`` (drawn as the subtask envs draw
-        theirs, for the live scene), arm and torso kept, a held object carried along at the grasp
-        it has: HAB's teleporting Navigate, for comparison."""
-        from mani_skill.utils.structs.pose import Pose
-        from sims.scenes.start_state import put
+    def _live_subtask(self, index: int):
+        """(subtask ``index`` with its target read from the live scene, the SimState read, its
+        live G_r); the state is recorded as the subtask's start state."""
         from sims.scenes.subtask_targets import live_target
         from sims.scenes.twin_sync import read_sim_state
 
@@ -301,20 +277,47 @@ class SequentialTaskEnv(SubtaskEnv):
         sub = self.ctx.resolve(index)
         sub = dataclasses.replace(sub, target=live_target(self.ctx.twin, self.ctx.layout, sub.target, state))
         self.ctx.record_start_state(sub, state)
-        region = self.ctx.live_region(sub, self.region_config)
+        return sub, state, self.ctx.live_region(sub, self.region_config)
+
+    def _planning_region(self):
+        """The members of G_r that zeta may go to: those that set a held object down upright with
+        the real grasp, and, on a retry, those unlike the failed attempts (each when any is left)."""
+        from mpahrl.region_goal.held_grasp import upright_members
+
+        region = self.region
+        if self._live_X_GO is not None:
+            keep = upright_members(region, self._live_X_GO, self._arm_chain, self._torso_arm)
+            if keep.any():
+                region = region.subset(keep, "members upright with the held grasp")
+        failed = self._failed_goals.get(self.sub.target.index)
+        if failed and not region.empty:
+            keep = ~self._like_failed(region, failed)
+            if keep.any():
+                region = region.subset(keep, "members unlike the failed attempts")
+        return region
+
+    def _note_failure(self, index: int, cause: str) -> None:
+        if self.first_failure is None:
+            self.first_failure = (index, cause)
+
+    def _teleport_for(self, index: int) -> None:
+        """Put the robot at a standard spawn of subtask ``index`` (drawn as the subtask envs draw
+        theirs, for the live scene), arm and torso kept, a held object carried along at the grasp
+        it has: HAB's teleporting Navigate, for comparison."""
+        from mani_skill.utils.structs.pose import Pose
+        from sims.scenes.start_state import put
+
+        sub, _, region = self._live_subtask(index)
         rng = np.random.default_rng([int(self._episode_seed[0]) if self._episode_seed is not None else 0, index])
         pose = self.ctx.spawns(sub, "standard", 1, rng, region)[0]
         held = sub.held_object and bool(self.grasped()[0])  # what the hand really holds goes along
-        obj = sb.movable_objects[sub.held_object] if held else None
+        obj = self.scene_builder.movable_objects[sub.held_object] if held else None
         X_GO = self.agent.tcp.pose.inv() * obj.pose if obj is not None else None
         q = self.agent.robot.get_qpos().clone()
         q[:, :3] = torch.as_tensor(pose, dtype=q.dtype, device=q.device)
         self.agent.robot.set_qpos(q)
         self.agent.robot.set_qvel(torch.zeros_like(q))
-        if self.gpu_sim_enabled:
-            self.scene._gpu_apply_all()
-            self.scene.px.gpu_update_articulation_kinematics()
-            self.scene._gpu_fetch_all()
+        self._refresh_kinematics()
         if obj is not None:
             X_WO: Pose = self.agent.tcp.pose * X_GO
             put(obj, torch.arange(1, device=self.device), X_WO.p, X_WO.q)
@@ -363,8 +366,6 @@ class SequentialTaskEnv(SubtaskEnv):
                 res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self.region, cfg, q0, None)
                 self.ideal_grasp_paths += res.ok
             self._path_cache[k] = res if res.ok else None
-            self.planning_failures += not res.ok
-            self.last_planning_failure = None if res.ok else res
         return self._path_cache[k]
 
     def stop(self, reason: str = "stopped") -> bool:
@@ -375,8 +376,7 @@ class SequentialTaskEnv(SubtaskEnv):
             raise ConfigurationError(f"unknown end reason {reason!r}; choose one of {', '.join(END_REASONS)}")
         if self.end_reason is not None:  # already over
             return False
-        if self.first_failure is None:
-            self.first_failure = (self.pointer, reason)
+        self._note_failure(self.pointer, reason)
         if self.retry(reason):
             return True
         self.end_reason = reason
@@ -417,8 +417,8 @@ class SequentialTaskEnv(SubtaskEnv):
         obs, reward, _, _, info = super().step(action)
         if self.end_reason is None:
             cause = self._end_cause(info)
-            if cause is not None and self.first_failure is None:
-                self.first_failure = (self.pointer, cause)
+            if cause is not None:
+                self._note_failure(self.pointer, cause)
             if cause is not None and self.retry(cause):
                 info = self.get_info()
                 obs = self.get_obs(info)

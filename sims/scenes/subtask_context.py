@@ -14,8 +14,7 @@ import numpy as np
 
 from mpahrl.errors import ConfigurationError
 from mpahrl.planning.hierarchical import PlanningProblem
-
-SUBTASK_TYPES = ("navigate", "pick", "place", "open", "close")
+from mpahrl.tasks.schema import SUBTASK_TYPES
 
 
 @dataclass
@@ -37,6 +36,8 @@ class SubtaskContext:
     targets: list = field(default_factory=list)
     _clearance: dict = field(default_factory=dict)
     _regions: dict = field(default_factory=dict)
+    _live_regions: dict = field(default_factory=dict)
+    """(target index, state digest, target) -> G_r built for a live state, oldest first."""
     _goals: dict = field(default_factory=dict)
     _sim: object = None
     """An env of this scene (see bind_sim): start states are then placed in it and recorded."""
@@ -166,14 +167,13 @@ class SubtaskContext:
         from mpahrl.region_goal.builder import RegionBuildConfig, build_region
 
         live = self._live.get(sub.index)
-        key = ("live", sub.target.index, live.digest() if live is not None else None, sub.target.target)
-        if key not in self._regions:
+        key = (sub.target.index, live.digest() if live is not None else None, sub.target.target)
+        if key not in self._live_regions:
             self.set_state(sub)
-            live_keys = [k for k in self._regions if isinstance(k, tuple) and k[0] == "live"]
-            for k in live_keys[: max(0, len(live_keys) - LIVE_REGIONS_KEPT + 1)]:  # the oldest go
-                del self._regions[k]
-            self._regions[key] = build_region(self.twin, sub.target.target, cfg or RegionBuildConfig())
-        return self._regions[key]
+            while len(self._live_regions) >= LIVE_REGIONS_KEPT:  # the oldest goes
+                del self._live_regions[next(iter(self._live_regions))]
+            self._live_regions[key] = build_region(self.twin, sub.target.target, cfg or RegionBuildConfig())
+        return self._live_regions[key]
 
     def start_config(self, sub: ResolvedSubtask):
         """(15-D start configuration with the base at 0, X_GO of the held object). X_GO None:

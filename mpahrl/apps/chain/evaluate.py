@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from mpahrl.errors import ConfigurationError
+from mpahrl.tasks.schema import SUBTASK_TYPES
 
 TASK_ENVS = {"set_table": "mpahrl/SetTable-v0", "tidy_house": "mpahrl/TidyHouse-v0"}
-SUBTASK_TYPES = ("navigate", "pick", "place", "open", "close")
 HANDOFFS = ("region", "point")
 
 
@@ -119,11 +119,11 @@ def parse_policies(spec: str) -> dict[str, str]:
 
 def _checkpoint_type(path: str) -> str:
     from mpahrl.apps.train import checkpoints as ckpt
-    from mpahrl.apps.train.policy_eval import _config_of
+    from mpahrl.apps.train.policy_eval import config_of
 
     if not Path(path).exists():
         raise ConfigurationError(f"policies: {path!r} is neither 'expert', TYPE=..., nor an existing checkpoint")
-    env_id = _config_of(ckpt.read_checkpoint(path)).env.env_id
+    env_id = config_of(ckpt.read_checkpoint(path)).env.env_id
     for t in SUBTASK_TYPES:
         if t in env_id.lower():
             return t
@@ -280,7 +280,7 @@ def evaluate_task(cfg: TaskEvalConfig, progress: bool = True) -> dict:
     episodes = [json.loads(j.path.read_text()) for j in jobs]
     isolated = []
     if cfg.isolated:
-        iso = [IsolatedJob(cfg, L, i) for L in cfg.layouts for i in range(len(episodes[0]["names"]))]
+        iso = [IsolatedJob(cfg, L, i) for L in cfg.layouts for i in range(episodes[0]["n_subtasks"])]
         run_jobs(
             run_isolated_job,
             [j for j in iso if not j.path.is_file()],

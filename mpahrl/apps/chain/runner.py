@@ -58,15 +58,11 @@ class TaskEpisode:
     """Subtasks completed before the first failure: the episode's result without recovery."""
     names: list[str] = field(default_factory=list)
     """Every subtask of the chain, by index."""
+    ideal_grasp_paths: int = 0
+    """Hand-offs whose zeta assumed the ideal (upright) grasp: none was found with the real one."""
 
     def to_json(self) -> dict:
         return asdict(self)
-
-    @classmethod
-    def from_json(cls, d: dict) -> "TaskEpisode":
-        d = dict(d)
-        d["subtasks"] = [SubtaskRecord(**s) for s in d["subtasks"]]
-        return cls(**d)
 
 
 def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = None, on_step=None) -> TaskEpisode:
@@ -150,6 +146,7 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
         retries=u.retries_used,
         completed_without_recovery=int(min(u.pointer, len(u.chain))) if first is None else first[0],
         names=[u.subtask_name(i) for i in range(len(u.chain))],
+        ideal_grasp_paths=u.ideal_grasp_paths,
     )
 
 
@@ -209,5 +206,7 @@ def expert_policies(env) -> dict:
     """The scripted expert for every subtask type (one instance: it resets per subtask)."""
     from sims.envs.scripted_expert import ScriptedExpert
 
+    from mpahrl.tasks.schema import SUBTASK_TYPES
+
     expert = ScriptedExpert(env.unwrapped.fetch_spec)
-    return {t: expert for t in ("navigate", "pick", "place", "open", "close")}
+    return {t: expert for t in SUBTASK_TYPES}

@@ -9,7 +9,8 @@ from mpahrl.apps.train import checkpoints as ckpt
 from mpahrl.apps.train.config import load_train_config
 
 
-def _config_of(cp: ckpt.Checkpoint):
+def config_of(cp: ckpt.Checkpoint):
+    """The training config stored with checkpoint ``cp``."""
     p = cp.path / ckpt.CONFIG
     if not p.is_file():
         raise ckpt.CheckpointError(f"checkpoint {cp.path} lacks its {ckpt.CONFIG}")
@@ -31,7 +32,7 @@ def evaluate_checkpoint(
     from mpahrl.apps.train.evaluation import EvalEnvs, SB3Policy, evaluate
 
     cp = ckpt.read_checkpoint(path)
-    cfg = _config_of(cp)
+    cfg = config_of(cp)
     init = init or cfg.eval.init or cfg.env.init
     seed = cfg.eval.spawn_seed if spawn_seed is None else spawn_seed
     policy = SB3Policy.from_checkpoint(cp)
