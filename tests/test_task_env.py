@@ -111,6 +111,13 @@ def test_bad_task_env_arguments_are_named():
         gym.make("mpahrl/SetTable-v0", rules={"pick": {"horizonn": 3}})
 
 
+def test_an_unknown_env_key_is_a_typed_error(tmp_path):
+    from mpahrl.apps.chain.evaluate import TaskEvalConfig, make_task_env
+
+    with pytest.raises(ConfigurationError, match="foo"):
+        make_task_env(TaskEvalConfig(task="tidy_house", out=str(tmp_path), env={"foo": 1}), 0)
+
+
 def test_policy_specs():
     from mpahrl.apps.chain.evaluate import parse_policies
 

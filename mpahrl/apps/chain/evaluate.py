@@ -153,18 +153,24 @@ def make_task_env(cfg: TaskEvalConfig, layout: int, render: bool = False):
 
     kw = dict(render_mode="rgb_array", human_render_camera_configs=dict(width=VIDEO_SIZE[0], height=VIDEO_SIZE[1]))
     cap = (1 + cfg.recovery) * gym.spec(TASK_ENVS[cfg.task]).max_episode_steps  # retries take steps too
-    return gym.make(
-        TASK_ENVS[cfg.task],
-        layout=layout,
-        num_envs=1,
-        init=cfg.init,
-        goal_mode=cfg.handoff,
-        max_retries=cfg.recovery,
-        teleport=cfg.teleport,
-        max_episode_steps=cap,
-        **(kw if render else {}),
-        **cfg.env,
-    )
+    try:
+        return gym.make(
+            TASK_ENVS[cfg.task],
+            layout=layout,
+            num_envs=1,
+            init=cfg.init,
+            goal_mode=cfg.handoff,
+            max_retries=cfg.recovery,
+            teleport=cfg.teleport,
+            max_episode_steps=cap,
+            **(kw if render else {}),
+            **cfg.env,
+        )
+    except TypeError as e:
+        if "keyword argument" not in str(e):
+            raise
+        # an unknown or repeated key in cfg.env: the message names it
+        raise ConfigurationError(f"--env {sorted(cfg.env)}: {e}") from None
 
 
 def run_episode_job(job: EpisodeJob) -> dict:
