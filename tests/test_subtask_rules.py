@@ -255,3 +255,29 @@ def test_open_observes_the_object_inside_the_articulation(make_subtask_env):
         assert torch.linalg.norm(obs[0, 31:34]) > 0.1, "the bowl's pose in the base frame, not zeros"
     finally:
         env.close()
+
+
+def test_navigate_stow_holds_the_arm_at_rest_whatever_the_policy_sends(make_subtask_env):
+    """arm_control="stow": random torso/arm/gripper actions from an arm 0.4 rad off rest still
+    end in robot_rest (torso within 0.01 m); with "policy" the same actions drift it away."""
+
+    def drive(arm_control):
+        env = make_subtask_env("Navigate", rules={"arm_control": arm_control}, reward={"enabled": False})
+        try:
+            env.reset(seed=0)
+            u = env.unwrapped
+            q = u.agent.robot.get_qpos()[0].clone()
+            q[u.fetch_spec.index("shoulder_lift_joint")] += 0.4
+            q[u.fetch_spec.index("torso_lift_joint")] -= 0.1
+            _set_robot(u, q)
+            gen = torch.Generator().manual_seed(0)
+            for _ in range(60):
+                a = torch.rand(1, 13, generator=gen) * 2 - 1
+                a[0, 11:] = 0.0  # the base stands still
+                env.step(a)
+            return bool(u.evaluate()["robot_rest"][0])
+        finally:
+            env.close()
+
+    assert drive("stow"), "the stowed arm is back at rest within 60 steps"
+    assert not drive("policy"), "random arm actions do not keep the arm at rest"

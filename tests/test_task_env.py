@@ -130,6 +130,32 @@ def test_policy_specs():
         parse_policies("pick=/no/such/run,expert")
 
 
+def test_a_checkpoints_action_rules_travel_with_it(tmp_path, monkeypatch):
+    """A Navigate trained with the arm stowed runs stowed in the chain; --env rules still win."""
+    from types import SimpleNamespace
+
+    from mpahrl.apps.chain import evaluate as ev
+    from mpahrl.apps.train import checkpoints, policy_eval
+
+    run = tmp_path / "nav_run"
+    run.mkdir()
+    trained = SimpleNamespace(
+        env=SimpleNamespace(env_id="mpahrl/NavigateSubtask-v0", rules={"arm_control": "stow", "horizon": 9})
+    )
+    monkeypatch.setattr(checkpoints, "read_checkpoint", lambda p: p)
+    monkeypatch.setattr(policy_eval, "config_of", lambda cp: trained)
+    cfg = ev.TaskEvalConfig(task="tidy_house", policies=f"{run},expert", out=str(tmp_path))
+    assert ev.env_rules(cfg) == {"navigate": {"arm_control": "stow"}}, "only the action-defining field travels"
+    cfg = ev.TaskEvalConfig(
+        task="tidy_house",
+        policies=f"{run},expert",
+        out=str(tmp_path),
+        env={"rules": {"navigate": {"arm_control": "policy"}, "pick": {"horizon": 50}}},
+    )
+    assert ev.env_rules(cfg) == {"navigate": {"arm_control": "policy"}, "pick": {"horizon": 50}}
+    assert ev.env_rules(ev.TaskEvalConfig(task="tidy_house", out=str(tmp_path))) == {}
+
+
 def test_metrics_count_progress_and_causes():
     from mpahrl.apps.chain.metrics import summarize
 

@@ -119,6 +119,10 @@ class ActionLayout:
     base_joints: tuple[str, ...] = BASE_JOINTS
     head_dims: tuple[int, ...] = (8, 9)
     """Dims that MS-HAB zeroes to keep the head still."""
+    arm_step: float = 0.1
+    """Largest arm joint delta per control step (rad) at action 1."""
+    body_step: float = 0.1
+    """Largest head / torso delta per control step (rad, m) at action 1."""
 
     @property
     def dim(self) -> int:

@@ -24,10 +24,9 @@ import numpy as np
 import torch
 
 from mpahrl.robot.fetch_spec import ACTION_LAYOUT, ARM_JOINTS, TORSO_JOINT
+from mpahrl.robot.joint_servo import servo_deltas
 from mpahrl.geometry import wrap_angle
 
-ARM_STEP, BODY_STEP = 0.1, 0.1
-"""Largest joint delta per control step of the arm and body controllers (rad / m)."""
 V_MAX, W_MAX = 1.0, 3.14
 BASE_NEAR = 0.05
 """Within this distance (m) of a base waypoint the base stops turning towards it (see _base_action)."""
@@ -227,8 +226,8 @@ class ScriptedExpert:
             self._e_sum = np.clip(self._e_sum + e, -I_SUM_MAX, I_SUM_MAX)
         if precise:
             e = e + I_GAIN * self._e_sum
-        u = 2.0 * e / np.r_[BODY_STEP, np.full(len(self.arm_i), ARM_STEP)]  # gain 2: see the docstring
-        u /= max(1.0, float(np.max(np.abs(u))))
+        step = np.r_[ACTION_LAYOUT.body_step, np.full(len(self.arm_i), ACTION_LAYOUT.arm_step)]
+        u = servo_deltas(torch.from_numpy(e), torch.from_numpy(step)).numpy()
         a[ACTION_LAYOUT.body.stop - 1], a[ACTION_LAYOUT.arm] = u[0], u[1:]
         return a
 

@@ -130,6 +130,26 @@ def _checkpoint_type(path: str) -> str:
     raise ConfigurationError(f"policies: cannot tell the subtask type of {path!r} from its env id {env_id!r}")
 
 
+ACTION_RULES = ("arm_control",)
+"""Rules fields that change what a policy's action drives: they travel with a checkpoint."""
+
+
+def env_rules(cfg: TaskEvalConfig) -> dict[str, dict]:
+    """The task env's ``rules`` per subtask type: each checkpoint's action-defining fields
+    (a Navigate trained with the arm stowed is run with it stowed), then ``--env``'s rules."""
+    from mpahrl.apps.train import checkpoints as ckpt
+    from mpahrl.apps.train.policy_eval import config_of
+
+    out: dict[str, dict] = {}
+    for typ, what in parse_policies(cfg.policies).items():
+        if what != "expert":
+            trained = dict(config_of(ckpt.read_checkpoint(what)).env.rules)
+            out[typ] = {k: trained[k] for k in ACTION_RULES if k in trained}
+    for typ, rules in (cfg.env.get("rules") or {}).items():
+        out[typ] = {**out.get(typ, {}), **rules}
+    return {t: r for t, r in out.items() if r}
+
+
 def make_policies(env, spec: dict[str, str]) -> dict:
     from mpahrl.apps.chain.runner import expert_policies
     from mpahrl.apps.train import checkpoints as ckpt
@@ -164,7 +184,7 @@ def make_task_env(cfg: TaskEvalConfig, layout: int, render: bool = False):
             teleport=cfg.teleport,
             max_episode_steps=cap,
             **(kw if render else {}),
-            **cfg.env,
+            **{**cfg.env, "rules": env_rules(cfg)},
         )
     except TypeError as e:
         if "keyword argument" not in str(e):
@@ -233,8 +253,9 @@ def run_isolated_job(job: IsolatedJob) -> dict:
     typ = chain[job.index].type
     target = sum(s.type == typ for s in chain[: job.index])
     kw = {k: v for k, v in job.cfg.env.items() if k in SUBTASK_ENV_KEYS}
-    if typ in (job.cfg.env.get("rules") or {}):
-        kw["rules"] = job.cfg.env["rules"][typ]
+    rules = env_rules(job.cfg)
+    if typ in rules:
+        kw["rules"] = rules[typ]
     if typ == "navigate":
         kw["goal_mode"] = job.cfg.handoff
     env = gym.make(

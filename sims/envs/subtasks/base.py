@@ -105,6 +105,12 @@ class SubtaskRules:
     def load_state_dict(self, d: dict) -> None:
         pass
 
+    # --- actions -----------------------------------------------------------------------------
+    def command(self, action: torch.Tensor, qpos: torch.Tensor) -> torch.Tensor:
+        """The action sent to the controllers for the policy's ``action`` (N, 13) at ``qpos``:
+        rules that drive some joints themselves overwrite those dims (see Navigate's stow)."""
+        return action
+
     # --- checks ------------------------------------------------------------------------------
     def is_static(self, qvel: torch.Tensor) -> torch.Tensor:
         body, base = qvel[:, 3:13], qvel[:, :3]

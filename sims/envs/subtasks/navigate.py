@@ -17,11 +17,14 @@ import torch
 from mpahrl.errors import ConfigurationError
 from mpahrl.geometry import wrap_angle
 from mpahrl.reward.subtask_rewards import navigate_reward
+from mpahrl.robot.fetch_spec import ACTION_LAYOUT, ARM_JOINTS, TORSO_JOINT
+from mpahrl.robot.joint_servo import servo_deltas
 from sims.envs.subtasks.base import RulesConfig, SubtaskRules
 
 GOAL_MODES = ("region", "point")
 POINT_RULES = ("pose", "mshab")
 DISTANCES = ("geodesic", "euclidean")
+ARM_CONTROLS = ("policy", "stow")
 
 
 @dataclass(frozen=True)
@@ -35,6 +38,12 @@ class NavigateConfig(RulesConfig):
     ``point_rule="mshab"`` measured to the target itself."""
     require_arm_rest: bool = True
     distance: str = "geodesic"
+    arm_control: str = "policy"
+    """"policy": the policy drives every joint (MS-HAB's and the paper's action). "stow": the
+    env servos torso and arm to the rest pose (and keeps the gripper closed on a carried object,
+    open otherwise) and the policy drives the base only; its other action dims are ignored.
+    Delta-position control integrates any bias of a learned mean into a drifting arm, which
+    fails robot_rest long after the base has learned to reach G_r."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -42,6 +51,7 @@ class NavigateConfig(RulesConfig):
             ("goal_mode", self.goal_mode, GOAL_MODES),
             ("point_rule", self.point_rule, POINT_RULES),
             ("distance", self.distance, DISTANCES),
+            ("arm_control", self.arm_control, ARM_CONTROLS),
         ):
             if v not in ok:
                 raise ConfigurationError(f"unknown {name} {v!r}; choose one of {', '.join(repr(o) for o in ok)}")
@@ -69,6 +79,22 @@ class NavigateRules(SubtaskRules):
 
             goals = self.region.member_poses()[:, :2] if self.cfg.goal_mode == "region" else self._goal_xy()
             self.geodesic = GeodesicField(env.ctx.clearance(sub), BASE_DISC, goals)
+
+    def command(self, action, qpos):
+        if self.cfg.arm_control == "policy":
+            return action
+        L, spec = ACTION_LAYOUT, self.env.fetch_spec
+        if not hasattr(self, "_stow_idx"):
+            self._stow_idx = torch.as_tensor(
+                np.r_[spec.index(TORSO_JOINT), spec.indices(ARM_JOINTS)], device=self.device
+            )
+            self._stow_rest = torch.as_tensor(spec.rest_qpos, dtype=torch.float32, device=self.device)[self._stow_idx]
+            self._stow_step = torch.tensor([L.body_step] + [L.arm_step] * len(ARM_JOINTS), device=self.device)
+        u = servo_deltas(self._stow_rest - qpos[:, self._stow_idx], self._stow_step)
+        action = action.clone()
+        action[:, L.body.stop - 1], action[:, L.arm] = u[:, 0], u[:, 1:]
+        action[:, L.gripper] = -1.0 if self.carrying else 1.0
+        return action
 
     def _point_goal(self) -> np.ndarray:
         """The region member whose base is nearest the target."""

@@ -15,6 +15,10 @@ env:
   target: 0
   init: challenging       # the paper's challenging initialization
   reward_mode: normalized_dense
+  rules:
+    arm_control: stow     # the env servos torso and arm to rest, the policy drives the base (see
+                          # NavigateConfig.arm_control): with the arm in the action a 300 k-step PPO
+                          # reached G_r in 0.77 of eval steps but robot_rest in 0.03, never a success
   goal_mode: region       # G_r of the next subtask; "point" for the Fig. 7 baseline
   reward:
     enabled: true         # R_MP on (the MP-aug arm); set false for the baseline
@@ -36,10 +40,6 @@ ppo:
   target_kl: 0.2          # MS-HAB
   net_arch: [256, 256]    # MS-HAB: 256-unit heads on a 256-D state encoding; no cameras here
   log_std_init: -0.5      # MS-HAB
-  log_std_init_groups:    # Navigate succeeds only with the arm at rest (robot_rest: 0.2 rad, torso 0.01 m):
-    arm: -2.5             # at std 0.6 the arm random-walks away and success is never seen (a PPO run
-    body: -2.5            # reached G_r in 162-359 of 500 steps, robot_rest in 3-5); std 0.08 here,
-    gripper: -2.5         # still learned; the base keeps 0.6
   ortho_init: true
 eval:
   every_steps: 50000

@@ -15,6 +15,10 @@ env:
   target: 0
   init: challenging
   reward_mode: normalized_dense
+  rules:
+    arm_control: stow     # the env servos torso and arm to rest, the policy drives the base (see
+                          # NavigateConfig.arm_control): with the arm in the action a 300 k-step PPO
+                          # reached G_r in 0.77 of eval steps but robot_rest in 0.03, never a success
   goal_mode: region       # G_r of the next subtask; "point" for the Fig. 7 baseline
   reward:
     enabled: true
