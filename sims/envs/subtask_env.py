@@ -285,11 +285,17 @@ class SubtaskEnv(ApartmentSceneEnv):
             if self.sub.held_object:
                 # upright with its origin at the TCP: the grasp the planner assumed
                 put(self.obj, env_idx, self.agent.tcp.pose.p[env_idx], torch.tensor([1.0, 0.0, 0.0, 0.0]))
-            self._cum_force[env_idx] = 0.0
-            self._step_force[env_idx] = 0.0
-            self._sub_start[env_idx] = 0
-            self.rules.reset(env_idx)
-            self._install_paths(env_idx, k)
+            self._begin_subtask(env_idx, k)
+
+    def _begin_subtask(self, env_idx: torch.Tensor, spawn_idx: torch.Tensor) -> None:
+        """Start the current subtask in envs ``env_idx`` from their present state: its step
+        count and cumulative force from zero, its rules' latches cleared, its reference paths
+        (those of ``spawn_idx``) installed. An episode reset and a chain's hand-off both end here."""
+        self._cum_force[env_idx] = 0.0
+        self._step_force[env_idx] = 0.0
+        self._sub_start[env_idx] = self._elapsed_steps[env_idx].to(self._sub_start)
+        self.rules.reset(env_idx)
+        self._install_paths(env_idx, spawn_idx)
 
     def _refresh_kinematics(self) -> None:
         """Link poses for joint positions just set (the gpu backend updates them only on request)."""

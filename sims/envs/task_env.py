@@ -258,13 +258,9 @@ class SequentialTaskEnv(SubtaskEnv):
         all_envs = torch.arange(self.num_envs, device=self.device)
         self._path_cache = {}
         self._spawn_index[:] = 0
-        self._sub_start[:] = self._elapsed_steps.to(self._sub_start.device)
-        self._cum_force[:] = 0.0
-        self._step_force[:] = 0.0
-        self.rules.reset(all_envs)
         if self.sub.type != "navigate":
             self._handoff_in_region = self.region.contains(self._base_pose()).to(self.device)
-        self._install_paths(all_envs, self._spawn_index)
+        self._begin_subtask(all_envs, self._spawn_index)
 
     def _live_subtask(self, index: int):
         """(subtask ``index`` with its target read from the live scene, the SimState read, its
