@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import subprocess
 import sys
 import time
@@ -307,51 +306,10 @@ def test_reference_path_storage_roundtrip_and_format(tmp_path, spec):
         ReferencePath.load(tmp_path / "old.npz")
 
 
-def _chromium() -> str:
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    assert exe, "chromium is missing: `make setup` installs it (tools/setup_chromium.sh)"
-    return exe
-
-
-def _screenshot(html: Path, shot: Path, profile: Path, tries: int = 2, timeout: float = 150.0) -> str:
-    """Screenshot ``html`` with headless chromium; return its stderr.
-
-    Chromium runs in its own session and profile, and a run that hangs (seen
-    once in six fresh-clone runs on a loaded 2-core machine) is killed with its child processes and
-    tried once more.
-    """
-    import os
-    import signal
-
-    cmd = [
-        _chromium(),
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--use-angle=swiftshader",
-        "--enable-unsafe-swiftshader",
-        "--enable-logging=stderr",
-        "--v=0",
-        "--virtual-time-budget=8000",
-        "--no-first-run",
-        f"--user-data-dir={profile}",
-        "--window-size=640,480",
-        f"--screenshot={shot}",
-        html.as_uri(),
-    ]
-    for _ in range(tries):
-        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
-        try:
-            _, err = p.communicate(timeout=timeout)
-            return err
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.communicate()
-    pytest.fail(f"headless chromium did not write a screenshot in {tries} tries of {timeout:g} s")
-
-
 def test_cli_plan_writes_stats_png_and_an_html_page_that_renders(tmp_path):
     import os
+
+    from mpahrl.apps.report import check_page
 
     env = {**os.environ, "MPAHRL_REGION_DIR": str(tmp_path / "regions"), "MPAHRL_SPAWN_DIR": str(tmp_path / "spawns")}
     out = tmp_path / "plan"
@@ -372,10 +330,9 @@ def test_cli_plan_writes_stats_png_and_an_html_page_that_renders(tmp_path):
     assert all(f.is_file() and f.stat().st_size > 1000 for f in files)
     html = next(f for f in files if f.suffix == ".html")
     shot = tmp_path / "shot.png"
-    stderr = _screenshot(html, shot, tmp_path / "chromium-profile")
-    console = [l for l in stderr.splitlines() if ":CONSOLE" in l and "GPU stall" not in l]
-    errors = [l for l in console if any(w in l for w in ("Uncaught", "Error", "error", "blocked", "Failed"))]
-    assert not errors, errors[:5]
+    page = check_page(html, screenshot=shot)  # Playwright: every step has a timeout, no hung browser
+    errors = [e for e in page["console_errors"] if "GPU stall" not in e]
+    assert not errors and not page["broken_media"], page
     from PIL import Image
 
     img = np.asarray(Image.open(shot).convert("RGB"))

@@ -67,9 +67,10 @@ def chromium_path() -> str:
     )
 
 
-def check_page(path: Path | str, wait_ms: int = 3000) -> dict:
+def check_page(path: Path | str, wait_ms: int = 3000, screenshot: Path | str | None = None) -> dict:
     """Open ``path`` in headless Chromium: console errors, and each image / video / iframe that
-    did not load. ``ok`` when there are none."""
+    did not load. ``ok`` when there are none. ``screenshot``: also write a PNG of the page
+    (WebGL renders in software, SwiftShader)."""
     try:
         from playwright.sync_api import sync_playwright
     except ImportError as e:
@@ -78,7 +79,10 @@ def check_page(path: Path | str, wait_ms: int = 3000) -> dict:
         ) from e
     errors: list[str] = []
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium_path(), args=["--no-sandbox"])
+        browser = p.chromium.launch(
+            executable_path=chromium_path(),
+            args=["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"],
+        )
         try:
             page = browser.new_page()
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
@@ -100,6 +104,8 @@ def check_page(path: Path | str, wait_ms: int = 3000) -> dict:
                 ]
                 for f in page.frames[1:]
             ]
+            if screenshot is not None:
+                page.screenshot(path=str(screenshot))
         finally:
             browser.close()
     broken = [src for kind in ("images", "videos", "frames") for src, ok in media[kind] if not ok]
