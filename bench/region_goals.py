@@ -14,9 +14,14 @@ within reach whose base is collision-free.
 * ``recall``: share of the truly feasible coarse poses (brute force or verified G_r) in G_r;
   ``recall_vs_bruteforce``: share of brute force's poses in G_r.
 
+``incremental_seconds``: the median time of ``update_region`` over random single-object
+changes (``--changes`` per target: one of the three objects nearest the target moved 3-10 cm
+along the floor, as an earlier subtask sets an object down a little off its plan), each checked
+against a full rebuild in the changed state (``incremental_equal``: every update equalled it).
+
 Last line: one JSON object (``seconds_per_target`` is the median over the targets).
 
-    .venv/bin/python bench/region_goals.py [--json] [--coarse-xy 0.2] [--coarse-yaw 30]
+    .venv/bin/python bench/region_goals.py [--json] [--coarse-xy 0.2] [--coarse-yaw 30] [--changes 3]
 """
 
 from __future__ import annotations
@@ -66,6 +71,42 @@ def brute_force(twin, target, poses, seed=0):
     return feas, n_ik
 
 
+def incremental_changes(twin, sub, region, cfg, n: int, rng) -> dict:
+    """Time ``update_region`` over ``n`` random single-object changes near the target, each
+    compared with a full rebuild; the objects are put back afterwards."""
+    from pydrake.math import RigidTransform
+
+    from mpahrl.region_goal.builder import build_region
+    from mpahrl.region_goal.incremental import body_spheres, update_region
+
+    t = np.asarray(sub.target.position)
+    objs = [n for n, tb in twin.entities.items() if tb.kind == "dynamic" and n not in sub.target.ignore_bodies]
+    near = sorted(objs, key=lambda o: np.linalg.norm(np.asarray(twin.object_pose(o).translation())[:2] - t[:2]))[:3]
+    times, affected, equal = [], [], True
+    for _ in range(n):
+        name = near[rng.integers(len(near))]
+        X0 = twin.object_pose(name)
+        before = body_spheres(twin, [name])
+        a, d = rng.uniform(0, 2 * math.pi), rng.uniform(0.03, 0.10)
+        twin.set_object_pose(
+            name, RigidTransform(X0.rotation(), X0.translation() + [d * math.cos(a), d * math.sin(a), 0])
+        )
+        after = body_spheres(twin, [name])
+        t0 = time.perf_counter()
+        upd = update_region(region, twin, sub.target, np.vstack([before, after]), cfg)
+        times.append(time.perf_counter() - t0)
+        affected.append(upd.meta["n_affected"])
+        full = build_region(twin, sub.target, cfg)
+        equal &= bool(np.array_equal(upd.mask, full.mask) and np.array_equal(upd.q, full.q))
+        twin.set_object_pose(name, X0)
+        build_region(twin, sub.target, cfg)  # the original state's prefilter grid, for the next change
+    return {
+        "incremental_runs_s": [round(x, 3) for x in times],
+        "incremental_affected_poses": affected,
+        "incremental_equal": equal,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
@@ -73,6 +114,7 @@ def main() -> None:
     ap.add_argument("--coarse-xy", type=float, default=0.2)
     ap.add_argument("--coarse-yaw", type=float, default=30.0)
     ap.add_argument("--no-bruteforce", action="store_true", help="time the builds only")
+    ap.add_argument("--changes", type=int, default=3, help="random single-object changes per target (incremental)")
     ap.add_argument(
         "--targets", nargs="+", default=None, help="subset of object_on_table bowl_in_open_drawer apple_in_open_fridge"
     )
@@ -154,11 +196,16 @@ def main() -> None:
         q0 = twin.spec.rest_qpos
         choice = select_ring_target(twin, sub.target, current_base=q0[:3], region=region)
         per[label]["n_ring_candidates_feasible"] = int(sum(c.feasible for c in choice.candidates))
+        inc = incremental_changes(twin, sub, region, cfg, args.changes, np.random.default_rng(0))
+        per[label].update(inc)
         print(f"{label}: {json.dumps(per[label])}", flush=True)
         reset_state(twin, L)
     env.close()
+    inc_s = [t for p in per.values() for t in p["incremental_runs_s"]]
     out = {
         "seconds_per_target": statistics.median(p["seconds"] for p in per.values()),
+        "incremental_seconds": statistics.median(inc_s) if inc_s else None,
+        "incremental_equal": all(p["incremental_equal"] for p in per.values()),
         "precision": min(p["precision"] for p in per.values()),
         "precision_vs_bruteforce": min(p["precision_vs_bruteforce"] for p in per.values()),
         "recall": min(p["recall"] for p in per.values()),

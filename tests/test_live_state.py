@@ -108,3 +108,33 @@ def test_sync_attaches_the_held_object_with_the_real_grasp(make_subtask_env):
     finally:
         u.ctx.twin.detach()
         env.close()
+
+
+def test_a_live_map_is_updated_from_a_kept_one_when_little_moved(make_subtask_env):
+    """The next live state of the same target, with one earlier object set down 3 cm off, gets
+    the kept map updated (not rebuilt), equal to a full build; the old state's map stays."""
+    from mpahrl.region_goal.builder import RegionBuildConfig, build_region
+    from sims.scenes.twin_sync import read_sim_state
+
+    cfg = RegionBuildConfig(res=0.1, n_yaw=18)
+    env = make_subtask_env("Place", task="tidy_house", target=1, reward={"enabled": False})
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        state = read_sim_state(u.scene_builder.movable_objects, u.scene_builder.articulations)
+        u.ctx.record_start_state(u.sub, state)
+        first = u.ctx.live_region(u.sub, cfg)
+        assert "updated_from" not in first.meta
+        moved = read_sim_state(u.scene_builder.movable_objects, u.scene_builder.articulations)
+        placed = next(s.object for s in u.ctx.task.subtasks if s.type == "place")
+        moved.object_poses[placed] = moved.object_poses[placed].copy()
+        moved.object_poses[placed][:2, 3] += (0.03, -0.02)
+        assert u.ctx.record_start_state(u.sub, moved)
+        upd = u.ctx.live_region(u.sub, cfg)
+        assert upd.meta.get("updated_from") == first.meta["scene_fingerprint"]
+        u.ctx.set_state(u.sub)
+        full = build_region(u.ctx.twin, u.sub.target.target, cfg)
+        assert np.array_equal(upd.mask, full.mask) and np.array_equal(upd.q, full.q)
+        assert u.ctx.live_region(u.sub, cfg) is upd  # kept under the new state's digest
+    finally:
+        env.close()

@@ -275,3 +275,60 @@ def test_builds_are_bit_identical_and_a_killed_build_resumes(tmp_path):
         ma, qa = _arrays(pa)
         mb, qb = _arrays(pb)
         assert np.array_equal(ma, mb) and np.array_equal(qa, qb), pa.name
+
+
+def test_an_incremental_update_equals_a_full_rebuild_on_random_changes(scene0):
+    """update_region re-proves only the poses near what moved (objects nudged, taken away, put
+    next to the target; a door turned) and gives exactly the full build of the new state;
+    a map of another target or config is refused."""
+    from pydrake.math import RigidTransform
+
+    from mpahrl.errors import ConfigurationError
+    from mpahrl.region_goal.builder import RegionBuildConfig
+    from mpahrl.region_goal.incremental import body_spheres, update_region
+    from sims.scenes.subtask_targets import apply_start_state, reset_state, subtask_targets
+    from sims.scenes.task_gen import load_embedded_task
+
+    env, twin, L = scene0
+    cfg = RegionBuildConfig(res=0.1, n_yaw=18)
+    sub = next(s for s in subtask_targets(twin, L, load_embedded_task(0, "tidy_house")) if s.type == "pick")
+    reset_state(twin, L)
+    apply_start_state(twin, sub)
+    region = build_region(twin, sub.target, cfg)
+    t = np.asarray(sub.target.position)
+    objs = [n for n, tb in twin.entities.items() if tb.kind == "dynamic" and n not in sub.target.ignore_bodies]
+    near = sorted(objs, key=lambda n: np.linalg.norm(np.asarray(twin.object_pose(n).translation())[:2] - t[:2]))
+    rng = np.random.default_rng(0)
+    moves = [
+        (near[0], lambda p: p + np.r_[rng.uniform(-0.04, 0.04, 2), 0.0]),  # nudged
+        (near[0], lambda p: p + np.r_[3.0, 3.0, 0.0]),  # taken away
+        (near[1], lambda p: t + np.r_[0.12, 0.0, 0.0]),  # put right beside the target
+    ]
+    arts = sorted(twin.articulations)
+    changed_any = 0
+    try:
+        for name, move in moves + [(arts[0], None)]:
+            before = body_spheres(twin, [name])
+            if move is None:  # an articulation turned half-way
+                j = twin.articulations[name]["joints"]
+                lo = np.array([d.position_lower_limits()[0] for _, d in j])
+                hi = np.array([d.position_upper_limits()[0] for _, d in j])
+                twin.set_articulation_qpos(name, lo + 0.5 * (hi - lo))
+            else:
+                twin.set_object_pose(name, RigidTransform(move(np.asarray(twin.object_pose(name).translation()))))
+            after = body_spheres(twin, [name])
+            upd = update_region(region, twin, sub.target, np.vstack([before, after]), cfg)
+            full = build_region(twin, sub.target, cfg)
+            assert np.array_equal(upd.mask, full.mask), name
+            np.testing.assert_array_equal(upd.q, full.q)
+            assert upd.meta["n_affected"] < upd.mask.size
+            changed_any += int(not np.array_equal(upd.mask, region.mask))
+            region = full
+        assert changed_any >= 2, "the changes must move some members in or out of G_r"
+        with pytest.raises(ConfigurationError, match="another RegionBuildConfig"):
+            update_region(region, twin, sub.target, np.zeros((0, 4)), RegionBuildConfig(res=0.2, n_yaw=18))
+        other = next(s for s in subtask_targets(twin, L, load_embedded_task(0, "set_table")) if s.type == "pick")
+        with pytest.raises(ConfigurationError, match="full build"):
+            update_region(region, twin, other.target, np.zeros((0, 4)), cfg)
+    finally:
+        reset_state(twin, L)

@@ -54,11 +54,11 @@ class ArmSpheres:
         return cls(np.asarray(li), np.asarray(cs), np.asarray(rs), tuple(geoms))
 
     def world_centers(
-        self, base_poses: np.ndarray, qa: np.ndarray, chain: ArmChain, base_height: float = 0.0
+        self, base_poses: np.ndarray, qa: np.ndarray, chain: ArmChain, base_height: float = 0.0, frames=None
     ) -> np.ndarray:
         """(N, S, 3) ball centres for base poses (N, 3: x, y, yaw; base_link at ``base_height``)
-        and arm configurations (N, 8)."""
-        P, R = chain.link_frames(qa)  # (N, 9, 3), (N, 9, 3, 3)
+        and arm configurations (N, 8); ``frames``: ``chain.link_frames(qa)`` when already known."""
+        P, R = frames if frames is not None else chain.link_frames(qa)  # (N, 9, 3), (N, 9, 3, 3)
         cb = P[:, self.link] + np.einsum("nsij,sj->nsi", R[:, self.link], self.center)  # base frame
         c, s = np.cos(base_poses[:, 2])[:, None], np.sin(base_poses[:, 2])[:, None]
         x = base_poses[:, 0:1] + c * cb[..., 0] - s * cb[..., 1]

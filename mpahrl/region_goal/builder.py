@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import time
 import weakref
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -92,6 +92,9 @@ class _Table:
     ok: np.ndarray  # (n_rho, n_beta, S)
     beta: np.ndarray  # (n_beta,)
     delta: np.ndarray  # (S,) bearing offset of each solution slot
+    slots: dict = field(default_factory=dict, repr=False)
+    """(beta index, slot) -> (canonical solutions with the closing roll, their link frames):
+    the same for every target the table serves, so computed once."""
 
 
 def _closing_roll(chain: ArmChain, q: np.ndarray, closing: str) -> np.ndarray:
@@ -232,23 +235,25 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
     )
 
 
-def build_region(
-    twin,
-    target: GraspTarget,
-    cfg: RegionBuildConfig = RegionBuildConfig(),
-    base_height: float = 0.0,
-    chain: ArmChain | None = None,
-) -> RegionGoal:
-    """G_r of ``target`` in the twin's current state (articulations, held object)."""
-    t0 = time.perf_counter()
-    chain = chain or ArmChain(twin.spec)
-    spec = twin.spec
-    grid = cfg.grid(target.position[:2])
-    z = float(target.position[2]) - base_height
-    tables = [build_table(chain, f, z, cfg) for f in target.families]
-    t_table = time.perf_counter() - t0
+@dataclass
+class _Slot:
+    """The poses from which one table slot (family table, beta, solution k) reaches the
+    target, before any geometry test: ``idx`` into the poses, the slot's canonical solutions
+    ``qc`` (n_rho, 8) with the closing roll applied and their link ``frames`` (P, R of
+    ``ArmChain.link_frames``), each pose's rho ``cell``, pan angle ``pan`` and ``dpan`` (the
+    turn from the canonical solution)."""
 
-    poses = grid.all_poses()
+    idx: np.ndarray
+    qc: np.ndarray
+    frames: tuple
+    cell: np.ndarray
+    pan: np.ndarray
+    dpan: np.ndarray
+
+
+def reach_slots(chain: ArmChain, tables: list, target: GraspTarget, poses: np.ndarray):
+    """Every table slot with the poses it reaches the target from: rho in range, pan within
+    limits, handle approach azimuth allowed (kinematics only: no geometry)."""
     ipan, iroll = chain.names.index(PAN), chain.names.index(ROLL)
     pan_lo, pan_hi = chain.lower[ipan], chain.upper[ipan]
     sx, sy = chain.pan_axis_xy()
@@ -257,22 +262,13 @@ def build_region(
     bx, by = c * dx + s * dy - sx, -s * dx + c * dy - sy  # target relative to the pan axis, base frame
     rho = np.hypot(bx, by)
     theta = np.arctan2(by, bx)
-
-    # the base cannot stand where its inscribed disc meets an obstacle (exact, conservative)
-    free_base = ~base_blocked(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
-    # candidate (pose, table entry) pairs: rho in range, pan within limits, approach allowed,
-    # and not proven in collision by the balls inside the arm links (see _BallTest)
-    balls = _BallTest(twin, chain, target, cfg, base_height) if cfg.collision_prefilter else None
-    cand_pose, cand_q = [], []
-    n_proven = 0  # candidate pairs dropped by the ball test
-    reachable = np.zeros(len(poses), dtype=bool)  # some table solution reaches the target from there
     for tab in tables:
         ir = np.rint((rho - tab.rho[0]) / (tab.rho[1] - tab.rho[0])).astype(np.int64)
         in_range = (ir >= 0) & (ir < len(tab.rho))
         irc = np.clip(ir, 0, len(tab.rho) - 1)
         for ib, beta in enumerate(tab.beta):
             for k in range(tab.ok.shape[2]):
-                okk = tab.ok[irc, ib, k] & in_range & free_base
+                okk = tab.ok[irc, ib, k] & in_range
                 pan = theta - tab.delta[k] + tab.q[irc, ib, k, ipan]
                 okk &= (pan >= pan_lo) & (pan <= pan_hi)
                 if tab.family.mode == "azimuth":
@@ -281,19 +277,72 @@ def build_region(
                 idx = np.flatnonzero(okk)
                 if idx.size == 0:
                     continue
-                reachable[idx] = True
-                qc = tab.q[:, ib, k].copy()  # canonical (pan of the table) solutions of every rho cell
-                qc[:, iroll] = wrap_angle(qc[:, iroll] + _closing_roll(chain, tab.q[:, ib, k], tab.family.closing))
-                if balls is not None:
-                    hit = balls.blocked(qc, irc[idx], pan[idx] - tab.q[irc[idx], ib, k, ipan], poses[idx])
-                    n_proven += int(hit.sum())
-                    idx = idx[~hit]
-                    if idx.size == 0:
-                        continue
-                qa = qc[irc[idx]]
-                qa[:, ipan] = pan[idx]
-                cand_pose.append(idx)
-                cand_q.append(qa)
+                if (ib, k) not in tab.slots:
+                    qc = tab.q[:, ib, k].copy()  # canonical (pan of the table) solutions of every rho cell
+                    qc[:, iroll] = wrap_angle(qc[:, iroll] + _closing_roll(chain, tab.q[:, ib, k], tab.family.closing))
+                    tab.slots[ib, k] = (qc, chain.link_frames(qc))
+                qc, frames = tab.slots[ib, k]
+                cell = irc[idx]
+                yield _Slot(idx, qc, frames, cell, pan[idx], pan[idx] - tab.q[cell, ib, k, ipan])
+
+
+@dataclass
+class _Solved:
+    """Per-pose results of the membership proof over some poses."""
+
+    mask: np.ndarray  # (n,) bool
+    q: dict  # pose index -> confirmed 15-D configuration
+    reachable: np.ndarray  # (n,) bool: some table solution reaches the target from a free base
+    n_proven: int
+    n_checked: int
+    grid: object = None  # the prefilter's ObstacleDistanceGrid (None: no prefilter)
+
+
+def tables_for(chain: ArmChain, target: GraspTarget, cfg: RegionBuildConfig, base_height: float) -> list:
+    z = float(target.position[2]) - base_height
+    return [build_table(chain, f, z, cfg) for f in target.families]
+
+
+def solve_poses(
+    twin,
+    target: GraspTarget,
+    cfg: RegionBuildConfig,
+    base_height: float,
+    chain: ArmChain,
+    poses: np.ndarray,
+    grid=None,
+) -> _Solved:
+    """Membership of each base pose in ``poses`` in the twin's current state. Each pose's
+    result depends on that pose alone, so any subset of a grid gives the full build's answer
+    for those poses (what the incremental update relies on). ``grid``: the prefilter's
+    distance grid of this state when the caller has it (else it is built)."""
+    spec = twin.spec
+    tables = tables_for(chain, target, cfg, base_height)
+    ipan = chain.names.index(PAN)
+    # the base cannot stand where its inscribed disc meets an obstacle (exact, conservative)
+    free_base = ~base_blocked(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
+    # candidate (pose, table entry) pairs: reachable from a free base and not proven in
+    # collision by the balls inside the arm links (see _BallTest)
+    balls = _BallTest(twin, chain, target, cfg, base_height, grid) if cfg.collision_prefilter else None
+    cand_pose, cand_q = [], []
+    n_proven = 0  # candidate pairs dropped by the ball test
+    reachable = np.zeros(len(poses), dtype=bool)
+    for sl in reach_slots(chain, tables, target, poses):
+        keep = free_base[sl.idx]
+        idx, cell, pan, dpan = sl.idx[keep], sl.cell[keep], sl.pan[keep], sl.dpan[keep]
+        if idx.size == 0:
+            continue
+        reachable[idx] = True
+        if balls is not None:
+            hit = balls.blocked(sl.qc, cell, dpan, poses[idx], sl.frames)
+            n_proven += int(hit.sum())
+            idx, cell, pan = idx[~hit], cell[~hit], pan[~hit]
+            if idx.size == 0:
+                continue
+        qa = sl.qc[cell].copy()
+        qa[:, ipan] = pan
+        cand_pose.append(idx)
+        cand_q.append(qa)
     mask = np.zeros(len(poses), dtype=bool)
     q_members: dict[int, np.ndarray] = {}
     n_checked = 0
@@ -334,50 +383,108 @@ def build_region(
                     continue
                 mask[pi] = True
                 q_members[pi] = q
-    members = np.flatnonzero(mask)
+    return _Solved(mask, q_members, reachable, n_proven, n_checked, balls.grid if balls is not None else None)
+
+
+def target_record(target: GraspTarget) -> dict:
+    """The target as a region map stores it (and an update compares it)."""
+    return {
+        "name": target.name,
+        "kind": target.kind,
+        "position": list(target.position),
+        "families": [asdict(f) for f in target.families],
+        "ignore_bodies": list(target.ignore_bodies),
+    }
+
+
+def build_region(
+    twin,
+    target: GraspTarget,
+    cfg: RegionBuildConfig = RegionBuildConfig(),
+    base_height: float = 0.0,
+    chain: ArmChain | None = None,
+) -> RegionGoal:
+    """G_r of ``target`` in the twin's current state (articulations, held object)."""
+    t0 = time.perf_counter()
+    chain = chain or ArmChain(twin.spec)
+    spec = twin.spec
+    grid = cfg.grid(target.position[:2])
+    z = float(target.position[2]) - base_height
+    tables_for(chain, target, cfg, base_height)
+    t_table = time.perf_counter() - t0
+    res = solve_poses(twin, target, cfg, base_height, chain, grid.all_poses())
+    fingerprint = twin.scene_fingerprint()
+    keep_prefilter_grid(twin, fingerprint, target, cfg, res.grid)
+    members = np.flatnonzero(res.mask)
     q_arr = (
-        np.stack([q_members[i] for i in members]).astype(np.float32)
-        if len(members)
-        else np.zeros((0, spec.nq), np.float32)
+        np.stack([res.q[i] for i in members]).astype(np.float32) if len(members) else np.zeros((0, spec.nq), np.float32)
     )
     reason = ""
     if not len(members):
-        if not reachable.any():
+        if not res.reachable.any():
             reason = (
                 f"target {target.name} at {np.round(target.p, 3).tolist()} is out of the arm's reach from every base "
                 f"pose in the {2 * cfg.half_size:.0f} m window (no IK solution at height {z:.2f} m)"
             )
         else:
             reason = (
-                f"target {target.name}: all {int(reachable.sum())} kinematically reachable base poses are in collision "
-                f"({n_proven} arm configurations proven colliding by the link balls, {n_checked} checked by Drake; "
-                "target inside or behind an obstacle?)"
+                f"target {target.name}: all {int(res.reachable.sum())} kinematically reachable base poses are in "
+                f"collision ({res.n_proven} arm configurations proven colliding by the link balls, {res.n_checked} "
+                "checked by Drake; target inside or behind an obstacle?)"
             )
     meta = {
         "seconds": {"table": t_table, "total": time.perf_counter() - t0},
-        "n_candidates": int(reachable.sum()),
-        "n_drake_checks": n_checked,
-        "n_proven_colliding": n_proven,
+        "n_candidates": int(res.reachable.sum()),
+        "n_drake_checks": res.n_checked,
+        "n_proven_colliding": res.n_proven,
         "config": asdict(cfg),
+        "scene_fingerprint": fingerprint,
     }
     return RegionGoal(
-        grid,
-        mask.reshape(grid.n_xy, grid.n_xy, grid.n_yaw),
-        q_arr,
-        {
-            "name": target.name,
-            "kind": target.kind,
-            "position": list(target.position),
-            "families": [asdict(f) for f in target.families],
-            "ignore_bodies": list(target.ignore_bodies),
-        },
-        reason,
-        meta,
+        grid, res.mask.reshape(grid.n_xy, grid.n_xy, grid.n_yaw), q_arr, target_record(target), reason, meta
     )
 
 
 _SPHERES: "weakref.WeakKeyDictionary[object, ArmSpheres]" = weakref.WeakKeyDictionary()
 """Balls per scene twin (they carry that twin's Drake geometry ids, so they are never shared)."""
+
+
+def arm_spheres(twin, chain: ArmChain) -> ArmSpheres:
+    if twin not in _SPHERES:
+        _SPHERES[twin] = ArmSpheres.from_twin(twin, chain)
+    return _SPHERES[twin]
+
+
+PREFILTER_GRIDS_KEPT = 2
+"""Prefilter distance grids kept per twin (~30 MB each at the default resolution) for
+incremental updates of the maps built with them."""
+_GRIDS: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
+
+
+def _grid_key(twin, fingerprint: str, target: GraspTarget, cfg: RegionBuildConfig) -> tuple:
+    return (
+        fingerprint,
+        twin.attached[0] if twin.attached else None,
+        tuple(np.round(target.position[:2], 6)),
+        cfg.rho_max,
+        cfg.prefilter_res,
+        tuple(target.ignore_bodies),
+    )
+
+
+def keep_prefilter_grid(twin, fingerprint: str, target: GraspTarget, cfg: RegionBuildConfig, grid) -> None:
+    if grid is None:
+        return
+    per = _GRIDS.setdefault(twin, {})
+    per[_grid_key(twin, fingerprint, target, cfg)] = grid
+    while len(per) > PREFILTER_GRIDS_KEPT:
+        del per[next(iter(per))]
+
+
+def prefilter_grid(twin, fingerprint: str, target: GraspTarget, cfg: RegionBuildConfig):
+    """The prefilter grid a map of ``target`` was built with in the state ``fingerprint``
+    (None when it is no longer kept)."""
+    return _GRIDS.get(twin, {}).get(_grid_key(twin, fingerprint, target, cfg))
 
 
 class _BallTest:
@@ -391,11 +498,11 @@ class _BallTest:
     Drake queries are spent on candidates that can succeed.
     """
 
-    def __init__(self, twin, chain: ArmChain, target: GraspTarget, cfg: RegionBuildConfig, base_height: float) -> None:
-        if twin not in _SPHERES:
-            _SPHERES[twin] = ArmSpheres.from_twin(twin, chain)
-        self.spheres, self.chain, self.base_height = _SPHERES[twin], chain, base_height
-        self.grid = ObstacleDistanceGrid.from_twin(
+    def __init__(
+        self, twin, chain: ArmChain, target: GraspTarget, cfg: RegionBuildConfig, base_height: float, grid=None
+    ) -> None:
+        self.spheres, self.chain, self.base_height = arm_spheres(twin, chain), chain, base_height
+        self.grid = grid or ObstacleDistanceGrid.from_twin(
             twin,
             target.position[:2],
             cfg.rho_max + 0.5,
@@ -405,10 +512,12 @@ class _BallTest:
         )
         self.pan_xy = chain.pan_axis_xy()
 
-    def blocked(self, q_canon: np.ndarray, cell: np.ndarray, dpan: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    def blocked(
+        self, q_canon: np.ndarray, cell: np.ndarray, dpan: np.ndarray, poses: np.ndarray, frames=None
+    ) -> np.ndarray:
         """(n,) True where candidate i (table cell ``cell[i]`` of a slot whose canonical
         solutions are ``q_canon``, turned by ``dpan[i]`` at base pose ``poses[i]``) certainly collides."""
-        C0 = self.spheres.world_centers(np.zeros((len(q_canon), 3)), q_canon, self.chain, self.base_height)
+        C0 = self.spheres.world_centers(np.zeros((len(q_canon), 3)), q_canon, self.chain, self.base_height, frames)
         px, py = self.pan_xy
         C0[..., 0] -= np.where(self.spheres.link >= 1, px, 0.0)  # arm balls relative to the pan axis
         C0[..., 1] -= np.where(self.spheres.link >= 1, py, 0.0)

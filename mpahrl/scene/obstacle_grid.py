@@ -45,34 +45,46 @@ class ObstacleDistanceGrid:
         n = np.array(
             [int(math.ceil(2 * half_xy / res)) + 1] * 2 + [int(math.ceil((z_range[1] - z_range[0]) / res)) + 1]
         )
-        occ = np.zeros(tuple(n), dtype=bool)
-        insp = twin.scene_graph.model_inspector()
-        qo = twin.query_object()
-        skip = {g for b in exclude_bodies for g in twin.entities[b].geometries}
-        robot_geometries = list(robot_geometries)
-        for g in twin.scene_geometries():
-            if g in skip or any(insp.CollisionFiltered(g, r) for r in robot_geometries):
-                continue
-            X = qo.GetPoseInWorld(g)
-            inside = _inside_fn(insp.GetShape(g))
-            if inside is None:
-                continue
-            R, t = X.rotation().matrix(), X.translation()
-            lo, hi = _world_aabb(insp.GetShape(g), R, t)
-            i0 = np.maximum(np.floor((lo - origin) / res).astype(int), 0)
-            i1 = np.minimum(np.ceil((hi - origin) / res).astype(int) + 1, n)
-            if np.any(i1 <= i0):
-                continue
-            axes = [origin[k] + res * np.arange(i0[k], i1[k]) for k in range(3)]
-            P = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-            local = (P - t) @ R  # world -> geometry frame
-            block = occ[i0[0] : i1[0], i0[1] : i1[1], i0[2] : i1[2]]
-            block |= inside(local).reshape(block.shape)
+        occ = _occupancy(twin, origin, res, np.zeros(3, int), n, exclude_bodies, robot_geometries)
         if occ.any():
             edt = distance_transform_edt(~occ, sampling=res).astype(np.float32)
         else:
             edt = np.full(occ.shape, np.inf, dtype=np.float32)
         return cls(origin, float(res), edt)
+
+    def updated(
+        self, twin, changed: np.ndarray, cap: float, exclude_bodies: tuple[str, ...] = (), robot_geometries=()
+    ) -> "ObstacleDistanceGrid":
+        """The grid for the twin's current state, where only geometry inside the spheres
+        ``changed`` (K, 4: x, y, z, r; what moved, where it was and where it is) differs from
+        the state this grid was built in; distances are capped at ``cap``.
+
+        A capped distance depends only on the obstacles within ``cap``, so only voxels within
+        ``cap`` of a changed sphere are recomputed (from the occupancy within ``2 cap``). A test
+        "bound < r" with r <= cap gives the same answers on the capped grid as on a fresh one."""
+        from scipy.ndimage import distance_transform_edt
+
+        n = np.array(self.edt.shape)
+        edt = np.minimum(self.edt, np.float32(cap))
+        pad = int(math.ceil(cap / self.res)) + 1
+        for x, y, z, r in np.asarray(changed, dtype=np.float64).reshape(-1, 4):
+            lo = np.floor((np.array([x, y, z]) - r - self.origin) / self.res).astype(int) - pad
+            hi = np.ceil((np.array([x, y, z]) + r - self.origin) / self.res).astype(int) + pad + 1
+            w0, w1 = np.maximum(lo, 0), np.minimum(hi, n)  # recomputed voxels
+            if np.any(w1 <= w0):
+                continue
+            c0, c1 = np.maximum(lo - pad, 0), np.minimum(hi + pad, n)  # their context
+            occ = _occupancy(twin, self.origin, self.res, c0, c1, exclude_bodies, robot_geometries)
+            local = (
+                distance_transform_edt(~occ, sampling=self.res).astype(np.float32)
+                if occ.any()
+                else np.full(occ.shape, np.inf, np.float32)
+            )
+            a, b = w0 - c0, w1 - c0
+            edt[w0[0] : w1[0], w0[1] : w1[1], w0[2] : w1[2]] = np.minimum(
+                local[a[0] : b[0], a[1] : b[1], a[2] : b[2]], np.float32(cap)
+            )
+        return ObstacleDistanceGrid(self.origin.copy(), self.res, edt)
 
     def distance_upper_bound(self, points: np.ndarray) -> np.ndarray:
         """(N,) upper bounds on the distance from ``points`` (N, 3) to the obstacles (inf outside the grid)."""
@@ -95,6 +107,38 @@ class ObstacleDistanceGrid:
 
 
 _EPS = 1e-9
+
+
+def _occupancy(twin, origin, res: float, i0, i1, exclude_bodies, robot_geometries) -> np.ndarray:
+    """Obstacle points among the voxel centres [i0, i1) of the grid at ``origin`` / ``res``:
+    the twin's scene geometries (current state) except ``exclude_bodies`` and those filtered
+    against every one of ``robot_geometries``."""
+    i0, i1 = np.asarray(i0, int), np.asarray(i1, int)
+    occ = np.zeros(tuple(i1 - i0), dtype=bool)
+    insp = twin.scene_graph.model_inspector()
+    qo = twin.query_object()
+    skip = {g for b in exclude_bodies for g in twin.entities[b].geometries}
+    robot_geometries = list(robot_geometries)
+    for g in twin.scene_geometries():
+        if g in skip or any(insp.CollisionFiltered(g, r) for r in robot_geometries):
+            continue
+        inside = _inside_fn(insp.GetShape(g))
+        if inside is None:
+            continue
+        X = qo.GetPoseInWorld(g)
+        R, t = X.rotation().matrix(), X.translation()
+        lo, hi = _world_aabb(insp.GetShape(g), R, t)
+        j0 = np.maximum(np.floor((lo - origin) / res).astype(int), i0)
+        j1 = np.minimum(np.ceil((hi - origin) / res).astype(int) + 1, i1)
+        if np.any(j1 <= j0):
+            continue
+        axes = [origin[k] + res * np.arange(j0[k], j1[k]) for k in range(3)]
+        P = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        local = (P - t) @ R  # world -> geometry frame
+        a, b = j0 - i0, j1 - i0
+        block = occ[a[0] : b[0], a[1] : b[1], a[2] : b[2]]
+        block |= inside(local).reshape(block.shape)
+    return occ
 
 
 def _inside_fn(shape):

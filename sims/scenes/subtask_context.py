@@ -163,17 +163,44 @@ class SubtaskContext:
     def live_region(self, sub: ResolvedSubtask, cfg=None):
         """G_r of ``sub`` built in memory for its recorded live start state (a chain's hand-off:
         such states are one-off, so their maps are not written to the cache folder); reused
-        while the state's digest and the target are the same (the last LIVE_REGIONS_KEPT)."""
+        while the state's digest, the target and the build config are the same (the last
+        LIVE_REGIONS_KEPT). A kept map of the same target in a state that differs in at most
+        LIVE_UPDATE_MAX_CHANGED bodies (the next episode's Place, with the earlier objects set
+        down a little elsewhere) is updated incrementally instead of rebuilt."""
+        from dataclasses import asdict
+
         from mpahrl.region_goal.builder import RegionBuildConfig, build_region
 
+        cfg = cfg or RegionBuildConfig()
         live = self._live.get(sub.index)
-        key = (sub.target.index, live.digest() if live is not None else None, sub.target.target)
+        key = (sub.target.index, live.digest() if live is not None else None, sub.target.target, repr(asdict(cfg)))
         if key not in self._live_regions:
             self.set_state(sub)
+            region = self._updated_live_region(sub, live, key, cfg) if live is not None else None
+            if region is None:
+                region = build_region(self.twin, sub.target.target, cfg)
             while len(self._live_regions) >= LIVE_REGIONS_KEPT:  # the oldest goes
                 del self._live_regions[next(iter(self._live_regions))]
-            self._live_regions[key] = build_region(self.twin, sub.target.target, cfg or RegionBuildConfig())
-        return self._live_regions[key]
+            self._live_regions[key] = (live, region)
+        return self._live_regions[key][1]
+
+    def _updated_live_region(self, sub: ResolvedSubtask, live, key, cfg):
+        """A kept map of ``sub``'s target updated to ``live`` (the twin is in it), or None."""
+        from mpahrl.region_goal.incremental import body_spheres, update_region
+        from sims.scenes.twin_sync import changed_bodies
+
+        for (idx, _, target, cfg_key), (state, region) in reversed(self._live_regions.items()):
+            if (idx, target, cfg_key) != (key[0], key[2], key[3]) or state is None:
+                continue
+            names = changed_bodies(state, live)
+            if not names or len(names) > LIVE_UPDATE_MAX_CHANGED or not all(_in_both(n, state, live) for n in names):
+                continue
+            after = body_spheres(self.twin, names)
+            _apply_bodies(self.twin, state, names)  # where they were, for their old spheres
+            before = body_spheres(self.twin, names)
+            self.set_state(sub)  # back exactly as a full build would see it
+            return update_region(region, self.twin, sub.target.target, np.vstack([before, after]), cfg)
+        return None
 
     def start_config(self, sub: ResolvedSubtask):
         """(15-D start configuration with the base at 0, X_GO of the held object). X_GO None:
@@ -308,6 +335,28 @@ class SubtaskContext:
 
 LIVE_REGIONS_KEPT = 8
 """Live-state maps kept in memory (a retry or the next episode may meet the same state)."""
+LIVE_UPDATE_MAX_CHANGED = 3
+"""Most bodies (objects, articulations) that may differ for a kept map to be updated rather
+than rebuilt: beyond that most of the map is near something that moved."""
+
+
+def _in_both(name: str, a, b) -> bool:
+    return all(name in s.object_poses or name in s.articulation_qpos for s in (a, b))
+
+
+def _apply_bodies(twin, state, names) -> None:
+    """Put the bodies ``names`` of the twin as ``state`` has them."""
+    from sims.scenes.twin_sync import SimState, apply_to_twin
+
+    apply_to_twin(
+        twin,
+        SimState(
+            {n: X for n, X in state.object_poses.items() if n in names},
+            {n: q for n, q in state.articulation_qpos.items() if n in names},
+        ),
+    )
+
+
 NAV_SPAWN_RADIUS = (1.5, 3.5)
 ORBIT_MARGIN = 0.04
 """m of clearance beyond the base disc along a door orbit (see goal_configurations)."""

@@ -39,6 +39,21 @@ class SimState:
         return h.hexdigest()[:16]
 
 
+def changed_bodies(a: SimState, b: SimState, tol: float = 1e-4) -> list[str]:
+    """Objects and articulations whose pose / joint positions differ between ``a`` and ``b``
+    (beyond ``tol``, m or rad; an object in only one of them counts)."""
+    out = []
+    for name in sorted(set(a.object_poses) | set(b.object_poses)):
+        Xa, Xb = a.object_poses.get(name), b.object_poses.get(name)
+        if Xa is None or Xb is None or np.abs(Xa[:3] - Xb[:3]).max() > tol:
+            out.append(name)
+    for name in sorted(set(a.articulation_qpos) | set(b.articulation_qpos)):
+        qa, qb = a.articulation_qpos.get(name), b.articulation_qpos.get(name)
+        if qa is None or qb is None or np.abs(qa - qb).max() > tol:
+            out.append(name)
+    return out
+
+
 def _pose_matrix(pose, i: int) -> np.ndarray:
     return pose.to_transformation_matrix()[i].cpu().numpy().astype(np.float64)
 

@@ -1,0 +1,272 @@
+"""Update a stored G_r for a changed scene instead of rebuilding it.
+
+A pose's membership depends only on that pose's candidate configurations (see
+``builder.solve_poses``) and, through the geometry tests, on the scene around them. When a few
+bodies move (an object placed by an earlier subtask, a door turned), only poses with a
+candidate configuration that comes near a changed body, where it was or where it is now, can
+change. ``update_region`` finds them with spheres that *cover* every robot collision geometry
+(:class:`RobotCover`) against spheres covering the changed bodies, re-proves just those poses
+and keeps the rest: the result equals a full rebuild in the new state (tested on random
+changes).
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from mpahrl.errors import ConfigurationError
+from mpahrl.ik.arm_kinematics import ArmChain
+from mpahrl.ik.targets import GraspTarget
+from mpahrl.region_goal.builder import (
+    RegionBuildConfig,
+    arm_spheres,
+    keep_prefilter_grid,
+    prefilter_grid,
+    reach_slots,
+    solve_poses,
+    tables_for,
+    target_record,
+)
+from mpahrl.region_goal.region import RegionGoal
+from mpahrl.robot.fetch_spec import BASE_JOINTS, FINGER_JOINTS, TCP_LINK
+
+PAN_JOINT = "shoulder_pan_joint"
+
+NEAR_MARGIN = 0.005
+"""m added to every sphere-sphere test. Every geometry test of the builder depends only on
+scene geometry that touches the robot's own geometry: Drake's collision queries, the base disc
+(inside the base) and the prefilter (a ball inside a link proven to meet an obstacle point
+within its radius), so touching covers is the exact condition; the margin is numerical slack."""
+
+
+def shape_bounding_sphere(shape) -> tuple[np.ndarray, float]:
+    """(centre in the geometry frame, radius) of a sphere containing a Drake shape."""
+    kind = type(shape).__name__
+    if kind == "Sphere":
+        return np.zeros(3), float(shape.radius())
+    if kind == "Box":
+        return np.zeros(3), float(0.5 * np.linalg.norm([shape.width(), shape.depth(), shape.height()]))
+    if kind == "Cylinder":
+        return np.zeros(3), float(np.hypot(shape.radius(), 0.5 * shape.length()))
+    if kind == "Capsule":
+        return np.zeros(3), float(shape.radius() + 0.5 * shape.length())
+    if kind == "Ellipsoid":
+        return np.zeros(3), float(max(shape.a(), shape.b(), shape.c()))
+    if kind in ("Convex", "Mesh"):
+        hull = shape.GetConvexHull()
+        V = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
+        c = 0.5 * (V.min(axis=0) + V.max(axis=0))
+        return c, float(np.linalg.norm(V - c, axis=1).max())
+    raise ConfigurationError(f"no bounding sphere for a Drake {kind}; add it to shape_bounding_sphere")
+
+
+def body_spheres(twin, names) -> np.ndarray:
+    """(K, 4) world spheres (x, y, z, r) covering every collision geometry of the twin's
+    entities ``names`` (movable objects, articulation links) in its current state; an
+    articulation name stands for all its links."""
+    qo, insp = twin.query_object(), twin.scene_graph.model_inspector()
+    rows = []
+    for name in names:
+        if name in twin.articulations:
+            inst = twin.articulations[name]["instance"]
+            ents = [twin.plant.get_body(b).name() for b in twin.plant.GetBodyIndices(inst)]
+        else:
+            ents = [name]
+        for e in ents:
+            if e not in twin.entities:
+                raise ConfigurationError(f"unknown scene body {e!r}: not an object or articulation of the twin")
+            for g in twin.entities[e].geometries:
+                c, r = shape_bounding_sphere(insp.GetShape(g))
+                rows.append((*(qo.GetPoseInWorld(g) @ c), r))
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 4)
+
+
+@dataclass
+class RobotCover:
+    """One sphere around each robot collision geometry, fixed in the frame of the arm-chain
+    link it moves with (``link`` k of ``ArmChain.link_frames``, -1 for the base), with the
+    head at rest and the fingers at the builder's opening (the configurations G_r checks)."""
+
+    link: np.ndarray  # (S,)
+    center: np.ndarray  # (S, 3) in the link frame (base frame for -1)
+    radius: np.ndarray  # (S,)
+
+    @classmethod
+    def from_twin(cls, twin, chain: ArmChain, finger_opening: float) -> "RobotCover":
+        spec, plant = twin.spec, twin.plant
+        q = spec.rest_qpos.copy()
+        q[spec.indices(BASE_JOINTS)] = 0.0
+        q[spec.indices(FINGER_JOINTS)] = finger_opening
+        saved = plant.GetPositions(twin.plant_context, twin.robot).copy()
+        twin.set_robot_q(q, validate=False)
+        try:
+            links = [spec.joints[j.name].child for j in chain.moving] + [TCP_LINK]
+            parent = {j.child: j.parent for j in spec.joints.values()}
+            P, R = chain.link_frames(q[chain.index_in_q][None])
+            X_WT = plant.EvalBodyPoseInWorld(twin.plant_context, twin._robot_bodies[TCP_LINK])
+            if np.linalg.norm(X_WT.translation() - P[0, -1]) > 1e-4:
+                raise ConfigurationError(
+                    "RobotCover: the arm chain's gripper_link is not where Drake puts it with the base at the "
+                    "origin (a robot root offset in the twin?); the cover would be unsound"
+                )
+            qo, insp = twin.query_object(), twin.scene_graph.model_inspector()
+            rows = []
+            for bname, body in twin._robot_bodies.items():
+                geoms = plant.GetCollisionGeometriesForBody(body)
+                if not geoms:
+                    continue
+                k, b = -1, bname
+                while b in parent:  # up the tree to the chain link it is rigid with (base: -1)
+                    if b in links:
+                        k = links.index(b)
+                        break
+                    b = parent[b]
+                for g in geoms:
+                    c, r = shape_bounding_sphere(insp.GetShape(g))
+                    w = qo.GetPoseInWorld(g) @ c  # base at the origin: world = base frame
+                    local = w if k < 0 else R[0, k].T @ (w - P[0, k])
+                    rows.append((k, *local, r))
+        finally:
+            plant.SetPositions(twin.plant_context, twin.robot, saved)
+        a = np.asarray(rows, dtype=np.float64)
+        return cls(a[:, 0].astype(np.int64), a[:, 1:4], a[:, 4])
+
+    def reach(self, chain: ArmChain) -> float:
+        """A bound (m) on the horizontal distance of any covered point from the base origin
+        over every arm configuration (triangle inequality along the chain), to skip far poses."""
+        names = [j.name for j in chain.joints]
+        after_pan = chain.joints[names.index(PAN_JOINT) + 1 :]
+        arm = float(np.linalg.norm(chain.pan_axis_xy())) + sum(
+            float(np.linalg.norm(j.origin[:3, 3])) for j in after_pan
+        )
+        base = self.link < 0
+        own = np.linalg.norm(self.center, axis=1) + self.radius
+        return max(float(own[base].max(initial=0.0)), arm + float(own[self.link >= 1].max(initial=0.0)))
+
+    def near(self, qc, cell, dpan, poses, spheres, chain: ArmChain, base_height: float, frames=None) -> np.ndarray:
+        """(n,) True where the robot at candidate i (canonical solutions ``qc`` turned by
+        ``dpan[i]`` about the pan axis, rho cell ``cell[i]``, base pose ``poses[i]``) comes
+        within NEAR_MARGIN of one of ``spheres`` (K, 4)."""
+        P, R = frames if frames is not None else chain.link_frames(qc)  # (n_rho, 9, 3), (n_rho, 9, 3, 3)
+        arm = self.link >= 0
+        C0 = np.broadcast_to(self.center, (len(qc), *self.center.shape)).copy()
+        C0[:, arm] = P[:, self.link[arm]] + np.einsum("nsij,sj->nsi", R[:, self.link[arm]], self.center[arm])
+        px, py = chain.pan_axis_xy()
+        turned = self.link >= 1  # every link after the pan joint turns with it
+        C0[:, turned, 0] -= px
+        C0[:, turned, 1] -= py
+        C = C0[cell]  # (n, S, 3)
+        c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+        phi = (poses[:, 2] + dpan)[:, None]
+        cp, sp = np.cos(phi), np.sin(phi)
+        tx, ty = poses[:, 0:1] + c * px - s * py, poses[:, 1:2] + s * px + c * py
+        ox = np.where(turned, tx, poses[:, 0:1])
+        oy = np.where(turned, ty, poses[:, 1:2])
+        cc, ss = np.where(turned, cp, c), np.where(turned, sp, s)
+        W = np.stack(
+            [ox + cc * C[..., 0] - ss * C[..., 1], oy + ss * C[..., 0] + cc * C[..., 1], C[..., 2] + base_height], -1
+        )
+        d = np.linalg.norm(W[:, :, None, :] - spheres[None, None, :, :3], axis=-1)  # (n, S, K)
+        return np.any(d < self.radius[None, :, None] + spheres[None, None, :, 3] + NEAR_MARGIN, axis=(1, 2))
+
+
+_COVERS: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
+
+
+def robot_cover(twin, chain: ArmChain, finger_opening: float) -> RobotCover:
+    per = _COVERS.setdefault(twin, {})
+    if finger_opening not in per:
+        per[finger_opening] = RobotCover.from_twin(twin, chain, finger_opening)
+    return per[finger_opening]
+
+
+def affected_poses(
+    twin, target: GraspTarget, cfg: RegionBuildConfig, spheres: np.ndarray, base_height: float = 0.0, chain=None
+) -> np.ndarray:
+    """(n_poses,) True for the grid poses whose membership may depend on geometry inside
+    ``spheres`` (K, 4): some kinematic candidate comes near it."""
+    chain = chain or ArmChain(twin.spec)
+    poses = cfg.grid(target.position[:2]).all_poses()
+    out = np.zeros(len(poses), dtype=bool)
+    if len(spheres) == 0:
+        return out
+    cover = robot_cover(twin, chain, cfg.finger_opening)
+    gap = np.min(np.linalg.norm(poses[:, None, :2] - spheres[None, :, :2], axis=-1) - spheres[None, :, 3], axis=1)
+    close = gap < cover.reach(chain) + NEAR_MARGIN  # farther poses cannot touch any sphere
+    if not close.any():
+        return out
+    idx_close = np.flatnonzero(close)
+    sub = poses[idx_close]
+    tables = tables_for(chain, target, cfg, base_height)
+    hit = np.zeros(len(sub), dtype=bool)
+    for sl in reach_slots(chain, tables, target, sub):
+        todo = ~hit[sl.idx]
+        if not todo.any():
+            continue
+        i = sl.idx[todo]
+        hit[i] |= cover.near(sl.qc, sl.cell[todo], sl.dpan[todo], sub[i], spheres, chain, base_height, sl.frames)
+    out[idx_close[hit]] = True
+    return out
+
+
+def update_region(
+    old: RegionGoal,
+    twin,
+    target: GraspTarget,
+    changed: np.ndarray,
+    cfg: RegionBuildConfig = RegionBuildConfig(),
+    base_height: float = 0.0,
+    chain: ArmChain | None = None,
+) -> RegionGoal:
+    """G_r of ``target`` in the twin's current state, from ``old`` (built for the same target
+    and config in a state that differs only inside ``changed``: spheres (K, 4) covering the
+    moved bodies where they were and where they are now, e.g. ``body_spheres`` before and
+    after). Equals ``build_region`` in the current state."""
+    t0 = time.perf_counter()
+    if old.meta.get("config") != asdict(cfg):
+        raise ConfigurationError("update_region: the stored map was built with another RegionBuildConfig; rebuild it")
+    if old.target != target_record(target):
+        raise ConfigurationError(
+            f"update_region: the stored map is for target {old.target.get('name')!r} at {old.target.get('position')}, "
+            f"not {target.name!r} at {list(target.position)}; a moved target needs a full build"
+        )
+    chain = chain or ArmChain(twin.spec)
+    grid = old.grid
+    affected = affected_poses(
+        twin, target, cfg, np.asarray(changed, dtype=np.float64).reshape(-1, 4), base_height, chain
+    )
+    idx = np.flatnonzero(affected)
+    changed = np.asarray(changed, dtype=np.float64).reshape(-1, 4)
+    fingerprint = twin.scene_fingerprint()
+    pre = None
+    if cfg.collision_prefilter:  # the old state's grid, updated where the bodies moved (else built anew)
+        old_grid = prefilter_grid(twin, old.meta.get("scene_fingerprint", ""), target, cfg)
+        if old_grid is not None:
+            balls = arm_spheres(twin, chain)
+            cap = float(balls.radius.max()) + 2 * cfg.prefilter_res
+            pre = old_grid.updated(twin, changed, cap, target.ignore_bodies, balls.geometries)
+    res = solve_poses(twin, target, cfg, base_height, chain, grid.all_poses()[idx], pre)
+    keep_prefilter_grid(twin, fingerprint, target, cfg, res.grid)
+    mask = old.mask.reshape(-1).copy()
+    old_rows = {int(p): r for r, p in enumerate(np.flatnonzero(mask))}
+    mask[idx] = res.mask
+    new_q = {int(idx[i]): q for i, q in res.q.items()}
+    members = np.flatnonzero(mask)
+    q = np.zeros((len(members), old.q.shape[1]), np.float32)
+    for r, p in enumerate(members):
+        q[r] = new_q[p] if p in new_q else old.q[old_rows[p]]
+    meta = {
+        **old.meta,
+        "seconds": {"update": time.perf_counter() - t0},
+        "n_affected": int(len(idx)),
+        "n_drake_checks": res.n_checked,
+        "scene_fingerprint": fingerprint,
+        "updated_from": old.meta.get("scene_fingerprint"),
+        "prefilter_grid": "updated" if pre is not None else ("built" if res.grid is not None else "none"),
+    }
+    reason = "" if len(members) else "every member was lost to the changed bodies"
+    return RegionGoal(grid, mask.reshape(old.mask.shape), q, dict(old.target), reason, meta)
