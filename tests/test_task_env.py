@@ -290,3 +290,37 @@ def test_an_object_out_of_reach_ends_the_episode_as_unreachable(tidy):
     assert u.end_reason == "unreachable" and u.region.empty and u.first_failure == (1, "unreachable")
     _, _, term, _, info = tidy.step(_zero(tidy))
     assert bool(term[0]) and bool(info["fail"][0])
+
+
+def test_a_navigate_done_within_the_retry_step_gets_its_own_record(tidy):
+    """After a Pick times out in G_r, the retry's Navigate is done at once (the base is in G_r,
+    at rest) and hands on within the same step: the runner still records it, as a success."""
+    from mpahrl.apps.chain.runner import expert_policies, run_task_episode
+
+    class StandInRegion:  # a "Pick" that puts the robot on a G_r member and holds the arm at rest
+        def reset(self, env):
+            u = env.unwrapped
+            q = u.fetch_spec.rest_qpos.copy()
+            q[:3] = u.region.q[0, :3]
+            u.agent.robot.set_qpos(torch.as_tensor(q[None], dtype=torch.float32))
+            u.agent.robot.set_qvel(torch.zeros_like(u.agent.robot.get_qvel()))
+
+        def act(self, obs, env):
+            from sims.envs.subtasks.navigate import stow_action
+
+            u = env.unwrapped
+            return stow_action(_zero(env)[None], u.agent.robot.get_qpos(), u.fetch_spec, False)[0]
+
+    u = tidy.unwrapped
+    u.max_retries = 1
+    try:
+        policies = {**expert_policies(tidy), "pick": StandInRegion()}
+        ep = run_task_episode(tidy, policies, seed=1, max_steps=1200)
+    finally:
+        u.max_retries = 0
+    starts = [(s.index, s.after) for s in u.starts]
+    assert starts[:4] == [(0, None), (1, None), (0, "timeout"), (1, None)], starts
+    recs = [(r.index, r.success, r.cause, r.steps) for r in ep.subtasks]
+    assert recs[0][:3] == (0, True, None) and recs[1][:3] == (1, False, "timeout")
+    assert recs[2] == (0, True, None, 0), "the Navigate of the retry, done in the step it began"
+    assert recs[3][:3] == (1, False, "timeout") and ep.end_reason == "timeout"

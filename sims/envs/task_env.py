@@ -76,6 +76,17 @@ END_REASONS = (
 """Why an episode ended; ``info["end_reason"]`` indexes this tuple."""
 
 
+@dataclasses.dataclass(frozen=True)
+class SubtaskStart:
+    """One start of a subtask in an episode: its chain ``index``, the episode's retries so far,
+    and the failure cause of the attempt a retry started it after (None: the one before
+    succeeded)."""
+
+    index: int
+    retries: int
+    after: str | None
+
+
 class SequentialTaskEnv(SubtaskEnv):
     """A task's whole chain in one scene; subclasses fix ``task_name_default``.
 
@@ -198,8 +209,13 @@ class SequentialTaskEnv(SubtaskEnv):
         self._handoff_in_region[:] = True
         super()._initialize_episode(env_idx, options)
         self._first_paths = self._path_cache
+        self.starts: list[SubtaskStart] = []
+        """Every subtask start of the episode in order, retries included (one step may hold
+        several: a retry whose Navigate is done at once hands on within the step)."""
         if self.teleport:  # the first Navigate too
             self._hand_off(0)
+        else:
+            self.starts.append(SubtaskStart(0, 0, None))
 
     def _set_subtask_rules(self, typ: str) -> None:
         self.subtask_type = typ
@@ -236,15 +252,17 @@ class SequentialTaskEnv(SubtaskEnv):
         if self.chain[back].type != "navigate":
             back -= 1  # every manipulation follows a Navigate
         self.retries_used += 1
-        self._hand_off(back)
+        self._hand_off(back, after=cause)
         return True
 
-    def _hand_off(self, index: int) -> None:
-        """Make subtask ``index`` current, from the live state of the simulation."""
+    def _hand_off(self, index: int, after: str | None = None) -> None:
+        """Make subtask ``index`` current, from the live state of the simulation (``after``:
+        the failure a retry follows)."""
         if self.teleport and self.chain[index].type == "navigate" and index + 1 < len(self.chain):
             index += 1  # the HAB protocol: no Navigate; the robot is put at a spawn of the next subtask
             self._teleport_for(index)
         self.pointer = index
+        self.starts.append(SubtaskStart(index, self.retries_used, after))
         self.sub, state, self.region = self._live_subtask(index)
         if self.region.empty:  # e.g. the object fell where the arm cannot reach it from any base pose
             self.end_reason = "unreachable"

@@ -76,33 +76,37 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
     obs, info = env.reset(seed=seed)
     cap = max_steps or u.step_cap
     records: list[SubtaskRecord] = []
-    seen = (-1, 0)  # (pointer, retries) of the current record
+    n_seen = 0  # subtask starts (u.starts) already recorded
     steps, t_sub, policy, capped = 0, time.perf_counter(), None, False
     while True:
-        if (u.pointer, u.retries_used) != seen:  # a new subtask or a retry: its policy takes over
-            if records:
-                last = records[-1]
-                last.seconds = time.perf_counter() - t_sub
-                if u.retries_used != seen[1]:
-                    last.cause = u.last_retry[1]
-                else:
-                    last.success = True
-            seen, t_sub = (u.pointer, u.retries_used), time.perf_counter()
-            if u.pointer >= len(u.chain):
-                break
-            zeta = u.reference_path(0)
-            records.append(
-                SubtaskRecord(
-                    u.pointer,
-                    u.sub.type,
-                    u.current,
-                    handoff_in_region=u.handoff_in_region,
-                    has_path=zeta is not None,
-                    region_xy=_cells_xy(u.region),
-                    zeta_xy=[] if zeta is None else np.round(zeta.waypoints[:, :2], 3).tolist(),
-                    attempt=u.attempt,
+        if len(u.starts) > n_seen:  # new subtask starts (a retry too): the last one's policy takes over
+            new, n_seen = u.starts[n_seen:], len(u.starts)
+            for k, st in enumerate(new):
+                if records:
+                    last = records[-1]
+                    last.seconds = time.perf_counter() - t_sub
+                    if st.after is not None:
+                        last.cause = st.after
+                    else:
+                        last.success = True
+                t_sub = time.perf_counter()
+                if k < len(new) - 1:  # done within the step it began (a Navigate already at its goal)
+                    s = u.chain[st.index]
+                    records.append(SubtaskRecord(st.index, s.type, u.subtask_name(st.index), has_path=False))
+                    continue
+                zeta = u.reference_path(0)
+                records.append(
+                    SubtaskRecord(
+                        u.pointer,
+                        u.sub.type,
+                        u.current,
+                        handoff_in_region=u.handoff_in_region,
+                        has_path=zeta is not None,
+                        region_xy=_cells_xy(u.region),
+                        zeta_xy=[] if zeta is None else np.round(zeta.waypoints[:, :2], 3).tolist(),
+                        attempt=u.attempt,
+                    )
                 )
-            )
             if u.end_reason is not None:  # the hand-off found the subtask cannot be done (an empty live G_r)
                 break
             policy = policies[u.sub.type]
@@ -112,6 +116,9 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
                 if u.stop("planning_failure"):
                     continue  # recovery: retried from the Navigate before it
                 break
+        if u.pointer >= len(u.chain):
+            records[-1].success = True
+            break
         if records[-1].steps % 5 == 0:
             records[-1].base.append([round(float(v), 4) for v in u.agent.robot.get_qpos()[0, :3].tolist()])
         obs, _, term, trunc, info = env.step(policy.act(obs, env))

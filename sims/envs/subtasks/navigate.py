@@ -61,6 +61,20 @@ class NavigateConfig(RulesConfig):
             )
 
 
+def stow_action(action: torch.Tensor, qpos: torch.Tensor, spec, carrying: bool) -> torch.Tensor:
+    """``action`` (N, 13) with torso and arm servoed to the rest pose and the gripper closed on
+    a carried object (open otherwise): Navigate's ``arm_control="stow"``."""
+    L = ACTION_LAYOUT
+    idx = torch.as_tensor(np.r_[spec.index(TORSO_JOINT), spec.indices(ARM_JOINTS)], device=qpos.device)
+    rest = torch.as_tensor(spec.rest_qpos, dtype=qpos.dtype, device=qpos.device)[idx]
+    step = torch.tensor([L.body_step] + [L.arm_step] * len(ARM_JOINTS), dtype=qpos.dtype, device=qpos.device)
+    u = servo_deltas(rest - qpos[:, idx], step)
+    action = action.clone()
+    action[:, L.body.stop - 1], action[:, L.arm] = u[:, 0], u[:, 1:]
+    action[:, L.gripper] = -1.0 if carrying else 1.0
+    return action
+
+
 class NavigateRules(SubtaskRules):
     type = "navigate"
     Config = NavigateConfig
@@ -83,18 +97,7 @@ class NavigateRules(SubtaskRules):
     def command(self, action, qpos):
         if self.cfg.arm_control == "policy":
             return action
-        L, spec = ACTION_LAYOUT, self.env.fetch_spec
-        if not hasattr(self, "_stow_idx"):
-            self._stow_idx = torch.as_tensor(
-                np.r_[spec.index(TORSO_JOINT), spec.indices(ARM_JOINTS)], device=self.device
-            )
-            self._stow_rest = torch.as_tensor(spec.rest_qpos, dtype=torch.float32, device=self.device)[self._stow_idx]
-            self._stow_step = torch.tensor([L.body_step] + [L.arm_step] * len(ARM_JOINTS), device=self.device)
-        u = servo_deltas(self._stow_rest - qpos[:, self._stow_idx], self._stow_step)
-        action = action.clone()
-        action[:, L.body.stop - 1], action[:, L.arm] = u[:, 0], u[:, 1:]
-        action[:, L.gripper] = -1.0 if self.carrying else 1.0
-        return action
+        return stow_action(action, qpos, self.env.fetch_spec, self.carrying)
 
     def _point_goal(self) -> np.ndarray:
         """The region member whose base is nearest the target."""
