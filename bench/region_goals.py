@@ -15,9 +15,10 @@ within reach whose base is collision-free.
   ``recall_vs_bruteforce``: share of brute force's poses in G_r.
 
 ``incremental_seconds``: the median time of ``update_region`` over random single-object
-changes (``--changes`` per target: one of the three objects nearest the target moved 3-10 cm
-along the floor, as an earlier subtask sets an object down a little off its plan), each checked
-against a full rebuild in the changed state (``incremental_equal``: every update equalled it).
+changes (``--changes`` per target: a random other object set down 15-45 cm from the target at
+its height, as an earlier subtask may leave one), each checked against a full rebuild in the
+changed state (``incremental_equal``: every update equalled it); ``full_rebuild_seconds``: the
+median of those rebuilds, timed in the same run.
 
 Last line: one JSON object (``seconds_per_target`` is the median over the targets).
 
@@ -73,35 +74,35 @@ def brute_force(twin, target, poses, seed=0):
 
 def incremental_changes(twin, sub, region, cfg, n: int, rng) -> dict:
     """Time ``update_region`` over ``n`` random single-object changes near the target, each
-    compared with a full rebuild; the objects are put back afterwards."""
+    compared with (and timed against) a full rebuild; the objects are put back afterwards."""
     from pydrake.math import RigidTransform
 
     from mpahrl.region_goal.builder import build_region
     from mpahrl.region_goal.incremental import body_spheres, update_region
 
     t = np.asarray(sub.target.position)
-    objs = [n for n, tb in twin.entities.items() if tb.kind == "dynamic" and n not in sub.target.ignore_bodies]
-    near = sorted(objs, key=lambda o: np.linalg.norm(np.asarray(twin.object_pose(o).translation())[:2] - t[:2]))[:3]
-    times, affected, equal = [], [], True
+    objs = sorted(o for o, tb in twin.entities.items() if tb.kind == "dynamic" and o not in sub.target.ignore_bodies)
+    times, rebuilds, affected, equal = [], [], [], True
     for _ in range(n):
-        name = near[rng.integers(len(near))]
+        name = objs[rng.integers(len(objs))]
         X0 = twin.object_pose(name)
         before = body_spheres(twin, [name])
-        a, d = rng.uniform(0, 2 * math.pi), rng.uniform(0.03, 0.10)
-        twin.set_object_pose(
-            name, RigidTransform(X0.rotation(), X0.translation() + [d * math.cos(a), d * math.sin(a), 0])
-        )
+        a, d = rng.uniform(0, 2 * math.pi), rng.uniform(0.15, 0.45)
+        twin.set_object_pose(name, RigidTransform(X0.rotation(), t + [d * math.cos(a), d * math.sin(a), 0]))
         after = body_spheres(twin, [name])
         t0 = time.perf_counter()
         upd = update_region(region, twin, sub.target, np.vstack([before, after]), cfg)
         times.append(time.perf_counter() - t0)
         affected.append(upd.meta["n_affected"])
+        t0 = time.perf_counter()
         full = build_region(twin, sub.target, cfg)
+        rebuilds.append(time.perf_counter() - t0)
         equal &= bool(np.array_equal(upd.mask, full.mask) and np.array_equal(upd.q, full.q))
         twin.set_object_pose(name, X0)
         build_region(twin, sub.target, cfg)  # the original state's prefilter grid, for the next change
     return {
         "incremental_runs_s": [round(x, 3) for x in times],
+        "full_rebuild_runs_s": [round(x, 3) for x in rebuilds],
         "incremental_affected_poses": affected,
         "incremental_equal": equal,
     }
@@ -206,6 +207,9 @@ def main() -> None:
         "seconds_per_target": statistics.median(p["seconds"] for p in per.values()),
         "incremental_seconds": statistics.median(inc_s) if inc_s else None,
         "incremental_equal": all(p["incremental_equal"] for p in per.values()),
+        "full_rebuild_seconds": statistics.median(t for p in per.values() for t in p["full_rebuild_runs_s"])
+        if inc_s
+        else None,
         "precision": min(p["precision"] for p in per.values()),
         "precision_vs_bruteforce": min(p["precision_vs_bruteforce"] for p in per.values()),
         "recall": min(p["recall"] for p in per.values()),

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 import weakref
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -23,6 +23,7 @@ from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.targets import GraspTarget
 from mpahrl.region_goal.builder import (
     RegionBuildConfig,
+    _Solved,
     arm_spheres,
     keep_prefilter_grid,
     prefilter_grid,
@@ -94,6 +95,7 @@ class RobotCover:
     link: np.ndarray  # (S,)
     center: np.ndarray  # (S, 3) in the link frame (base frame for -1)
     radius: np.ndarray  # (S,)
+    _slot_cache: dict = field(default_factory=dict, repr=False)
 
     @classmethod
     def from_twin(cls, twin, chain: ArmChain, finger_opening: float) -> "RobotCover":
@@ -147,10 +149,14 @@ class RobotCover:
         own = np.linalg.norm(self.center, axis=1) + self.radius
         return max(float(own[base].max(initial=0.0)), arm + float(own[self.link >= 1].max(initial=0.0)))
 
-    def near(self, qc, cell, dpan, poses, spheres, chain: ArmChain, base_height: float, frames=None) -> np.ndarray:
-        """(n,) True where the robot at candidate i (canonical solutions ``qc`` turned by
-        ``dpan[i]`` about the pan axis, rho cell ``cell[i]``, base pose ``poses[i]``) comes
-        within NEAR_MARGIN of one of ``spheres`` (K, 4)."""
+    def _canonical(self, qc, chain: ArmChain, frames):
+        """Cover centres of a table slot's canonical solutions (n_rho, S, 3), arm links relative
+        to the pan axis, and per rho cell a bound on the horizontal reach of each group
+        (turned with the pan / fixed to the base) from its origin. Cached per slot."""
+        key = id(qc)
+        hit = self._slot_cache.get(key)
+        if hit is not None and hit[0] is qc:
+            return hit[1:]
         P, R = frames if frames is not None else chain.link_frames(qc)  # (n_rho, 9, 3), (n_rho, 9, 3, 3)
         arm = self.link >= 0
         C0 = np.broadcast_to(self.center, (len(qc), *self.center.shape)).copy()
@@ -159,19 +165,44 @@ class RobotCover:
         turned = self.link >= 1  # every link after the pan joint turns with it
         C0[:, turned, 0] -= px
         C0[:, turned, 1] -= py
-        C = C0[cell]  # (n, S, 3)
-        c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-        phi = (poses[:, 2] + dpan)[:, None]
+        ext = np.linalg.norm(C0[..., :2], axis=-1) + self.radius  # (n_rho, S)
+        reach_t = np.where(turned, ext, 0.0).max(axis=1)
+        reach_b = np.where(turned, 0.0, ext).max(axis=1)
+        self._slot_cache[key] = (qc, C0, reach_t, reach_b)
+        return C0, reach_t, reach_b
+
+    def near(self, qc, cell, dpan, poses, spheres, chain: ArmChain, base_height: float, frames=None) -> np.ndarray:
+        """(n,) True where the robot at candidate i (canonical solutions ``qc`` turned by
+        ``dpan[i]`` about the pan axis, rho cell ``cell[i]``, base pose ``poses[i]``) comes
+        within NEAR_MARGIN of one of ``spheres`` (K, 4)."""
+        C0, reach_t, reach_b = self._canonical(qc, chain, frames)
+        px, py = chain.pan_axis_xy()
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        tx, ty = poses[:, 0] + c * px - s * py, poses[:, 1] + s * px + c * py
+        # a bound first: no covered point is farther (horizontally) from the pan axis / base
+        # origin than its group's reach
+        rk = spheres[:, 3] + NEAR_MARGIN
+        dt = np.hypot(tx[:, None] - spheres[None, :, 0], ty[:, None] - spheres[None, :, 1])
+        db = np.hypot(poses[:, 0:1] - spheres[None, :, 0], poses[:, 1:2] - spheres[None, :, 1])
+        maybe = np.any((dt < reach_t[cell][:, None] + rk) | (db < reach_b[cell][:, None] + rk), axis=1)
+        out = np.zeros(len(poses), dtype=bool)
+        m = np.flatnonzero(maybe)
+        if m.size == 0:
+            return out
+        turned = self.link >= 1
+        C = C0[cell[m]]  # (m, S, 3)
+        cm, sm = c[m, None], s[m, None]
+        phi = (poses[m, 2] + dpan[m])[:, None]
         cp, sp = np.cos(phi), np.sin(phi)
-        tx, ty = poses[:, 0:1] + c * px - s * py, poses[:, 1:2] + s * px + c * py
-        ox = np.where(turned, tx, poses[:, 0:1])
-        oy = np.where(turned, ty, poses[:, 1:2])
-        cc, ss = np.where(turned, cp, c), np.where(turned, sp, s)
+        ox = np.where(turned, tx[m, None], poses[m, 0:1])
+        oy = np.where(turned, ty[m, None], poses[m, 1:2])
+        cc, ss = np.where(turned, cp, cm), np.where(turned, sp, sm)
         W = np.stack(
             [ox + cc * C[..., 0] - ss * C[..., 1], oy + ss * C[..., 0] + cc * C[..., 1], C[..., 2] + base_height], -1
         )
-        d = np.linalg.norm(W[:, :, None, :] - spheres[None, None, :, :3], axis=-1)  # (n, S, K)
-        return np.any(d < self.radius[None, :, None] + spheres[None, None, :, 3] + NEAR_MARGIN, axis=(1, 2))
+        d = np.linalg.norm(W[:, :, None, :] - spheres[None, None, :, :3], axis=-1)  # (m, S, K)
+        out[m] = np.any(d < self.radius[None, :, None] + spheres[None, None, :, 3] + NEAR_MARGIN, axis=(1, 2))
+        return out
 
 
 _COVERS: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
@@ -249,7 +280,10 @@ def update_region(
             balls = arm_spheres(twin, chain)
             cap = float(balls.radius.max()) + 2 * cfg.prefilter_res
             pre = old_grid.updated(twin, changed, cap, target.ignore_bodies, balls.geometries)
-    res = solve_poses(twin, target, cfg, base_height, chain, grid.all_poses()[idx], pre)
+    if len(idx):
+        res = solve_poses(twin, target, cfg, base_height, chain, grid.all_poses()[idx], pre)
+    else:  # nothing near the change: no pose to prove again
+        res = _Solved(np.zeros(0, bool), {}, np.zeros(0, bool), 0, 0, pre)
     keep_prefilter_grid(twin, fingerprint, target, cfg, res.grid)
     mask = old.mask.reshape(-1).copy()
     old_rows = {int(p): r for r, p in enumerate(np.flatnonzero(mask))}

@@ -120,17 +120,19 @@ def _occupancy(twin, origin, res: float, i0, i1, exclude_bodies, robot_geometrie
     skip = {g for b in exclude_bodies for g in twin.entities[b].geometries}
     robot_geometries = list(robot_geometries)
     for g in twin.scene_geometries():
-        if g in skip or any(insp.CollisionFiltered(g, r) for r in robot_geometries):
-            continue
-        inside = _inside_fn(insp.GetShape(g))
-        if inside is None:
+        if g in skip:
             continue
         X = qo.GetPoseInWorld(g)
         R, t = X.rotation().matrix(), X.translation()
         lo, hi = _world_aabb(insp.GetShape(g), R, t)
         j0 = np.maximum(np.floor((lo - origin) / res).astype(int), i0)
         j1 = np.minimum(np.ceil((hi - origin) / res).astype(int) + 1, i1)
-        if np.any(j1 <= j0):
+        if np.any(j1 <= j0):  # outside the window: the cheap test first
+            continue
+        if any(insp.CollisionFiltered(g, r) for r in robot_geometries):
+            continue
+        inside = _inside_fn(insp.GetShape(g))
+        if inside is None:
             continue
         axes = [origin[k] + res * np.arange(j0[k], j1[k]) for k in range(3)]
         P = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
