@@ -61,13 +61,20 @@ class NavigateConfig(RulesConfig):
             )
 
 
+_STOW: dict = {}
+
+
 def stow_action(action: torch.Tensor, qpos: torch.Tensor, spec, carrying: bool) -> torch.Tensor:
     """``action`` (N, 13) with torso and arm servoed to the rest pose and the gripper closed on
     a carried object (open otherwise): Navigate's ``arm_control="stow"``."""
     L = ACTION_LAYOUT
-    idx = torch.as_tensor(np.r_[spec.index(TORSO_JOINT), spec.indices(ARM_JOINTS)], device=qpos.device)
-    rest = torch.as_tensor(spec.rest_qpos, dtype=qpos.dtype, device=qpos.device)[idx]
-    step = torch.tensor([L.body_step] + [L.arm_step] * len(ARM_JOINTS), dtype=qpos.dtype, device=qpos.device)
+    key = (id(spec), qpos.device, qpos.dtype)
+    if key not in _STOW:  # the joint indices, rest pose and step sizes, once per spec and device
+        idx = torch.as_tensor(np.r_[spec.index(TORSO_JOINT), spec.indices(ARM_JOINTS)], device=qpos.device)
+        rest = torch.as_tensor(spec.rest_qpos, dtype=qpos.dtype, device=qpos.device)[idx]
+        step = torch.tensor([L.body_step] + [L.arm_step] * len(ARM_JOINTS), dtype=qpos.dtype, device=qpos.device)
+        _STOW[key] = (spec, idx, rest, step)
+    _, idx, rest, step = _STOW[key]
     u = servo_deltas(rest - qpos[:, idx], step)
     action = action.clone()
     action[:, L.body.stop - 1], action[:, L.arm] = u[:, 0], u[:, 1:]
