@@ -220,6 +220,11 @@ def affected_poses(
 ) -> np.ndarray:
     """(n_poses,) True for the grid poses whose membership may depend on geometry inside
     ``spheres`` (K, 4): some kinematic candidate comes near it."""
+    if twin.attached is not None:
+        raise ConfigurationError(
+            "affected_poses: the twin holds an object; the robot cover does not include it, so the update "
+            "would be unsound (region maps are built with held objects at their goals): rebuild instead"
+        )
     chain = chain or ArmChain(twin.spec)
     poses = cfg.grid(target.position[:2]).all_poses()
     out = np.zeros(len(poses), dtype=bool)
