@@ -523,7 +523,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         if action is not None:
             action = torch.as_tensor(action, dtype=torch.float32, device=self.device).clone()
             action[..., list(ACTION_LAYOUT.head_dims)] = 0.0  # MS-HAB's stationary head
-            action = self.rules.command(action.reshape(self.num_envs, -1), self.agent.robot.get_qpos())
+            action = self.rules.command(action.reshape(self.num_envs, -1))
         obs, reward, terminated, _, info = super().step(action)
         if self.rules_config.termination == "continuous":
             terminated = torch.zeros_like(terminated)

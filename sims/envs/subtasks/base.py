@@ -106,8 +106,8 @@ class SubtaskRules:
         pass
 
     # --- actions -----------------------------------------------------------------------------
-    def command(self, action: torch.Tensor, qpos: torch.Tensor) -> torch.Tensor:
-        """The action sent to the controllers for the policy's ``action`` (N, 13) at ``qpos``:
+    def command(self, action: torch.Tensor) -> torch.Tensor:
+        """The action sent to the controllers for the policy's ``action`` (N, 13):
         rules that drive some joints themselves overwrite those dims (see Navigate's stow)."""
         return action
 

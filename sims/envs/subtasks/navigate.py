@@ -101,10 +101,10 @@ class NavigateRules(SubtaskRules):
             goals = self.region.member_poses()[:, :2] if self.cfg.goal_mode == "region" else self._goal_xy()
             self.geodesic = GeodesicField(env.ctx.clearance(sub), BASE_DISC, goals)
 
-    def command(self, action, qpos):
+    def command(self, action):
         if self.cfg.arm_control == "policy":
             return action
-        return stow_action(action, qpos, self.env.fetch_spec, self.carrying)
+        return stow_action(action, self.env.agent.robot.get_qpos(), self.env.fetch_spec, self.carrying)
 
     def _point_goal(self) -> np.ndarray:
         """The region member whose base is nearest the target."""
