@@ -23,6 +23,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 CASES = {
     "navigate": ("Navigate", {}),
     "pick_tidy": ("Pick", {"task": "tidy_house"}),
+    "pick_bowl_drawer": ("Pick", {}),
+    "place_bowl": ("Place", {}),
     "pick_apple_fridge": ("Pick", {"target": 1}),
     "place_tidy": ("Place", {"task": "tidy_house"}),
     "place_apple": ("Place", {"target": 1}),

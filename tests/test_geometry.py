@@ -58,3 +58,26 @@ def test_grasp_target_approach_families():
     assert handle.admits_approach(np.array([math.cos(0.7), math.sin(0.7), 0.0]), 0.1)
     assert not handle.admits_approach(np.array([math.cos(1.2), math.sin(1.2), 0.0]), 0.1)
     assert not handle.admits_approach(down, 0.1)
+
+
+def test_a_rim_family_admits_fingers_across_the_wall_only():
+    import math
+
+    import numpy as np
+
+    from mpahrl.ik.targets import GraspTarget, closing_roll_error, rim_family
+
+    def top_down(closing_az):
+        x = np.array([0.0, 0.0, -1.0])
+        y = np.array([math.cos(closing_az), math.sin(closing_az), 0.0])
+        return np.c_[x, y, np.cross(x, y)]
+
+    rim = GraspTarget("bowl", "pick", (0, 0, 0), (rim_family(0.6),))
+    tol = math.radians(5)
+    assert rim.admits(top_down(0.6), tol) and rim.admits(top_down(0.6 + math.pi), tol)  # either finger inside
+    assert rim.admits(top_down(0.6 + math.radians(4)), tol)
+    assert not rim.admits(top_down(0.6 + math.radians(10)), tol)  # a finger would cut the wall
+    assert not rim.admits(top_down(0.6 + math.pi / 2), tol)
+    assert rim.admits_approach(top_down(2.0)[:, 0], tol)  # the approach alone does not look at the closing
+    err = closing_roll_error(np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), 0.6)
+    assert np.allclose(err, [0.6, 0.6, 0.6 - math.pi / 2])

@@ -30,7 +30,12 @@ def test_start_state_has_earlier_objects_on_their_goals_and_the_bowl_in_the_open
         env.reset(seed=0)
         u = env.unwrapped
         sim = u.obj.pose.p[0].numpy()
-        assert np.allclose(sim, u.sub.target.target.position, atol=1e-4), "the pick target is where the bowl is"
+        from sims.scenes.grasp_points import grasp_point
+        from sims.scenes.layout import object_spec
+
+        rim = grasp_point(object_spec("bowl"), sim, u.sub.target.target.families[0])
+        assert np.linalg.norm(rim - sim) > 0.05, "the bowl is taken by its rim, not its centre"
+        assert np.allclose(rim, u.sub.target.target.position, atol=1e-4), "the pick target is where the bowl is"
         u.ctx.set_state(u.sub)
         assert np.allclose(_twin_xyz(u.ctx.twin, "bowl"), sim, atol=1e-5)
     finally:

@@ -3,6 +3,8 @@ regions explained, storage hash-checked, builds deterministic, killed builds res
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import os
 import signal
@@ -223,6 +225,13 @@ def test_storage_round_trip_and_hash_mismatch(tmp_path, drawer_region):
     load_region(path, rh, scene_hash, asdict(RegionBuildConfig()))  # built with the defaults
     with pytest.raises(StaleRegionMapError, match=r"other region-builder parameters \(max_solutions\)"):
         load_region(path, rh, scene_hash, asdict(RegionBuildConfig(max_solutions=2)))
+    from mpahrl.region_goal.builder import target_record
+
+    sub = drawer_region[0]
+    load_region(path, rh, scene_hash, target=target_record(sub.target))  # built for this target
+    moved = dataclasses.replace(sub.target, position=tuple(np.add(sub.target.position, (0.0, 0.0, 0.02))))
+    with pytest.raises(StaleRegionMapError, match="another target"):
+        load_region(path, rh, scene_hash, target=target_record(moved))
     path.write_bytes(b"not a map")
     with pytest.raises(StaleRegionMapError, match="not a readable region map"):
         load_region(path)
@@ -332,3 +341,40 @@ def test_an_incremental_update_equals_a_full_rebuild_on_random_changes(scene0):
             update_region(region, twin, other.target, np.zeros((0, 4)), cfg)
     finally:
         reset_state(twin, L)
+
+
+def test_a_rim_grasp_region_holds_the_fingers_across_the_bowls_wall(scene0):
+    """Every member of the bowl's Pick map (coarse grid) puts the TCP on the rim point, top-down,
+    with the closing axis along the rim's radial (either sense), checked with Drake FK."""
+    from mpahrl.ik.drake_ik import verify
+    from sims.scenes.subtask_targets import apply_start_state, reset_state, subtask_targets
+    from sims.scenes.task_gen import load_embedded_task
+
+    env, twin, L = scene0
+    sub = next(s for s in subtask_targets(twin, L, load_embedded_task(0, "set_table")) if s.type == "pick")
+    fam = sub.target.families[0]
+    assert sub.target.name == "bowl" and fam.closing == "world"
+    reset_state(twin, L)
+    apply_start_state(twin, sub)
+    region = build_region(twin, sub.target, RegionBuildConfig(res=0.1, n_yaw=18))
+    assert region.n_poses > 20, region.reason
+    radial = np.array([np.cos(fam.closing_azimuth), np.sin(fam.closing_azimuth), 0.0])
+    tcp = twin.plant.GetFrameByName("tcp", twin.robot)
+    for q in region.q[:: max(1, region.n_poses // 30)].astype(np.float64):
+        assert verify(twin, sub.target, q)
+        R = tcp.CalcPoseInWorld(twin.plant_context).rotation().matrix()
+        assert R[2, 0] < -0.99 and abs(R[:, 1] @ radial) > 0.99
+
+
+def test_interior_members_have_member_neighbours_in_x_y_and_yaw():
+    from mpahrl.region_goal.region import RegionGoal, RegionGrid
+
+    grid = RegionGrid((0.0, 0.0), half_size=0.25, res=0.05, n_yaw=6)  # 10 x 10 x 6 cells
+    mask = np.zeros((10, 10, 6), dtype=bool)
+    mask[2:7, 3:6, :] = True  # every yaw: the yaw neighbours wrap round
+    mask[8, 8, 1:4] = True  # a lone column of three yaws
+    region = RegionGoal(grid, mask, np.zeros((int(mask.sum()), 15), np.float32), {})
+    inner = np.zeros_like(mask)
+    inner[region.mask] = region.interior()
+    assert inner[3:6, 4, :].all() and inner.sum() == 3 * 6
+    assert not inner[8, 8].any() and not inner[2].any() and not inner[:, 3].any()

@@ -17,6 +17,8 @@ CASES = [
     ("Pick", {"target": 1}, 0),
     ("Close", {"target": 1}, 1),
     ("Open", {"target": 1}, 5),
+    ("Pick", {}, 0),  # the bowl by its rim, from the open drawer
+    ("Place", {}, 0),  # the bowl, held by its rim, onto the table
 ]
 
 

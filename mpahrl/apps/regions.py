@@ -41,7 +41,7 @@ def build_layout(job: BuildJob) -> BuildResult:
 
     torch.set_num_threads(1)
     from mpahrl.apps.scenes import open_apartment_env
-    from mpahrl.region_goal.builder import RegionBuildConfig, build_region
+    from mpahrl.region_goal.builder import RegionBuildConfig, build_region, target_record
     from mpahrl.region_goal.storage import StaleRegionMapError, load_region, robot_model_hash, save_region
     from mpahrl.scene.drake_twin import DrakeSceneTwin
     from sims.scenes.layout import make_layout
@@ -71,7 +71,7 @@ def build_layout(job: BuildJob) -> BuildResult:
                 scene_hash = twin.scene_fingerprint()
                 if path.is_file() and not job.force:
                     try:
-                        load_region(path, robot_hash, scene_hash, asdict(cfg))
+                        load_region(path, robot_hash, scene_hash, asdict(cfg), target_record(sub.target))
                         res.skipped.append(label)
                         continue
                     except StaleRegionMapError:

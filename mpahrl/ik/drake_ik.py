@@ -90,6 +90,14 @@ def _add_approach(ik, fam: ApproachFamily, tcp, W, tol: float) -> None:
     x = np.array([1.0, 0.0, 0.0])
     if fam.mode == "down":
         ik.AddAngleBetweenVectorsConstraint(tcp, x, W, np.array([0.0, 0.0, -1.0]), 0.0, tol)
+        if fam.closing == "world":  # the closing axis horizontal, along the azimuth (either sense)
+            y = np.array([0.0, 1.0, 0.0])
+            a = fam.closing_azimuth
+            across = np.array([-math.sin(a), math.cos(a), 0.0])
+            ik.AddAngleBetweenVectorsConstraint(
+                tcp, y, W, np.array([0.0, 0.0, 1.0]), math.pi / 2 - tol, math.pi / 2 + tol
+            )
+            ik.AddAngleBetweenVectorsConstraint(tcp, y, W, across, math.pi / 2 - tol, math.pi / 2 + tol)
     elif fam.mode == "horizontal":
         ik.AddAngleBetweenVectorsConstraint(tcp, x, W, np.array([0.0, 0.0, 1.0]), math.pi / 2 - tol, math.pi / 2 + tol)
     else:
@@ -111,7 +119,7 @@ def verify(twin, target: GraspTarget, q: np.ndarray, tol_pos: float = 0.01, tol_
     X = twin.plant.GetFrameByName("tcp", twin.robot).CalcPoseInWorld(twin.plant_context)
     if np.linalg.norm(X.translation() - target.p) > tol_pos:
         return False
-    if not target.admits_approach(X.rotation().matrix()[:, 0], tol_ang):
+    if not target.admits(X.rotation().matrix(), tol_ang):
         return False
     with twin.allow_gripper_contact(target.ignore_bodies):
         return not twin.has_collisions()

@@ -20,6 +20,7 @@ they used up the Drake queries and the per-pose budget of ``max_solutions`` trie
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import weakref
@@ -30,7 +31,7 @@ import numpy as np
 from mpahrl.ik import batched_ik
 from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.arm_spheres import ArmSpheres
-from mpahrl.ik.targets import ApproachFamily, GraspTarget
+from mpahrl.ik.targets import ApproachFamily, GraspTarget, closing_roll_error
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked  # noqa: F401  (re-exported)
 from mpahrl.scene.obstacle_grid import ObstacleDistanceGrid
@@ -99,7 +100,7 @@ class _Table:
 
 def _closing_roll(chain: ArmChain, q: np.ndarray, closing: str) -> np.ndarray:
     """wrist_roll offsets aligning the finger closing axis (gripper y) as ``closing`` asks."""
-    if closing == "any":
+    if closing in ("any", "world"):  # "world": turned per candidate (see _roll_to_closing)
         return np.zeros(len(q))
     _, R = chain.forward(q)
     y_z, z_z = R[:, 2, 1], R[:, 2, 2]
@@ -113,7 +114,9 @@ _TABLES: dict[tuple, _Table] = {}
 
 def build_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> _Table:
     """The canonical reachability table of ``family`` at height ``z`` (base frame), memoised
-    per process: targets at the same height (objects on one table) share it."""
+    per process: targets at the same height (objects on one table) share it, and so do rim
+    grasps of any closing azimuth (the roll is set per candidate)."""
+    family = dataclasses.replace(family, closing_azimuth=0.0)
     key = (
         family,
         round(z, 4),
@@ -249,6 +252,7 @@ class _Slot:
     cell: np.ndarray
     pan: np.ndarray
     dpan: np.ndarray
+    family: ApproachFamily = None  # the target's family the slot serves
 
 
 def reach_slots(chain: ArmChain, tables: list, target: GraspTarget, poses: np.ndarray):
@@ -262,7 +266,7 @@ def reach_slots(chain: ArmChain, tables: list, target: GraspTarget, poses: np.nd
     bx, by = c * dx + s * dy - sx, -s * dx + c * dy - sy  # target relative to the pan axis, base frame
     rho = np.hypot(bx, by)
     theta = np.arctan2(by, bx)
-    for tab in tables:
+    for tab, fam in zip(tables, target.families):
         ir = np.rint((rho - tab.rho[0]) / (tab.rho[1] - tab.rho[0])).astype(np.int64)
         in_range = (ir >= 0) & (ir < len(tab.rho))
         irc = np.clip(ir, 0, len(tab.rho) - 1)
@@ -283,7 +287,30 @@ def reach_slots(chain: ArmChain, tables: list, target: GraspTarget, poses: np.nd
                     tab.slots[ib, k] = (qc, chain.link_frames(qc))
                 qc, frames = tab.slots[ib, k]
                 cell = irc[idx]
-                yield _Slot(idx, qc, frames, cell, pan[idx], pan[idx] - tab.q[cell, ib, k, ipan])
+                yield _Slot(idx, qc, frames, cell, pan[idx], pan[idx] - tab.q[cell, ib, k, ipan], fam)
+
+
+def _roll_to_closing(chain: ArmChain, qa: np.ndarray, yaw: np.ndarray, closing_azimuth: float) -> np.ndarray:
+    """``qa`` (n, 8) with the wrist roll turned so that the closing axis of each top-down
+    gripper (base yaw ``yaw``) lies along the world azimuth ``closing_azimuth``: about the
+    approach axis, so the TCP stays where it is. Of the two turns the one that lands closer
+    (the approach may be tilted a few degrees)."""
+    iroll = chain.names.index(ROLL)
+    _, R = chain.forward(qa)
+    c, s = np.cos(yaw), np.sin(yaw)
+    y_w = np.stack([c * R[:, 0, 1] - s * R[:, 1, 1], s * R[:, 0, 1] + c * R[:, 1, 1], R[:, 2, 1]], axis=1)
+    err = closing_roll_error(y_w, closing_azimuth)
+    best, best_res = qa, np.full(len(qa), np.inf)
+    for sign in (1.0, -1.0):
+        q = qa.copy()
+        q[:, iroll] = wrap_angle(q[:, iroll] + sign * err)
+        _, R2 = chain.forward(q)
+        y2 = np.stack([c * R2[:, 0, 1] - s * R2[:, 1, 1], s * R2[:, 0, 1] + c * R2[:, 1, 1]], axis=1)
+        res = np.abs(closing_roll_error(np.c_[y2, np.zeros(len(q))], closing_azimuth))
+        better = res < best_res
+        best = np.where(better[:, None], q, best)
+        best_res = np.minimum(res, best_res)
+    return best
 
 
 @dataclass
@@ -341,6 +368,8 @@ def solve_poses(
                 continue
         qa = sl.qc[cell].copy()
         qa[:, ipan] = pan
+        if sl.family is not None and sl.family.closing == "world":
+            qa = _roll_to_closing(chain, qa, poses[idx, 2], sl.family.closing_azimuth)
         cand_pose.append(idx)
         cand_q.append(qa)
     mask = np.zeros(len(poses), dtype=bool)
@@ -373,7 +402,7 @@ def solve_poses(
                 X = X_tcp.CalcPoseInWorld(twin.plant_context)
                 if np.linalg.norm(X.translation() - target.p) > cfg.tol_pos:
                     continue
-                if not target.admits_approach(X.rotation().matrix()[:, 0], cfg.tol_ang):
+                if not target.admits(X.rotation().matrix(), cfg.tol_ang):
                     continue
                 if twin.has_collisions():
                     if tries[pi] == 1 and any(

@@ -187,6 +187,21 @@ class RegionGoal:
         mask[ix[keep], iy[keep], ik[keep]] = True
         return RegionGoal(self.grid, mask, self.q[keep], self.target, note or self.reason, dict(self.meta))
 
+    def interior(self) -> np.ndarray:
+        """(M,) bool: members whose neighbouring cells (one step in x, in y and in yaw, yaw
+        wrapping round) are members too. A base that ends a few centimetres or degrees off such
+        a member is still in G_r; off a member at the edge it may not be."""
+        m = self.mask
+        inner = m.copy()
+        inner[1:] &= m[:-1]
+        inner[:-1] &= m[1:]
+        inner[0] = inner[-1] = False
+        inner[:, 1:] &= m[:, :-1]
+        inner[:, :-1] &= m[:, 1:]
+        inner[:, 0] = inner[:, -1] = False
+        inner &= np.roll(m, 1, axis=2) & np.roll(m, -1, axis=2)
+        return inner[m]
+
     def yaw_fraction(self) -> np.ndarray:
         """(n, n) fraction of feasible yaws per xy cell (for pictures)."""
         return self.mask.mean(axis=2)

@@ -86,9 +86,11 @@ def load_region(
     robot_hash: str | None = None,
     scene_hash: str | None = None,
     build_config: dict[str, Any] | None = None,
+    target: dict[str, Any] | None = None,
 ) -> RegionGoal:
-    """Load a map; with hashes given, refuse one built for another robot model or scene, and
-    with ``build_config`` (``asdict(RegionBuildConfig)``) one built with other parameters."""
+    """Load a map; with hashes given, refuse one built for another robot model or scene, with
+    ``build_config`` (``asdict(RegionBuildConfig)``) one built with other parameters, and with
+    ``target`` (``builder.target_record``) one built for another IK target (another grasp)."""
     path = Path(path)
     if not path.is_file():
         raise StaleRegionMapError(f"region map not found: {path}; build it with `mpahrl build-regions`")
@@ -111,6 +113,12 @@ def load_region(
                 f"{path} was built with other region-builder parameters ({', '.join(diff)}); "
                 "rebuild it with `mpahrl build-regions`"
             )
+    if target is not None and meta.get("target") != json.loads(json.dumps(target, sort_keys=True)):
+        raise StaleRegionMapError(
+            f"{path} was built for another target ({meta.get('target', {}).get('name')} at "
+            f"{meta.get('target', {}).get('position')} != {target.get('name')} at {target.get('position')}, or "
+            "other approach families); rebuild it with `mpahrl build-regions`"
+        )
     g = meta["grid"]
     grid = RegionGrid(tuple(g["center"]), g["half_size"], g["res"], g["n_yaw"])
     try:

@@ -48,6 +48,8 @@ without it: the retract knocked the apple off its goal in 2 of 10 seeds)."""
 SERVO_ROT_STEP = 0.2
 """Largest TCP rotation (rad) per control step in the same approaches."""
 I_GAIN, I_SUM_MAX, I_BAND = 0.3, 0.1, 0.03
+NULL_GAIN = 0.2
+"""Share of the way to the reference shape per IK iteration in the task's null space (_ik_pose)."""
 """Integral action of precise joint moves (see _joint_action): gain per step, the bound of the
 summed error (rad) per joint, and the error (rad, max over joints) below which it sums."""
 
@@ -105,9 +107,9 @@ class ScriptedExpert:
             i for i in range(1, len(base)) if np.hypot(*(base[i, :2] - base[i - 1, :2])) > 1e-6 or i == len(base) - 1
         ]
         self.base_wp = base[keep]  # the yaw of a drive's end is its heading (zeta keeps yaw continuous)
-        # zeta's turn before each kept waypoint (unwrapped, signed): the planner picks the turn
-        # direction and the drive direction that clear the furniture, not always the smallest turn
-        self.base_turn = np.r_[0.0, np.diff(self.base_wp[:, 2])]
+        # zeta's yaw is continuous (unwrapped): the planner picks the turn direction and the drive
+        # direction that clear the furniture, not always the smallest turn. The base's yaw is
+        # followed unwrapped too (see _track_yaw), so a turn is steered by what is left of it.
         # distance the base may carry its speed past each waypoint: the next edge's length where
         # the path bends by less than 0.5 rad there, 0 at a sharp bend or a cusp (stop and turn)
         seg = np.diff(self.base_wp[:, :2], axis=0)
@@ -127,9 +129,13 @@ class ScriptedExpert:
         cut = int(near[0]) if len(near) else len(arm) - 1
         self.arm_wp = arm[: max(cut, 1)] if u.sub.type != "navigate" else arm
         self.approach_R = R[-1]  # zeta's final TCP orientation in the base frame (x: the approach)
+        # the servo phases of Pick and Place keep the arm near zeta's final shape (see _ik_pose)
+        self.zeta_end = arm[-1].copy() if u.sub.type in ("pick", "place") else None
         self.bi, self.ai = 1, 0
         self.phase, self.count = "base", 0
         q0 = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        self._yaw_seen = float(q0[2])
+        self.yaw_u = float(self.base_wp[0, 2] + wrap_angle(q0[2] - self.base_wp[0, 2]))
         if u.sub.type == "navigate" and not self._arm_reached(q0, self.rest_arm, 0.05):
             self.phase = "stow"  # a retry after a failed manipulation: the arm to rest before driving
         self._e_phase = None
@@ -147,12 +153,16 @@ class ScriptedExpert:
         # finger pads span +-3 cm about it: a picked object centred 2.5 cm ahead stays in the pads
         # and off the palm (palm contact counts against the force limit for as long as it is held)
         self.align_back = 0.025 if u.sub.type == "pick" else 0.015
+        self.grasp_obj = None  # Pick: the object's spec (the TCP point follows it, see _grasp_target)
         if u.sub.type == "pick":
-            from sims.scenes.layout import OBJECTS
+            from sims.scenes.grasp_points import grasped_by_rim
+            from sims.scenes.layout import object_spec
 
-            o = next(o for o in OBJECTS if o.name == u.sub.target.target.name)
+            o = self.grasp_obj = object_spec(u.sub.target.target.ignore_bodies[0])
             top_down = abs(float(self.approach_R[2, 0])) > 0.7
             self.pre_back = max(0.07, (o.half_height if top_down else o.radius_xy) + 0.05)
+            if grasped_by_rim(o):  # the target is already the pads' depth on the wall
+                self.align_back = 0.0
         self._joint_type = u.ctx.layout.fixture(u.art_name).links[0].joint.type if u.art_name else None
 
     # --- primitives ---------------------------------------------------------------------------
@@ -184,26 +194,30 @@ class ScriptedExpert:
             sign = 1.0 if math.cos(heading - tgt[2]) >= 0.0 else -1.0
             e = wrap_angle(heading + (0.0 if sign > 0 else math.pi) - yaw)
             if abs(e) > 0.5:  # turn in place first, the way zeta turns
-                return np.array([0.0, self._turn(self._planned_way(e, self.base_turn[self.bi]))]), False
+                return np.array([0.0, self._turn(self._planned_way(e, tgt[2] - self.yaw_u))]), False
             # no braking before a gentle bend; slower the further off the line (the forward
             # velocity lags its command by ~3 steps, so full speed while turning drifts off zeta)
             v = sign * min(3.0 * (dist + self.base_carry[self.bi]), 1.0) * math.cos(e) * (1.0 - abs(e))
             return np.array([v / V_MAX, self._turn(e)]), False
         along = float(d @ np.array([math.cos(yaw), math.sin(yaw)]))
-        e = self._planned_way(wrap_angle(tgt[2] - yaw), self.base_turn[self.bi])
+        e = tgt[2] - self.yaw_u  # what is left of zeta's turn, whichever way it goes
         if abs(along) > 0.01 or abs(e) > 0.015:
             return np.array([np.clip(3.0 * along, -0.3, 0.3) / V_MAX, self._turn(e)]), False
         self.bi += 1
         return self._base_action(q)
 
     @staticmethod
-    def _planned_way(e: float, planned: float) -> float:
-        """Heading error ``e`` (wrapped) as the rest of a turn the way zeta turns (``planned``, the
-        signed turn it makes): the other way round where the short way is the opposite of a turn
-        of more than pi. A small overshoot (|e| < 0.5) is corrected the short way."""
-        if abs(planned) > math.pi and abs(e) > 0.5 and e * planned < 0:
-            return e + math.copysign(2 * math.pi, planned)
-        return e
+    def _planned_way(e: float, remaining: float) -> float:
+        """Heading error ``e`` (wrapped) as the turn zeta makes: ``e`` plus the whole turns that
+        bring it nearest to ``remaining``, the rest of zeta's (unwrapped) turn from the base's
+        unwrapped yaw. Zeta may turn the long way round (furniture); a base pushed past its
+        heading is turned back, not sent round again."""
+        return e + 2 * math.pi * round((remaining - e) / (2 * math.pi))
+
+    def _track_yaw(self, q: np.ndarray) -> None:
+        """The base's unwrapped yaw, from the wrapped joint reading of each step."""
+        self.yaw_u += float(wrap_angle(q[2] - self._yaw_seen))
+        self._yaw_seen = float(q[2])
 
     @staticmethod
     def _turn(e: float) -> float:
@@ -240,6 +254,7 @@ class ScriptedExpert:
         if self.phase != self._e_phase:  # integral action is per phase
             self._e_sum, self._e_phase = np.zeros(1 + len(self.arm_i)), self.phase
         q = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        self._track_yaw(q)
         a = np.zeros(ACTION_LAYOUT.dim)
         g = ACTION_LAYOUT.gripper.start
         if self.phase == "stow":
@@ -574,11 +589,15 @@ class ScriptedExpert:
         T_goal: np.ndarray,
         soft_axis: np.ndarray | None = None,
         orientation_weight: float = 0.3,
+        q_ref: np.ndarray | None = None,
     ) -> np.ndarray:
         """Torso + arm putting the TCP at world pose ``T_goal`` from the current base (damped least
         squares from the current configuration; orientation weighted ``orientation_weight`` m/rad,
         0 for position only; rotation about the world ``soft_axis``, e.g. a handle bar's, only
-        0.05 m/rad: it is followed where the arm can, and given up first where it cannot)."""
+        0.05 m/rad: it is followed where the arm can, and given up first where it cannot).
+        ``q_ref`` (torso + arm): the redundant joints are drawn towards it in the task's null
+        space (zeta's end: the arm stays in the collision-free shape the planner found, where
+        plain DLS lets the elbow wander into a fridge's wall)."""
         X = _world(env.unwrapped.agent.base_link.pose)
         p_b = X[:3, :3].T @ (T_goal[:3, 3] - X[:3, 3])
         R_b = X[:3, :3].T @ T_goal[:3, :3]
@@ -593,7 +612,12 @@ class ScriptedExpert:
             if np.linalg.norm(e) < 1e-3:
                 break
             Jw = W @ J[0]
-            qa = np.clip(qa + (Jw.T @ np.linalg.solve(Jw @ Jw.T + 0.05**2 * np.eye(6), e))[None], self._lo, self._hi)
+            A = Jw @ Jw.T + 0.05**2 * np.eye(6)
+            dq = Jw.T @ np.linalg.solve(A, e)
+            if q_ref is not None:
+                null = np.eye(len(dq)) - Jw.T @ np.linalg.solve(A, Jw)
+                dq += null @ (NULL_GAIN * (q_ref - qa[0]))
+            qa = np.clip(qa + dq[None], self._lo, self._hi)
         return qa[0]
 
     def _grasp_target(self, env, back: float = 0.0) -> np.ndarray:
@@ -605,8 +629,10 @@ class ScriptedExpert:
             return self._handle_grasp(env, back)
         if u.sub.type == "place":
             goal = u.goal_position()[0].cpu().numpy() + (u.agent.tcp.pose.p[0] - u.obj.pose.p[0]).cpu().numpy()
-        else:
-            goal = u.obj.pose.p[0].cpu().numpy()
+        else:  # the grasp point of the object where it is now (its centre, or a bowl's rim point)
+            from sims.scenes.grasp_points import grasp_point
+
+            goal = grasp_point(self.grasp_obj, u.obj.pose.p[0].cpu().numpy(), u.sub.target.target.families[0])
         R_WB = _world(u.agent.base_link.pose)[:3, :3]
         G = np.eye(4)
         G[:3, :3] = R_WB @ self.approach_R
@@ -629,7 +655,7 @@ class ScriptedExpert:
         th = float(np.linalg.norm(w))
         if th > SERVO_ROT_STEP:
             T[:3, :3] = _axis_angle(w / th, SERVO_ROT_STEP) @ R
-        return self._ik_pose(env, q, T)
+        return self._ik_pose(env, q, T, q_ref=self.zeta_end)
 
 
 def run_expert(env, seed: int, max_steps: int | None = None) -> dict:

@@ -275,16 +275,26 @@ class SubtaskEnv(ApartmentSceneEnv):
             if std > 0:
                 noise = np.stack([r.normal(0.0, std, len(self._noise_i)) for r in self._batched_episode_rng[env_idx]])
                 q[:, self._noise_i] += torch.as_tensor(np.clip(noise, -clip, clip), dtype=torch.float32)
+            held = None
             if self.sub.held_object:  # fingers closed on the held object, which is placed after the reset
-                from sims.scenes.layout import OBJECTS
+                from sims.scenes.grasp_points import held_finger_qpos, ideal_X_GO
+                from sims.scenes.layout import object_spec
 
-                half = next(o for o in OBJECTS if o.name == self.sub.held_object).radius_xy
-                q[:, self._finger_i] = float(np.clip(half, 0.0, self.fetch_spec.upper[self._finger_i.cpu()].min()))
+                held = object_spec(self.sub.held_object)
+                upper = float(self.fetch_spec.upper[self._finger_i.cpu()].min())
+                q[:, self._finger_i] = held_finger_qpos(held, upper)
             self.agent.reset(q)
             self._refresh_kinematics()  # the gripper pose below must be the reset one, not last step's
-            if self.sub.held_object:
-                # upright with its origin at the TCP: the grasp the planner assumed
-                put(self.obj, env_idx, self.agent.tcp.pose.p[env_idx], torch.tensor([1.0, 0.0, 0.0, 0.0]))
+            if held is not None:  # the grasp the planner assumed: upright at the TCP, or the fixed ideal one
+                X_GO = ideal_X_GO(held)
+                if X_GO is None:
+                    put(self.obj, env_idx, self.agent.tcp.pose.p[env_idx], torch.tensor([1.0, 0.0, 0.0, 0.0]))
+                else:
+                    import sapien
+                    from mani_skill.utils.structs.pose import Pose
+
+                    X_WO = self.agent.tcp.pose * Pose.create(sapien.Pose(X_GO.astype(np.float32)))
+                    put(self.obj, env_idx, X_WO.p[env_idx], X_WO.q[env_idx])
             self._begin_subtask(env_idx, k)
 
     def _begin_subtask(self, env_idx: torch.Tensor, spawn_idx: torch.Tensor) -> None:

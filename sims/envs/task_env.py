@@ -296,13 +296,19 @@ class SequentialTaskEnv(SubtaskEnv):
     def _planning_region(self):
         """The members of G_r that zeta may go to: those that set a held object down upright with
         the real grasp, and, on a retry, those unlike the failed attempts (each when any is left)."""
-        from mpahrl.region_goal.held_grasp import upright_members
+        from mpahrl.region_goal.held_grasp import placing_members, upright_members
+        from mpahrl.robot.fetch_spec import BASE_JOINTS
 
         region = self.region
         if self._live_X_GO is not None:
             keep = upright_members(region, self._live_X_GO, self._arm_chain, self._torso_arm)
+            at_goal = self.sub.target.object_at_goal
+            if at_goal is not None:
+                base = self.fetch_spec.indices(BASE_JOINTS)
+                on = placing_members(region, self._live_X_GO, self._arm_chain, self._torso_arm, base, at_goal[1])
+                keep = on if on.any() else keep
             if keep.any():
-                region = region.subset(keep, "members upright with the held grasp")
+                region = region.subset(keep, "members that set the held object down upright on its goal")
         failed = self._failed_goals.get(self.sub.target.index)
         if failed and not region.empty:
             keep = ~self._like_failed(region, failed)

@@ -21,12 +21,15 @@ from mani_skill.utils.building.ground import build_ground
 from mani_skill.utils.scene_builder.scene_builder import SceneBuilder
 from mani_skill.utils.structs import Actor, Articulation
 from sims.scenes.layout import (
+    BOWL_FOOT,
     GRID_RES,
     N_LAYOUTS,
     BoxPart,
     Fixture,
     Layout,
     ObjectSpec,
+    bowl_flare,
+    bowl_wall_radius,
     make_layout,
     occupancy_grid,
 )
@@ -94,20 +97,26 @@ def add_object_shapes(builder, o: ObjectSpec) -> None:
         shapes.append(("cylinder", sapien.Pose(p=[0, 0, hb], q=_Y90), (rn, hn)))
     elif o.shape == "bowl":
         r, hh, t = d
-        shapes.append(("cylinder", sapien.Pose(p=[0, 0, -hh + 0.005], q=_Y90), (r * 0.6, 0.005)))
+        shapes.append(("cylinder", sapien.Pose(p=[0, 0, -hh + 0.005], q=_Y90), (r * BOWL_FOOT, 0.005)))
         n = 10
         seg = r * math.tan(math.pi / n) * 1.05
+        # walls flare outwards along bowl_wall_radius, from the foot to the rim: each box is
+        # turned about its tangent by the flare angle
+        r0, r1 = bowl_wall_radius(o, -hh), bowl_wall_radius(o, hh)
+        flare = bowl_flare(o)
+        half_len = math.hypot(hh, (r1 - r0) / 2)
+        tilt = [math.cos(flare / 2), 0.0, math.sin(flare / 2), 0.0]  # +flare about y: the top leans out
+        rm = (r0 + r1) / 2
         for k in range(n):
             a = 2 * math.pi * k / n
-            # walls flare outwards: lower ring at 0.6 r, upper at r
             shapes.append(
                 (
                     "box",
                     sapien.Pose(
-                        p=[0.8 * r * math.cos(a), 0.8 * r * math.sin(a), 0.0],
-                        q=(sapien.Pose(q=_yaw_quat(a)) * sapien.Pose(q=[math.cos(-0.5), 0, math.sin(-0.5), 0])).q,
+                        p=[rm * math.cos(a), rm * math.sin(a), 0.0],
+                        q=(sapien.Pose(q=_yaw_quat(a)) * sapien.Pose(q=tilt)).q,
                     ),
-                    (t / 2, seg, hh * 1.05),
+                    (t / 2, seg, half_len),
                 )
             )
     else:  # pragma: no cover - OBJECTS is a closed list

@@ -163,6 +163,28 @@ class ObjectSpec:
         }[self.shape](self.dims)
 
 
+BOWL_FOOT = 0.6
+"""The bowl's wall starts at this fraction of its rim radius at the bottom and flares to the rim."""
+
+
+def bowl_wall_radius(o: ObjectSpec, z: float) -> float:
+    """Radius of the bowl wall's mid-surface at height ``z`` in the bowl's frame (centre at 0)."""
+    r, hh = o.dims[0], o.dims[1]
+    return float(r * (BOWL_FOOT + (1.0 - BOWL_FOOT) * (z + hh) / (2.0 * hh)))
+
+
+def bowl_flare(o: ObjectSpec) -> float:
+    """Angle (rad) of the bowl's wall from the vertical (its top leans outwards)."""
+    return float(math.atan2(bowl_wall_radius(o, o.dims[1]) - bowl_wall_radius(o, -o.dims[1]), 2.0 * o.dims[1]))
+
+
+def object_spec(name: str) -> ObjectSpec:
+    for o in OBJECTS:
+        if o.name == name:
+            return o
+    raise KeyError(name)
+
+
 # dims: box (hx, hy, hz); sphere (r,); cylinder (r, half_h); bowl (r, half_h, wall);
 # mug (r, half_h); bottle (r, half_h_body, neck_r, neck_half_h). Widest grasp <= 0.09 m.
 OBJECTS: tuple[ObjectSpec, ...] = (

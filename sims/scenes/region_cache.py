@@ -36,7 +36,7 @@ def load_or_build_region(
     subtask's start state; the map is hashed by it, so a map built for another state is stale).
     A stale or missing map is rebuilt when ``build``; otherwise :class:`StaleRegionMapError` /
     FileNotFoundError tells the user to run ``mpahrl build-regions``."""
-    from mpahrl.region_goal.builder import RegionBuildConfig, build_region
+    from mpahrl.region_goal.builder import RegionBuildConfig, build_region, target_record
     from mpahrl.region_goal.storage import StaleRegionMapError, load_region, robot_model_hash, save_region
 
     path = map_path(out or DEFAULT_REGION_DIR, layout, task, sub)
@@ -44,7 +44,7 @@ def load_or_build_region(
     cfg = cfg or RegionBuildConfig()
     if path.is_file():
         try:
-            return load_region(path, robot_hash, scene_hash, asdict(cfg))
+            return load_region(path, robot_hash, scene_hash, asdict(cfg), target_record(sub.target))
         except StaleRegionMapError:
             if not build:
                 raise

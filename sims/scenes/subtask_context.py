@@ -204,9 +204,19 @@ class SubtaskContext:
 
     def start_config(self, sub: ResolvedSubtask):
         """(15-D start configuration with the base at 0, X_GO of the held object). X_GO None:
-        the planner picks the grasp that sets the object upright on its goal."""
+        the planner picks the grasp that sets the object upright on its goal; an object whose
+        ideal grasp is a fixed transform (a bowl by its rim, see sims.scenes.grasp_points) is
+        held at that one."""
+        from sims.scenes.grasp_points import ideal_X_GO
+        from sims.scenes.layout import object_spec
+
         q = self.twin.spec.rest_qpos.copy()
-        return q, None
+        X = ideal_X_GO(object_spec(sub.held_object)) if sub.held_object else None
+        if X is None:
+            return q, None
+        from pydrake.math import RigidTransform
+
+        return q, RigidTransform(X)
 
     def spawns(self, sub: ResolvedSubtask, init: str, n: int, rng: np.random.Generator, region=None) -> np.ndarray:
         from sims.scenes.spawns import HANDOFF_SHARE, check_init_mode, sample_spawns
@@ -240,13 +250,24 @@ class SubtaskContext:
     def goal_configurations(self, sub: ResolvedSubtask, region) -> np.ndarray:
         """(M, nq) goals of the planning problem: the region's members; for Close of a door (and
         the Navigate before it), those from which the base can orbit the hinge while the door
-        shuts (see sims.scenes.door_orbit), when there are any.
+        shuts (see sims.scenes.door_orbit), when there are any; for a Navigate, of those the
+        members inside G_r (see RegionGoal.interior), when there are any: a base that stops a
+        few centimetres off its goal (a sideways offset is not driven out) is still in G_r.
 
         Open keeps every member: there the base follows the wrist of the grasp instead, and
         orbit goals measured worse (scripted expert, fridge, 10 seeds: 6 against 8 successes)."""
         q = region.q.astype(np.float64)
-        if sub.target.type != "close" or not self._is_door(sub.articulation):
-            return q
+        keep = np.ones(len(q), dtype=bool)
+        if sub.target.type == "close" and self._is_door(sub.articulation):
+            keep = self._orbit_goals(sub, region, q)
+        if sub.type == "navigate":
+            inner = keep & region.interior()
+            keep = inner if inner.any() else keep
+        return q if keep.all() else q[keep]
+
+    def _orbit_goals(self, sub: ResolvedSubtask, region, q: np.ndarray) -> np.ndarray:
+        """(M,) bool: the members from which the base can orbit the door's hinge (all of them
+        when none can)."""
         from sims.scenes.door_orbit import orbit_ok
         from sims.scenes.spawns import BASE_DISC
 
@@ -263,7 +284,7 @@ class SubtaskContext:
                 self._field_without_door(sub),
                 BASE_DISC + ORBIT_MARGIN,
             )
-            cached = self._goals[sub.target.index] = (region, q[ok] if ok.any() else q)
+            cached = self._goals[sub.target.index] = (region, ok if ok.any() else np.ones(len(q), dtype=bool))
         return cached[1]
 
     def _field_without_door(self, sub: ResolvedSubtask):
@@ -319,6 +340,7 @@ class SubtaskContext:
         q0[:3] = base_pose
         allowed = tuple(sub.target.target.ignore_bodies) if sub.type != "navigate" else ()
         goals = self.goal_configurations(sub, region) if preferred else region.q.astype(np.float64)
+        goals = self._setting_down_on_goal(sub, goals, X_GO)
         return PlanningProblem(
             q0,
             goals,
@@ -328,6 +350,24 @@ class SubtaskContext:
             X_GO=X_GO,
             name=self.problem_name(sub),
         )
+
+    def _setting_down_on_goal(self, sub: ResolvedSubtask, goals: np.ndarray, X_GO) -> np.ndarray:
+        """The goals of a Place (or the Navigate before it) from which the object, held at the
+        fixed grasp ``X_GO``, comes down upright on its goal (all of them when none does, or
+        when the grasp is left to the planner)."""
+        at_goal = sub.target.object_at_goal
+        if X_GO is None or at_goal is None or not len(goals):
+            return goals
+        from mpahrl.ik.arm_kinematics import ArmChain
+        from mpahrl.region_goal.held_grasp import placing_configs
+        from mpahrl.robot.fetch_spec import ARM_JOINTS, BASE_JOINTS, TORSO_JOINT
+
+        spec = self.twin.spec
+        if getattr(self, "_chain", None) is None:
+            self._chain = ArmChain(spec)
+        cols = np.r_[spec.index(TORSO_JOINT), spec.indices(ARM_JOINTS)]
+        keep = placing_configs(goals, X_GO, self._chain, cols, spec.indices(BASE_JOINTS), at_goal[1])
+        return goals[keep] if keep.any() else goals
 
     def problem_name(self, sub: ResolvedSubtask) -> str:
         return f"layout{self.layout_index:02d}/{self.task_name}/{sub.index:02d}_{sub.type}"

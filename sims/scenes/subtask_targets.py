@@ -8,9 +8,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpahrl.ik.targets import SIDE, TOP_DOWN, GraspTarget, handle_family
+from mpahrl.ik.targets import GraspTarget, handle_family
+from sims.scenes.grasp_points import grasp_point, object_target
 from mpahrl.tasks.schema import TaskSpec
-from sims.scenes.layout import Layout
+from sims.scenes.layout import Layout, object_spec
 
 HANDLE_CLOSING = {"kitchen_counter": "vertical", "fridge": "horizontal"}
 """Fingers close across the bar: the drawer bar is horizontal, the fridge bar vertical."""
@@ -72,17 +73,17 @@ def subtask_targets(twin, layout: Layout, task: TaskSpec) -> list[SubtaskTarget]
             for n, v in state.items():
                 twin.set_articulation_qpos(n, [v])
             p = object_start(twin, layout, s.object, state)
-            out.append(
-                SubtaskTarget(i, "pick", GraspTarget(s.object, "pick", p, (TOP_DOWN, SIDE), (s.object,)), dict(state))
-            )
+            t = object_target(layout, s.object, p, "pick", layout.placement(s.object).receptacle)
+            out.append(SubtaskTarget(i, "pick", t, dict(state)))
             held = s.object
         else:  # place
-            goal = task.object(s.object).goal_position
+            og = task.object(s.object)
+            goal = og.goal_position
             out.append(
                 SubtaskTarget(
                     i,
                     "place",
-                    GraspTarget(f"{s.object}_goal", "place", tuple(goal), (TOP_DOWN, SIDE), (s.object,)),
+                    object_target(layout, s.object, goal, "place", og.goal_receptacle, f"{s.object}_goal"),
                     dict(state),
                     held,
                     (s.object, tuple(goal)),
@@ -138,9 +139,11 @@ def live_target(twin, layout: Layout, st: SubtaskTarget, state) -> SubtaskTarget
 
     arts = {n: float(np.atleast_1d(state.articulation_qpos[n])[0]) for n in st.articulation_qpos}
     target = st.target
-    if st.type == "pick":
-        X = state.object_poses[target.ignore_bodies[0]]
-        target = dataclasses.replace(target, position=tuple(float(v) for v in X[:3, 3]))
+    if st.type == "pick":  # the same grasp as planned, moved with the object (upright: symmetric about z)
+        obj = target.ignore_bodies[0]
+        X = state.object_poses[obj]
+        p = grasp_point(object_spec(obj), X[:3, 3], target.families[0])
+        target = dataclasses.replace(target, position=tuple(float(v) for v in p))
     elif st.type in ("open", "close"):
         name = target.name.removesuffix("_handle")
         for n, v in arts.items():

@@ -40,7 +40,8 @@ class PlaceRules(SubtaskRules):
     def __init__(self, env, sub, cfg=None) -> None:
         super().__init__(env, sub, cfg)
         self.obj = env.scene_builder.movable_objects[sub.held_object]
-        self._goal = torch.as_tensor(sub.target.target.position, dtype=torch.float32, device=self.device)
+        # the object's goal (the TCP target is beside it for a grasp off the centre, a bowl's rim)
+        self._goal = torch.as_tensor(sub.target.object_at_goal[1], dtype=torch.float32, device=self.device)
 
     def grasp_body(self):
         return self.obj
