@@ -455,3 +455,26 @@ def test_a_long_way_turn_is_split_so_every_reader_turns_the_checked_way():
     unsplit = interpolate(path[0], path[1], np.linspace(0, 1, 50)[:, None], 2)[:, 2]
     assert unsplit.min() == pytest.approx(wrap_angle(4.9))  # read the short way, the unsplit edge turns backwards
     assert len(split_long_turns(path[[0, 2]] * [1, 1, 0])) == 2  # nothing to split: unchanged
+
+
+def test_a_goal_clearance_prefers_a_roomier_goal_and_falls_back_to_the_best(planning0):
+    """With ``goal_clearance`` the planner passes over best-scoring goals whose arm comes closer
+    than that to the scene; when no candidate is that clear it takes the best collision-free
+    goal, the one it takes without the option."""
+    from mpahrl.planning.hierarchical import arm_clearance
+
+    env, ctx, subs, regions = planning0
+    sub, region = subs["pick"], regions["pick"]
+    spawn = _spawns(ctx, sub, region, "standard", n=1)[0]
+    plain = _plan(ctx, sub, region, spawn)
+    roomy = _plan(ctx, sub, region, spawn, goal_clearance=0.02)
+    unreachable = _plan(ctx, sub, region, spawn, goal_clearance=1.0)
+    assert plain.ok and roomy.ok and unreachable.ok
+    ctx.set_state(sub)
+    with ctx.twin.allow_gripper_contact(sub.target.target.ignore_bodies):
+        gap_plain = arm_clearance(ctx.twin, plain.waypoints[-1], 0.05)
+        gap_roomy = arm_clearance(ctx.twin, roomy.waypoints[-1], 0.05)
+    assert gap_roomy >= 0.02 and gap_roomy >= gap_plain
+    assert np.allclose(unreachable.waypoints[-1], plain.waypoints[-1])
+    with pytest.raises(PlannerConfigError, match="goal_clearance"):
+        PlannerConfig(goal_clearance=-0.01)

@@ -41,6 +41,12 @@ class PlannerConfig:
     """Best-scoring goal configurations tried before the goal is declared infeasible."""
     score_weight: float = 0.1
     """w of the paper's target score s = d + w * ||dq||^2."""
+    goal_clearance: float = 0.0
+    """m between the scene and the robot's links (the hand excepted) preferred at the goal: of
+    the ``goal_candidates`` best-scoring goals, the best one this clear is taken, else the best
+    collision-free one (0: off, the default). Region members are collision-free but often within
+    millimetres of a fridge's wall (median 1.4 mm for the apple's Pick); with 0.02 the scripted
+    expert's success over 8 subtask cases was unchanged within noise, so it is an option."""
     base_margin: float = 2.0
     """Base-stage bounds: the box around start and goal grown by this much (m)."""
     seed: int = 0
@@ -48,6 +54,8 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
             raise PlannerConfigError(f"planner {self.planner!r} is unknown; choose one of {', '.join(PLANNERS)}")
+        if not (math.isfinite(self.goal_clearance) and self.goal_clearance >= 0):
+            raise PlannerConfigError(f"planner config goal_clearance must be >= 0, got {self.goal_clearance!r}")
         for name in ("time_budget", "resolution", "verify_step", "verify_step_angle", "cost_ratio"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

@@ -196,7 +196,9 @@ def _select_goal(
     twin, problem: PlanningProblem, cfg: PlannerConfig, start: np.ndarray, goals: np.ndarray, drake, deadline: float
 ) -> tuple[np.ndarray | None, int | None]:
     """The best-scoring goal (s = d + w * ||dq_arm||^2) whose configuration and stage-2 start
-    (goal base, start arm) are collision-free; head and fingers keep their start values, the
+    (goal base, start arm) are collision-free, with the arm at least ``cfg.goal_clearance`` from
+    the scene when one of the candidates is (else the best collision-free one); head and
+    fingers keep their start values, the
     goal yaw is moved to within pi of the start. Also returns, when the grasp is chosen per
     candidate (held object, X_GO None), how many candidates had a collision-free start."""
     spec = twin.spec
@@ -212,6 +214,7 @@ def _select_goal(
     d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
     dq = np.linalg.norm(wrap_angle(cand[:, arm_i] - spec.rest_qpos[arm_i]), axis=1)
     start_ok = 0 if per_grasp else None
+    fallback = None
     for k in np.argsort(d + cfg.score_weight * dq**2, kind="stable")[: cfg.goal_candidates]:
         mid = cand[k].copy()
         mid[arm_i] = start[arm_i]
@@ -221,10 +224,28 @@ def _select_goal(
                 continue
             start_ok += 1
         if drake(cand[k]) and drake(mid):
-            return cand[k], start_ok
+            if cfg.goal_clearance <= 0 or arm_clearance(twin, cand[k], cfg.goal_clearance) >= cfg.goal_clearance:
+                return cand[k], start_ok
+            if fallback is None:  # collision-free but tight: taken when no roomier goal is found
+                fallback = cand[k]
         if time.perf_counter() > deadline:
             break
-    return None, start_ok
+    if fallback is not None and per_grasp:
+        _attach_upright_at(twin, problem.held_object, fallback)
+    return fallback, start_ok
+
+
+CLEARANCE_EXEMPT_LINKS = ("gripper_link", "l_gripper_finger_link", "r_gripper_finger_link")
+"""Links whose distance to the scene a goal's clearance does not count: the hand goes right up
+to what it grasps (an apple's fingers pass 1 cm over the fridge shelf)."""
+
+
+def arm_clearance(twin, q: np.ndarray, cap: float) -> float:
+    """Smallest distance (m, at most ``cap``) from the robot's links, the hand excepted, to the
+    scene at configuration ``q`` (collision filters of the twin's current context apply)."""
+    twin.set_robot_q(q, validate=False)
+    d = [v for (a, _), v in twin.robot_scene_distances(cap).items() if a not in CLEARANCE_EXEMPT_LINKS]
+    return min(d, default=cap)
 
 
 def _concatenate(start, goal, base_i, arm_i, base_path: np.ndarray, arm_path: np.ndarray) -> np.ndarray:
