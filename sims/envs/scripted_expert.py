@@ -136,8 +136,11 @@ class ScriptedExpert:
         q0 = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
         self._yaw_seen = float(q0[2])
         self.yaw_u = float(self.base_wp[0, 2] + wrap_angle(q0[2] - self.base_wp[0, 2]))
+        zeta_arm = np.r_[wp[0, self.torso_i], wp[0, self.arm_i]]
         if u.sub.type == "navigate" and not self._arm_reached(q0, self.rest_arm, 0.05):
-            self.phase = "stow"  # a retry after a failed manipulation: the arm to rest before driving
+            if np.allclose(zeta_arm, self.rest_arm, atol=1e-6):
+                self.phase = "stow"  # a retry after a failed manipulation: the arm to rest before driving
+            # else zeta drives with the arm as it is (at rest it would be in the furniture): stowed on arrival
         self._e_phase = None
         self.sub = u.sub.type
         self.grip = -1.0 if u.sub.held_object else 1.0

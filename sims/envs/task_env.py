@@ -45,6 +45,7 @@ episodes in parallel processes instead.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import torch
@@ -60,6 +61,8 @@ MSHAB_TYPE_ID = {"pick": 0, "place": 1, "navigate": 2, "open": 3, "close": 4}
 DONE_TYPE_ID = 100
 RECOVERABLE = ("timeout", "force_limit", "object_dropped", "planning_failure")
 """End reasons a retry may follow (a broken progressive check needs the placed object put back: not one)."""
+FREED_START_STEPS = (0.03, 0.06, 0.1)
+"""m the base is moved back or aside to free a retry's start that touches the furniture."""
 RETRY_AVOID = (0.3, 0.6)
 """A retry plans to members unlike the failed attempts' goals: not the same approach with the
 base within this distance (m) and heading (rad) of theirs (when any such member is left)."""
@@ -382,11 +385,33 @@ class SequentialTaskEnv(SubtaskEnv):
                 q0 = q0.copy()
                 q0[self._torso_arm] = self.fetch_spec.rest_qpos[self._torso_arm]
             res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self._plan_region, cfg, q0, self._live_X_GO)
+            if not res.ok and res.reason == "invalid_start" and self.sub.type == "navigate":
+                # the arm at rest would be in the furniture (an arm left in a fridge by a failed
+                # Pick): drive with the arm as it is, and stow it on arrival; a hand resting on
+                # the furniture starts from a base a few centimetres back or aside
+                for q1 in self._freed_starts(self._live_q):
+                    res, _ = self.ctx.plan(self.sub, q1[:3], self._plan_region, cfg, q1, self._live_X_GO)
+                    if res.ok or res.reason != "invalid_start":
+                        break
             if not res.ok and self._live_X_GO is not None:  # the real grasp: nothing found; the ideal one
                 res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self.region, cfg, q0, None)
                 self.ideal_grasp_paths += res.ok
             self._path_cache[k] = res if res.ok else None
         return self._path_cache[k]
+
+    @staticmethod
+    def _freed_starts(q: np.ndarray):
+        """``q``, then ``q`` with the base moved back, left or right by up to 10 cm: starts for
+        a retry whose robot touches the furniture (zeta then begins a few centimetres from the
+        robot, which drives on to zeta's next waypoint)."""
+        yield q
+        c, s = math.cos(q[2]), math.sin(q[2])
+        for d in FREED_START_STEPS:
+            for dx, dy in ((-c, -s), (-s, c), (s, -c)):
+                q1 = q.copy()
+                q1[0] += d * dx
+                q1[1] += d * dy
+                yield q1
 
     def stop(self, reason: str = "stopped") -> bool:
         """The current subtask cannot go on with ``reason`` (one of END_REASONS), e.g. its policy
