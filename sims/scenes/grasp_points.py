@@ -160,5 +160,5 @@ def held_tilt(o: ObjectSpec) -> float:
 def held_finger_qpos(o: ObjectSpec, upper: float) -> float:
     """Finger joint position (each finger's distance from the centre) closed on ``o`` as the
     ideal grasp holds it: across the wall for a rim grasp, else across the object."""
-    half = o.dims[2] / 2 + 0.0005 if grasped_by_rim(o) else o.radius_xy
+    half = o.dims[2] / 2 + 0.0005 if grasped_by_rim(o) else o.radius_xy  # 0.5 mm off the wall: no overlap at reset
     return float(np.clip(half, 0.0, upper))

@@ -39,6 +39,7 @@ class SubtaskContext:
     _live_regions: dict = field(default_factory=dict)
     """(target index, state digest, target) -> G_r built for a live state, oldest first."""
     _goals: dict = field(default_factory=dict)
+    _chain: object = field(default=None, repr=False)  # the robot's ArmChain, made on first use
     _sim: object = None
     """An env of this scene (see bind_sim): start states are then placed in it and recorded."""
     _live: dict = field(default_factory=dict)
@@ -363,7 +364,7 @@ class SubtaskContext:
         from mpahrl.robot.fetch_spec import ARM_JOINTS, BASE_JOINTS, TORSO_JOINT
 
         spec = self.twin.spec
-        if getattr(self, "_chain", None) is None:
+        if self._chain is None:
             self._chain = ArmChain(spec)
         cols = np.r_[spec.index(TORSO_JOINT), spec.indices(ARM_JOINTS)]
         keep = placing_configs(goals, X_GO, self._chain, cols, spec.indices(BASE_JOINTS), at_goal[1])
