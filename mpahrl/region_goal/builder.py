@@ -296,17 +296,19 @@ def _roll_to_closing(chain: ArmChain, qa: np.ndarray, yaw: np.ndarray, closing_a
     approach axis, so the TCP stays where it is. Of the two turns the one that lands closer
     (the approach may be tilted a few degrees)."""
     iroll = chain.names.index(ROLL)
-    _, R = chain.forward(qa)
     c, s = np.cos(yaw), np.sin(yaw)
-    y_w = np.stack([c * R[:, 0, 1] - s * R[:, 1, 1], s * R[:, 0, 1] + c * R[:, 1, 1], R[:, 2, 1]], axis=1)
-    err = closing_roll_error(y_w, closing_azimuth)
+
+    def roll_error(q):  # of the closing axes turned into the world by the base yaw
+        _, R = chain.forward(q)
+        y_w = np.stack([c * R[:, 0, 1] - s * R[:, 1, 1], s * R[:, 0, 1] + c * R[:, 1, 1], R[:, 2, 1]], axis=1)
+        return closing_roll_error(y_w, closing_azimuth)
+
+    err = roll_error(qa)
     best, best_res = qa, np.full(len(qa), np.inf)
     for sign in (1.0, -1.0):
         q = qa.copy()
         q[:, iroll] = wrap_angle(q[:, iroll] + sign * err)
-        _, R2 = chain.forward(q)
-        y2 = np.stack([c * R2[:, 0, 1] - s * R2[:, 1, 1], s * R2[:, 0, 1] + c * R2[:, 1, 1]], axis=1)
-        res = np.abs(closing_roll_error(np.c_[y2, np.zeros(len(q))], closing_azimuth))
+        res = np.abs(roll_error(q))
         better = res < best_res
         best = np.where(better[:, None], q, best)
         best_res = np.minimum(res, best_res)

@@ -27,15 +27,21 @@ def _matrix(X_GO) -> np.ndarray:
     return np.asarray(X_GO, dtype=np.float64)
 
 
+def _held_in_base(q: np.ndarray, X_GO, chain, torso_arm_idx):
+    """(the object's origin (M, 3), its z axis (M, 3)) in the base frame at configurations
+    ``q`` (M, nq), held at ``X_GO``; one forward-kinematics pass."""
+    M = _matrix(X_GO)
+    p_BG, R_BG = chain.forward(np.asarray(q, dtype=np.float64)[:, torso_arm_idx])
+    return p_BG + R_BG @ M[:3, 3], R_BG @ M[:3, 2]
+
+
 def upright_configs(q: np.ndarray, X_GO, chain, torso_arm_idx, tol: float = UPRIGHT_TOL) -> np.ndarray:
     """(M,) bool: configurations ``q`` (M, nq) at which the object held at ``X_GO`` (gripper_link
     frame, a RigidTransform or 4x4) stands within ``tol`` rad of upright. ``chain`` is the
     ArmChain of the robot and ``torso_arm_idx`` the columns of its joints in ``q``."""
     if len(q) == 0:
         return np.zeros(0, dtype=bool)
-    R_GO = _matrix(X_GO)[:3, :3]
-    _, R_BG = chain.forward(np.asarray(q, dtype=np.float64)[:, torso_arm_idx])
-    up_B = R_BG @ R_GO[:, 2]  # (M, 3): the object's z axis in the base frame (yaw does not tilt it)
+    _, up_B = _held_in_base(q, X_GO, chain, torso_arm_idx)  # base yaw does not tilt it
     return up_B[:, 2] >= math.cos(tol)
 
 
@@ -45,18 +51,15 @@ def placing_configs(
     """(M,) bool: the configurations of :func:`upright_configs` that also put the origin of the
     object held at ``X_GO`` within ``tol_xy`` (horizontal, m) of ``goal`` (world). ``base_idx``:
     the columns of base x, y, yaw in ``q``."""
-    up = upright_configs(q, X_GO, chain, torso_arm_idx, tol)
     if len(q) == 0:
-        return up
+        return np.zeros(0, dtype=bool)
     q = np.asarray(q, dtype=np.float64)
-    M = _matrix(X_GO)
-    p_BG, R_BG = chain.forward(q[:, torso_arm_idx])
-    p_BO = p_BG + R_BG @ M[:3, 3]  # (M, 3) the object's origin in the base frame
+    p_BO, up_B = _held_in_base(q, X_GO, chain, torso_arm_idx)
     yaw = q[:, base_idx[2]]
     c, s = np.cos(yaw), np.sin(yaw)
     x = q[:, base_idx[0]] + c * p_BO[:, 0] - s * p_BO[:, 1]
     y = q[:, base_idx[1]] + s * p_BO[:, 0] + c * p_BO[:, 1]
-    return up & (np.hypot(x - goal[0], y - goal[1]) <= tol_xy)
+    return (up_B[:, 2] >= math.cos(tol)) & (np.hypot(x - goal[0], y - goal[1]) <= tol_xy)
 
 
 def upright_members(region, X_GO, chain, torso_arm_idx, tol: float = UPRIGHT_TOL) -> np.ndarray:

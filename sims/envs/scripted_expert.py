@@ -48,10 +48,10 @@ without it: the retract knocked the apple off its goal in 2 of 10 seeds)."""
 SERVO_ROT_STEP = 0.2
 """Largest TCP rotation (rad) per control step in the same approaches."""
 I_GAIN, I_SUM_MAX, I_BAND = 0.3, 0.1, 0.03
-NULL_GAIN = 0.2
-"""Share of the way to the reference shape per IK iteration in the task's null space (_ik_pose)."""
 """Integral action of precise joint moves (see _joint_action): gain per step, the bound of the
 summed error (rad) per joint, and the error (rad, max over joints) below which it sums."""
+NULL_GAIN = 0.2
+"""Share of the way to the reference shape per IK iteration in the task's null space (_ik_pose)."""
 
 
 def _world(pose) -> np.ndarray:
