@@ -41,13 +41,22 @@ def test_the_bowls_wall_flares_from_its_foot_to_its_rim():
 
 def test_objects_are_grasped_at_their_centre_and_the_bowl_by_its_rim():
     from mpahrl.ik.targets import SIDE, TOP_DOWN
-    from sims.scenes.grasp_points import RIM_GRASP_DEPTH, object_target
+    from mpahrl.robot.fetch_spec import PALM_DEPTH
+    from sims.scenes.grasp_points import PALM_CLEARANCE, RIM_GRASP_DEPTH, object_target
     from sims.scenes.layout import bowl_wall_radius, make_layout, object_spec
 
     L = make_layout(0)
     apple = L.placement("apple")
     t = object_target(L, "apple", apple.position, "pick", apple.receptacle)
-    assert np.allclose(t.position, apple.position) and t.families == (TOP_DOWN, SIDE)
+    assert np.allclose(t.position, apple.position) and [f.name for f in t.families] == [TOP_DOWN.name, SIDE.name]
+    # the TCP stands off so that the palm's face (PALM_DEPTH behind it) is outside the object
+    for name in ("apple", "cracker_box", "chef_can", "soup_can", "bottle"):
+        o = object_spec(name)
+        down, side = object_target(L, name, apple.position, "pick", apple.receptacle).families
+        side_reach = max(o.dims[:2]) if o.shape == "box" else o.dims[0]
+        for fam, reach in ((down, o.half_height), (side, side_reach)):
+            assert fam.standoff + PALM_DEPTH >= reach + PALM_CLEARANCE - 1e-12  # the palm outside
+            assert fam.standoff <= reach + 0.031 - 0.02  # the pads (to 3.1 cm past the TCP) 2 cm over the object
     bowl = L.placement("bowl")
     t = object_target(L, "bowl", bowl.position, "pick", bowl.receptacle)
     (fam,) = t.families

@@ -193,12 +193,14 @@ def test_close_of_a_door_plans_to_goals_from_which_the_base_can_orbit_the_hinge(
     # a stored path of this Close planned before the orbit goals (no "goals" in its meta) is stale
     from sims.scenes.path_cache import StalePathError, check_path_meta
 
-    meta = {"robot_hash": "r", "scene_hash": "s", "spawn": [0.0, 0.0, 0.0]}
+    meta = {"robot_hash": "r", "scene_hash": "s", "region_hash": "g", "spawn": [0.0, 0.0, 0.0]}
     with pytest.raises(StalePathError, match="goal set 'region'"):
-        check_path_meta(meta, "r", "s", [0.0, 0.0, 0.0], ctx.goal_rules(sub))
+        check_path_meta(meta, "r", "s", [0.0, 0.0, 0.0], ctx.goal_rules(sub), "g")
     for goals in ctx.goal_rules(sub):
-        check_path_meta({**meta, "goals": goals}, "r", "s", [0.0, 0.0, 0.0], ctx.goal_rules(sub))
-    check_path_meta(meta, "r", "s", [0.0, 0.0, 0.0], ctx.goal_rules(subs["pick"]))
+        check_path_meta({**meta, "goals": goals}, "r", "s", [0.0, 0.0, 0.0], ctx.goal_rules(sub), "g")
+    check_path_meta(meta, "r", "s", [0.0, 0.0, 0.0], ctx.goal_rules(subs["pick"]), "g")
+    with pytest.raises(StalePathError, match="another region goal"):  # e.g. built for another grasp target
+        check_path_meta(meta, "r", "s", [0.0, 0.0, 0.0], ctx.goal_rules(subs["pick"]), "other")
 
 
 def test_timeout_is_a_typed_failure_within_the_budget(planning0):

@@ -378,3 +378,62 @@ def test_interior_members_have_member_neighbours_in_x_y_and_yaw():
     inner[region.mask] = region.interior()
     assert inner[3:6, 4, :].all() and inner.sum() == 3 * 6
     assert not inner[8, 8].any() and not inner[2].any() and not inner[:, 3].any()
+
+
+def test_a_tall_objects_grasps_keep_the_palm_outside_it(scene0):
+    """Every sampled member of the bottle's Pick map (coarse grid; 11 cm tall, 3.2 cm to the
+    palm) holds the palm at most PALM_CONTACT_DEPTH inside the bottle, measured pair by pair
+    with Drake's signed distance, and grasps the bottle's centre with the TCP stood off."""
+    from mpahrl.ik.drake_ik import verify
+    from mpahrl.scene.drake_twin import PALM_CONTACT_DEPTH
+    from sims.scenes.subtask_targets import apply_start_state, reset_state, subtask_targets
+    from sims.scenes.task_gen import load_embedded_task
+
+    env, twin, L = scene0
+    sub = next(
+        s
+        for s in subtask_targets(twin, L, load_embedded_task(0, "tidy_house"))
+        if s.type == "pick" and s.target.name == "bottle"
+    )
+    assert all(f.standoff > 0.03 for f in sub.target.families if f.mode == "down")
+    reset_state(twin, L)
+    apply_start_state(twin, sub)
+    region = build_region(twin, sub.target, RegionBuildConfig(res=0.1, n_yaw=18))
+    assert region.n_poses > 20, region.reason
+    palm = twin.plant.GetCollisionGeometriesForBody(twin._robot_bodies["gripper_link"])
+    bottle = twin.entities["bottle"].geometries
+    modes = set()
+    for q in region.q[:: max(1, region.n_poses // 30)].astype(np.float64):
+        assert verify(twin, sub.target, q)
+        qo = twin.query_object()
+        depth = -min(qo.ComputeSignedDistancePairClosestPoints(a, b).distance for a in palm for b in bottle)
+        assert depth <= PALM_CONTACT_DEPTH, depth
+        X = twin.tcp_pose()
+        fam = sub.target.family_for(X.rotation().matrix(), np.radians(5.0))
+        modes.add(fam.mode)
+        if fam.mode == "down":  # stood off: the TCP above the bottle's centre by its standoff
+            assert X.translation()[2] - sub.target.p[2] > fam.standoff - 0.01
+    assert modes == {"down", "horizontal"}
+
+
+def test_spawns_drawn_from_another_region_are_stale(tmp_path, drawer_region):
+    """A spawn set (its hand-off spawns come from G_r) is keyed by the region's digest: one
+    member less, or a map built for another grasp, and the stored set is not reused."""
+    import json
+
+    from sims.scenes.spawn_sets import StaleSpawnSetError, load_spawn_set
+
+    _, region, _ = drawer_region
+    fewer = region.subset(np.arange(region.n_poses) > 0)
+    moved = dataclasses.replace(region, target={**region.target, "position": [0.0, 0.0, 0.0]})
+    assert len({region.digest(), fewer.digest(), moved.digest()}) == 3
+    assert region.digest() == region.subset(np.ones(region.n_poses, dtype=bool)).digest()
+    from sims.scenes.spawn_sets import FORMAT
+
+    meta = {"format": FORMAT, "robot_hash": "r", "scene_hash": "s", "region_hash": region.digest(), "n": 1, "seed": 7}
+    f = tmp_path / "spawns.npz"
+    np.savez(f, poses=np.zeros((1, 3)), meta=np.array(json.dumps(meta)))
+    assert load_spawn_set(f, "r", "s", 1, 7, region.digest()).shape == (1, 3)
+    for other in (fewer, moved):
+        with pytest.raises(StaleSpawnSetError, match="region_hash"):
+            load_spawn_set(f, "r", "s", 1, 7, other.digest())

@@ -157,3 +157,34 @@ def test_apartment_env_rejects_bad_kwargs():
         make_maniskill_env("mpahrl/ApartmentScene-v0", layout=42, sim_backend="cpu", render_backend="none")
     with pytest.raises(ConfigurationError, match="unknown scene source"):
         make_maniskill_env("mpahrl/ApartmentScene-v0", scene="habitat", sim_backend="cpu", render_backend="none")
+
+
+def test_the_fingers_may_close_on_a_grasped_object_the_palm_only_graze_it(env0):
+    """Within ``allow_gripper_contact`` the finger pads may lie in the object; the palm counts
+    as colliding once it lies deeper in it than PALM_CONTACT_DEPTH, and other robot links at
+    any depth. Outside it any contact is a collision."""
+    from pydrake.math import RigidTransform
+
+    from mpahrl.robot.fetch_spec import PALM_DEPTH
+    from mpahrl.scene.drake_twin import PALM_CONTACT_DEPTH
+    from sims.scenes.layout import object_spec
+
+    u = env0.unwrapped
+    twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+    twin.set_robot_q(u.agent.robot.get_qpos()[0].numpy().astype(np.float64))
+    assert not twin.has_collisions()
+    X_WG = twin.tcp_pose()
+    hx = object_spec("sugar_box").dims[0]  # its half depth along the gripper's approach axis
+
+    def box_at(x: float) -> None:  # the box turned as the gripper, its centre x ahead of the TCP
+        twin.set_object_pose("sugar_box", X_WG @ RigidTransform([x, 0.0, 0.0]))
+
+    box_at(0.0)  # between the fingers (the rest opening is narrower than the box): pads inside
+    assert twin.has_collisions()
+    with twin.allow_gripper_contact(["sugar_box"]):
+        assert not twin.has_collisions()
+        for depth, collides in ((0.6 * PALM_CONTACT_DEPTH, False), (2.0 * PALM_CONTACT_DEPTH, True), (0.03, True)):
+            box_at(-PALM_DEPTH + hx - depth)  # the box's far face that deep behind the palm's face
+            assert twin.has_collisions() == collides, depth
+    box_at(-PALM_DEPTH + hx - 0.6 * PALM_CONTACT_DEPTH)
+    assert twin.has_collisions()  # the allowance ends with the context

@@ -165,14 +165,14 @@ def build_layout_paths(job: PathJob) -> PathJobResult:
                         res.failed.append(f"layout{job.layout:02d}/{task}/{sub.index}/{init}: {e}")
                         continue
                     ctx.set_state(sub)
-                    scene_hash = ctx.twin.scene_fingerprint()
+                    scene_hash, region_hash = ctx.twin.scene_fingerprint(), region.digest()
                     for k, spawn in enumerate(spawns):
                         f = path_file(Path(job.out), job.layout, task, sub, init, k)
                         fail_f = f.with_suffix(".failed.json")
                         if f.is_file() or fail_f.is_file():
                             try:
                                 meta = ReferencePath.load(f).meta if f.is_file() else json.loads(fail_f.read_text())
-                                check_path_meta(meta, robot_hash, scene_hash, spawn, ctx.goal_rules(sub))
+                                check_path_meta(meta, robot_hash, scene_hash, spawn, ctx.goal_rules(sub), region_hash)
                                 res.skipped += 1
                                 continue
                             except (StalePathError, PlanningError, ValueError, OSError):
@@ -183,6 +183,7 @@ def build_layout_paths(job: PathJob) -> PathJobResult:
                         meta = {
                             "robot_hash": robot_hash,
                             "scene_hash": scene_hash,
+                            "region_hash": region_hash,
                             "spawn": [float(v) for v in spawn],
                             "init": init,
                             "layout": job.layout,

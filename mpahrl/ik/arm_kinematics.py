@@ -84,13 +84,17 @@ class ArmChain:
             None if np.array_equal(j.origin[:3, :3], np.eye(3)) else j.origin[:3, :3] for j in self.joints
         ]
 
-    def forward(self, qa: np.ndarray, with_jacobian: bool = False):
+    def forward(self, qa: np.ndarray, with_jacobian: bool = False, standoff: float = 0.0):
         """TCP pose in the base_link frame for arm configurations ``qa`` (B, 8).
 
         Returns ``(p (B,3), R (B,3,3))`` and, with ``with_jacobian``, the geometric Jacobian
-        ``J (B, 6, 8)`` (linear rows first) in the base_link frame.
+        ``J (B, 6, 8)`` (linear rows first) in the base_link frame. ``standoff`` (m): ``p`` and
+        ``J`` are of the point that far ahead of the TCP along its approach axis (gripper x),
+        the point a grasp family with that standoff grasps (:class:`mpahrl.ik.targets.ApproachFamily`).
         """
         p, R, axes, origins, _ = self._sweep(np.atleast_2d(qa), want_links=False)
+        if standoff:
+            p = p + standoff * R[:, :, 0]
         if not with_jacobian:
             return p, R
         J = np.zeros((p.shape[0], 6, len(self.moving)))

@@ -59,9 +59,11 @@ def solve(
     tol_ang: float = np.deg2rad(2.0),
     max_step: float = 0.25,
     elevation=0.0,
+    standoff: float = 0.0,
 ) -> IKResult:
     """Solve B problems at once. ``target_pos`` (B,3) and ``target_dir`` (B,3) or (3,) are in the
-    base_link frame; ``free`` (8,) masks the joints IK may move (others stay at ``q0``)."""
+    base_link frame; ``free`` (8,) masks the joints IK may move (others stay at ``q0``);
+    ``standoff``: ``target_pos`` is for the point that far ahead of the TCP along the approach."""
     q = np.array(q0, dtype=np.float64, copy=True)
     B, n = q.shape
     free = np.ones(n, dtype=bool) if free is None else np.asarray(free, dtype=bool)
@@ -72,7 +74,7 @@ def solve(
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
-        p, R, J = chain.forward(q[idx], with_jacobian=True)
+        p, R, J = chain.forward(q[idx], with_jacobian=True, standoff=standoff)
         a = R[:, :, 0]
         ep = target_pos[idx] - p
         ang, w = approach_error(
@@ -95,7 +97,7 @@ def solve(
         qn[:, ~cont] = np.clip(qn[:, ~cont], lo[~cont], hi[~cont])
         q[idx] = np.where(done[:, None], q[idx], qn)
         active[idx[done]] = False
-    p, R = chain.forward(q)
+    p, R = chain.forward(q, standoff=standoff)
     ang, _ = approach_error(R[:, :, 0], mode, target_dir, elevation)
     pos_err = np.linalg.norm(target_pos - p, axis=1)
     ok = (pos_err < tol_pos) & (ang < tol_ang)

@@ -52,7 +52,7 @@ def solve_ik_at_base(
     W = plant.world_frame()
     rng = np.random.default_rng(seed)
     lo, hi = spec.sample_bounds()
-    with twin.allow_gripper_contact(target.ignore_bodies):
+    with twin.allow_gripper_contact(target.ignore_bodies, palm=False):  # the palm clear of them: verify lets it graze
         for fam in target.families:
             for attempt in range(restarts + 1):
                 ik = InverseKinematics(plant, ctx, with_joint_limits=True)
@@ -62,7 +62,7 @@ def solve_ik_at_base(
                     if i in fixed or i not in robot_idx:
                         prog.AddBoundingBoxConstraint(q_all0[i], q_all0[i], q[i])
                 p = target.p
-                ik.AddPositionConstraint(tcp, np.zeros(3), W, p - tol_pos, p + tol_pos)
+                ik.AddPositionConstraint(tcp, np.array([fam.standoff, 0.0, 0.0]), W, p - tol_pos, p + tol_pos)
                 _add_approach(ik, fam, tcp, W, tol_ang)
                 if collision:
                     ik.AddMinimumDistanceLowerBoundConstraint(min_distance, 0.02)
@@ -107,8 +107,9 @@ def _add_approach(ik, fam: ApproachFamily, tcp, W, tol: float) -> None:
 
 
 def verify(twin, target: GraspTarget, q: np.ndarray, tol_pos: float = 0.01, tol_ang: float = math.radians(5.0)) -> bool:
-    """Independent check of a configuration: within limits, TCP on target with an allowed
-    approach, and collision-free (the gripper may touch ``target.ignore_bodies``)."""
+    """Independent check of a configuration: within limits, the grasped point on target with an
+    allowed approach, and collision-free (the fingers may touch ``target.ignore_bodies``, the
+    palm graze them)."""
     from mpahrl.errors import ConfigurationError
 
     try:
@@ -117,9 +118,7 @@ def verify(twin, target: GraspTarget, q: np.ndarray, tol_pos: float = 0.01, tol_
         return False
     twin.set_robot_q(q, validate=False)
     X = twin.plant.GetFrameByName("tcp", twin.robot).CalcPoseInWorld(twin.plant_context)
-    if np.linalg.norm(X.translation() - target.p) > tol_pos:
-        return False
-    if not target.admits(X.rotation().matrix(), tol_ang):
+    if not target.reached(X.translation(), X.rotation().matrix(), tol_pos, tol_ang):
         return False
     with twin.allow_gripper_contact(target.ignore_bodies):
         return not twin.has_collisions()

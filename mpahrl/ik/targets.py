@@ -11,8 +11,13 @@ approach families:
 * ``rim``: straight down with the finger closing axis (gripper y) horizontal along a given world
   azimuth, either sense: the fingers straddle a thin wall (a bowl's rim) across it.
 
-``ignore_bodies`` are scene bodies the gripper and fingers are allowed to touch (the object
-being grasped, the handle link being pulled).
+Each family has a ``standoff``: the point it grasps lies that far ahead of the TCP along the
+approach axis. An object taller (or wider) than the finger pads reach is grasped with the TCP
+stood off from its centre so that the palm stays outside it; the target's ``position`` is the
+grasped point, the TCP is where the family puts it.
+
+``ignore_bodies`` are scene bodies the fingers may touch, and the palm graze (the object being
+grasped, the handle link being pulled); see ``DrakeSceneTwin.allow_gripper_contact``.
 """
 
 from __future__ import annotations
@@ -32,6 +37,13 @@ class ApproachFamily:
     closing: str = "any"  # "any" | "vertical" | "horizontal" | "world"
     closing_azimuth: float = 0.0
     """closing "world": the world azimuth (either sense) of the finger closing axis."""
+    standoff: float = 0.0
+    """m: the grasped point lies this far ahead of the TCP along the approach axis (gripper x)."""
+
+    def point(self, p_WG: np.ndarray, R_WG: np.ndarray) -> np.ndarray:
+        """(..., 3) the point this family grasps with the TCP at ``p_WG`` and orientation
+        ``R_WG`` (..., 3, 3): the TCP moved ``standoff`` along the approach axis."""
+        return np.asarray(p_WG) + self.standoff * np.asarray(R_WG)[..., :, 0]
 
 
 TOP_DOWN = ApproachFamily("top_down", "down")
@@ -72,24 +84,65 @@ class GraspTarget:
         matches one of the families within ``tol`` rad: its approach and, for a ``world``
         closing, the closing axis."""
         R_WG = np.asarray(R_WG)
-        return any(
-            _approach_ok(f, R_WG[:, 0], tol) and (f.closing != "world" or _closing_ok(f, R_WG[:, 1], tol))
-            for f in self.families
+        return self.family_for(R_WG, tol) is not None
+
+    def family_for(self, R_WG: np.ndarray, tol: float) -> ApproachFamily | None:
+        """The first family that a gripper with world orientation ``R_WG`` matches within
+        ``tol`` rad (see :meth:`admits`), None when none does."""
+        R_WG = np.asarray(R_WG)
+        return next(
+            (
+                f
+                for f in self.families
+                if _approach_ok(f, R_WG[:, 0], tol) and (f.closing != "world" or _closing_ok(f, R_WG[:, 1], tol))
+            ),
+            None,
         )
 
+    def reached(self, p_WG: np.ndarray, R_WG: np.ndarray, tol_pos: float, tol_ang: float) -> bool:
+        """Whether a TCP at ``p_WG`` with orientation ``R_WG`` grasps the target: some family
+        admits the orientation within ``tol_ang`` and puts its grasped point within ``tol_pos``."""
+        R_WG = np.asarray(R_WG)
+        return any(
+            np.linalg.norm(f.point(p_WG, R_WG) - self.p) <= tol_pos
+            for f in self.families
+            if _approach_ok(f, R_WG[:, 0], tol_ang) and (f.closing != "world" or _closing_ok(f, R_WG[:, 1], tol_ang))
+        )
 
-def _approach_ok(f: ApproachFamily, x_axis: np.ndarray, tol: float) -> bool:
+    def standoff_at(self, R_WG: np.ndarray) -> float:
+        """:func:`standoff_at` of the target's families."""
+        return standoff_at(self.families, R_WG)
+
+
+def nearest_family(families, R_WG: np.ndarray) -> ApproachFamily | None:
+    """The family (of ``families``) whose approach lies nearest to that of a gripper with world
+    orientation ``R_WG``; None without families."""
+    x = np.asarray(R_WG)[:, 0]
+    return min(families, key=lambda f: _approach_angle(f, x)) if families else None
+
+
+def standoff_at(families, R_WG: np.ndarray) -> float:
+    """The standoff of :func:`nearest_family`: where an object held upright by that grasp has
+    its origin, ahead of the TCP. 0 without families."""
+    f = nearest_family(families, R_WG)
+    return f.standoff if f is not None else 0.0
+
+
+def _approach_angle(f: ApproachFamily, x_axis: np.ndarray) -> float:
+    """rad: how far the approach axis ``x_axis`` lies from family ``f`` (0 inside it)."""
     from mpahrl.geometry import wrap_angle
 
     if f.mode == "down":
-        return math.acos(min(1.0, max(-1.0, -float(x_axis[2])))) <= tol
-    elevation = math.asin(min(1.0, max(-1.0, float(x_axis[2]))))
-    if abs(elevation) > tol:
-        return False
+        return math.acos(min(1.0, max(-1.0, -float(x_axis[2]))))
+    elevation = abs(math.asin(min(1.0, max(-1.0, float(x_axis[2])))))
     if f.mode == "horizontal":
-        return True
+        return elevation
     az = math.atan2(x_axis[1], x_axis[0])
-    return abs(wrap_angle(az - f.azimuth)) <= f.half_width + tol
+    return max(elevation, abs(wrap_angle(az - f.azimuth)) - f.half_width)
+
+
+def _approach_ok(f: ApproachFamily, x_axis: np.ndarray, tol: float) -> bool:
+    return _approach_angle(f, x_axis) <= tol
 
 
 def _closing_ok(f: ApproachFamily, y_axis: np.ndarray, tol: float) -> bool:

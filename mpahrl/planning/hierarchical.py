@@ -49,8 +49,12 @@ class PlanningProblem:
     held_object: str | None = None
     X_GO: object | None = None
     """Pose of the held object in gripper_link (a RigidTransform). None: the grasp that leaves
-    the object upright with its origin at the TCP in the selected goal configuration (Place:
-    the object stands on its goal), chosen per goal candidate."""
+    the object upright with its origin at the grasped point in the selected goal configuration
+    (Place: the object stands on its goal), chosen per goal candidate."""
+    held_families: tuple = ()
+    """With ``X_GO`` None: the grasp families (:class:`mpahrl.ik.targets.ApproachFamily`) of
+    the held object; the one nearest a goal's approach puts the object's origin its standoff
+    ahead of the TCP (none: at the TCP)."""
     name: str = ""
     meta: dict = field(default_factory=dict)
 
@@ -219,7 +223,7 @@ def _select_goal(
         mid = cand[k].copy()
         mid[arm_i] = start[arm_i]
         if per_grasp:
-            _attach_upright_at(twin, problem.held_object, cand[k])
+            _attach_upright_at(twin, problem.held_object, cand[k], problem.held_families)
             if not drake(start):
                 continue
             start_ok += 1
@@ -231,7 +235,7 @@ def _select_goal(
         if time.perf_counter() > deadline:
             break
     if fallback is not None and per_grasp:
-        _attach_upright_at(twin, problem.held_object, fallback)
+        _attach_upright_at(twin, problem.held_object, fallback, problem.held_families)
     return fallback, start_ok
 
 
@@ -257,11 +261,14 @@ def _concatenate(start, goal, base_i, arm_i, base_path: np.ndarray, arm_path: np
     return wp
 
 
-def _attach_upright_at(twin, name: str, q_goal: np.ndarray) -> None:
-    """Attach ``name`` so that at ``q_goal`` it stands upright with its origin at the TCP."""
+def _attach_upright_at(twin, name: str, q_goal: np.ndarray, families=()) -> None:
+    """Attach ``name`` so that at ``q_goal`` it stands upright with its origin at the point the
+    grasp family of that approach holds (of ``families``; none: the TCP)."""
+    from mpahrl.ik.targets import standoff_at
+
     twin.detach()
     twin.set_robot_q(q_goal, validate=False)
-    twin.attach_upright(name)
+    twin.attach_upright(name, standoff_at(families, twin.tcp_pose().rotation().matrix()))
 
 
 def _arm_bounds(spec, arm_i, start, goal) -> tuple[np.ndarray, np.ndarray]:

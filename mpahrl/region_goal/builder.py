@@ -9,8 +9,9 @@ for *any* base pose the question "can the arm reach the target" reduces to a loo
 within the allowed range"). The table is solved once per target height by batched IK
 (:mod:`mpahrl.ik.batched_ik`, 1 cm in rho, so the lookup is off by <= 5 mm). Each candidate
 pose is then confirmed by Drake: the full 15-D configuration is set in the scene twin, the
-TCP must be within ``tol_pos`` / ``tol_ang`` of the target and the robot collision-free (the
-gripper may touch the target body). Only confirmed poses enter G_r.
+grasped point (the TCP, or a point ahead of it for a family with a standoff) must be within
+``tol_pos`` / ``tol_ang`` of the target and the robot collision-free (the fingers may touch
+the target body, the palm graze it). Only confirmed poses enter G_r.
 
 Before Drake, a sound batched test drops the (pose, solution) pairs whose arm certainly
 collides (balls inside the link hulls vs an upper bound on the distance to the obstacles,
@@ -188,6 +189,7 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
             tol_pos=cfg.table_tol_pos,
             tol_ang=math.radians(cfg.table_tol_ang_deg),
             elevation=elevation,
+            standoff=family.standoff,
         )
 
     cells = np.array([(r, b) for r in range(nr) for b in range(nb)])
@@ -402,9 +404,7 @@ def solve_poses(
                 twin.set_robot_q(q, validate=False)
                 n_checked += 1
                 X = X_tcp.CalcPoseInWorld(twin.plant_context)
-                if np.linalg.norm(X.translation() - target.p) > cfg.tol_pos:
-                    continue
-                if not target.admits(X.rotation().matrix(), cfg.tol_ang):
+                if not target.reached(X.translation(), X.rotation().matrix(), cfg.tol_pos, cfg.tol_ang):
                     continue
                 if twin.has_collisions():
                     if tries[pi] == 1 and any(

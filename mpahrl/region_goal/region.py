@@ -176,6 +176,17 @@ class RegionGoal:
         k = rng.integers(0, self.n_poses, size=n)
         return self.member_poses()[k], self.q[k].astype(np.float64)
 
+    def digest(self) -> str:
+        """16 hex digits of SHA-256 over the grid, the members and their configurations and
+        the target: what a spawn set or a reference path drawn from this region is keyed by."""
+        import hashlib
+        import json
+
+        h = hashlib.sha256(json.dumps({"grid": self.grid.to_dict(), "target": self.target}, sort_keys=True).encode())
+        h.update(np.packbits(np.asarray(self.mask, dtype=bool)).tobytes())
+        h.update(np.ascontiguousarray(self.q, dtype=np.float32).tobytes())
+        return h.hexdigest()[:16]
+
     def subset(self, keep: np.ndarray, note: str = "") -> "RegionGoal":
         """The region of the members where ``keep`` (M,) is True (e.g. those that suit the grasp
         the robot really holds); the grid, the target and the meta stay."""

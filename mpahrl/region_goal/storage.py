@@ -28,7 +28,8 @@ from mpahrl.atomic_io import UNREADABLE
 from mpahrl.errors import MpahrlError
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 
-FORMAT = "mpahrl-region/1"
+FORMAT = "mpahrl-region/2"
+"""2: membership under the palm rule (the palm may not lie deeper than 5 mm in the target)."""
 
 
 class StaleRegionMapError(MpahrlError):

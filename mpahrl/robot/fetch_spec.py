@@ -90,6 +90,9 @@ TCP_LINK = "gripper_link"
 """ManiSkill's ``Fetch.tcp`` (``ee_link_name``): the ``gripper_link`` frame itself."""
 FINGER_LINKS = ("l_gripper_finger_link", "r_gripper_finger_link")
 """MS-HAB's ``tcp_pose``: the midpoint of these two link origins."""
+PALM_DEPTH = 0.032
+"""m: the palm's front face (the front of gripper_link's collision hull) lies this far behind
+the TCP along the approach axis; the finger pads span about +-3 cm about the TCP."""
 
 REST_QPOS_SAPIEN = np.array(
     [0.0, 0.0, 0.0, 0.386, 0.0, -0.370, 0.562, -1.032, 0.695, 0.955, -0.1, 2.077, 0.0, 0.015, 0.015]

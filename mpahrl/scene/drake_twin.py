@@ -252,6 +252,7 @@ class DrakeSceneTwin:
             for g in plant.GetCollisionGeometriesForBody(body):
                 self._owner[g] = ("robot", name)
         self._attached: tuple[str, object] | None = None
+        self._palm_pairs: list = []  # (palm geometry, allowed body geometry): see allow_gripper_contact
         for tb in self.entities.values():
             if tb.kind == "dynamic":
                 plant.SetFreeBodyPose(self.plant_context, tb.body, tb.initial_pose)  # type: ignore[attr-defined]
@@ -266,7 +267,7 @@ class DrakeSceneTwin:
         self.plant.SetPositions(self.plant_context, self.robot, self.spec.to_drake(q))
         if self._attached is not None:
             name, X_GO = self._attached
-            X_WG = self.plant.EvalBodyPoseInWorld(self.plant_context, self._robot_bodies[TCP_LINK])
+            X_WG = self.tcp_pose()
             self.plant.SetFreeBodyPose(self.plant_context, self.entities[name].body, X_WG @ X_GO)
 
     def set_articulation_qpos(self, name: str, qpos) -> None:
@@ -309,7 +310,7 @@ class DrakeSceneTwin:
 
         tb = self._dynamic(name)
         if X_GO is None:
-            X_WG = self.plant.EvalBodyPoseInWorld(self.plant_context, self._robot_bodies[TCP_LINK])
+            X_WG = self.tcp_pose()
             X_GO = X_WG.inverse() @ self.object_pose(name)
         self.detach()
         held = GeometrySet(tb.geometries)
@@ -331,13 +332,20 @@ class DrakeSceneTwin:
         """(name, X_GO) of the object held in the gripper, None when nothing is attached."""
         return self._attached
 
-    def attach_upright(self, name: str) -> None:
-        """Attach ``name`` upright (world-aligned) with its origin at the TCP of the current
-        configuration: the grasp that sets an object straight down on a goal under the TCP."""
+    def attach_upright(self, name: str, standoff: float = 0.0) -> None:
+        """Attach ``name`` upright (world-aligned) with its origin ``standoff`` ahead of the TCP
+        along the approach axis (the point the grasp family holds, see
+        :class:`mpahrl.ik.targets.ApproachFamily`) in the current configuration: the grasp that
+        sets an object straight down on a goal under that point."""
         from pydrake.math import RigidTransform
 
-        X_WG = self.plant.EvalBodyPoseInWorld(self.plant_context, self._robot_bodies[TCP_LINK])
-        self.attach(name, X_WG.inverse() @ RigidTransform(X_WG.translation()))
+        X_WG = self.tcp_pose()
+        p = X_WG.translation() + standoff * X_WG.rotation().matrix()[:, 0]
+        self.attach(name, X_WG.inverse() @ RigidTransform(p))
+
+    def tcp_pose(self):
+        """X_WG: the TCP (gripper_link) in the world at the current configuration."""
+        return self.plant.EvalBodyPoseInWorld(self.plant_context, self._robot_bodies[TCP_LINK])
 
     def detach(self) -> None:
         if self._attached is None:
@@ -352,10 +360,14 @@ class DrakeSceneTwin:
         base = self._robot_bodies[BASE_LINK]
         return frozenset(b.name() for b in self.plant.GetBodiesWeldedTo(base))
 
-    def allow_gripper_contact(self, bodies) -> "_GripperContact":
-        """Context manager: the gripper and fingers may touch ``bodies`` (the grasped object,
-        the handle link) without it counting as a collision."""
-        return _GripperContact(self, tuple(bodies))
+    def allow_gripper_contact(self, bodies, palm: bool = True) -> "_GripperContact":
+        """Context manager: the fingers may touch ``bodies`` (the grasped object, the handle
+        link) and the palm (the rest of gripper_link) graze them, penetrating at most
+        ``PALM_CONTACT_DEPTH``, without it counting as a collision; every other robot link
+        touching them still is one. Finger pads close on what they grasp; a palm deep inside
+        it is a grasp the simulation cannot make. ``palm`` False: the fingers alone (for
+        optimizers that see only the collision filters, e.g. a minimum-distance constraint)."""
+        return _GripperContact(self, tuple(bodies), palm)
 
     def upright_box_slices(self, z: float) -> np.ndarray:
         """(K, 5) rows (cx, cy, hx, hy, yaw) of every scene box that is upright (vertical z
@@ -422,8 +434,17 @@ class DrakeSceneTwin:
         return [g for n, tb in self.entities.items() if n != held for g in tb.geometries]
 
     def has_collisions(self) -> bool:
-        """Robot (and held object) in collision with the scene or itself."""
-        return self._query().HasCollisions()
+        """Robot (and held object) in collision with the scene or itself, the palm counted as
+        colliding with a body it may graze when it lies deeper in it than ``PALM_CONTACT_DEPTH``."""
+        qo = self._query()
+        if qo.HasCollisions():
+            return True
+        held = set(self.entities[self._attached[0]].geometries) if self._attached is not None else ()
+        return any(
+            qo.ComputeSignedDistancePairClosestPoints(a, b).distance < -PALM_CONTACT_DEPTH
+            for a, b in self._palm_pairs
+            if b not in held  # a held object is checked against the scene, not the hand holding it
+        )
 
     def penetrations(self) -> list[tuple[str, str, str, float]]:
         """(kind, robot/held body, other body, depth) of every penetrating pair, deepest first."""
@@ -459,9 +480,14 @@ class DrakeSceneTwin:
         return {n: len(tb.geometries) for n, tb in self.entities.items()}
 
 
+PALM_CONTACT_DEPTH = 0.005
+"""m: the deepest the palm may lie in a body the gripper may touch (issue 13: the palm outside
+what it grasps; a few millimetres are the slack of the grasp frames and of the convex hulls)."""
+
+
 class _GripperContact:
-    def __init__(self, twin: DrakeSceneTwin, bodies: tuple[str, ...]) -> None:
-        self.twin, self.bodies, self.id = twin, bodies, None
+    def __init__(self, twin: DrakeSceneTwin, bodies: tuple[str, ...], palm: bool = True) -> None:
+        self.twin, self.bodies, self.palm, self.id, self.outer = twin, bodies, palm, None, []
 
     def __enter__(self):
         from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
@@ -471,15 +497,19 @@ class _GripperContact:
         if unknown:
             raise ConfigurationError(f"unknown scene bodies {unknown}")
         geoms = [g for b in self.bodies for g in t.entities[b].geometries]
-        grip = [g for n in (TCP_LINK, *FINGER_LINKS) for g in t.plant.GetCollisionGeometriesForBody(t._robot_bodies[n])]
-        if geoms:
+        palm = list(t.plant.GetCollisionGeometriesForBody(t._robot_bodies[TCP_LINK])) if self.palm else []
+        grip = palm + [g for n in FINGER_LINKS for g in t.plant.GetCollisionGeometriesForBody(t._robot_bodies[n])]
+        if geoms:  # excluded from the broad check; the palm's depth is checked pair by pair
             mgr = t.scene_graph.collision_filter_manager(t.sg_context)
             self.id = mgr.ApplyTransient(
                 CollisionFilterDeclaration().ExcludeBetween(GeometrySet(grip), GeometrySet(geoms))
             )
+        self.outer = t._palm_pairs
+        t._palm_pairs = self.outer + [(a, b) for a in palm for b in geoms]
         return t
 
     def __exit__(self, *exc) -> None:
+        self.twin._palm_pairs = self.outer
         if self.id is not None:
             self.twin.scene_graph.collision_filter_manager(self.twin.sg_context).RemoveDeclaration(self.id)
 

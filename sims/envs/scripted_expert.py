@@ -52,6 +52,10 @@ I_GAIN, I_SUM_MAX, I_BAND = 0.3, 0.1, 0.03
 summed error (rad) per joint, and the error (rad, max over joints) below which it sums."""
 NULL_GAIN = 0.2
 """Share of the way to the reference shape per IK iteration in the task's null space (_ik_pose)."""
+PALM_MARGIN = 0.01
+"""m: a Pick's TCP stops this much further back than the grasp's standoff (which leaves the palm
+5 mm off the object): the palm touching a held object counts against the force limit for as
+long as it is held, and the servo ends a few millimetres off its target."""
 
 
 def _world(pose) -> np.ndarray:
@@ -639,6 +643,8 @@ class ScriptedExpert:
         R_WB = _world(u.agent.base_link.pose)[:3, :3]
         G = np.eye(4)
         G[:3, :3] = R_WB @ self.approach_R
+        if u.sub.type == "pick":  # the palm outside the object, with a margin for the servo's error
+            back = max(back, u.sub.target.target.standoff_at(G[:3, :3]) + PALM_MARGIN)
         G[:3, 3] = goal - back * G[:3, 0]
         return G
 

@@ -285,10 +285,13 @@ class SubtaskEnv(ApartmentSceneEnv):
                 q[:, self._finger_i] = held_finger_qpos(held, upper)
             self.agent.reset(q)
             self._refresh_kinematics()  # the gripper pose below must be the reset one, not last step's
-            if held is not None:  # the grasp the planner assumed: upright at the TCP, or the fixed ideal one
+            if held is not None:  # upright at the point its grasp family holds (see _Carry), or the fixed ideal grasp
                 X_GO = ideal_X_GO(held)
                 if X_GO is None:
-                    put(self.obj, env_idx, self.agent.tcp.pose.p[env_idx], torch.tensor([1.0, 0.0, 0.0, 0.0]))
+                    T = self.agent.tcp.pose.to_transformation_matrix()[env_idx]
+                    s = [self.sub.target.target.standoff_at(R) for R in T[:, :3, :3].cpu().numpy()]
+                    p = T[:, :3, 3] + torch.as_tensor(s, dtype=T.dtype, device=T.device)[:, None] * T[:, :3, 0]
+                    put(self.obj, env_idx, p, torch.tensor([1.0, 0.0, 0.0, 0.0]))
                 else:
                     import sapien
                     from mani_skill.utils.structs.pose import Pose
@@ -363,7 +366,7 @@ class SubtaskEnv(ApartmentSceneEnv):
 
         if self._hashes is None:  # once per env: the robot model and the subtask's start state
             self.ctx.set_state(self.sub)
-            self._hashes = (robot_model_hash(), self.ctx.twin.scene_fingerprint())
+            self._hashes = (robot_model_hash(), self.ctx.twin.scene_fingerprint(), self.region.digest())
         return load_cached_path(
             self.path_dir, self.ctx, self.sub, self.init_mode, k, self.spawn_poses[k], *self._hashes
         )

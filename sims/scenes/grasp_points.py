@@ -1,8 +1,10 @@
 """Where the TCP grasps each embedded object, and how: the one source of the IK targets of
 Pick and Place and of the scripted expert's grasp point.
 
-Objects narrower than the open gripper are grasped at their centre, top-down or from the side.
-The bowl is wider: it is taken by its rim, top-down, the fingers straddling the wall across it,
+Objects narrower than the open gripper are grasped at their centre, top-down or from the side,
+the TCP stood off along the approach where the object reaches further than the palm's depth
+behind the TCP, so that the palm stays ``PALM_CLEARANCE`` outside it (``standoff``); the
+target position stays the object's centre. The bowl is wider: it is taken by its rim, top-down, the fingers straddling the wall across it,
 the TCP ``RIM_GRASP_DEPTH`` below the rim on the wall's mid-surface, at the rim point that faces
 where the robot will stand (the nearest approach base position of the fixture the bowl is on,
 or goes to). The rim point is a function of the object's position, so a live target (the bowl
@@ -10,12 +12,14 @@ where it lies now) and a planned one come from the same formula."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
 from mpahrl.geometry import wrap_angle
 from mpahrl.ik.targets import SIDE, TOP_DOWN, ApproachFamily, GraspTarget, rim_family
+from mpahrl.robot.fetch_spec import PALM_DEPTH
 from sims.scenes.layout import Layout, ObjectSpec, bowl_flare, bowl_wall_radius, object_spec
 
 RIM_GRASP_DEPTH = 0.01
@@ -37,12 +41,30 @@ def tcp_offset(o: ObjectSpec, azimuth: float) -> np.ndarray:
     return np.array([rho * math.cos(azimuth), rho * math.sin(azimuth), z])
 
 
+PALM_CLEARANCE = 0.005
+"""m: the palm's face this far outside a centre-grasped object at the grasp."""
+
+
+def standoff(o: ObjectSpec, mode: str) -> float:
+    """m: how far the TCP stands off the centre of ``o`` along the approach (``mode`` "down":
+    top-down, "horizontal": from the side) so that the palm is ``PALM_CLEARANCE`` outside it.
+    From the side a box is taken across its thinner side, the approach along its longer half
+    width; the pads span about +-3 cm about the TCP, so they still hold the object's near part."""
+    if grasped_by_rim(o):
+        return 0.0
+    if mode == "down":
+        reach = o.half_height
+    else:
+        reach = max(o.dims[0], o.dims[1]) if o.shape == "box" else o.dims[0]
+    return max(0.0, reach - PALM_DEPTH + PALM_CLEARANCE)
+
+
 def families(o: ObjectSpec, azimuth: float) -> tuple[ApproachFamily, ...]:
     """The approach families of ``o``: across the rim at ``azimuth`` for the bowl, else top-down
-    and side."""
+    and side, each with its standoff."""
     if grasped_by_rim(o):
         return (rim_family(azimuth),)
-    return (TOP_DOWN, SIDE)
+    return tuple(dataclasses.replace(f, standoff=standoff(o, f.mode)) for f in (TOP_DOWN, SIDE))
 
 
 def facing_azimuth(layout: Layout, receptacle: str | None, xy) -> float:
@@ -125,8 +147,8 @@ def place_tcp(o: ObjectSpec, goal, azimuth: float) -> np.ndarray:
 
 
 def grasp_point(o: ObjectSpec, p_obj, fam: ApproachFamily) -> np.ndarray:
-    """The TCP point of grasping ``o`` centred at ``p_obj`` with family ``fam`` (a rim family
-    carries its azimuth)."""
+    """The point grasped (the target position) of ``o`` centred at ``p_obj`` with family
+    ``fam`` (a rim family carries its azimuth); the TCP stands ``fam.standoff`` before it."""
     az = fam.closing_azimuth if fam.closing == "world" else 0.0
     return np.asarray(p_obj, dtype=np.float64) + tcp_offset(o, az)
 

@@ -44,7 +44,12 @@ def spawn_set_path(out: Path | str, layout: int, task: str, sub, init: str, seed
     return Path(out) / f"layout{layout:02d}" / task / f"{sub.index:02d}_{sub.type}_{init}{tail}.npz"
 
 
-def load_spawn_set(path: Path | str, robot_hash: str, scene_hash: str, n: int, seed: int) -> np.ndarray:
+def load_spawn_set(
+    path: Path | str, robot_hash: str, scene_hash: str, n: int, seed: int, region_hash: str
+) -> np.ndarray:
+    """The stored spawns at ``path`` when drawn for this robot model, start state, region
+    (``RegionGoal.digest``: the hand-off spawns come from it), size and seed; else
+    StaleSpawnSetError."""
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
@@ -55,6 +60,7 @@ def load_spawn_set(path: Path | str, robot_hash: str, scene_hash: str, n: int, s
         ("format", FORMAT),
         ("robot_hash", robot_hash),
         ("scene_hash", scene_hash),
+        ("region_hash", region_hash),
         ("n", n),
         ("seed", seed),
     ):
@@ -77,7 +83,7 @@ def load_or_build_spawns(
     s = spawn_seed(ctx.layout_index, ctx.task_name, sub.index, init, seed)
     if path.is_file():
         try:
-            return load_spawn_set(path, robot_hash, scene_hash, n, s)
+            return load_spawn_set(path, robot_hash, scene_hash, n, s, region.digest())
         except StaleSpawnSetError:
             if not build:
                 raise
@@ -90,6 +96,7 @@ def load_or_build_spawns(
         "format": FORMAT,
         "robot_hash": robot_hash,
         "scene_hash": scene_hash,
+        "region_hash": region.digest(),
         "n": n,
         "seed": s,
         "init": init,

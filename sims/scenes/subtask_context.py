@@ -205,7 +205,8 @@ class SubtaskContext:
 
     def start_config(self, sub: ResolvedSubtask):
         """(15-D start configuration with the base at 0, X_GO of the held object). X_GO None:
-        the planner picks the grasp that sets the object upright on its goal; an object whose
+        the planner picks the grasp that sets the object upright on its goal (its origin at the
+        grasped point of the goal's family, see PlanningProblem.held_families); an object whose
         ideal grasp is a fixed transform (a bowl by its rim, see sims.scenes.grasp_points) is
         held at that one."""
         from sims.scenes.grasp_points import ideal_X_GO
@@ -246,7 +247,7 @@ class SubtaskContext:
             )
 
     def carrying(self, sub: ResolvedSubtask, q0, X_GO):
-        return _Carry(self.twin, sub.held_object, q0, X_GO)
+        return _Carry(self.twin, sub.held_object, q0, X_GO, sub.target.target.families)
 
     def goal_configurations(self, sub: ResolvedSubtask, region) -> np.ndarray:
         """(M, nq) goals of the planning problem: the region's members; for Close of a door (and
@@ -342,6 +343,8 @@ class SubtaskContext:
         allowed = tuple(sub.target.target.ignore_bodies) if sub.type != "navigate" else ()
         goals = self.goal_configurations(sub, region) if preferred else region.q.astype(np.float64)
         goals = self._setting_down_on_goal(sub, goals, X_GO)
+        if X_GO is None and sub.held_object:
+            goals = self._held_the_same_way(sub, goals, q0)
         return PlanningProblem(
             q0,
             goals,
@@ -349,6 +352,7 @@ class SubtaskContext:
             allowed_contact=allowed,
             held_object=sub.held_object,
             X_GO=X_GO,
+            held_families=tuple(sub.target.target.families) if sub.held_object else (),
             name=self.problem_name(sub),
         )
 
@@ -359,16 +363,38 @@ class SubtaskContext:
         at_goal = sub.target.object_at_goal
         if X_GO is None or at_goal is None or not len(goals):
             return goals
-        from mpahrl.ik.arm_kinematics import ArmChain
         from mpahrl.region_goal.held_grasp import placing_configs
         from mpahrl.robot.fetch_spec import ARM_JOINTS, BASE_JOINTS, TORSO_JOINT
 
         spec = self.twin.spec
-        if self._chain is None:
-            self._chain = ArmChain(spec)
         cols = np.r_[spec.index(TORSO_JOINT), spec.indices(ARM_JOINTS)]
-        keep = placing_configs(goals, X_GO, self._chain, cols, spec.indices(BASE_JOINTS), at_goal[1])
+        keep = placing_configs(goals, X_GO, self.chain(), cols, spec.indices(BASE_JOINTS), at_goal[1])
         return goals[keep] if keep.any() else goals
+
+    def _held_the_same_way(self, sub: ResolvedSubtask, goals: np.ndarray, q0: np.ndarray) -> np.ndarray:
+        """The goals whose grasp family is the one the object is held by at ``q0`` (the family
+        nearest the gripper's approach there): an object grasped from above and given an
+        upright grasp per goal must not be planned onto a side goal, where it would be set
+        down on its side (all of them when none is)."""
+        from mpahrl.ik.targets import nearest_family
+        from mpahrl.robot.fetch_spec import ARM_JOINTS, TORSO_JOINT
+
+        if not len(goals):
+            return goals
+        fams = sub.target.target.families
+        cols = np.r_[self.twin.spec.index(TORSO_JOINT), self.twin.spec.indices(ARM_JOINTS)]
+        _, R = self.chain().forward(np.vstack([q0[cols], goals[:, cols]]))  # base frame: the yaw keeps the family
+        held = nearest_family(fams, R[0])
+        keep = np.array([nearest_family(fams, Rk) is held for Rk in R[1:]])
+        return goals[keep] if keep.any() else goals
+
+    def chain(self):
+        """The robot's ArmChain (made on first use)."""
+        from mpahrl.ik.arm_kinematics import ArmChain
+
+        if self._chain is None:
+            self._chain = ArmChain(self.twin.spec)
+        return self._chain
 
     def problem_name(self, sub: ResolvedSubtask) -> str:
         return f"layout{self.layout_index:02d}/{self.task_name}/{sub.index:02d}_{sub.type}"
@@ -404,16 +430,21 @@ ORBIT_MARGIN = 0.04
 
 
 class _Carry:
-    """Context: the held object attached at X_GO with the robot at q0 (no-op without one)."""
+    """Context: the held object attached at X_GO with the robot at q0 (no-op without one);
+    X_GO None: upright at the point that the grasp family (of ``families``) nearest the
+    gripper's approach at q0 holds."""
 
-    def __init__(self, twin, name, q0, X_GO) -> None:
-        self.twin, self.name, self.q0, self.X_GO = twin, name, q0, X_GO
+    def __init__(self, twin, name, q0, X_GO, families=()) -> None:
+        self.twin, self.name, self.q0, self.X_GO, self.families = twin, name, q0, X_GO, families
 
     def __enter__(self):
         if self.name:
             self.twin.set_robot_q(self.q0, validate=False)
-            if self.X_GO is None:  # upright at the TCP, as held at the start configuration
-                self.twin.attach_upright(self.name)
+            if self.X_GO is None:  # upright at the grasped point, as held at the start configuration
+                from mpahrl.ik.targets import standoff_at
+
+                R_WG = self.twin.tcp_pose().rotation().matrix()
+                self.twin.attach_upright(self.name, standoff_at(self.families, R_WG))
             else:
                 self.twin.attach(self.name, self.X_GO)
         return self
