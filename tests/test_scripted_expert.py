@@ -68,3 +68,36 @@ def test_random_actions_do_not_succeed_where_the_expert_does():
         assert hits == 0
     finally:
         env.close()
+
+
+def test_the_expert_drives_with_the_arm_zeta_was_planned_with():
+    """An episode starts with MS-HAB's arm noise (up to 0.2 rad per joint); zeta's base stage
+    was checked with the nominal arm. While the base drives, the expert brings the torso and
+    arm to zeta's, so the arm it carries past a fridge door is the one planned clear of it."""
+    import numpy as np
+
+    import sims.envs  # noqa: F401
+    from mpahrl.robot.fetch_spec import load_fetch_spec
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+    from sims.envs.scripted_expert import ScriptedExpert
+
+    env = make_maniskill_env(
+        "mpahrl/PickSubtask-v0", target=1, obs_mode="state", sim_backend="cpu", render_backend="none"
+    )
+    try:
+        obs, _ = env.reset(seed=2)
+        u = env.unwrapped
+        ex = ScriptedExpert(load_fetch_spec())
+        ex.reset(env)
+        cols = np.r_[ex.torso_i, ex.arm_i]
+        zeta_arm = u.reference_path(0).waypoints[0, cols]
+
+        def arm_error() -> float:
+            return float(np.max(np.abs(u.agent.robot.get_qpos()[0].numpy()[cols] - zeta_arm)))
+
+        assert arm_error() > 0.05  # the noise this seed draws
+        for _ in range(10):
+            obs, *_ = env.step(ex.act(obs, env))
+        assert ex.phase == "base" and arm_error() < 0.03
+    finally:
+        env.close()

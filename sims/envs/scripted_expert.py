@@ -141,6 +141,7 @@ class ScriptedExpert:
         self._yaw_seen = float(q0[2])
         self.yaw_u = float(self.base_wp[0, 2] + wrap_angle(q0[2] - self.base_wp[0, 2]))
         zeta_arm = np.r_[wp[0, self.torso_i], wp[0, self.arm_i]]
+        self.drive_arm = zeta_arm  # the torso + arm zeta's base stage was checked with
         if u.sub.type == "navigate" and not self._arm_reached(q0, self.rest_arm, 0.05):
             if np.allclose(zeta_arm, self.rest_arm, atol=1e-6):
                 self.phase = "stow"  # a retry after a failed manipulation: the arm to rest before driving
@@ -269,7 +270,8 @@ class ScriptedExpert:
             self.count += 1
             if self._arm_reached(q, self.rest_arm, 0.03) or self.count > 60:
                 self.phase, self.count = "base", 0
-        elif self.phase == "base":
+        elif self.phase == "base":  # the arm as zeta drives it (the episode may start with it perturbed)
+            a = self._joint_action(q, self.drive_arm)
             a[ACTION_LAYOUT.base], done = self._base_action(q)
             if done:
                 self.phase = "arm" if self.sub != "navigate" else "hold"
