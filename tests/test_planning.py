@@ -459,6 +459,26 @@ def test_a_long_way_turn_is_split_so_every_reader_turns_the_checked_way():
     assert len(split_long_turns(path[[0, 2]] * [1, 1, 0])) == 2  # nothing to split: unchanged
 
 
+def test_the_arm_stage_keeps_the_yaw_the_base_path_ends_with():
+    """A base path that turned the long way round ends 2 pi from the goal's yaw (the same
+    heading); the arm stage's waypoints keep the base path's end, so nothing that follows
+    zeta's yaw unwrapped (the scripted expert) turns once more round on arrival (it did, beside
+    the open fridge door, and the arm swept into it)."""
+    from mpahrl.planning.hierarchical import _concatenate
+
+    start = np.zeros(15)
+    goal = np.zeros(15)
+    goal[:3] = [1.0, 0.0, 0.611 - 2 * math.pi]
+    goal[3] = 0.3
+    base_i, arm_i = np.array([0, 1, 2]), np.array([3, 5, 7])
+    base_path = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.611]])
+    arm_path = np.stack([start[arm_i], goal[arm_i]])
+    wp = _concatenate(start, goal, base_i, arm_i, base_path, arm_path)
+    assert np.all(np.abs(np.diff(wp[:, 2])) < math.pi)
+    assert np.allclose(wp[-1, :2], goal[:2]) and math.isclose(math.cos(wp[-1, 2] - goal[2]), 1.0)
+    assert np.allclose(wp[-1, arm_i], goal[arm_i])
+
+
 def test_a_goal_clearance_prefers_a_roomier_goal_and_falls_back_to_the_best(planning0):
     """With ``goal_clearance`` the planner passes over best-scoring goals whose arm comes closer
     than that to the scene; when no candidate is that clear it takes the best collision-free

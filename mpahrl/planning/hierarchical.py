@@ -253,10 +253,13 @@ def arm_clearance(twin, q: np.ndarray, cap: float) -> float:
 
 
 def _concatenate(start, goal, base_i, arm_i, base_path: np.ndarray, arm_path: np.ndarray) -> np.ndarray:
-    """Full waypoints: the base path with the start arm, then the arm path at the goal base."""
+    """Full waypoints: the base path with the start arm, then the arm path at the goal base,
+    the base's yaw there as the base path ends it (the goal's, up to whole turns: a base path
+    that turned the long way round ends 2 pi from the goal's yaw, and a jump there would read
+    as one more full turn to whoever follows zeta's yaw unwrapped)."""
     wp = np.repeat(start[None], len(base_path) + len(arm_path) - 1, axis=0)
     wp[: len(base_path), base_i] = base_path
-    wp[len(base_path) :, base_i] = goal[base_i]
+    wp[len(base_path) :, base_i] = base_path[-1]
     wp[len(base_path) :, arm_i] = arm_path[1:]
     return wp
 
