@@ -188,3 +188,25 @@ def test_the_fingers_may_close_on_a_grasped_object_the_palm_only_graze_it(env0):
             assert twin.has_collisions() == collides, depth
     box_at(-PALM_DEPTH + hx - 0.6 * PALM_CONTACT_DEPTH)
     assert twin.has_collisions()  # the allowance ends with the context
+
+
+def test_a_placed_apple_stops_rolling(env0):
+    """PhysX has no rolling resistance: a sphere set down with a few mm/s rolled on until it
+    left its goal. With SPHERE_ROLLING_DAMPING the embedded apple, rolling at 3 cm/s along the
+    floor, has nearly stopped within a second, less than 2 cm on."""
+    import torch
+    from mani_skill.utils.structs.pose import Pose
+
+    u = env0.unwrapped
+    apple = u.scene_builder.movable_objects["apple"]
+    p0 = torch.tensor([[2.0, 2.0, 0.0401]])  # on the floor, clear of the furniture and the robot
+    apple.set_pose(Pose.create_from_pq(p0, torch.tensor([[1.0, 0.0, 0.0, 0.0]])))
+    v = 0.03
+    apple.set_linear_velocity(torch.tensor([[v, 0.0, 0.0]]))
+    apple.set_angular_velocity(torch.tensor([[0.0, v / 0.04, 0.0]]))  # rolling, not sliding
+    dt = 1.0 / u.sim_freq
+    for _ in range(int(1.0 / dt)):
+        u.scene.px.step()
+    travelled = float(torch.linalg.norm(apple.pose.p[0, :2] - p0[0, :2]))
+    assert travelled < 0.6 * v * 1.0, travelled  # undamped it rolls the full 3 cm (and on)
+    assert float(torch.linalg.norm(apple.linear_velocity[0])) < 0.2 * v

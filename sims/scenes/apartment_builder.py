@@ -142,6 +142,14 @@ def add_object_shapes(builder, o: ObjectSpec) -> None:
             builder.add_cylinder_visual(pose, radius=a[0], half_length=a[1], material=mat)
 
 
+SPHERE_ROLLING_DAMPING = 7.0
+"""1/s of angular damping on a spherical object: PhysX has no rolling resistance, so a sphere
+set down with a few mm/s rolls on for ever (a placed apple rolled 15 cm off its goal during
+the next Navigate and broke SetTable's progressive check); a real apple's flattened, uneven
+body stops within a second. Rolling couples the spin to the translation, so a solid sphere's
+rolling speed decays at 2/7 of this rate: 2 /s."""
+
+
 class ApartmentSceneBuilder(SceneBuilder):
     """The embedded apartments; ``build_configs`` are layout indices 0..N_LAYOUTS-1."""
 
@@ -196,7 +204,11 @@ class ApartmentSceneBuilder(SceneBuilder):
                 b.set_scene_idxs(envs)
                 p = layout.placement(o.name)
                 b.initial_pose = sapien.Pose(p=list(p.position), q=_yaw_quat(p.yaw))
-                parts_by_name.setdefault(o.name, []).append(b.build(name=f"{tag}_{o.name}"))
+                actor = b.build(name=f"{tag}_{o.name}")
+                if o.shape == "sphere":
+                    for body in actor._bodies:
+                        body.set_angular_damping(SPHERE_ROLLING_DAMPING)
+                parts_by_name.setdefault(o.name, []).append(actor)
         for name, items in parts_by_name.items():
             merged = (
                 items[0]
