@@ -83,30 +83,20 @@ class GraspTarget:
         """Whether a gripper with world orientation ``R_WG`` (columns: approach x, closing y, z)
         matches one of the families within ``tol`` rad: its approach and, for a ``world``
         closing, the closing axis."""
-        R_WG = np.asarray(R_WG)
         return self.family_for(R_WG, tol) is not None
 
     def family_for(self, R_WG: np.ndarray, tol: float) -> ApproachFamily | None:
         """The first family that a gripper with world orientation ``R_WG`` matches within
         ``tol`` rad (see :meth:`admits`), None when none does."""
         R_WG = np.asarray(R_WG)
-        return next(
-            (
-                f
-                for f in self.families
-                if _approach_ok(f, R_WG[:, 0], tol) and (f.closing != "world" or _closing_ok(f, R_WG[:, 1], tol))
-            ),
-            None,
-        )
+        return next((f for f in self.families if _matches(f, R_WG, tol)), None)
 
     def reached(self, p_WG: np.ndarray, R_WG: np.ndarray, tol_pos: float, tol_ang: float) -> bool:
         """Whether a TCP at ``p_WG`` with orientation ``R_WG`` grasps the target: some family
         admits the orientation within ``tol_ang`` and puts its grasped point within ``tol_pos``."""
         R_WG = np.asarray(R_WG)
         return any(
-            np.linalg.norm(f.point(p_WG, R_WG) - self.p) <= tol_pos
-            for f in self.families
-            if _approach_ok(f, R_WG[:, 0], tol_ang) and (f.closing != "world" or _closing_ok(f, R_WG[:, 1], tol_ang))
+            np.linalg.norm(f.point(p_WG, R_WG) - self.p) <= tol_pos for f in self.families if _matches(f, R_WG, tol_ang)
         )
 
     def standoff_at(self, R_WG: np.ndarray) -> float:
@@ -143,6 +133,12 @@ def _approach_angle(f: ApproachFamily, x_axis: np.ndarray) -> float:
 
 def _approach_ok(f: ApproachFamily, x_axis: np.ndarray, tol: float) -> bool:
     return _approach_angle(f, x_axis) <= tol
+
+
+def _matches(f: ApproachFamily, R_WG: np.ndarray, tol: float) -> bool:
+    """A gripper of world orientation ``R_WG`` in family ``f`` within ``tol``: its approach and,
+    for a ``world`` closing, its closing axis."""
+    return _approach_ok(f, R_WG[:, 0], tol) and (f.closing != "world" or _closing_ok(f, R_WG[:, 1], tol))
 
 
 def _closing_ok(f: ApproachFamily, y_axis: np.ndarray, tol: float) -> bool:
