@@ -343,3 +343,59 @@ def test_a_retry_start_touching_furniture_is_freed_back_then_aside():
     d = FREED_START_STEPS[0]
     assert np.allclose(moves, [[0.0, -d], [-d, 0.0], [d, 0.0]])  # back, left, right
     assert all(np.array_equal(s[2:], q[2:]) for s in starts)  # heading and arm kept
+
+
+def test_the_record_keeps_the_cause_of_an_attempt_whose_retry_ended_the_episode():
+    """An Open fails at the force limit; its retry hands over to the Navigate before it, whose
+    live G_r is empty, in the same (last) step. The Open's record says force_limit and the
+    Navigate's says unreachable (the Open's was overwritten by the end reason before)."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from mpahrl.apps.chain.runner import run_task_episode
+    from sims.envs.task_env import SubtaskStart
+
+    class Chain:  # a stand-in SequentialTaskEnv: Navigate 0, Open 1
+        def __init__(self) -> None:
+            self.unwrapped, self.step_cap = self, 50
+            self.chain = [SimpleNamespace(type="navigate"), SimpleNamespace(type="open")]
+            self.task_name, self.layout_index = "set_table", 0
+            self.retries_used, self.first_failure, self.ideal_grasp_paths, self.attempt = 0, None, 0, 0
+            self.handoff_in_region, self.region = True, SimpleNamespace(empty=True)
+            self.agent = SimpleNamespace(robot=SimpleNamespace(get_qpos=lambda: torch.zeros(1, 15)))
+
+        def reset(self, seed=None):
+            self.t, self.pointer, self.end_reason = 0, 0, None
+            self.starts = [SubtaskStart(0, 0, None)]
+            self.sub = SimpleNamespace(type="navigate")
+            return None, {}
+
+        current = property(lambda self: self.subtask_name(self.pointer))
+
+        def subtask_name(self, i: int) -> str:
+            return f"{i}:{self.chain[i].type}"
+
+        def reference_path(self, k: int):
+            return None
+
+        def step(self, action):
+            self.t += 1
+            if self.t == 3:  # Navigate done: the Open begins
+                self.pointer, self.sub = 1, SimpleNamespace(type="open")
+                self.starts.append(SubtaskStart(1, 0, None))
+            if self.t == 6:  # the Open fails; the retry's hand-off to Navigate 0 finds no G_r
+                self.retries_used, self.first_failure = 1, (1, "force_limit")
+                self.pointer, self.sub, self.end_reason = 0, SimpleNamespace(type="navigate"), "unreachable"
+                self.starts.append(SubtaskStart(0, 1, "force_limit"))
+                return None, 0.0, torch.tensor([True]), torch.tensor([False]), {}
+            return None, 0.0, torch.tensor([False]), torch.tensor([False]), {}
+
+    policy = SimpleNamespace(reset=lambda env: None, act=lambda obs, env: None)
+    ep = run_task_episode(Chain(), {"navigate": policy, "open": policy}, 0)
+    assert [(r.index, r.success, r.cause) for r in ep.subtasks] == [
+        (0, True, None),
+        (1, False, "force_limit"),
+        (0, False, "unreachable"),
+    ]
+    assert ep.end_reason == "unreachable" and ep.completed_without_recovery == 1

@@ -82,13 +82,7 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
         if len(u.starts) > n_seen:  # new subtask starts (a retry too): the last one's policy takes over
             new, n_seen = u.starts[n_seen:], len(u.starts)
             for k, st in enumerate(new):
-                if records:
-                    last = records[-1]
-                    last.seconds = time.perf_counter() - t_sub
-                    if st.after is not None:
-                        last.cause = st.after
-                    else:
-                        last.success = True
+                _close_record(records, st, t_sub)
                 t_sub = time.perf_counter()
                 if k < len(new) - 1:  # done within the step it began (a Navigate already at its goal)
                     s = u.chain[st.index]
@@ -131,6 +125,10 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
             if u.pointer >= len(u.chain):
                 records[-1].success = True
             break
+    for st in u.starts[n_seen:]:  # made in the last step (a retry whose hand-off ended the episode)
+        _close_record(records, st, t_sub)
+        t_sub = time.perf_counter()
+        records.append(SubtaskRecord(st.index, u.chain[st.index].type, u.subtask_name(st.index), has_path=False))
     last = records[-1] if records else None
     if last is not None and not last.success and last.cause is None:
         last.cause = u.end_reason or "step_cap"
@@ -155,6 +153,19 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
         names=[u.subtask_name(i) for i in range(len(u.chain))],
         ideal_grasp_paths=u.ideal_grasp_paths,
     )
+
+
+def _close_record(records: list[SubtaskRecord], st, t_sub: float) -> None:
+    """The attempt before start ``st`` ended: for ``st.after`` (a retry follows it), else in
+    success."""
+    if not records:
+        return
+    last = records[-1]
+    last.seconds = time.perf_counter() - t_sub
+    if st.after is not None:
+        last.cause = st.after
+    else:
+        last.success = True
 
 
 def _cells_xy(region, most: int = 600) -> list[list[float]]:
