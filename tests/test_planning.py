@@ -82,9 +82,9 @@ def test_paths_are_collision_free_and_connect_start_to_goal(planning0, name, ini
         ctx.set_state(sub)
         with ctx.twin.allow_gripper_contact(ctx.problem(sub, spawn, region).allowed_contact):
             if sub.held_object:
-                from mpahrl.planning.hierarchical import _attach_upright_at
+                from mpahrl.planning.hierarchical import attach_upright_at
 
-                _attach_upright_at(ctx.twin, sub.held_object, r.goal)
+                attach_upright_at(ctx.twin, sub.held_object, r.goal)
             try:
                 vr = verify_path(ctx.twin, r.waypoints, 0.005, math.radians(0.5))
             finally:

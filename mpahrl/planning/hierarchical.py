@@ -223,7 +223,7 @@ def _select_goal(
         mid = cand[k].copy()
         mid[arm_i] = start[arm_i]
         if per_grasp:
-            _attach_upright_at(twin, problem.held_object, cand[k], problem.held_families)
+            attach_upright_at(twin, problem.held_object, cand[k], problem.held_families)
             if not drake(start):
                 continue
             start_ok += 1
@@ -235,7 +235,7 @@ def _select_goal(
         if time.perf_counter() > deadline:
             break
     if fallback is not None and per_grasp:
-        _attach_upright_at(twin, problem.held_object, fallback, problem.held_families)
+        attach_upright_at(twin, problem.held_object, fallback, problem.held_families)
     return fallback, start_ok
 
 
@@ -264,9 +264,10 @@ def _concatenate(start, goal, base_i, arm_i, base_path: np.ndarray, arm_path: np
     return wp
 
 
-def _attach_upright_at(twin, name: str, q_goal: np.ndarray, families=()) -> None:
+def attach_upright_at(twin, name: str, q_goal: np.ndarray, families=()) -> None:
     """Attach ``name`` so that at ``q_goal`` it stands upright with its origin at the point the
-    grasp family of that approach holds (of ``families``; none: the TCP)."""
+    grasp family of that approach holds (of ``families``; none: the TCP); the robot is left at
+    ``q_goal``."""
     from mpahrl.ik.targets import standoff_at
 
     twin.detach()

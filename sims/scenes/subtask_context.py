@@ -439,13 +439,12 @@ class _Carry:
 
     def __enter__(self):
         if self.name:
-            self.twin.set_robot_q(self.q0, validate=False)
             if self.X_GO is None:  # upright at the grasped point, as held at the start configuration
-                from mpahrl.ik.targets import standoff_at
+                from mpahrl.planning.hierarchical import attach_upright_at
 
-                R_WG = self.twin.tcp_pose().rotation().matrix()
-                self.twin.attach_upright(self.name, standoff_at(self.families, R_WG))
+                attach_upright_at(self.twin, self.name, self.q0, self.families)
             else:
+                self.twin.set_robot_q(self.q0, validate=False)
                 self.twin.attach(self.name, self.X_GO)
         return self
 
