@@ -81,3 +81,16 @@ def test_objects_are_graspable_and_plausible():
 def test_unknown_layout_is_a_clear_error():
     with pytest.raises(ConfigurationError, match=r"unknown layout 10.*0\.\.9"):
         make_layout(10)
+
+
+def test_handle_closing_comes_from_the_bars_shape():
+    """The fingers close across the bar, read from its geometry (no table of fixture names), so
+    a ReplicaCAD articulation gets the same rule: the drawer's horizontal bar is closed on
+    vertically, the fridge's vertical bar horizontally."""
+    from sims.scenes.subtask_targets import handle_closing
+
+    L = make_layout(0)
+    assert handle_closing(L.fixture("kitchen_counter").handle.half_size) == "vertical"
+    assert handle_closing(L.fixture("fridge").handle.half_size) == "horizontal"
+    assert handle_closing((0.01, 0.01, 0.2)) == "horizontal"
+    assert handle_closing((0.2, 0.01, 0.01)) == "vertical"

@@ -101,3 +101,48 @@ def test_the_expert_drives_with_the_arm_zeta_was_planned_with():
         assert ex.phase == "base" and arm_error() < 0.03
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("kw,seed", [({}, 7), ({"target": 1}, 8)], ids=["drawer-seed7", "fridge-seed8"])
+def test_the_first_handle_grasp_holds(kw, seed):
+    """The first grasp of a handle holds the bar: across the drawer's horizontal bar at zeta's
+    own azimuth (square to the front was out of reach: the servo drifted off the bar), across
+    the fridge's vertical bar near square to the front (at zeta's 33 degrees the open outer
+    finger met the panel first and the fingers closed in front of the bar). Both seeds slipped
+    twice before."""
+    import math
+
+    import numpy as np
+
+    import sims.envs  # noqa: F401
+    from mpahrl.robot.fetch_spec import load_fetch_spec
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+    from sims.envs.scripted_expert import HANDLE_OBLIQUE_MAX, ScriptedExpert
+
+    env = make_maniskill_env(
+        "mpahrl/OpenSubtask-v0",
+        obs_mode="state",
+        sim_backend="cpu",
+        render_backend="none",
+        reconfiguration_freq=1,
+        **kw,
+    )
+    try:
+        obs, _ = env.reset(seed=seed)
+        env.action_space.seed(seed)
+        u = env.unwrapped
+        ex = ScriptedExpert(load_fetch_spec())
+        ex.reset(env)
+        for _ in range(150):
+            obs, *_ = env.step(ex.act(obs, env))
+            if ex.phase == "push" and ex.count >= 5:
+                break
+        assert ex.phase == "push" and ex.regrasps == 0 and bool(u.grasped()[0])
+        if "target" in kw:  # the fridge: the approach near the front's inward normal
+            fix = u.ctx.layout.fixture(u.art_name)
+            n = fix.to_world(np.array([-1.0, 0.0, 0.0])) - fix.to_world(np.zeros(3))
+            a = u.agent.tcp.pose.to_transformation_matrix()[0, :3, 0].numpy()
+            grasp_angle = math.acos(float(np.clip(n[:2] @ a[:2] / np.linalg.norm(a[:2]), -1, 1)))
+            assert grasp_angle < HANDLE_OBLIQUE_MAX + math.radians(8)  # the door has started to turn
+    finally:
+        env.close()

@@ -47,6 +47,15 @@ PLACE_LIFT = (0.08, 0.03)
 without it: the retract knocked the apple off its goal in 2 of 10 seeds)."""
 SERVO_ROT_STEP = 0.2
 """Largest TCP rotation (rad) per control step in the same approaches."""
+PRE_STEPS = 30
+"""Most control steps of an Open's pre-grasp servo; it ends earlier once the TCP is on its pose
+(position and PRE_ROT_TOL). A handle grasp may turn the gripper ~1.5 rad from zeta's end (the
+other subtasks keep 15 steps and position only: their grasp is zeta's own orientation)."""
+PRE_ROT_TOL = 0.1
+"""rad: the pre-grasp orientation error below which the approach along the gripper axis starts."""
+HANDLE_OBLIQUE_MAX = math.radians(10.0)
+"""rad: the azimuth off the handle front's inward normal up to which a vertical bar is approached
+where the arm reaches (see _handle_approach)."""
 I_GAIN, I_SUM_MAX, I_BAND = 0.3, 0.1, 0.03
 """Integral action of precise joint moves (see _joint_action): gain per step, the bound of the
 summed error (rad) per joint, and the error (rad, max over joints) below which it sums."""
@@ -153,6 +162,7 @@ class ScriptedExpert:
         self.sweeping = False  # Open of a door: pushing its inner face, not pulling the handle
         self.orbit = False  # the base follows the door by orbiting its hinge (see _orbit_geometry)
         self.grasp_in_link = None  # the handle grasp in the handle link's frame, once made
+        self.handle_a_base = None  # the handle grasp's approach in the base frame, chosen per attempt
         self.lift_T = None  # after a handle: the TCP pose to back off to (see the lift phase)
         # pre-grasp stand-off: the finger pads reach ~3 cm past the TCP, so it stays clear of the
         # object's extent along the approach (a rolled-away apple is lost)
@@ -259,8 +269,10 @@ class ScriptedExpert:
     # --- policy -------------------------------------------------------------------------------
     def act(self, obs, env) -> torch.Tensor:
         u = env.unwrapped
-        if self.phase != self._e_phase:  # integral action is per phase
-            self._e_sum, self._e_phase = np.zeros(1 + len(self.arm_i)), self.phase
+        if self.phase != self._e_phase:  # integral action is per phase; a handle's grip holds the align's pose with it
+            if not (self.sub == "open" and self._e_phase == "align" and self.phase == "grip"):
+                self._e_sum = np.zeros(1 + len(self.arm_i))
+            self._e_phase = self.phase
         q = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
         self._track_yaw(q)
         a = np.zeros(ACTION_LAYOUT.dim)
@@ -312,7 +324,10 @@ class ScriptedExpert:
             # closing pushes with open fingers: the bar between them is enough (and the handle
             # moves away as soon as they touch it)
             tol = 0.02 if self.sub == "close" else 0.008
-            if off < tol or self.count > 15:
+            # opening: the grasp across the bar may be turned far from zeta's end; align only once turned
+            handle = self.sub == "open" and self.phase == "pre"
+            turned = not handle or float(np.linalg.norm(_rotvec(G[:3, :3] @ T_tcp[:3, :3].T))) < PRE_ROT_TOL
+            if (off < tol and turned) or self.count > (PRE_STEPS if handle else 15):
                 if self.phase == "pre" and self.sub == "close":  # push at once, the open fingers around the bar
                     self._start_push(env, q, self._grasp_target(env, 0.015))
                 elif self.phase == "pre":
@@ -322,7 +337,7 @@ class ScriptedExpert:
                     self.phase, self.count = "grip", 0
                     self.arm_wp = np.concatenate([self.arm_wp, self._ik_pose(env, q, G)[None]])
         elif self.phase == "grip":  # close the fingers (Pick, Open), open them (Place)
-            a = self._joint_action(q, self.arm_wp[-1])
+            a = self._joint_action(q, self.arm_wp[-1], precise=self.sub == "open")
             self.grip = 1.0 if self.sub == "place" else -1.0
             self.count += 1
             # a handle held by both fingers for a few steps is grasped (Pick and Place wait the full 10)
@@ -334,15 +349,19 @@ class ScriptedExpert:
         elif self.phase == "push":  # move the handle along its joint's path, holding the grasp: pose IK per step
             q_art = float(u.art.get_qpos()[0, 0])
             if self.sub == "open":
-                done, lead = q_art > u.art_target + 0.02, (0.02 if self._revolute else 0.03)
+                done, lead = q_art > u.art_target + 0.02, 0.03
             else:  # shut and at rest: a door still swinging bounces off its stop, so slow down near it
                 done = q_art < u.art_target and abs(float(u.art.get_qvel()[0, 0])) < 0.05
                 lead = 0.10 if q_art > 0.08 * (u.art_range[1] - u.art_range[0]) else 0.04
             M = self._joint_motion(env, +1.0 if self.sub == "open" else -1.0, lead)
             T_goal = M @ _world(u.handle_link.pose) @ self.grasp_in_link  # the TCP where the grasp will be
             # a door turns the handle about its bar: that rotation may lag (a drawer's handle does not turn)
+            # integral action: a door's friction holds the fingers back on the bar, and a proportional
+            # command a few centimetres ahead stalls short of it (measured: a fridge door at 1.3 rad)
             a = self._joint_action(
-                q, self._ik_pose(env, q, T_goal, soft_axis=self._bar_axis(env) if self._revolute else None)
+                q,
+                self._ik_pose(env, q, T_goal, soft_axis=self._bar_axis(env) if self._revolute else None),
+                precise=self.sub == "open",
             )
             a[ACTION_LAYOUT.base] = self._follow_handle(env, q)
             self.count += 1
@@ -354,6 +373,7 @@ class ScriptedExpert:
                 self.phase, self.count, self.sweep_i = "around", 0, 0  # ajar: push its inner face instead
             elif self.sub == "open" and self.slipped >= 3 and self.regrasps < 2:  # slipped off: grasp again
                 self.regrasps += 1
+                self.handle_a_base = None  # the next attempt chooses its approach from where the robot is then
                 self.grip, self.phase, self.count = 1.0, "pre", 0
         elif self.phase == "around":  # a fist around the door's free edge onto its inner face (see _sweep_waypoints)
             W = self._sweep_waypoints(env)
@@ -507,10 +527,10 @@ class ScriptedExpert:
         return _axis_angle(axis, float(u.art.get_qpos()[0, 0])) @ bar if kind == "revolute" else bar
 
     def _handle_grasp(self, env, back: float) -> np.ndarray:
-        """World TCP pose grasping the handle bar ``back`` metres before it: the approach is zeta's,
-        made horizontal and perpendicular to the bar, and the fingers close across the bar (the
-        roll nearer the current one). Zeta's own final orientation is only as exact as the region
-        tolerances, and a few degrees of roll or tilt make the fingers slip off a 2 cm bar."""
+        """World TCP pose grasping the handle bar ``back`` metres before it: the approach is the
+        one chosen for this attempt (see _handle_approach), the fingers close across the bar
+        (the roll nearer the current one). Zeta's own final orientation is only as exact as the
+        region tolerances, and a few degrees of roll or tilt make the fingers slip off a 2 cm bar."""
         u = env.unwrapped
         if self.grasp_in_link is not None and self._revolute:  # again on a turned door: the first grasp, turned with it
             G = _world(u.handle_link.pose) @ self.grasp_in_link
@@ -519,10 +539,9 @@ class ScriptedExpert:
         bar = self._bar_axis(env)
         T = _world(u.agent.tcp.pose)
         R_WB = _world(u.agent.base_link.pose)[:3, :3]
-        a = R_WB @ self.approach_R[:, 0]
-        a = a - (a @ bar) * bar
-        a[2] = 0.0 if abs(bar[2]) > 0.5 else a[2]  # a vertical bar: approach horizontally
-        a /= np.linalg.norm(a)
+        if self.handle_a_base is None or self.sub != "open":  # an Open attempt keeps the approach it chose
+            self.handle_a_base = R_WB.T @ self._handle_approach(env, bar)
+        a = R_WB @ self.handle_a_base
         y = np.cross(bar, a)
         y /= np.linalg.norm(y)
         if y @ T[:3, 1] < 0:
@@ -531,6 +550,53 @@ class ScriptedExpert:
         G[:3, :3] = np.stack([a, y, np.cross(a, y)], axis=1)
         G[:3, 3] = u.handle_point()[0].cpu().numpy() - back * a
         return G
+
+    def _handle_approach(self, env, bar: np.ndarray) -> np.ndarray:
+        """World approach (unit) of a handle grasp attempt, from zeta's final approach (for
+        Close squared to the bar).
+
+        Opening, across a horizontal bar (fingers closing vertically) zeta's approach is kept:
+        the handle family admits 45 degrees of azimuth, and turning the gripper square to the
+        front from there can lie beyond the arm's reach from where the base stands (measured:
+        32 cm short, the servo drifting off the bar). A vertical bar is approached horizontally
+        and as square to the front as the arm reaches from the base (HANDLE_OBLIQUE_MAX, else
+        the least oblique of a few steps towards zeta's azimuth that IK reaches): at zeta's 30
+        to 45 degrees the open outer finger touches the panel behind the bar before the fingers
+        straddle it."""
+        u = env.unwrapped
+        a = _world(u.agent.base_link.pose)[:3, :3] @ self.approach_R[:, 0]
+        vertical = abs(float(bar[2])) > 0.5
+        if self.sub == "open" and not vertical:
+            return a / np.linalg.norm(a)
+        a = a - (a @ bar) * bar  # square to the bar (Close pushes with open fingers: any side of the bar will do)
+        a[2] = 0.0 if vertical else a[2]
+        a /= np.linalg.norm(a)
+        if self.sub != "open":
+            return a
+        fix = u.ctx.layout.fixture(u.art_name)
+        axis, _, kind = self._joint_frame(env)
+        n = fix.to_world(np.array([-1.0, 0.0, 0.0])) - fix.to_world(np.zeros(3))  # into the front
+        if kind == "revolute":
+            n = _axis_angle(axis, float(u.art.get_qpos()[0, 0])) @ n
+        n[2] = 0.0
+        n /= np.linalg.norm(n)
+        zeta = math.atan2(float(np.cross(n, a) @ bar), float(n @ a))
+        if abs(zeta) <= HANDLE_OBLIQUE_MAX:
+            return a
+        q = u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        p = u.handle_point()[0].cpu().numpy()
+        for ang in np.linspace(math.copysign(HANDLE_OBLIQUE_MAX, zeta), zeta, 5):
+            c = _axis_angle(bar, float(ang)) @ n
+            y = np.cross(bar, c)
+            G = np.eye(4)
+            G[:3, :3] = np.stack([c, y / np.linalg.norm(y), bar], axis=1)
+            G[:3, 3] = p - self.pre_back * c
+            qs = self._ik_pose(env, q, G)
+            X = _world(u.agent.base_link.pose)
+            pf, _ = self.chain.forward(qs[None])
+            if float(np.linalg.norm(X[:3, :3] @ pf[0] + X[:3, 3] - G[:3, 3])) < 0.005:
+                return c
+        return a
 
     def _sweep_waypoints(self, env) -> list[np.ndarray]:
         """World TCP poses, at the door's current angle, that take a fist from the handle around

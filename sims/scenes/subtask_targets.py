@@ -13,8 +13,10 @@ from sims.scenes.grasp_points import grasp_point, object_target
 from mpahrl.tasks.schema import TaskSpec
 from sims.scenes.layout import Layout, object_spec
 
-HANDLE_CLOSING = {"kitchen_counter": "vertical", "fridge": "horizontal"}
-"""Fingers close across the bar: the drawer bar is horizontal, the fridge bar vertical."""
+def handle_closing(half_size) -> str:
+    """How the fingers close across a handle bar of (fixture-frame) ``half_size``: vertically
+    across a horizontal bar (its longest side along x or y), horizontally across a vertical one."""
+    return "horizontal" if int(np.argmax(half_size)) == 2 else "vertical"
 
 
 @dataclass(frozen=True)
@@ -47,7 +49,7 @@ def _handle_target(twin, layout: Layout, name: str, q: float, kind: str) -> Gras
         f"{name}_handle",
         kind,
         tuple(float(v) for v in p),
-        (handle_family(approach_az, HANDLE_CLOSING[name]),),
+        (handle_family(approach_az, handle_closing(f.handle.half_size)),),
         (link.name,),
     )
 
