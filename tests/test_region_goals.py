@@ -400,7 +400,7 @@ def test_a_tall_objects_grasps_keep_the_palm_outside_it(scene0):
     apply_start_state(twin, sub)
     region = build_region(twin, sub.target, RegionBuildConfig(res=0.1, n_yaw=18))
     assert region.n_poses > 20, region.reason
-    palm = twin.plant.GetCollisionGeometriesForBody(twin._robot_bodies["gripper_link"])
+    palm = twin.plant.GetCollisionGeometriesForBody(twin.robot_bodies["gripper_link"])
     bottle = twin.entities["bottle"].geometries
     modes = set()
     for q in region.q[:: max(1, region.n_poses // 30)].astype(np.float64):

@@ -116,7 +116,7 @@ def test_held_object_follows_the_gripper_and_collides_with_the_scene(env0, spec)
     q2 = q.copy()
     q2[spec.index("root_x_axis_joint")] += 0.3
     twin.set_robot_q(q2)
-    X_WG = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin._robot_bodies["gripper_link"])
+    X_WG = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin.robot_bodies["gripper_link"])
     np.testing.assert_allclose(twin.object_pose("apple").translation(), X_WG.translation(), atol=1e-9)
     # drive the held apple into the west wall (x = 0) with the arm out front: the apple hits first
     q3 = q.copy()

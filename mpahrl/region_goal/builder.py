@@ -318,7 +318,7 @@ def _roll_to_closing(chain: ArmChain, qa: np.ndarray, yaw: np.ndarray, closing_a
 
 
 @dataclass
-class _Solved:
+class SolvedPoses:
     """Per-pose results of the membership proof over some poses."""
 
     mask: np.ndarray  # (n,) bool
@@ -342,7 +342,7 @@ def solve_poses(
     chain: ArmChain,
     poses: np.ndarray,
     grid=None,
-) -> _Solved:
+) -> SolvedPoses:
     """Membership of each base pose in ``poses`` in the twin's current state. Each pose's
     result depends on that pose alone, so any subset of a grid gives the full build's answer
     for those poses (what the incremental update relies on). ``grid``: the prefilter's
@@ -414,7 +414,7 @@ def solve_poses(
                     continue
                 mask[pi] = True
                 q_members[pi] = q
-    return _Solved(mask, q_members, reachable, n_proven, n_checked, balls.grid if balls is not None else None)
+    return SolvedPoses(mask, q_members, reachable, n_proven, n_checked, balls.grid if balls is not None else None)
 
 
 def target_record(target: GraspTarget) -> dict:

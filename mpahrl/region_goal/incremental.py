@@ -23,7 +23,7 @@ from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.targets import GraspTarget
 from mpahrl.region_goal.builder import (
     RegionBuildConfig,
-    _Solved,
+    SolvedPoses,
     arm_spheres,
     keep_prefilter_grid,
     prefilter_grid,
@@ -109,7 +109,7 @@ class RobotCover:
             links = [spec.joints[j.name].child for j in chain.moving] + [TCP_LINK]
             parent = {j.child: j.parent for j in spec.joints.values()}
             P, R = chain.link_frames(q[chain.index_in_q][None])
-            X_WT = plant.EvalBodyPoseInWorld(twin.plant_context, twin._robot_bodies[TCP_LINK])
+            X_WT = plant.EvalBodyPoseInWorld(twin.plant_context, twin.robot_bodies[TCP_LINK])
             if np.linalg.norm(X_WT.translation() - P[0, -1]) > 1e-4:
                 raise ConfigurationError(
                     "RobotCover: the arm chain's gripper_link is not where Drake puts it with the base at the "
@@ -117,7 +117,7 @@ class RobotCover:
                 )
             qo, insp = twin.query_object(), twin.scene_graph.model_inspector()
             rows = []
-            for bname, body in twin._robot_bodies.items():
+            for bname, body in twin.robot_bodies.items():
                 geoms = plant.GetCollisionGeometriesForBody(body)
                 if not geoms:
                     continue
@@ -288,7 +288,7 @@ def update_region(
     if len(idx):
         res = solve_poses(twin, target, cfg, base_height, chain, grid.all_poses()[idx], pre)
     else:  # nothing near the change: no pose to prove again
-        res = _Solved(np.zeros(0, bool), {}, np.zeros(0, bool), 0, 0, pre)
+        res = SolvedPoses(np.zeros(0, bool), {}, np.zeros(0, bool), 0, 0, pre)
     keep_prefilter_grid(twin, fingerprint, target, cfg, res.grid)
     mask = old.mask.reshape(-1).copy()
     old_rows = {int(p): r for r, p in enumerate(np.flatnonzero(mask))}

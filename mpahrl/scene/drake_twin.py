@@ -343,6 +343,11 @@ class DrakeSceneTwin:
         p = X_WG.translation() + standoff * X_WG.rotation().matrix()[:, 0]
         self.attach(name, X_WG.inverse() @ RigidTransform(p))
 
+    @property
+    def robot_bodies(self) -> dict:
+        """The robot's Drake bodies by link name (read-only use)."""
+        return dict(self._robot_bodies)
+
     def tcp_pose(self):
         """X_WG: the TCP (gripper_link) in the world at the current configuration."""
         return self.plant.EvalBodyPoseInWorld(self.plant_context, self._robot_bodies[TCP_LINK])
