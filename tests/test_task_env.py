@@ -399,3 +399,33 @@ def test_the_record_keeps_the_cause_of_an_attempt_whose_retry_ended_the_episode(
         (0, False, "unreachable"),
     ]
     assert ep.end_reason == "unreachable" and ep.completed_without_recovery == 1
+
+
+def test_a_retry_plans_with_a_larger_budget_and_another_seed(tidy):
+    """Planning is seeded: a retry of a subtask whose planning failed would fail the same way
+    with the same seed and budget, so the attempt-th retry plans with (1 + attempt) times the
+    budget and another seed."""
+    from mpahrl.planning.config import PlannerConfig
+
+    base = PlannerConfig(time_budget=2.0, seed=5)
+    assert base.for_retry(0) is base
+    assert (base.for_retry(2).time_budget, base.for_retry(2).seed) == (6.0, 7)
+    u = tidy.unwrapped
+    tidy.reset(seed=0)
+    u.advance()  # a live hand-off: zeta is planned from the robot's configuration
+    seen = []
+
+    class Failed:
+        ok, reason = False, "timeout"
+
+    real = u.ctx.plan
+    u.ctx.plan = lambda sub, pose, region, cfg, *a, **k: (seen.append(cfg), (Failed(), "region"))[1]
+    try:
+        u._retries[u.pointer] = 2
+        u._path_cache.clear()
+        assert u.reference_path(0) is None
+        assert seen and all(c.time_budget == 3 * PlannerConfig().time_budget and c.seed == 2 for c in seen)
+    finally:
+        u.ctx.plan = real
+        u._retries.clear()
+        u._path_cache.clear()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +65,15 @@ class PlannerConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def for_retry(self, attempt: int) -> "PlannerConfig":
+        """The config of the ``attempt``-th retry of a subtask (0: this one): a time budget
+        ``1 + attempt`` times as large and another seed. Planning is seeded, so the same problem
+        with the same seed and budget fails the same way again (a retry after a planning
+        failure re-plans from the same state)."""
+        if attempt <= 0:
+            return self
+        return replace(self, time_budget=self.time_budget * (1 + attempt), seed=self.seed + attempt)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "planner config") -> "PlannerConfig":

@@ -377,7 +377,7 @@ class SequentialTaskEnv(SubtaskEnv):
         from mpahrl.planning.config import PlannerConfig
 
         if k not in self._path_cache:
-            cfg = self.planner_config or PlannerConfig()
+            cfg = (self.planner_config or PlannerConfig()).for_retry(self.attempt)
             q0 = self._live_q
             if (
                 self.sub.type == "navigate"
