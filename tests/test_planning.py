@@ -500,3 +500,31 @@ def test_a_goal_clearance_prefers_a_roomier_goal_and_falls_back_to_the_best(plan
     assert np.allclose(unreachable.waypoints[-1], plain.waypoints[-1])
     with pytest.raises(PlannerConfigError, match="goal_clearance"):
         PlannerConfig(goal_clearance=-0.01)
+
+
+def test_a_navigate_goes_to_the_member_whose_own_arm_is_nearest_rest(planning0):
+    """A Navigate's goals are the members of the next manipulation's G_r. The target score
+    s = d + w ||dq||^2 counts each member's own torso and arm (the manipulation moves the arm
+    there and back, most of its horizon), not the start arm every base-only goal keeps: the
+    base goes a little further to a member that needs less arm travel."""
+    from mpahrl.geometry import wrap_angle
+    from mpahrl.robot.fetch_spec import ARM_JOINTS, TORSO_JOINT
+
+    env, ctx, subs, regions = planning0
+    sub, region = subs["navigate:3"], regions["navigate:3"]
+    spec = ctx.twin.spec
+    arm = spec.indices((TORSO_JOINT,) + ARM_JOINTS)
+    spawn = _spawns(ctx, sub, region, "standard", n=1)[0]
+    res = _plan(ctx, sub, region, spawn)
+    assert res.ok
+    q = region.q.astype(np.float64)
+    end = res.waypoints[-1]
+    d_end = np.hypot(q[:, 0] - end[0], q[:, 1] - end[1]) + np.abs(wrap_angle(q[:, 2] - end[2]))
+    chosen = int(np.argmin(d_end))
+    assert d_end[chosen] < 1e-6  # zeta ends on a member's base pose
+    dq = np.linalg.norm(wrap_angle(q[:, arm] - spec.rest_qpos[arm]), axis=1)
+    d = np.hypot(q[:, 0] - spawn[0], q[:, 1] - spawn[1])
+    nearest = int(np.argmin(d))
+    score = d + PlannerConfig().score_weight * dq**2
+    assert int(np.sum(score < score[chosen] - 1e-9)) == 0  # the best-scoring member is free here
+    assert dq[chosen] < dq[nearest] and d[chosen] > d[nearest]  # further for the base, less arm travel

@@ -552,26 +552,23 @@ class ScriptedExpert:
         return G
 
     def _handle_approach(self, env, bar: np.ndarray) -> np.ndarray:
-        """World approach (unit) of a handle grasp attempt, from zeta's final approach (for
-        Close squared to the bar).
+        """World approach (unit) of a handle grasp attempt, from zeta's final approach.
 
-        Opening, across a horizontal bar (fingers closing vertically) zeta's approach is kept:
+        Across a horizontal bar (fingers closing vertically) zeta's approach is kept:
         the handle family admits 45 degrees of azimuth, and turning the gripper square to the
         front from there can lie beyond the arm's reach from where the base stands (measured:
-        32 cm short, the servo drifting off the bar). A vertical bar is approached horizontally
-        and as square to the front as the arm reaches from the base (HANDLE_OBLIQUE_MAX, else
+        32 cm short, the servo drifting off the bar). A vertical bar is approached horizontally,
+        and for an Open as square to the front as the arm reaches from the base (HANDLE_OBLIQUE_MAX, else
         the least oblique of a few steps towards zeta's azimuth that IK reaches): at zeta's 30
         to 45 degrees the open outer finger touches the panel behind the bar before the fingers
         straddle it."""
         u = env.unwrapped
         a = _world(u.agent.base_link.pose)[:3, :3] @ self.approach_R[:, 0]
-        vertical = abs(float(bar[2])) > 0.5
-        if self.sub == "open" and not vertical:
+        if abs(float(bar[2])) <= 0.5:  # a horizontal bar: zeta's approach
             return a / np.linalg.norm(a)
-        a = a - (a @ bar) * bar  # square to the bar (Close pushes with open fingers: any side of the bar will do)
-        a[2] = 0.0 if vertical else a[2]
+        a[2] = 0.0
         a /= np.linalg.norm(a)
-        if self.sub != "open":
+        if self.sub != "open":  # Close pushes with open fingers: any side of the bar will do
             return a
         fix = u.ctx.layout.fixture(u.art_name)
         axis, _, kind = self._joint_frame(env)

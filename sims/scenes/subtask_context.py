@@ -305,10 +305,12 @@ class SubtaskContext:
     def goal_rules(self, sub: ResolvedSubtask) -> tuple[str, ...]:
         """Names of the goal sets a reference path of ``sub`` may have been planned to (stored in
         its meta): "orbit" then "orbit-fallback" (all members, when no orbit goal could be
-        reached) for Close of a door, else "region"."""
+        reached) for Close of a door, "region-arm" for a Navigate (the members scored by their
+        own arm, see hierarchical._select_goal; "region" paths went to the nearest base), else
+        "region"."""
         if sub.target.type == "close" and self._is_door(sub.articulation):
             return ("orbit", "orbit-fallback")
-        return ("region",)
+        return ("region-arm",) if sub.type == "navigate" else ("region",)
 
     def plan(self, sub: ResolvedSubtask, base_pose, region, cfg=None, q_start=None, X_GO=None):
         """(zeta or the PlanningFailure, the goal rule it was planned with) from ``base_pose``:
