@@ -13,6 +13,7 @@ from sims.scenes.grasp_points import grasp_point, object_target
 from mpahrl.tasks.schema import TaskSpec
 from sims.scenes.layout import Layout, object_spec
 
+
 def handle_closing(half_size) -> str:
     """How the fingers close across a handle bar of (fixture-frame) ``half_size``: vertically
     across a horizontal bar (its longest side along x or y), horizontally across a vertical one."""
