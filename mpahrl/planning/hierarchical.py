@@ -44,6 +44,9 @@ class PlanningProblem:
     goal_q: np.ndarray  # (M, 15) candidate goal configurations (e.g. G_r members)
     base_only: bool = False
     """Navigate: only the base moves; the arm stays at its start configuration."""
+    score_goal_arm: bool = False
+    """Base only: score the goals by their own torso and arm (see _select_goal), not by the
+    start arm they all keep."""
     allowed_contact: tuple[str, ...] = ()
     """Scene bodies the gripper and fingers may touch (the grasped object, the handle link)."""
     held_object: str | None = None
@@ -199,11 +202,11 @@ def plan(
 def _select_goal(
     twin, problem: PlanningProblem, cfg: PlannerConfig, start: np.ndarray, goals: np.ndarray, drake, deadline: float
 ) -> tuple[np.ndarray | None, int | None]:
-    """The best-scoring goal (s = d + w * ||dq_arm||^2, dq_arm: the goal member's own torso
-    and arm from rest, also for a base-only problem, whose goal keeps the start arm: a
-    Navigate's goals are the members of the next manipulation's G_r, and that manipulation
-    moves the arm to the member's configuration and back, at ~0.04 rad per control step,
-    most of its horizon) whose configuration and stage-2 start
+    """The best-scoring goal (s = d + w * ||dq_arm||^2, dq_arm from rest; for a base-only
+    problem with ``score_goal_arm`` the goal member's own torso and arm, though the goal keeps
+    the start arm: the members of a handle's G_r, the manipulation after the Navigate moving
+    the arm to the member's configuration and back at ~0.04 rad per control step) whose
+    configuration and stage-2 start
     (goal base, start arm) are collision-free, with the arm at least ``cfg.goal_clearance`` from
     the scene when one of the candidates is (else the best collision-free one); head and
     fingers keep their start values, the
@@ -220,7 +223,8 @@ def _select_goal(
         cand[:, arm_i] = start[arm_i]
     cand[:, 2] = start[2] + wrap_angle(cand[:, 2] - start[2])
     d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
-    dq = np.linalg.norm(wrap_angle(goals[:, arm_i] - spec.rest_qpos[arm_i]), axis=1)
+    scored = goals if problem.base_only and problem.score_goal_arm else cand
+    dq = np.linalg.norm(wrap_angle(scored[:, arm_i] - spec.rest_qpos[arm_i]), axis=1)
     start_ok = 0 if per_grasp else None
     fallback = None
     for k in np.argsort(d + cfg.score_weight * dq**2, kind="stable")[: cfg.goal_candidates]:

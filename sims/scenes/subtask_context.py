@@ -305,12 +305,20 @@ class SubtaskContext:
     def goal_rules(self, sub: ResolvedSubtask) -> tuple[str, ...]:
         """Names of the goal sets a reference path of ``sub`` may have been planned to (stored in
         its meta): "orbit" then "orbit-fallback" (all members, when no orbit goal could be
-        reached) for Close of a door, "region-arm" for a Navigate (the members scored by their
-        own arm, see hierarchical._select_goal; "region" paths went to the nearest base), else
-        "region"."""
+        reached) for Close of a door, "region-arm" for a Navigate to a handle (the members
+        scored by their own arm, see _scores_goal_arm), else "region"."""
         if sub.target.type == "close" and self._is_door(sub.articulation):
             return ("orbit", "orbit-fallback")
-        return ("region-arm",) if sub.type == "navigate" else ("region",)
+        return ("region-arm",) if self._scores_goal_arm(sub) else ("region",)
+
+    @staticmethod
+    def _scores_goal_arm(sub: ResolvedSubtask) -> bool:
+        """Whether a Navigate scores its goals by the members' own arm: before an Open or a
+        Close, whose 200 steps the arm's way to a member's handle grasp and back can use up
+        (measured: the first drawer Open of a SetTable chain timed out in 10 of 20 episodes).
+        Before a Pick or a Place the nearest base is kept: arm-scored members made the first
+        Pick of TidyHouse on layout 8 time out in 3 of 10 episodes."""
+        return sub.type == "navigate" and sub.target.type in ("open", "close")
 
     def plan(self, sub: ResolvedSubtask, base_pose, region, cfg=None, q_start=None, X_GO=None):
         """(zeta or the PlanningFailure, the goal rule it was planned with) from ``base_pose``:
@@ -351,6 +359,7 @@ class SubtaskContext:
             q0,
             goals,
             base_only=sub.type == "navigate",
+            score_goal_arm=self._scores_goal_arm(sub),
             allowed_contact=allowed,
             held_object=sub.held_object,
             X_GO=X_GO,
