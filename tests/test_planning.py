@@ -503,7 +503,7 @@ def test_a_goal_clearance_prefers_a_roomier_goal_and_falls_back_to_the_best(plan
 
 
 def test_a_navigate_goes_to_the_member_whose_own_arm_is_nearest_rest(planning0):
-    """A Navigate to a handle: its goals are the members of the Close.s G_r. The target score
+    """A Navigate to a handle: its goals are the members of the Close's G_r. The target score
     s = d + w ||dq||^2 counts each member's own torso and arm (the manipulation moves the arm
     there and back, most of its horizon), not the start arm every base-only goal keeps: the
     base goes a little further to a member that needs less arm travel."""
