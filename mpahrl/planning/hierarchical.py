@@ -223,7 +223,7 @@ def _select_goal(
         cand[:, arm_i] = start[arm_i]
     cand[:, 2] = start[2] + wrap_angle(cand[:, 2] - start[2])
     d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
-    scored = goals if problem.base_only and problem.score_goal_arm else cand
+    scored = goals if problem.score_goal_arm else cand  # cand's arm is the goal's unless base-only
     dq = np.linalg.norm(wrap_angle(scored[:, arm_i] - spec.rest_qpos[arm_i]), axis=1)
     start_ok = 0 if per_grasp else None
     fallback = None

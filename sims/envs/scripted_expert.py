@@ -518,13 +518,19 @@ class ScriptedExpert:
         M[:3, :3], M[:3, 3] = R, hinge - R @ hinge
         return M
 
-    def _bar_axis(self, env) -> np.ndarray:
-        """World direction of the handle bar (its longest side), as the joint has moved it."""
+    def _moved_direction(self, env, v) -> np.ndarray:
+        """World direction of the fixture-frame direction ``v`` of the handle link, as the
+        joint has moved it (a door's turns with it, a drawer's does not)."""
         u = env.unwrapped
         fix = u.ctx.layout.fixture(u.art_name)
         axis, _, kind = self._joint_frame(env)
-        bar = fix.to_world(np.eye(3)[int(np.argmax(fix.handle.half_size))]) - fix.to_world(np.zeros(3))
-        return _axis_angle(axis, float(u.art.get_qpos()[0, 0])) @ bar if kind == "revolute" else bar
+        d = fix.to_world(np.asarray(v, dtype=np.float64)) - fix.to_world(np.zeros(3))
+        return _axis_angle(axis, float(u.art.get_qpos()[0, 0])) @ d if kind == "revolute" else d
+
+    def _bar_axis(self, env) -> np.ndarray:
+        """World direction of the handle bar (its longest side), as the joint has moved it."""
+        fix = env.unwrapped.ctx.layout.fixture(env.unwrapped.art_name)
+        return self._moved_direction(env, np.eye(3)[int(np.argmax(fix.handle.half_size))])
 
     def _handle_grasp(self, env, back: float) -> np.ndarray:
         """World TCP pose grasping the handle bar ``back`` metres before it: the approach is the
@@ -570,11 +576,7 @@ class ScriptedExpert:
         a /= np.linalg.norm(a)
         if self.sub != "open":  # Close pushes with open fingers: any side of the bar will do
             return a
-        fix = u.ctx.layout.fixture(u.art_name)
-        axis, _, kind = self._joint_frame(env)
-        n = fix.to_world(np.array([-1.0, 0.0, 0.0])) - fix.to_world(np.zeros(3))  # into the front
-        if kind == "revolute":
-            n = _axis_angle(axis, float(u.art.get_qpos()[0, 0])) @ n
+        n = self._moved_direction(env, (-1.0, 0.0, 0.0))  # into the front
         n[2] = 0.0
         n /= np.linalg.norm(n)
         zeta = math.atan2(float(np.cross(n, a) @ bar), float(n @ a))
