@@ -231,6 +231,24 @@ def test_verification_rejects_a_path_through_an_obstacle(planning0):
     assert res.ok and res.checks >= r.stats.verify_checks - 1
 
 
+def test_the_base_goes_round_a_wall_by_a_doorway_far_off_the_straight_line(planning0):
+    """Start and goal 1.6 m apart on either side of layout 0's interior wall (x = 4), whose
+    doorway (y 1.2-1.9) lies 2.6 m off the line between them: the base stage's bounds grow
+    until they hold a way round (the box around start and goal grown by 2 m held none and
+    the plan timed out)."""
+    env, ctx, subs, regions = planning0
+    sub = subs["navigate:3"]
+    ctx.set_state(sub)
+    a = ctx.twin.spec.rest_qpos.copy()
+    b = a.copy()
+    a[:3], b[:3] = (3.2, 5.0, math.pi / 2), (4.8, 5.0, math.pi / 2)
+    r = plan(ctx.twin, PlanningProblem(a, b[None], base_only=True), PlannerConfig(), ctx.clearance(sub))
+    assert r.ok, r
+    assert r.waypoints[:, 1].min() < 2.0  # through the doorway
+    np.testing.assert_allclose(r.waypoints[-1, :2], b[:2], atol=1e-9)
+    assert verify_path(ctx.twin, r.waypoints, 0.01, math.radians(1)).ok
+
+
 def test_two_d_prefilters_are_sound(planning0):
     """States proven free are free in Drake; states proven blocked collide in Drake."""
     from mpahrl.planning.validity import ConfigValidity

@@ -78,6 +78,31 @@ class ClearanceField:
             return layer[i, j]
         return default
 
+    def box_connecting(self, passable: np.ndarray, a, b, margin: float) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) xy of the smallest box, the one around ``a`` and ``b`` grown by ``margin``
+        and then by doubling margins, within which ``a``'s and ``b``'s cells are joined by
+        ``passable`` cells ((nx, ny) bool, 8-connected); the whole grid when none is. A base
+        stage bounded by the first box cannot go around a wall whose way round leaves it
+        (a doorway 3 m to the side)."""
+        from scipy.ndimage import label
+
+        a, b = np.asarray(a, dtype=np.float64)[:2], np.asarray(b, dtype=np.float64)[:2]
+        top = self.origin + self.res * (np.array(self.shape) - 1)
+        ia, ib = (np.rint((p - self.origin) / self.res).astype(int) for p in (a, b))
+        on_grid = all(((i >= 0) & (i < self.shape)).all() for i in (ia, ib))
+        m = margin
+        while on_grid:
+            lo, hi = np.minimum(a, b) - m, np.maximum(a, b) + m
+            i0 = np.floor((lo - self.origin) / self.res).astype(int).clip(0, np.array(self.shape) - 1)
+            i1 = np.ceil((hi - self.origin) / self.res).astype(int).clip(0, np.array(self.shape) - 1)
+            lab, _ = label(passable[i0[0] : i1[0] + 1, i0[1] : i1[1] + 1], structure=np.ones((3, 3)))
+            la, lb = lab[tuple(ia - i0)], lab[tuple(ib - i0)]
+            whole = (lo <= self.origin).all() and (hi >= top).all()
+            if (la != 0 and la == lb) or whole:
+                return lo, hi
+            m *= 2
+        return np.minimum(np.minimum(a, b) - margin, self.origin), np.maximum(np.maximum(a, b) + margin, top)
+
     def clearance(self, xy: np.ndarray) -> np.ndarray:
         """Lower bound (m) on the distance from (N, 2) points to the nearest footprint; points
         off the grid get 0 (unknown, never proven free)."""

@@ -130,8 +130,9 @@ def plan(
                 c = dataclasses.replace(cfg, resolution=res)
                 # --- stage 1: base ------------------------------------------------------------------
                 v1 = ConfigValidity(twin, start, base_i, clearance, discs, blocked, BASE_INSCRIBED_RADIUS)
-                lo = np.minimum(start[base_i], goal[base_i]) - [cfg.base_margin, cfg.base_margin, math.pi]
-                hi = np.maximum(start[base_i], goal[base_i]) + [cfg.base_margin, cfg.base_margin, math.pi]
+                lo_xy, hi_xy = clearance.box_connecting(~v1.blocked, start, goal, cfg.base_margin)
+                lo = np.r_[lo_xy, min(start[2], goal[2]) - math.pi]
+                hi = np.r_[hi_xy, max(start[2], goal[2]) + math.pi]
                 two_stages = not (problem.base_only or np.allclose(start[arm_i], goal[arm_i]))
                 now = time.perf_counter()
                 # anytime planners run to their deadline: leave time for the arm stage and verification
@@ -141,17 +142,18 @@ def plan(
                 )
                 stats.base_s += s1.seconds
                 stats.base_direct = s1.direct
-                if s1.path is None or time.perf_counter() > deadline:
-                    return fail("timeout", f"base stage did not finish within the {cfg.time_budget:g} s budget")
-                dd, stats.base_executable = turn_drive_turn(
-                    s1.path, edge_ok=lambda a, b: edge_valid(v1, a, b, c.resolution)
-                )
-                if stats.base_executable:  # else: keep the holonomic path (still collision-free, reward-only)
-                    s1.path = dd
-                s1.path = split_long_turns(s1.path)  # every consumer then turns the way that was checked
+                if s1.path is not None and time.perf_counter() <= deadline:
+                    dd, stats.base_executable = turn_drive_turn(
+                        s1.path, edge_ok=lambda a, b: edge_valid(v1, a, b, c.resolution)
+                    )
+                    if stats.base_executable:  # else: keep the holonomic path (still collision-free, reward-only)
+                        s1.path = dd
+                    s1.path = split_long_turns(s1.path)  # every consumer then turns the way that was checked
                 stats.checks += v1.n_drake
                 stats.prefilter_free += v1.n_prefilter
                 stats.prefilter_blocked += v1.n_blocked
+                if s1.path is None or time.perf_counter() > deadline:
+                    return fail("timeout", f"base stage did not finish within the {cfg.time_budget:g} s budget")
                 # --- stage 2: torso + arm -----------------------------------------------------------
                 mid = start.copy()
                 mid[base_i] = goal[base_i]
