@@ -423,6 +423,25 @@ def test_build_paths_resumes_and_rejects_stale_paths(tmp_path):
     assert not list(out.rglob("*.partial"))
 
 
+def test_a_stage_whose_start_lies_a_hair_past_its_bounds_still_plans():
+    """A live start read from the float32 simulation can lie just past a joint limit (the
+    torso 2e-9 m above its upper limit, layout 8's bowl Pick): OMPL gave up on it at once,
+    reported as a timeout of the arm stage, in 4 of 10 SetTable chains."""
+    from mpahrl.planning.ompl_stage import plan_stage
+
+    def valid(x):  # a wall at |x| < 0.2 from the bottom of the box up to y = 0.8
+        return not (abs(x[0]) < 0.2 and x[1] < 0.8)
+
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    start, goal = np.array([-0.5, -1.0 - 1e-7]), np.array([0.5, -1.0])
+    r = plan_stage(valid, lo, hi, start, goal, PlannerConfig(), time.perf_counter() + 2.0, 0)
+    assert r.path is not None and not r.direct, r.reason
+    np.testing.assert_array_equal(r.path[0], start)
+    np.testing.assert_array_equal(r.path[-1], goal)
+    assert r.path[:, 1].max() > 0.8  # over the wall
+    assert all(valid(x) for x in r.path)
+
+
 def test_turn_drive_turn_is_differential_and_avoids_a_blocked_turn():
     """The base rewrite gives turn-in-place / straight-drive edges with the same start and goal,
     and where the smallest turn is blocked (here: sweeping through yaw 0.5 rad) it turns the

@@ -116,8 +116,12 @@ def plan_stage(
 ) -> StageResult:
     """A valid path start -> goal inside [lo, hi] (start and goal are valid), or a timeout.
     ``deadline`` ends the search; ``hard_deadline`` (the whole plan's) ends the shortcutting,
-    past which the plan is a timeout anyway."""
+    past which the plan is a timeout anyway. The box is grown to hold start and goal: a live
+    start read from the float32 simulation can lie a hair past a joint limit (measured: the
+    torso 2e-9 m above its upper limit), and OMPL gives up at once on a start out of bounds."""
     t0 = time.perf_counter()
+    lo = np.minimum(lo, np.minimum(start, goal))
+    hi = np.maximum(hi, np.maximum(start, goal))
     rng = np.random.default_rng(seed)
     if edge_valid(valid, start, goal, cfg.resolution):
         p = np.stack([start, goal])
