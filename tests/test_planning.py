@@ -541,9 +541,10 @@ def test_a_goal_clearance_prefers_a_roomier_goal_and_falls_back_to_the_best(plan
 
 def test_a_navigate_goes_to_the_member_whose_own_arm_is_nearest_rest(planning0):
     """A Navigate to a handle: its goals are the members of the Close's G_r. The target score
-    s = d + w ||dq||^2 counts each member's own torso and arm (the manipulation moves the arm
-    there and back, most of its horizon), not the start arm every base-only goal keeps: the
-    base goes a little further to a member that needs less arm travel."""
+    s = d + w dq^2 counts each member's own torso and arm (the manipulation moves the arm there
+    and back, most of its horizon), dq its largest joint travel from rest (which sets how long
+    that takes), not the start arm every base-only goal keeps: the base goes a little further
+    to a member that needs less arm travel."""
     from mpahrl.geometry import wrap_angle
     from mpahrl.robot.fetch_spec import ARM_JOINTS, TORSO_JOINT
 
@@ -559,7 +560,7 @@ def test_a_navigate_goes_to_the_member_whose_own_arm_is_nearest_rest(planning0):
     d_end = np.hypot(q[:, 0] - end[0], q[:, 1] - end[1]) + np.abs(wrap_angle(q[:, 2] - end[2]))
     chosen = int(np.argmin(d_end))
     assert d_end[chosen] < 1e-6  # zeta ends on a member's base pose
-    dq = np.linalg.norm(wrap_angle(q[:, arm] - spec.rest_qpos[arm]), axis=1)
+    dq = np.abs(wrap_angle(q[:, arm] - spec.rest_qpos[arm])).max(axis=1)
     d = np.hypot(q[:, 0] - spawn[0], q[:, 1] - spawn[1])
     nearest = int(np.argmin(d))
     score = d + PlannerConfig().score_weight * dq**2

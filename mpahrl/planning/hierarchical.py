@@ -206,8 +206,9 @@ def _select_goal(
 ) -> tuple[np.ndarray | None, int | None]:
     """The best-scoring goal (s = d + w * ||dq_arm||^2, dq_arm from rest; for a base-only
     problem with ``score_goal_arm`` the goal member's own torso and arm, though the goal keeps
-    the start arm: the members of a handle's G_r, the manipulation after the Navigate moving
-    the arm to the member's configuration and back at ~0.04 rad per control step) whose
+    the start arm, and its largest joint travel for ||dq_arm||: the members of a handle's G_r,
+    the manipulation after the Navigate moving the arm to the member's configuration and back
+    at ~0.04 rad per control step, its slowest joint setting the time) whose
     configuration and stage-2 start
     (goal base, start arm) are collision-free, with the arm at least ``cfg.goal_clearance`` from
     the scene when one of the candidates is (else the best collision-free one); head and
@@ -226,7 +227,9 @@ def _select_goal(
     cand[:, 2] = start[2] + wrap_angle(cand[:, 2] - start[2])
     d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
     scored = goals if problem.score_goal_arm else cand  # cand's arm is the goal's unless base-only
-    dq = np.linalg.norm(wrap_angle(scored[:, arm_i] - spec.rest_qpos[arm_i]), axis=1)
+    dev = wrap_angle(scored[:, arm_i] - spec.rest_qpos[arm_i])
+    # a member's own arm: the largest joint travel, which sets how long the arm takes to get there
+    dq = np.abs(dev).max(axis=1) if problem.score_goal_arm else np.linalg.norm(dev, axis=1)
     start_ok = 0 if per_grasp else None
     fallback = None
     for k in np.argsort(d + cfg.score_weight * dq**2, kind="stable")[: cfg.goal_candidates]:

@@ -164,6 +164,7 @@ class ScriptedExpert:
         self.grasp_in_link = None  # the handle grasp in the handle link's frame, once made
         self.handle_a_base = None  # the handle grasp's approach in the base frame, chosen per attempt
         self.lift_T = None  # after a handle: the TCP pose to back off to (see the lift phase)
+        self.lift_q = None  # Close: torso + arm at lift_T
         # pre-grasp stand-off: the finger pads reach ~3 cm past the TCP, so it stays clear of the
         # object's extent along the approach (a rolled-away apple is lost)
         self.pre_back = 0.07
@@ -396,8 +397,14 @@ class ScriptedExpert:
                 self.phase, self.count = "lift", 0
                 if self.sub in ("open", "close"):  # the handle has moved: back off along the gripper axis from here,
                     T = _world(u.agent.tcp.pose)  # on a straight line with the orientation held (a twist hooks the bar)
-                    T[:3, 3] -= (0.05 if self.sub == "close" else 0.10) * T[:3, 0]  # open fingers clear the bar sooner
+                    # open fingers clear the bar sooner; a drawer's Close backs off until the
+                    # fingertips clear the bar, with one joint-space move (measured: the servo's
+                    # 2 cm steps, cut after 6 steps, left them behind it, and the retract hooked
+                    # the bar and pulled the closed drawer 5 cm open)
+                    drawer = self.sub == "close" and not self._revolute
+                    T[:3, 3] -= (0.10 if self.sub == "open" else 0.08 if drawer else 0.05) * T[:3, 0]
                     self.lift_T = T
+                    self.lift_q = self._ik_pose(env, q, T) if drawer else None
                 if self.sub == "place":  # up and off the placed object first: zeta's arm part was planned
                     T = _world(u.agent.tcp.pose)  # with it held, so the way back along it can sweep through it
                     T[:3, 3] += PLACE_LIFT[0] * np.array([0.0, 0.0, 1.0]) - PLACE_LIFT[1] * T[:3, 0]
@@ -406,13 +413,14 @@ class ScriptedExpert:
             if self.lift_T is not None:
                 T_tcp = _world(u.agent.tcp.pose)
                 p = T_tcp[:3, 3]
-                a = self._joint_action(q, self._servo(env, q, self.lift_T, T_tcp))
+                step_q = self.lift_q if self.lift_q is not None else self._servo(env, q, self.lift_T, T_tcp)
+                a = self._joint_action(q, step_q)
                 reached = float(np.linalg.norm(self.lift_T[:3, 3] - p)) < 0.01
             else:
                 a = self._joint_action(q, self.pre_q)
                 reached = self._arm_reached(q, self.pre_q, 0.02)
             self.count += 1
-            if reached or self.count > (6 if self.sub == "close" else 12):
+            if reached or self.count > (15 if self.lift_q is not None else 6 if self.sub == "close" else 12):
                 self.phase, self.count = "retract", 0
                 self.ai = len(self.arm_wp) - 2  # the last entry is the grasp itself
         elif self.phase == "retract" and self.sub in ("open", "close"):  # after a handle: straight to rest
