@@ -48,7 +48,8 @@ class PlannerConfig:
     millimetres of a fridge's wall (median 1.4 mm for the apple's Pick); with 0.02 the scripted
     expert's success over 8 subtask cases was unchanged within noise, so it is an option."""
     base_margin: float = 2.0
-    """Base-stage bounds: the box around start and goal grown by this much (m)."""
+    """Base-stage bounds: the box around start and goal grown by this much (m), and by
+    doubling margins while it holds no way round the walls (see ClearanceField.box_connecting)."""
     seed: int = 0
 
     def __post_init__(self) -> None:
