@@ -47,10 +47,6 @@ class PlanningProblem:
     score_goal_arm: bool = False
     """Base only: score the goals by their own torso and arm (see _select_goal), not by the
     start arm they all keep."""
-    arm_travel: str = "norm"
-    """How the target score measures the arm's way from rest: "norm" (the paper's 2-norm) or
-    "max" (the largest joint travel, which sets how long the arm takes: the joints move at
-    ~0.04 rad per control step)."""
     allowed_contact: tuple[str, ...] = ()
     """Scene bodies the gripper and fingers may touch (the grasped object, the handle link)."""
     held_object: str | None = None
@@ -64,10 +60,6 @@ class PlanningProblem:
     ahead of the TCP (none: at the TCP)."""
     name: str = ""
     meta: dict = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        if self.arm_travel not in ("norm", "max"):
-            raise ValueError(f"arm_travel must be 'norm' or 'max', got {self.arm_travel!r}")
 
 
 def plan(
@@ -214,9 +206,9 @@ def _select_goal(
 ) -> tuple[np.ndarray | None, int | None]:
     """The best-scoring goal (s = d + w * ||dq_arm||^2, dq_arm from rest; for a base-only
     problem with ``score_goal_arm`` the goal member's own torso and arm, though the goal keeps
-    the start arm: the members of a handle's G_r, the manipulation after the Navigate moving
-    the arm to the member's configuration and back; ``arm_travel`` "max": the largest joint
-    travel for ||dq_arm||) whose
+    the start arm, and its largest joint travel for ||dq_arm||: the members of a handle's G_r,
+    the manipulation after the Navigate moving the arm to the member's configuration and back
+    at ~0.04 rad per control step, its slowest joint setting the time) whose
     configuration and stage-2 start
     (goal base, start arm) are collision-free, with the arm at least ``cfg.goal_clearance`` from
     the scene when one of the candidates is (else the best collision-free one); head and
@@ -236,7 +228,8 @@ def _select_goal(
     d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
     scored = goals if problem.score_goal_arm else cand  # cand's arm is the goal's unless base-only
     dev = wrap_angle(scored[:, arm_i] - spec.rest_qpos[arm_i])
-    dq = np.abs(dev).max(axis=1) if problem.arm_travel == "max" else np.linalg.norm(dev, axis=1)
+    # a member's own arm: the largest joint travel, which sets how long the arm takes to get there
+    dq = np.abs(dev).max(axis=1) if problem.score_goal_arm else np.linalg.norm(dev, axis=1)
     start_ok = 0 if per_grasp else None
     fallback = None
     for k in np.argsort(d + cfg.score_weight * dq**2, kind="stable")[: cfg.goal_candidates]:

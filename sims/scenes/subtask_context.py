@@ -306,25 +306,10 @@ class SubtaskContext:
         """Names of the goal sets a reference path of ``sub`` may have been planned to (stored in
         its meta): "orbit" then "orbit-fallback" (all members, when no orbit goal could be
         reached) for Close of a door, "region-arm" for a Navigate to a handle (the members
-        scored by their own arm, see _scores_goal_arm), else "region"; with "-max" where the
-        score counts the largest joint travel (see _arm_travel)."""
+        scored by their own arm, see _scores_goal_arm), else "region"."""
         if sub.target.type == "close" and self._is_door(sub.articulation):
-            rules = ("orbit", "orbit-fallback")
-        else:
-            rules = ("region-arm",) if self._scores_goal_arm(sub) else ("region",)
-        if self._arm_travel(sub) == "max":
-            rules = tuple(r.replace("orbit", "orbit-max") if "orbit" in r else r + "-max" for r in rules)
-        return rules
-
-    @staticmethod
-    def _arm_travel(sub: ResolvedSubtask) -> str:
-        """How the target score measures the arm's way (PlanningProblem.arm_travel): by the
-        largest joint travel for an Open or a Close and the Navigate before it, whose 200
-        steps the arm's way to the handle and back at ~0.04 rad per step can use up; the
-        Navigate and the manipulation score alike, so that the manipulation keeps the member
-        the Navigate went to (scored differently, the Open of layout 8's drawer drove 0.3 m and
-        turned 4.2 rad to another member first, and timed out)."""
-        return "max" if sub.target.type in ("open", "close") else "norm"
+            return ("orbit", "orbit-fallback")
+        return ("region-arm",) if self._scores_goal_arm(sub) else ("region",)
 
     @staticmethod
     def _scores_goal_arm(sub: ResolvedSubtask) -> bool:
@@ -375,7 +360,6 @@ class SubtaskContext:
             goals,
             base_only=sub.type == "navigate",
             score_goal_arm=self._scores_goal_arm(sub),
-            arm_travel=self._arm_travel(sub),
             allowed_contact=allowed,
             held_object=sub.held_object,
             X_GO=X_GO,
