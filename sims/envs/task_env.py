@@ -63,6 +63,9 @@ RECOVERABLE = ("timeout", "force_limit", "object_dropped", "planning_failure")
 """End reasons a retry may follow (a broken progressive check needs the placed object put back: not one)."""
 FREED_START_STEPS = (0.03, 0.06, 0.1)
 """m the base is moved back or aside to free a retry's start that touches the furniture."""
+HANDOFF_KEEP = (0.10, 0.25)
+"""An Open or a Close plans to the members whose base lies within this distance (m) and heading
+(rad) of where the Navigate before it stopped, when there are any (see _planning_region)."""
 RETRY_AVOID = (0.3, 0.6)
 """A retry plans to members unlike the failed attempts' goals: not the same approach with the
 base within this distance (m) and heading (rad) of theirs (when any such member is left)."""
@@ -317,6 +320,17 @@ class SequentialTaskEnv(SubtaskEnv):
             keep = ~self._like_failed(region, failed)
             if keep.any():
                 region = region.subset(keep, "members unlike the failed attempts")
+        if self.sub.type in ("open", "close") and self._live_q is not None and not region.empty:
+            # the Navigate chose its goal by the member's own arm (SubtaskContext._scores_goal_arm);
+            # the manipulation's target score (the paper's, from the base where it stands) may
+            # prefer another member: layout 8's drawer Open drove 0.3 m and turned 4.2 rad to one
+            # first, and timed out. Scored the Navigate's way instead, the isolated Open and
+            # Close lost 0.1-0.65 of their successes (bench/expert.py).
+            q = region.q
+            d = np.hypot(q[:, 0] - self._live_q[0], q[:, 1] - self._live_q[1])
+            keep = (d <= HANDOFF_KEEP[0]) & (np.abs(wrap_angle(q[:, 2] - self._live_q[2])) <= HANDOFF_KEEP[1])
+            if keep.any():
+                region = region.subset(keep, "members at the base the Navigate went to")
         return region
 
     def _note_failure(self, index: int, cause: str) -> None:
@@ -385,10 +399,12 @@ class SequentialTaskEnv(SubtaskEnv):
                 q0 = q0.copy()
                 q0[self._torso_arm] = self.fetch_spec.rest_qpos[self._torso_arm]
             res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self._plan_region, cfg, q0, self._live_X_GO)
-            if not res.ok and res.reason == "invalid_start" and self.sub.type == "navigate":
-                # the arm at rest would be in the furniture (an arm left in a fridge by a failed
-                # Pick): drive with the arm as it is, and stow it on arrival; a hand resting on
-                # the furniture starts from a base a few centimetres back or aside
+            if not res.ok and res.reason == "invalid_start":
+                # Navigate: the arm at rest would be in the furniture (an arm left in a fridge by
+                # a failed Pick): drive with the arm as it is, and stow it on arrival; a hand
+                # resting on the furniture, or a base that stopped a few centimetres off its goal
+                # with the arm touching it (layout 8: the upper arm on the fridge's side before
+                # the apple's Pick), starts from a base a few centimetres back or aside
                 for q1 in self._freed_starts(self._live_q):
                     res, _ = self.ctx.plan(self.sub, q1[:3], self._plan_region, cfg, q1, self._live_X_GO)
                     if res.ok or res.reason != "invalid_start":

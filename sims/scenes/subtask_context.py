@@ -305,11 +305,11 @@ class SubtaskContext:
     def goal_rules(self, sub: ResolvedSubtask) -> tuple[str, ...]:
         """Names of the goal sets a reference path of ``sub`` may have been planned to (stored in
         its meta): "orbit" then "orbit-fallback" (all members, when no orbit goal could be
-        reached) for Close of a door, "region-arm" for a Navigate to a handle (the members
-        scored by their own arm, see _scores_goal_arm), else "region"."""
+        reached) for Close of a door, "region-arm-max" for a Navigate to a handle (the members
+        scored by their own arm's largest joint travel, see _scores_goal_arm), else "region"."""
         if sub.target.type == "close" and self._is_door(sub.articulation):
             return ("orbit", "orbit-fallback")
-        return ("region-arm",) if self._scores_goal_arm(sub) else ("region",)
+        return ("region-arm-max",) if self._scores_goal_arm(sub) else ("region",)
 
     @staticmethod
     def _scores_goal_arm(sub: ResolvedSubtask) -> bool:
