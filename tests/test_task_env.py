@@ -429,3 +429,41 @@ def test_a_retry_plans_with_a_larger_budget_and_another_seed(tidy):
         u.ctx.plan = real
         u._retries.clear()
         u._path_cache.clear()
+
+
+def test_an_open_plans_to_the_members_where_the_navigate_stopped(task_env_kwargs):
+    """The Navigate before a handle chooses its member by the member's own arm; the Open's
+    target score from where the base stands could prefer another member and drive there first
+    (layout 8: 0.3 m and 4.2 rad, then a timeout). Its zeta goes to the members whose base is
+    within HANDOFF_KEEP of where the robot stands."""
+    import sims.envs  # noqa: F401
+    from mpahrl.geometry import wrap_angle
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+    from sims.envs.task_env import HANDOFF_KEEP
+
+    env = make_maniskill_env(
+        "mpahrl/SetTable-v0", obs_mode="state", render_backend="none", sim_backend="cpu", **task_env_kwargs
+    )
+    try:
+        u = env.unwrapped
+        env.reset(seed=0)
+        u.advance()
+        assert u.sub.type == "open"
+        members = u.region.q.astype(np.float64)
+        assert not len(u._plan_region.q) < len(members)  # the start pose is nowhere near the drawer
+        m = members[len(members) // 2]
+        env.reset(seed=0)
+        q = u.agent.robot.get_qpos().clone()
+        q[0, :3] = torch.as_tensor(m[:3] + np.array([0.03, -0.02, 0.05]), dtype=q.dtype)
+        u.agent.robot.set_qpos(q)
+        env.step(_zero(env))
+        u.advance()
+        live = u.agent.robot.get_qpos()[0, :3].numpy().astype(np.float64)
+        kept = u._plan_region.q.astype(np.float64)
+        assert 0 < len(kept) < len(members)
+        assert (np.hypot(*(kept[:, :2] - live[:2]).T) <= HANDOFF_KEEP[0]).all()
+        assert (np.abs(wrap_angle(kept[:, 2] - live[2])) <= HANDOFF_KEEP[1]).all()
+        end = u.reference_path(0).waypoints[-1]
+        assert np.hypot(*(end[:2] - live[:2])) <= HANDOFF_KEEP[0]
+    finally:
+        env.close()
