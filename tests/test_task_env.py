@@ -327,8 +327,8 @@ def test_a_navigate_done_within_the_retry_step_gets_its_own_record(tidy):
 
 
 def test_a_retry_start_touching_furniture_is_freed_back_then_aside():
-    """The starts tried for a Navigate retry whose robot touches the furniture: the live one,
-    then the base moved straight back, to its left and to its right, 3, 6 and 10 cm."""
+    """The starts tried for a robot that touches the furniture: the live one, then the base
+    moved straight back, to its left, to its right, back-left and back-right, 3 to 15 cm."""
     import math
 
     import numpy as np
@@ -338,10 +338,10 @@ def test_a_retry_start_touching_furniture_is_freed_back_then_aside():
     q = np.zeros(15)
     q[:3] = (1.0, 2.0, math.pi / 2)  # facing +y
     starts = list(SequentialTaskEnv._freed_starts(q))
-    assert np.array_equal(starts[0], q) and len(starts) == 1 + 3 * len(FREED_START_STEPS)
-    moves = np.array([s[:2] - q[:2] for s in starts[1:4]])
-    d = FREED_START_STEPS[0]
-    assert np.allclose(moves, [[0.0, -d], [-d, 0.0], [d, 0.0]])  # back, left, right
+    assert np.array_equal(starts[0], q) and len(starts) == 1 + 5 * len(FREED_START_STEPS)
+    moves = np.array([s[:2] - q[:2] for s in starts[1:6]])
+    d, h = FREED_START_STEPS[0], FREED_START_STEPS[0] * math.sqrt(0.5)
+    assert np.allclose(moves, [[0.0, -d], [-d, 0.0], [d, 0.0], [-h, -h], [h, -h]])  # back, left, right, diagonals
     assert all(np.array_equal(s[2:], q[2:]) for s in starts)  # heading and arm kept
 
 

@@ -61,7 +61,7 @@ MSHAB_TYPE_ID = {"pick": 0, "place": 1, "navigate": 2, "open": 3, "close": 4}
 DONE_TYPE_ID = 100
 RECOVERABLE = ("timeout", "force_limit", "object_dropped", "planning_failure")
 """End reasons a retry may follow (a broken progressive check needs the placed object put back: not one)."""
-FREED_START_STEPS = (0.03, 0.06, 0.1)
+FREED_START_STEPS = (0.03, 0.06, 0.1, 0.15)
 """m the base is moved back or aside to free a retry's start that touches the furniture."""
 HANDOFF_KEEP = (0.10, 0.25)
 """An Open or a Close plans to the members whose base lies within this distance (m) and heading
@@ -417,13 +417,19 @@ class SequentialTaskEnv(SubtaskEnv):
 
     @staticmethod
     def _freed_starts(q: np.ndarray):
-        """``q``, then ``q`` with the base moved back, left or right by up to 10 cm: starts for
-        a retry whose robot touches the furniture (zeta then begins a few centimetres from the
-        robot, which drives on to zeta's next waypoint)."""
+        """``q``, then ``q`` with the base moved back, left, right, back-left or back-right by
+        up to 15 cm: starts for a robot that touches the furniture (zeta then begins a few
+        centimetres from the robot, which drives on to zeta's next waypoint)."""
         yield q
         c, s = math.cos(q[2]), math.sin(q[2])
+        h = math.sqrt(0.5)
+        back, left, right = (-c, -s), (-s, c), (s, -c)
+        diagonals = (
+            (h * (back[0] + left[0]), h * (back[1] + left[1])),
+            (h * (back[0] + right[0]), h * (back[1] + right[1])),
+        )
         for d in FREED_START_STEPS:
-            for dx, dy in ((-c, -s), (-s, c), (s, -c)):
+            for dx, dy in (back, left, right, *diagonals):
                 q1 = q.copy()
                 q1[0] += d * dx
                 q1[1] += d * dy
