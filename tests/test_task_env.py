@@ -425,6 +425,7 @@ def test_a_retry_plans_with_a_larger_budget_and_another_seed(tidy):
         u._path_cache.clear()
         assert u.reference_path(0) is None
         assert seen and all(c.time_budget == 3 * PlannerConfig().time_budget and c.seed == 2 for c in seen)
+        assert u.planning_failure.startswith("timeout")  # the runner's record of the attempt keeps it
     finally:
         u.ctx.plan = real
         u._retries.clear()

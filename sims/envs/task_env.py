@@ -281,6 +281,7 @@ class SequentialTaskEnv(SubtaskEnv):
         self._set_subtask_rules(self.sub.type)
         all_envs = torch.arange(self.num_envs, device=self.device)
         self._path_cache = {}
+        self.planning_failure = None  # the planner's reason when this subtask's zeta could not be planned
         self._spawn_index[:] = 0
         if self.sub.type != "navigate":
             self._handoff_in_region = self.region.contains(self._base_pose()).to(self.device)
@@ -412,6 +413,8 @@ class SequentialTaskEnv(SubtaskEnv):
             if not res.ok and self._live_X_GO is not None:  # the real grasp: nothing found; the ideal one
                 res, _ = self.ctx.plan(self.sub, self.spawn_poses[k], self.region, cfg, q0, None)
                 self.ideal_grasp_paths += res.ok
+            if not res.ok:
+                self.planning_failure = f"{res.reason}: {getattr(res, 'message', '')}"
             self._path_cache[k] = res if res.ok else None
         return self._path_cache[k]
 

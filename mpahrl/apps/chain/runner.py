@@ -37,6 +37,9 @@ class SubtaskRecord:
     """The base pose (x, y, yaw) at its start and every 5 control steps after."""
     attempt: int = 0
     """Retries of this subtask before this attempt (recovery)."""
+    planning: str | None = None
+    """Why its reference path could not be planned (the planner's reason and message), when
+    it ended with planning_failure."""
 
 
 @dataclass
@@ -107,6 +110,7 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
             try:
                 policy.reset(env)
             except RuntimeError:  # the policy needs zeta and planning found none
+                records[-1].planning = getattr(u, "planning_failure", None)
                 if u.stop("planning_failure"):
                     continue  # recovery: retried from the Navigate before it
                 break
