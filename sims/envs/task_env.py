@@ -200,6 +200,7 @@ class SequentialTaskEnv(SubtaskEnv):
             self.horizon = self.rules_config.horizon
             self._path_cache = self._first_paths
         self.pointer, self.end_reason, self._placed = 0, None, []
+        self.planning_failure = None
         self.teleports = 0
         self.ideal_grasp_paths = 0
         """Hand-offs whose zeta had to assume the ideal (upright) grasp: none was found with the real one."""
@@ -327,9 +328,7 @@ class SequentialTaskEnv(SubtaskEnv):
             # prefer another member: layout 8's drawer Open drove 0.3 m and turned 4.2 rad to one
             # first, and timed out. Scored the Navigate's way instead, the isolated Open and
             # Close lost 0.1-0.65 of their successes (bench/expert.py).
-            q = region.q
-            d = np.hypot(q[:, 0] - self._live_q[0], q[:, 1] - self._live_q[1])
-            keep = (d <= HANDOFF_KEEP[0]) & (np.abs(wrap_angle(q[:, 2] - self._live_q[2])) <= HANDOFF_KEEP[1])
+            keep = _near(region.q[:, :3].astype(np.float64), self._live_q, HANDOFF_KEEP)
             if keep.any():
                 region = region.subset(keep, "members at the base the Navigate went to")
         return region
@@ -370,9 +369,7 @@ class SequentialTaskEnv(SubtaskEnv):
         like = np.zeros(region.n_poses, dtype=bool)
         for q in failed:
             _, Rf = self._arm_chain.forward(q[self._torso_arm][None].astype(np.float64))
-            d = np.hypot(*(pose[:, :2] - q[:2]).T)
-            dyaw = np.abs(wrap_angle(pose[:, 2] - q[2]))
-            like |= (down == (Rf[0, 2, 0] < -0.7)) & (d <= RETRY_AVOID[0]) & (dyaw <= RETRY_AVOID[1])
+            like |= (down == (Rf[0, 2, 0] < -0.7)) & _near(pose, q, RETRY_AVOID)
         return like
 
     def _held_grasp(self, state):
@@ -547,3 +544,9 @@ class SetTableEnv(SequentialTaskEnv):
 @register_env("mpahrl/TidyHouse-v0", max_episode_steps=_chain_cap("tidy_house"))
 class TidyHouseEnv(SequentialTaskEnv):
     task_name_default = "tidy_house"
+
+
+def _near(poses: np.ndarray, q: np.ndarray, tol: tuple[float, float]) -> np.ndarray:
+    """(M,) bool: base poses (M, 3) within ``tol`` (m, rad) of the base of ``q``."""
+    d = np.hypot(poses[:, 0] - q[0], poses[:, 1] - q[1])
+    return (d <= tol[0]) & (np.abs(wrap_angle(poses[:, 2] - q[2])) <= tol[1])

@@ -110,7 +110,7 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
             try:
                 policy.reset(env)
             except RuntimeError:  # the policy needs zeta and planning found none
-                records[-1].planning = getattr(u, "planning_failure", None)
+                records[-1].planning = u.planning_failure
                 if u.stop("planning_failure"):
                     continue  # recovery: retried from the Navigate before it
                 break
