@@ -399,6 +399,9 @@ def test_the_record_keeps_the_cause_of_an_attempt_whose_retry_ended_the_episode(
         (0, False, "unreachable"),
     ]
     assert ep.end_reason == "unreachable" and ep.completed_without_recovery == 1
+    # the retry went back to the Navigate and ended there: the Navigate it had completed before
+    # still counts (the final pointer, 0, would read below the rate without recovery)
+    assert ep.final_pointer == 0 and ep.completed == 1
 
 
 def test_a_retry_plans_with_a_larger_budget_and_another_seed(tidy):

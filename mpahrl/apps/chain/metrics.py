@@ -1,6 +1,7 @@
 """Metrics of whole-task episodes (records of mpahrl.apps.chain.runner), as MS-HAB reports
 them and beyond: the progressive completion rate per subtask index (the share of episodes
-whose final pointer passed it), full-task success, the failure breakdown by subtask and cause,
+whose pointer passed it: MS-HAB's final pointer without recovery, the furthest pointer with it,
+see TaskEpisode.completed), full-task success, the failure breakdown by subtask and cause,
 the conditional success of each subtask given that it was reached (their product is the
 chained rate), and seconds per episode."""
 

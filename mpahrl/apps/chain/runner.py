@@ -49,7 +49,11 @@ class TaskEpisode:
     seed: int
     n_subtasks: int
     completed: int
-    """Subtasks completed in order (MS-HAB's final pointer)."""
+    """Subtasks completed in order: the furthest the pointer got. Without recovery that is
+    MS-HAB's final pointer; with it, a retry that goes back to the Navigate before a failed
+    subtask and fails there does not undo what was completed before the failure (the final
+    pointer would read lower than the episode's first failure). A broken progressive check
+    does undo a completed Place: then it is the final pointer."""
     success: bool
     end_reason: str
     steps: int
@@ -57,6 +61,8 @@ class TaskEpisode:
     subtasks: list[SubtaskRecord] = field(default_factory=list)
     retries: int = 0
     """Retries recovery made (0 without it)."""
+    final_pointer: int = 0
+    """MS-HAB's final pointer (subtasks completed in order when the episode ended)."""
     completed_without_recovery: int = 0
     """Subtasks completed before the first failure: the episode's result without recovery."""
     names: list[str] = field(default_factory=list)
@@ -141,19 +147,22 @@ def run_task_episode(env, policies: dict, seed: int, max_steps: int | None = Non
     reason = u.end_reason or ("step_cap" if capped else "stopped")
     assert reason in (*END_REASONS, "step_cap")
     first = u.first_failure
+    final = int(min(u.pointer, len(u.chain)))
+    furthest = max([final] + [st.index for st in u.starts])
     return TaskEpisode(
         u.task_name,
         u.layout_index,
         int(seed),
         len(u.chain),
-        int(min(u.pointer, len(u.chain))),
+        final if reason == "progressive_check" else furthest,
         reason == "success",
         reason,
         steps,
         time.perf_counter() - t0,
         records,
         retries=u.retries_used,
-        completed_without_recovery=int(min(u.pointer, len(u.chain))) if first is None else first[0],
+        final_pointer=final,
+        completed_without_recovery=final if first is None else first[0],
         names=[u.subtask_name(i) for i in range(len(u.chain))],
         ideal_grasp_paths=u.ideal_grasp_paths,
     )
