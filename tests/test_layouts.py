@@ -7,6 +7,7 @@ import subprocess
 import sys
 from dataclasses import asdict
 
+import numpy as np
 import pytest
 
 from mpahrl.errors import ConfigurationError
@@ -94,3 +95,52 @@ def test_handle_closing_comes_from_the_bars_shape():
     assert handle_closing(L.fixture("fridge").handle.half_size) == "horizontal"
     assert handle_closing((0.01, 0.01, 0.2)) == "horizontal"
     assert handle_closing((0.2, 0.01, 0.01)) == "vertical"
+
+
+def _moved_footprint_points(f, link, q: float):
+    """World xy of points covering ``link``'s parts (2 cm grid) at joint position ``q``."""
+    j = link.joint
+    pts = []
+    for p in link.parts:
+        (cx, cy, _), (hx, hy, _) = p.center, p.half_size
+        gx, gy = np.meshgrid(
+            np.linspace(cx - hx, cx + hx, max(2, int(2 * hx / 0.02) + 1)),
+            np.linspace(cy - hy, cy + hy, max(2, int(2 * hy / 0.02) + 1)),
+        )
+        pts.append(np.stack([gx.ravel(), gy.ravel()], axis=1))
+    P = np.concatenate(pts) - np.asarray(j.origin[:2])
+    if j.type == "revolute":
+        a = q * float(np.sign(j.axis[2]))  # the axis is vertical: +z turns counter-clockwise
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        P = P @ R.T
+    else:
+        P = P + q * np.asarray(j.axis[:2])
+    return f.to_world(P + np.asarray(j.origin[:2]))
+
+
+@pytest.mark.parametrize("i", range(N_LAYOUTS))
+def test_every_door_and_drawer_moves_through_its_whole_range_clear_of_walls_and_furniture(i):
+    """A wall or a piece of furniture in a door's swing stops it short of its joint range (and
+    of an Open's target): measured on the old layout 9, whose fridge door met the interior wall
+    at 1.54 of its 1.9 rad."""
+    L = make_layout(i)
+    obstacles = [
+        (
+            w.name,
+            w.center[0] - w.half_size[0],
+            w.center[1] - w.half_size[1],
+            w.center[0] + w.half_size[0],
+            w.center[1] + w.half_size[1],
+        )
+        for w in L.walls
+    ]
+    obstacles += [(f.name, *f.footprint()) for f in L.fixtures]
+    for f in L.fixtures:
+        for link in f.links:
+            for q in np.linspace(link.joint.lower, link.joint.upper, 40):
+                P = _moved_footprint_points(f, link, float(q))
+                for name, x0, y0, x1, y1 in obstacles:
+                    if name == f.name:
+                        continue
+                    inside = (P[:, 0] > x0) & (P[:, 0] < x1) & (P[:, 1] > y0) & (P[:, 1] < y1)
+                    assert not inside.any(), f"layout {i}: {f.name}/{link.name} at q={q:.2f} enters {name}"

@@ -103,7 +103,7 @@ class Fixture:
     approach: tuple[tuple[float, float], ...] = ()
     """Base positions (fixture frame xy) from which it is used."""
     clearance: tuple[tuple[float, float, float, float], ...] = ()
-    """Local rectangles (x0, y0, x1, y1) that other furniture must leave free (door sweep)."""
+    """Local rectangles (x0, y0, x1, y1) that other furniture and the walls must leave free (door sweep)."""
 
     @property
     def articulated(self) -> bool:
@@ -503,7 +503,15 @@ def _generate(index: int, rng: np.random.Generator) -> tuple[tuple[float, float]
     for m, (k, a) in enumerate(sweeps):  # door and drawer sweeps stay apart
         if any(k != k2 and _rect_overlap(a, b) for k2, b in sweeps[:m]):
             return None
+    if any(_rect_overlap(a, _rect_of(w)) for _, a in sweeps for w in make_walls(doorway)):
+        return None  # a wall in a sweep stops the door short of its range (and the hand that pulls it)
     return doorway, fx
+
+
+def _rect_of(part: BoxPart) -> tuple[float, float, float, float]:
+    """The floor rectangle (x0, y0, x1, y1) of an axis-aligned box in the world frame."""
+    (cx, cy, _), (hx, hy, _) = part.center, part.half_size
+    return cx - hx, cy - hy, cx + hx, cy + hy
 
 
 def occupancy_grid(walls, fixtures, inflate: float = ROBOT_RADIUS, res: float = GRID_RES) -> np.ndarray:

@@ -8,12 +8,12 @@ objects:
   start_receptacle: drawer
   goal:
     receptacle: dining_table
-    position: [6.7471, 3.1336, 0.782]
+    position: [5.7947, 2.3826, 0.782]
 - name: apple
   start_receptacle: fridge_shelf
   goal:
     receptacle: dining_table
-    position: [6.1259, 2.9391, 0.792]
+    position: [5.1735, 2.1882, 0.792]
 articulations:
 - {name: kitchen_counter, joint: drawer_joint, handle_link: drawer, open_fraction: 0.9}
 - {name: fridge, joint: door_joint, handle_link: door, open_fraction: 0.75}

@@ -8,27 +8,27 @@ objects:
   start_receptacle: dining_table
   goal:
     receptacle: kitchen_table
-    position: [0.1506, 4.1543, 0.817]
+    position: [1.3871, 5.8494, 0.817]
 - name: sugar_box
   start_receptacle: counter_top
   goal:
     receptacle: shelf_top
-    position: [8.8473, 2.9055, 0.937]
+    position: [8.8362, 3.374, 0.937]
 - name: soup_can
-  start_receptacle: shelf_top
+  start_receptacle: counter_top
   goal:
-    receptacle: dining_table
-    position: [6.8038, 3.0701, 0.802]
+    receptacle: kitchen_table
+    position: [1.2002, 5.6944, 0.802]
 - name: mug
-  start_receptacle: side_table
+  start_receptacle: dining_table
+  goal:
+    receptacle: kitchen_table
+    position: [1.4206, 5.588, 0.797]
+- name: bottle
+  start_receptacle: counter_top
   goal:
     receptacle: shelf_top
-    position: [8.8131, 3.3782, 0.897]
-- name: bottle
-  start_receptacle: kitchen_table
-  goal:
-    receptacle: side_table
-    position: [8.6768, 4.3615, 0.712]
+    position: [8.7862, 3.2657, 0.962]
 articulations: []
 subtasks:
 - type: navigate
