@@ -5,8 +5,12 @@ exactly pi away from the target; Close of the fridge: inside the opened door's s
 
 Problems: for each layout and each subtask of SetTable (open/close drawer and fridge, pick
 and place bowl and apple, navigate), ``--per`` spawns per init mode. Goals come from the
-region maps G_r (cached in outputs/region_maps; built on first use). Every planner runs on
-the same problems, one core, ``--budget`` seconds each.
+region maps G_r (cached in outputs/region_maps; built on first use). Live-state problems
+(``--live``, e.g. ``set_table:0 tidy_house:0``): a whole task run teleport-free by the scripted
+expert on a layout, and every reference path its hand-offs plan (the robot's real
+configuration, the grasp it really holds, the objects placed before, its live G_r; the retries'
+freed starts too) is also planned by every planner, in the same twin state. Every planner runs
+on the same problems, one core, ``--budget`` seconds each.
 
 * ``success_rate``: valid (verified) paths / problems whose start is valid and whose G_r is
   non-empty (the feasible problems);
@@ -21,6 +25,7 @@ the same problems, one core, ``--budget`` seconds each.
 Last line: one JSON object; the top-level figures are those of the default planner.
 
     .venv/bin/python bench/planning.py [--json] [--layouts 0 1] [--per 3] [--planners rrtconnect rrtstar]
+        [--live set_table:0 tidy_house:1]
 """
 
 from __future__ import annotations
@@ -62,6 +67,66 @@ def problems_for_layout(layout: int, per: int, seed: int):
     return env, ctx, out
 
 
+def plan_row(r, dt: float, label: str, init: str, feasible: bool) -> dict:
+    """One benchmark row of a plan ``r`` that took ``dt`` s."""
+    row = {"label": label, "init": init, "ok": r.ok, "s": dt, "feasible": True}
+    if r.ok:
+        row.update(
+            ratio=r.length / max(r.stats.straight_length, 1e-9),
+            verify_s=r.stats.verify_s,
+            raw_ratio=r.stats.raw_length / max(r.stats.straight_length, 1e-9),
+            simplify_s=r.stats.simplify_s,
+            direct=r.stats.base_direct and r.stats.arm_direct,
+        )
+    else:
+        row.update(reason=r.reason)
+        row["feasible"] = r.reason not in ("invalid_start",) and feasible
+    return row
+
+
+def live_problems(task: str, layout: int, planners: list[str], per_planner: dict, budget, seed: int) -> int:
+    """Run ``task`` on ``layout`` with the scripted expert (teleport-free, 2 retries); every
+    plan of a hand-off is planned by each of ``planners`` too (the chain goes on with its own
+    planner's result). Rows go to ``per_planner``; returns the number of problems."""
+    from dataclasses import replace
+
+    from mpahrl.apps.chain.evaluate import TaskEvalConfig, make_task_env
+    from mpahrl.apps.chain.runner import expert_policies, run_task_episode
+    from sims.scenes.subtask_context import SubtaskContext
+
+    own = SubtaskContext.plan
+    count = 0
+
+    def plan_with_each(self, sub, base_pose, region, cfg=None, q_start=None, X_GO=None):
+        nonlocal count
+        from mpahrl.planning.config import PlannerConfig
+
+        cfg = cfg or PlannerConfig()
+        label = f"live/{task}/L{layout}/{sub.index:02d}_{sub.type}"
+        first = None
+        count += 1
+        for name in [cfg.planner] + [p for p in planners if p != cfg.planner]:
+            c = replace(cfg, planner=name, seed=seed + cfg.seed, **({"time_budget": budget} if budget else {}))
+            t = time.perf_counter()
+            res = own(self, sub, base_pose, region, c, q_start, X_GO)
+            if name in per_planner:
+                per_planner[name].append(plan_row(res[0], time.perf_counter() - t, label, "live", not region.empty))
+            first = first or res
+        return first
+
+    SubtaskContext.plan = plan_with_each
+    try:
+        env = make_task_env(TaskEvalConfig(task=task, layouts=(layout,), episodes=1, recovery=2), layout)
+        try:
+            ep = run_task_episode(env, expert_policies(env), seed)
+        finally:
+            env.close()
+    finally:
+        SubtaskContext.plan = own
+    print(f"live {task} layout {layout}: {count} problems, chain {ep.completed}/{ep.n_subtasks}", flush=True)
+    return count
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
@@ -70,7 +135,16 @@ def main() -> None:
     ap.add_argument("--planners", nargs="+", default=["rrtconnect", "rrtstar", "bitstar", "aorrtc"])
     ap.add_argument("--budget", type=float, default=None, help="seconds per plan (default: PlannerConfig.time_budget)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--live", nargs="*", default=[], metavar="TASK:LAYOUT", help="live-state problems of whole chains (see above)"
+    )
     args = ap.parse_args()
+    live = []
+    for item in args.live:
+        task, _, layout = item.partition(":")
+        if task not in ("set_table", "tidy_house") or not layout.isdigit():
+            ap.error(f"--live {item!r}: expected TASK:LAYOUT with TASK set_table or tidy_house, e.g. set_table:0")
+        live.append((task, int(layout)))
     import torch
 
     torch.set_num_threads(1)
@@ -93,25 +167,14 @@ def main() -> None:
                 )
                 t = time.perf_counter()
                 r = plan(ctx.twin, prob, cfg, clearance)
-                dt = time.perf_counter() - t
-                row = {"label": label, "init": init, "ok": r.ok, "s": dt, "feasible": True}
-                if r.ok:
-                    row.update(
-                        ratio=r.length / max(r.stats.straight_length, 1e-9),
-                        verify_s=r.stats.verify_s,
-                        raw_ratio=r.stats.raw_length / max(r.stats.straight_length, 1e-9),
-                        simplify_s=r.stats.simplify_s,
-                        direct=r.stats.base_direct and r.stats.arm_direct,
-                    )
-                else:
-                    row.update(reason=r.reason)
-                    row["feasible"] = r.reason not in ("invalid_start",) and not region.empty
-                per_planner[name].append(row)
+                per_planner[name].append(plan_row(r, time.perf_counter() - t, label, init, not region.empty))
         env.close()
         for name in args.planners:
             rows = per_planner[name]
             ok = sum(r["ok"] for r in rows)
             print(f"  {name}: {ok}/{len(rows)} ok so far", flush=True)
+    for task, layout in live:
+        n_problems += live_problems(task, layout, args.planners, per_planner, args.budget, args.seed)
 
     summary = {}
     for name, rows in per_planner.items():
@@ -132,7 +195,7 @@ def main() -> None:
             "share_direct": sum(r["direct"] for r in ok) / max(len(ok), 1),
             "failures": sorted({f"{r['label']}: {r['reason']}" for r in feas if not r["ok"]})[:10],
         }
-        for init in ("standard", "challenging"):
+        for init in ("standard", "challenging", "live"):
             sub = [r for r in feas if r["init"] == init]
             s[f"success_rate_{init}"] = sum(r["ok"] for r in sub) / max(len(sub), 1)
             s[f"median_s_{init}"] = statistics.median(r["s"] for r in sub) if sub else None
