@@ -66,6 +66,9 @@ FREED_START_STEPS = (0.03, 0.06, 0.1, 0.15)
 HANDOFF_KEEP = (0.10, 0.25)
 """An Open or a Close plans to the members whose base lies within this distance (m) and heading
 (rad) of where the Navigate before it stopped, when there are any (see _planning_region)."""
+HANDOFF_SIDEWAYS = 0.02
+"""m: of those members, an Open or a Close prefers the ones this close to the line along the
+base's heading (reached by driving straight; see _planning_region)."""
 RETRY_AVOID = (0.3, 0.6)
 """A retry plans to members unlike the failed attempts' goals: not the same approach with the
 base within this distance (m) and heading (rad) of theirs (when any such member is left)."""
@@ -328,9 +331,17 @@ class SequentialTaskEnv(SubtaskEnv):
             # prefer another member: layout 8's drawer Open drove 0.3 m and turned 4.2 rad to one
             # first, and timed out. Scored the Navigate's way instead, the isolated Open and
             # Close lost 0.1-0.65 of their successes (bench/expert.py).
-            keep = _near(region.q[:, :3].astype(np.float64), self._live_q, HANDOFF_KEEP)
+            poses = region.q[:, :3].astype(np.float64)
+            keep = _near(poses, self._live_q, HANDOFF_KEEP)
             if keep.any():
                 region = region.subset(keep, "members at the base the Navigate went to")
+                # of those, the ones the base drives to without turning aside: a differential
+                # base shifts 5 cm sideways by turning a quarter turn, driving and turning back
+                # (measured: layout 9's drawer Close spent 39 steps at it, stopped 3.5 cm off
+                # and the hand hit the drawer on the way to its handle)
+                ahead = _ahead(region.q[:, :3].astype(np.float64), self._live_q, HANDOFF_SIDEWAYS)
+                if ahead.any():
+                    region = region.subset(ahead, "members straight ahead of or behind the base")
         return region
 
     def _note_failure(self, index: int, cause: str) -> None:
@@ -544,6 +555,13 @@ class SetTableEnv(SequentialTaskEnv):
 @register_env("mpahrl/TidyHouse-v0", max_episode_steps=_chain_cap("tidy_house"))
 class TidyHouseEnv(SequentialTaskEnv):
     task_name_default = "tidy_house"
+
+
+def _ahead(poses: np.ndarray, q: np.ndarray, sideways: float) -> np.ndarray:
+    """(M,) bool: base poses (M, 3) within ``sideways`` (m) of the line along the heading of
+    the base of ``q``."""
+    c, s = np.cos(q[2]), np.sin(q[2])
+    return np.abs(-s * (poses[:, 0] - q[0]) + c * (poses[:, 1] - q[1])) <= sideways
 
 
 def _near(poses: np.ndarray, q: np.ndarray, tol: tuple[float, float]) -> np.ndarray:
