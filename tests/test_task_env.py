@@ -439,11 +439,12 @@ def test_an_open_plans_to_the_members_where_the_navigate_stopped(task_env_kwargs
     """The Navigate before a handle chooses its member by the member's own arm; the Open's
     target score from where the base stands could prefer another member and drive there first
     (layout 8: 0.3 m and 4.2 rad, then a timeout). Its zeta goes to the members whose base is
-    within HANDOFF_KEEP of where the robot stands."""
+    within HANDOFF_KEEP of where the robot stands, and of those the ones within HANDOFF_SIDEWAYS
+    of its heading (a differential base shifts sideways only by turning away and back)."""
     import sims.envs  # noqa: F401
     from mpahrl.geometry import wrap_angle
     from mpahrl.robot.sapien_fetch import make_maniskill_env
-    from sims.envs.task_env import HANDOFF_KEEP
+    from sims.envs.task_env import HANDOFF_KEEP, HANDOFF_SIDEWAYS
 
     env = make_maniskill_env(
         "mpahrl/SetTable-v0", obs_mode="state", render_backend="none", sim_backend="cpu", **task_env_kwargs
@@ -469,5 +470,11 @@ def test_an_open_plans_to_the_members_where_the_navigate_stopped(task_env_kwargs
         assert (np.abs(wrap_angle(kept[:, 2] - live[2])) <= HANDOFF_KEEP[1]).all()
         end = u.reference_path(0).waypoints[-1]
         assert np.hypot(*(end[:2] - live[:2])) <= HANDOFF_KEEP[0]
+        # of those, the ones the base drives to straight: within HANDOFF_SIDEWAYS of its heading
+        c, s = np.cos(live[2]), np.sin(live[2])
+        side = np.abs(-s * (kept[:, 0] - live[0]) + c * (kept[:, 1] - live[1]))
+        assert (side <= HANDOFF_SIDEWAYS).all()
+        near = members[np.hypot(*(members[:, :2] - live[:2]).T) <= HANDOFF_KEEP[0]]
+        assert len(kept) < len(near)  # some members near the base lay to its side
     finally:
         env.close()

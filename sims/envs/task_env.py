@@ -331,8 +331,7 @@ class SequentialTaskEnv(SubtaskEnv):
             # prefer another member: layout 8's drawer Open drove 0.3 m and turned 4.2 rad to one
             # first, and timed out. Scored the Navigate's way instead, the isolated Open and
             # Close lost 0.1-0.65 of their successes (bench/expert.py).
-            poses = region.q[:, :3].astype(np.float64)
-            keep = _near(poses, self._live_q, HANDOFF_KEEP)
+            keep = _near(region.q[:, :3].astype(np.float64), self._live_q, HANDOFF_KEEP)
             if keep.any():
                 region = region.subset(keep, "members at the base the Navigate went to")
                 # of those, the ones the base drives to without turning aside: a differential
