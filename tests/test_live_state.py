@@ -5,6 +5,7 @@ hashed by it, and a held object is attached with the grasp the simulation actual
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 
@@ -141,5 +142,28 @@ def test_a_live_map_is_updated_from_a_kept_one_when_little_moved(make_subtask_en
         full = build_region(u.ctx.twin, u.sub.target.target, cfg)
         assert np.array_equal(upd.mask, full.mask) and np.array_equal(upd.q, full.q)
         assert u.ctx.live_region(u.sub, cfg) is upd  # kept under the new state's digest
+    finally:
+        env.close()
+
+
+def test_a_live_target_takes_a_joint_a_hair_past_its_limit_as_the_simulation_holds_it(make_subtask_env):
+    """PhysX holds a shut door a little past its limit (measured: -2.5e-6 rad, in a SetTable
+    chain on layout 8, which stopped the whole evaluation with a ConfigurationError); the twin
+    takes it at the limit. A value far out of range is still an error."""
+    from mpahrl.errors import ConfigurationError
+    from sims.scenes.subtask_targets import live_target
+    from sims.scenes.twin_sync import read_sim_state
+
+    env = make_subtask_env("Close", reward={"enabled": False}, target=1)
+    try:
+        env.reset(seed=0)
+        u = env.unwrapped
+        sb = u.scene_builder
+        state = read_sim_state(sb.movable_objects, sb.articulations, u.agent.robot)
+        state.articulation_qpos["fridge"] = np.array([-2.5e-6])
+        st = live_target(u.ctx.twin, u.ctx.layout, u.sub.target, state)
+        assert st.articulation_qpos["fridge"] == 0.0
+        with pytest.raises(ConfigurationError, match="outside"):
+            u.ctx.twin.set_articulation_qpos("fridge", [-0.1])
     finally:
         env.close()

@@ -270,6 +270,17 @@ class DrakeSceneTwin:
             X_WG = self.tcp_pose()
             self.plant.SetFreeBodyPose(self.plant_context, self.entities[name].body, X_WG @ X_GO)
 
+    def clip_articulation_qpos(self, name: str, qpos) -> np.ndarray:
+        """``qpos`` of articulation ``name`` clipped to the twin's joint limits: a position read
+        from the simulation sits a little past a limit the solver holds it at (measured: a
+        fridge door at -2.5e-6 rad, past set_articulation_qpos's 1e-6 tolerance)."""
+        if name not in self.articulations:
+            raise ConfigurationError(f"unknown articulation {name!r}; the scene has {sorted(self.articulations)}")
+        joints = self.articulations[name]["joints"]
+        lo = np.array([j.position_lower_limits()[0] for _, j in joints])
+        hi = np.array([j.position_upper_limits()[0] for _, j in joints])
+        return np.clip(np.atleast_1d(np.asarray(qpos, dtype=np.float64)), lo, hi)
+
     def set_articulation_qpos(self, name: str, qpos) -> None:
         """Joint positions of articulation ``name`` (its SAPIEN active-joint order)."""
         if name not in self.articulations:

@@ -140,7 +140,7 @@ def live_target(twin, layout: Layout, st: SubtaskTarget, state) -> SubtaskTarget
     task's and stay. The twin's articulations are left in ``state``."""
     import dataclasses
 
-    arts = {n: float(np.atleast_1d(state.articulation_qpos[n])[0]) for n in st.articulation_qpos}
+    arts = {n: float(twin.clip_articulation_qpos(n, state.articulation_qpos[n])[0]) for n in st.articulation_qpos}
     target = st.target
     if st.type == "pick":  # the same grasp as planned, moved with the object (upright: symmetric about z)
         obj = target.ignore_bodies[0]
@@ -151,6 +151,6 @@ def live_target(twin, layout: Layout, st: SubtaskTarget, state) -> SubtaskTarget
         name = target.name.removesuffix("_handle")
         for n, v in arts.items():
             twin.set_articulation_qpos(n, [v])
-        q = float(np.atleast_1d(state.articulation_qpos[name])[0])
+        q = float(twin.clip_articulation_qpos(name, state.articulation_qpos[name])[0])
         target = _handle_target(twin, layout, name, q, st.type)
     return dataclasses.replace(st, target=target, articulation_qpos=arts)

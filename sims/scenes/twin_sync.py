@@ -68,7 +68,7 @@ def read_sim_state(movable_objects: dict, articulations: dict, robot=None, env_i
 
 def apply_to_twin(twin, state: SimState) -> None:
     """Write ``state``'s objects and articulations (and robot, when it has one) into the twin;
-    articulation positions are clipped to the twin's limits (PhysX overshoots them by ~1e-7)."""
+    articulation positions are clipped to the twin's limits (PhysX overshoots them by 1e-7 to 1e-5)."""
     from pydrake.math import RigidTransform
 
     for name, X in state.object_poses.items():
@@ -76,10 +76,7 @@ def apply_to_twin(twin, state: SimState) -> None:
             twin.set_object_pose(name, RigidTransform(X))
     for name, q in state.articulation_qpos.items():
         if name in twin.articulations:
-            joints = twin.articulations[name]["joints"]
-            lo = np.array([j.position_lower_limits()[0] for _, j in joints])
-            hi = np.array([j.position_upper_limits()[0] for _, j in joints])
-            twin.set_articulation_qpos(name, np.clip(q, lo, hi))
+            twin.set_articulation_qpos(name, twin.clip_articulation_qpos(name, q))
     if state.robot_q is not None:
         twin.set_robot_q(state.robot_q, validate=False)
 
