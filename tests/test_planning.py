@@ -566,23 +566,3 @@ def test_a_navigate_goes_to_the_member_whose_own_arm_is_nearest_rest(planning0):
     score = d + PlannerConfig().score_weight * dq**2
     assert int(np.sum(score < score[chosen] - 1e-9)) == 0  # the best-scoring member is free here
     assert dq[chosen] < dq[nearest] and d[chosen] > d[nearest]  # further for the base, less arm travel
-
-
-def test_a_navigate_goal_is_ranked_by_the_way_round_the_walls_not_the_straight_line(planning0):
-    """Of two goals, one 1.6 m away through layout 0's interior wall (x = 4; the doorway is at
-    y 1.2-1.9, the way round ~8 m) and one 2.0 m away in the start's room, the base goes to the
-    one in its room (ranked by the straight line it took the one beyond the wall)."""
-    from mpahrl.planning.hierarchical import _base_travel
-
-    env, ctx, subs, regions = planning0
-    sub = subs["navigate:3"]
-    ctx.set_state(sub)
-    start = ctx.twin.spec.rest_qpos.copy()
-    start[:3] = (3.2, 5.0, math.pi / 2)
-    goals = np.stack([start, start])
-    goals[0, :2], goals[1, :2] = (4.8, 5.0), (3.2, 3.0)
-    travel = _base_travel(ctx.clearance(sub), start, goals)
-    assert travel[0] > 6.0 and abs(travel[1] - 2.0) < 1e-9, travel
-    r = plan(ctx.twin, PlanningProblem(start, goals, base_only=True), PlannerConfig(), ctx.clearance(sub))
-    assert r.ok, r
-    np.testing.assert_allclose(r.waypoints[-1, :2], goals[1, :2], atol=1e-9)

@@ -106,8 +106,7 @@ def plan(
 
             # --- target selection -----------------------------------------------------------------
             t0 = time.perf_counter()
-            travel = _base_travel(clearance, start, goals) if problem.base_only else None
-            goal, start_ok = _select_goal(twin, problem, cfg, start, goals, drake, deadline, travel)
+            goal, start_ok = _select_goal(twin, problem, cfg, start, goals, drake, deadline)
             stats.select_s = time.perf_counter() - t0
             if goal is None:
                 if start_ok == 0:
@@ -202,38 +201,10 @@ def plan(
             twin.detach()
 
 
-DETOUR = (1.15, 0.2)
-"""A goal's base travel is its geodesic distance when that exceeds the straight line by more
-than this factor and offset (m); within them the grid's 8-connected metric would only reorder
-goals the straight line ranks better."""
-TRAVEL_RES = 0.1
-"""m per cell of the grid the base's way round is measured on (for ranking goals only)."""
-
-
-def _base_travel(clearance, start: np.ndarray, goals: np.ndarray) -> np.ndarray:
-    """(M,) distance the base travels from ``start`` to each goal: the straight line, or the
-    shortest way round the scene's footprints where that is a detour (a goal beyond a wall or
-    behind an open door, whose straight line is short)."""
-    from mpahrl.planning.geodesic import GeodesicField
-    from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS
-
-    straight = np.hypot(goals[:, 0] - start[0], goals[:, 1] - start[1])
-    way = GeodesicField(clearance, BASE_INSCRIBED_RADIUS, start[None, :2], res=TRAVEL_RES).distance(goals[:, :2])
-    return np.where(way > DETOUR[0] * straight + DETOUR[1], way, straight)
-
-
 def _select_goal(
-    twin,
-    problem: PlanningProblem,
-    cfg: PlannerConfig,
-    start: np.ndarray,
-    goals: np.ndarray,
-    drake,
-    deadline: float,
-    travel: np.ndarray | None = None,
+    twin, problem: PlanningProblem, cfg: PlannerConfig, start: np.ndarray, goals: np.ndarray, drake, deadline: float
 ) -> tuple[np.ndarray | None, int | None]:
-    """The best-scoring goal (s = d + w * ||dq_arm||^2, d the base's ``travel`` when given (see
-    _base_travel) else the straight line, dq_arm from rest; for a base-only
+    """The best-scoring goal (s = d + w * ||dq_arm||^2, dq_arm from rest; for a base-only
     problem with ``score_goal_arm`` the goal member's own torso and arm, though the goal keeps
     the start arm, and its largest joint travel for ||dq_arm||: the members of a handle's G_r,
     the manipulation after the Navigate moving the arm to the member's configuration and back
@@ -254,7 +225,7 @@ def _select_goal(
     if problem.base_only:
         cand[:, arm_i] = start[arm_i]
     cand[:, 2] = start[2] + wrap_angle(cand[:, 2] - start[2])
-    d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1]) if travel is None else travel
+    d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
     scored = goals if problem.score_goal_arm else cand  # cand's arm is the goal's unless base-only
     dev = wrap_angle(scored[:, arm_i] - spec.rest_qpos[arm_i])
     # a member's own arm: the largest joint travel, which sets how long the arm takes to get there
