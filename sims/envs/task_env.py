@@ -67,8 +67,8 @@ HANDOFF_KEEP = (0.10, 0.25)
 """An Open or a Close plans to the members whose base lies within this distance (m) and heading
 (rad) of where the Navigate before it stopped, when there are any (see _planning_region)."""
 HANDOFF_SIDEWAYS = 0.02
-"""m: of those members, an Open or a Close prefers the ones this close to the line along the
-base's heading (reached by driving straight; see _planning_region)."""
+"""m: of those members, an Open or a Close of a drawer prefers the ones this close to the line
+along the base's heading (reached by driving straight; see _planning_region)."""
 RETRY_AVOID = (0.3, 0.6)
 """A retry plans to members unlike the failed attempts' goals: not the same approach with the
 base within this distance (m) and heading (rad) of theirs (when any such member is left)."""
@@ -334,12 +334,15 @@ class SequentialTaskEnv(SubtaskEnv):
             keep = _near(region.q[:, :3].astype(np.float64), self._live_q, HANDOFF_KEEP)
             if keep.any():
                 region = region.subset(keep, "members at the base the Navigate went to")
-                # of those, the ones the base drives to without turning aside: a differential
-                # base shifts 5 cm sideways by turning a quarter turn, driving and turning back
-                # (measured: layout 9's drawer Close spent 39 steps at it, stopped 3.5 cm off
-                # and the hand hit the drawer on the way to its handle)
+                # of those, for a drawer, the ones the base drives to without turning aside: a
+                # differential base shifts 5 cm sideways by turning a quarter turn, driving and
+                # turning back (measured: layout 9's drawer Close spent 39 steps at it, stopped
+                # 3.5 cm off and the hand hit the drawer on the way to its handle). Not for a
+                # door: with it the Navigate after the fridge Open timed out in 4 of 4 SetTable
+                # episodes on layout 8 (not traced)
+                joint = self.ctx.layout.fixture(self.sub.articulation).links[0].joint.type
                 ahead = _ahead(region.q[:, :3].astype(np.float64), self._live_q, HANDOFF_SIDEWAYS)
-                if ahead.any():
+                if joint == "prismatic" and ahead.any():
                     region = region.subset(ahead, "members straight ahead of or behind the base")
         return region
 
