@@ -28,8 +28,6 @@ from mpahrl.robot.joint_servo import servo_deltas
 from mpahrl.geometry import wrap_angle
 
 V_MAX, W_MAX = 1.0, 3.14
-DRAWER_BACK_OFF = (0.12, 0.3)
-"""m the base backs off after a drawer's Close, at m/s, the arm held (see the lift phase)."""
 BASE_NEAR = 0.05
 """Within this distance (m) of a base waypoint the base stops turning towards it (see _base_action)."""
 ARM_LOOKAHEAD = 0.2
@@ -166,8 +164,7 @@ class ScriptedExpert:
         self.grasp_in_link = None  # the handle grasp in the handle link's frame, once made
         self.handle_a_base = None  # the handle grasp's approach in the base frame, chosen per attempt
         self.lift_T = None  # after a handle: the TCP pose to back off to (see the lift phase)
-        self.lift_q = None  # a drawer's Close: torso + arm held while the base backs off
-        self.lift_base = None
+        self.lift_q = None  # Close: torso + arm at lift_T
         # pre-grasp stand-off: the finger pads reach ~3 cm past the TCP, so it stays clear of the
         # object's extent along the approach (a rolled-away apple is lost)
         self.pre_back = 0.07
@@ -396,22 +393,18 @@ class ScriptedExpert:
         elif self.phase == "release":  # open the fingers (Close pushed with them open: one still step)
             self.grip = 1.0
             self.count += 1
-            if self.count >= (6 if self.sub != "close" else 1 if self._revolute else 4):
+            if self.count >= (1 if self.sub == "close" else 6):
                 self.phase, self.count = "lift", 0
                 if self.sub in ("open", "close"):  # the handle has moved: back off along the gripper axis from here,
                     T = _world(u.agent.tcp.pose)  # on a straight line with the orientation held (a twist hooks the bar)
-                    # open fingers clear the bar sooner
+                    # open fingers clear the bar sooner; a drawer's Close backs off until the
+                    # fingertips clear the bar, with one joint-space move (measured: the servo's
+                    # 2 cm steps, cut after 6 steps, left them behind it, and the retract hooked
+                    # the bar and pulled the closed drawer 5 cm open)
                     drawer = self.sub == "close" and not self._revolute
                     T[:3, 3] -= (0.10 if self.sub == "open" else 0.08 if drawer else 0.05) * T[:3, 0]
                     self.lift_T = T
-                    # a drawer's Close backs the base off instead, the arm held as it is (after
-                    # a 4-step wait for the base, which follows the handle, to settle): the
-                    # arm's own back-off (a joint-space move to the IK of lift_T, or IK waypoints)
-                    # rose or dipped 2-4 cm on the way, a finger caught the bar and dragged the
-                    # shut drawer 1.4-24 cm open (layout 9); the fingers straddle the bar, so a
-                    # level way out clears it
-                    self.lift_q = np.r_[q[self.torso_i], q[self.arm_i]] if drawer else None
-                    self.lift_base = q[:2].copy()
+                    self.lift_q = self._ik_pose(env, q, T) if drawer else None
                 if self.sub == "place":  # up and off the placed object first: zeta's arm part was planned
                     T = _world(u.agent.tcp.pose)  # with it held, so the way back along it can sweep through it
                     T[:3, 3] += PLACE_LIFT[0] * np.array([0.0, 0.0, 1.0]) - PLACE_LIFT[1] * T[:3, 0]
@@ -420,13 +413,9 @@ class ScriptedExpert:
             if self.lift_T is not None:
                 T_tcp = _world(u.agent.tcp.pose)
                 p = T_tcp[:3, 3]
-                if self.lift_q is not None:
-                    a = self._joint_action(q, self.lift_q)
-                    a[ACTION_LAYOUT.base] = (-DRAWER_BACK_OFF[1] / V_MAX, 0.0)
-                    reached = float(np.linalg.norm(q[:2] - self.lift_base)) >= DRAWER_BACK_OFF[0]
-                else:
-                    a = self._joint_action(q, self._servo(env, q, self.lift_T, T_tcp))
-                    reached = float(np.linalg.norm(self.lift_T[:3, 3] - p)) < 0.01
+                step_q = self.lift_q if self.lift_q is not None else self._servo(env, q, self.lift_T, T_tcp)
+                a = self._joint_action(q, step_q)
+                reached = float(np.linalg.norm(self.lift_T[:3, 3] - p)) < 0.01
             else:
                 a = self._joint_action(q, self.pre_q)
                 reached = self._arm_reached(q, self.pre_q, 0.02)
