@@ -337,9 +337,8 @@ class SequentialTaskEnv(SubtaskEnv):
                 # of those, for a drawer, the ones the base drives to without turning aside: a
                 # differential base shifts 5 cm sideways by turning a quarter turn, driving and
                 # turning back (measured: layout 9's drawer Close spent 39 steps at it, stopped
-                # 3.5 cm off and the hand hit the drawer on the way to its handle). Not for a
-                # door: with it the Navigate after the fridge Open timed out in 4 of 4 SetTable
-                # episodes on layout 8 (not traced)
+                # 3.5 cm off and the hand hit the drawer on the way to its handle). Drawers only:
+                # that is where it was measured; a door's Open and Close were not
                 joint = self.ctx.layout.fixture(self.sub.articulation).links[0].joint.type
                 ahead = _ahead(region.q[:, :3].astype(np.float64), self._live_q, HANDOFF_SIDEWAYS)
                 if joint == "prismatic" and ahead.any():
