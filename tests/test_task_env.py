@@ -478,3 +478,30 @@ def test_an_open_plans_to_the_members_where_the_navigate_stopped(task_env_kwargs
         assert len(kept) < len(near)  # some members near the base lay to its side
     finally:
         env.close()
+
+
+def test_a_fixed_seed_set_table_episode_with_the_expert_completes(task_env_kwargs):
+    """The whole of SetTable on layout 0 (the bowl from the drawer and the apple from the fridge
+    to the table, the drawer and the fridge opened and closed again), teleport-free, the
+    scripted expert for every subtask, with recovery: all 16 subtasks in order."""
+    import sims.envs  # noqa: F401
+    from mpahrl.apps.chain.runner import expert_policies, run_task_episode
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+
+    env = make_maniskill_env(
+        "mpahrl/SetTable-v0",
+        obs_mode="state",
+        render_backend="none",
+        sim_backend="cpu",
+        max_retries=2,
+        **task_env_kwargs,
+    )
+    try:
+        ep = run_task_episode(env, expert_policies(env), seed=0)
+    finally:
+        env.close()
+    assert ep.success and ep.end_reason == "success", [(s.name, s.cause) for s in ep.subtasks]
+    assert ep.completed == ep.n_subtasks == 16
+    done = [s.index for s in ep.subtasks if s.success]
+    assert done == sorted(done) and set(done) == set(range(16))  # each subtask completed, in order
+    assert env.unwrapped.teleports == 0

@@ -42,8 +42,9 @@ def default_render_backend() -> str:
 def make_maniskill_env(env_id: str = "Empty-v1", **kwargs):
     """``gym.make`` a ManiSkill env, turning a missing Vulkan device into a clear error.
 
-    An env with its own ``horizon`` (the subtask envs: ``rules={"horizon": ...}``) gets its
-    time limit from it; ``max_episode_steps`` may only repeat it."""
+    A subtask env with its own ``horizon`` (``rules={"horizon": ...}``) gets its time limit
+    from it; ``max_episode_steps`` may only repeat it. A whole-task env (one with a
+    ``step_cap``, whose ``horizon`` is the current subtask's) keeps the registered limit."""
     import gymnasium as gym
 
     import mani_skill.envs  # noqa: F401  (registers the envs)
@@ -59,7 +60,7 @@ def make_maniskill_env(env_id: str = "Empty-v1", **kwargs):
             raise EnvironmentSetupError(f"{e}. {VULKAN_HINT}") from None
         raise
     horizon = getattr(env.unwrapped, "horizon", None)
-    if horizon is not None:
+    if horizon is not None and not hasattr(env.unwrapped, "step_cap"):
         if limit is not None and int(limit) != horizon:
             env.close()
             raise ConfigurationError(
