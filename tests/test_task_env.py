@@ -96,6 +96,79 @@ def test_the_expert_chains_subtasks_without_teleporting(tidy):
     a, b = ep.subtasks[0], ep.subtasks[1]
     assert np.allclose(b.base[0][:2], a.base[-1][:2], atol=0.05)  # no jump at the hand-off
     assert b.region_xy and b.zeta_xy and np.allclose(b.zeta_xy[0], b.base[0][:2], atol=0.02)
+    assert b.handoff_in_region  # the expert's Navigate ended in the Pick's live G_r
+
+
+class _Idle:
+    """A policy that does nothing; with ``skip`` it hands over to the next subtask at its first
+    step (a Navigate that stops where it started)."""
+
+    def __init__(self, skip: bool = False) -> None:
+        self.skip = skip
+
+    def reset(self, env) -> None:
+        pass
+
+    def act(self, obs, env):
+        if self.skip:
+            env.unwrapped.advance()
+        return _zero(env)
+
+
+def test_a_hand_off_outside_the_region_is_reported_as_such(tidy):
+    from mpahrl.apps.chain.metrics import summarize
+    from mpahrl.apps.chain.runner import run_task_episode
+
+    u = tidy.unwrapped
+    policies = {"navigate": _Idle(skip=True), "pick": _Idle(), "place": _Idle()}
+    ep = run_task_episode(tidy, policies, seed=0)
+    pick = ep.subtasks[-1]
+    assert pick.name == "1:pick(chef_can)" and not pick.success and pick.cause == "timeout"
+    assert not pick.handoff_in_region  # the robot stayed at the Navigate's spawn, far from G_r
+    assert not u.region.contains(torch.as_tensor(pick.base[0], dtype=torch.float32)[None])[0]
+    m = summarize([ep.to_json()])
+    assert m["handoffs_outside_region"] == 1
+    assert m["failure_causes"] == {"handoff_outside_region/timeout": 1}
+
+
+def test_recovery_retries_a_forced_drop_and_completes(tidy):
+    """The can is knocked out of the hand on the way to its goal: the Navigate ends at once
+    with object_dropped, recovery goes back to the can where it now lies, picks it again and
+    places it on its goal."""
+    from mpahrl.apps.chain.runner import expert_policies, run_task_episode
+    from sims.scenes.start_state import put
+
+    u = tidy.unwrapped
+    can = u.scene_builder.movable_objects["chef_can"]
+    seen = {}
+
+    def on_step(env, info):
+        if "start" not in seen:
+            seen["start"] = (can.pose.p.clone(), can.pose.q.clone())  # where the first Pick found it
+        if u.current == "2:navigate" and "drop" not in seen and int(u.subtask_steps()[0]) == 10:
+            seen["drop"] = u.retries_used
+            put(can, torch.arange(1), *seen["start"])  # back on its receptacle, out of the hand
+        if u.pointer >= 4:  # placed: enough for this test
+            u.stop()
+
+    u.max_retries = 1
+    try:
+        ep = run_task_episode(tidy, expert_policies(tidy), seed=1, on_step=on_step)
+    finally:
+        u.max_retries = 0
+    names = [(s.name, s.attempt, s.success, s.cause) for s in ep.subtasks]
+    assert seen.get("drop") == 0, names
+    dropped = next(s for s in ep.subtasks if s.cause == "object_dropped")
+    assert dropped.name == "2:navigate" and dropped.steps <= 15, names  # interrupted, not run to its horizon
+    assert u.first_failure == (2, "object_dropped") and ep.retries == 1
+    after = ep.subtasks[ep.subtasks.index(dropped) + 1 :]
+    assert [(s.name, s.success) for s in after[:4]] == [
+        ("0:navigate", True),
+        ("1:pick(chef_can)", True),
+        ("2:navigate", True),
+        ("3:place(chef_can)", True),
+    ], names
+    assert "chef_can" in u.placed and u.teleports == 0
 
 
 def test_bad_task_env_arguments_are_named():

@@ -26,6 +26,10 @@ manipulation began with the base inside its live G_r) and ``end_reason`` (an ind
 ``END_REASONS``, -1 while running); ``success`` / ``fail`` are the task's. ``env.current``
 names the current subtask and ``env.end_reason`` why the episode ended.
 
+A carried object that falls (not grasped and ``drop_distance`` from the gripper during a
+Navigate, or during a Place before it lies on its goal) ends the subtask at once with
+``object_dropped``, rather than at its horizon.
+
 Recovery (``max_retries`` > 0, the paper's future work): a subtask that fails (timeout, force
 limit, object dropped, no reference path) is interrupted and retried from the live state: back
 to the Navigate before it (or before the Pick of an object that fell), which re-navigates to
@@ -101,7 +105,9 @@ class SequentialTaskEnv(SubtaskEnv):
 
     ``rules`` maps a subtask type to its rules config or fields (e.g. ``{"navigate":
     {"goal_mode": "point"}}``: the point hand-off); ``reward`` and ``planner`` apply to every
-    subtask; ``progressive_thresh`` (m) is how far a placed object may leave its goal."""
+    subtask; ``progressive_thresh`` (m) is how far a placed object may leave its goal;
+    ``drop_distance`` (m) how far from the gripper a carried object that is not grasped is
+    dropped."""
 
     task_name_default = ""
 
@@ -111,6 +117,7 @@ class SequentialTaskEnv(SubtaskEnv):
         rules=None,
         goal_mode=None,
         progressive_thresh: float = 0.15,
+        drop_distance: float = 0.15,
         max_retries: int = 0,
         teleport: bool = False,
         **kwargs,
@@ -132,6 +139,9 @@ class SequentialTaskEnv(SubtaskEnv):
         if not progressive_thresh > 0:
             raise ConfigurationError(f"progressive_thresh must be a positive distance (m), got {progressive_thresh!r}")
         self.progressive_thresh = float(progressive_thresh)
+        if not drop_distance > 0:
+            raise ConfigurationError(f"drop_distance must be a positive distance (m), got {drop_distance!r}")
+        self.drop_distance = float(drop_distance)
         if not (isinstance(max_retries, int) and max_retries >= 0):
             raise ConfigurationError(f"max_retries must be an integer >= 0, got {max_retries!r}")
         self.max_retries = max_retries
@@ -485,12 +495,25 @@ class SequentialTaskEnv(SubtaskEnv):
             return "progressive_check"
         if not bool(info["force_ok"][0]):
             return "force_limit"
+        if self._dropped(info):
+            return "object_dropped"
         if bool(info["horizon_fail"][0]):
             released_on_goal = self.sub.type == "place" and bool(info["obj_at_goal"][0])
             if self.rules.carrying and not bool(info["grasped"][0]) and not released_on_goal:
                 return "object_dropped"  # fell or was let go of away from its goal
             return "timeout"
         return None
+
+    def _dropped(self, info: dict) -> bool:
+        """The carried object fell or was let go of away from its goal: not grasped, and
+        ``drop_distance`` from the TCP (a grasp that reads lost while the object is still in the
+        hand does not count), during a Navigate or a Place before the object lies on its goal."""
+        if not self.rules.carrying or self.sub.type not in ("navigate", "place") or bool(info["grasped"][0]):
+            return False
+        if self.sub.type == "place" and bool(info["obj_at_goal"][0]):
+            return False
+        obj = self.scene_builder.movable_objects[self.sub.held_object]
+        return bool(torch.linalg.norm(obj.pose.p[0] - info["tcp"][0]) > self.drop_distance)
 
     def step(self, action):
         obs, reward, _, _, info = super().step(action)
