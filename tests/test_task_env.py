@@ -337,6 +337,36 @@ def test_teleport_skips_navigate_and_puts_the_robot_at_a_spawn(tidy):
         u.teleport = False
 
 
+def test_teleport_and_teleport_free_differ_only_in_the_hand_off(tidy):
+    """The same seed's Pick starts, with and without --teleport, from the same scene (objects,
+    articulations), the same arm and torso, the same target and rules: only the base pose the
+    hand-off put the robot at differs."""
+    u = tidy.unwrapped
+
+    def pick_start(teleport: bool):
+        u.teleport = teleport
+        try:
+            tidy.reset(seed=3)
+            if not teleport:
+                u.advance()  # the Navigate handed over where it stands
+            assert u.current == "1:pick(chef_can)"
+            objs = {n: o.pose.raw_pose[0].numpy().copy() for n, o in u.scene_builder.movable_objects.items()}
+            arts = {n: a.get_qpos()[0].numpy().copy() for n, a in u.scene_builder.articulations.items()}
+            q = u.agent.robot.get_qpos()[0].numpy().copy()
+            return objs, arts, q, u.sub.target, u.rules_config
+        finally:
+            u.teleport = False
+
+    a, b = pick_start(False), pick_start(True)
+    for n in a[0]:
+        assert np.allclose(a[0][n], b[0][n], atol=1e-5), n
+    for n in a[1]:
+        assert np.allclose(a[1][n], b[1][n], atol=1e-5), n
+    assert np.allclose(a[2][3:], b[2][3:], atol=1e-5)  # torso, head, arm, gripper as they were
+    assert np.hypot(*(a[2][:2] - b[2][:2])) > 0.05  # the base: the spawn of the Navigate vs the Pick's
+    assert a[3] == b[3] and a[4] == b[4]
+
+
 def _same_grasp(u, q1, q2) -> bool:
     """The same approach (from above or the side) with the base within 0.3 m and 0.6 rad."""
     from mpahrl.geometry import wrap_angle
