@@ -354,9 +354,6 @@ class ScriptedExpert:
             else:  # shut and at rest: a door still swinging bounces off its stop, so slow down near it
                 done = q_art < u.art_target and abs(float(u.art.get_qvel()[0, 0])) < 0.05
                 lead = 0.10 if q_art > 0.08 * (u.art_range[1] - u.art_range[0]) else 0.04
-                if not self._revolute:  # a drawer: aim at most 1 cm past shut (measured: one pushed
-                    # into its stop at 2 cm per step sprang 5 mm back open, past "closed")
-                    lead = min(lead, max(q_art - u.art_range[0], 0.0) + 0.01)
             M = self._joint_motion(env, +1.0 if self.sub == "open" else -1.0, lead)
             T_goal = M @ _world(u.handle_link.pose) @ self.grasp_in_link  # the TCP where the grasp will be
             # a door turns the handle about its bar: that rotation may lag (a drawer's handle does not turn)
