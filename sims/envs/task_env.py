@@ -508,12 +508,11 @@ class SequentialTaskEnv(SubtaskEnv):
         """The carried object fell or was let go of away from its goal: not grasped, and
         ``drop_distance`` from the TCP (a grasp that reads lost while the object is still in the
         hand does not count), during a Navigate or a Place before the object lies on its goal."""
-        if not self.rules.carrying or self.sub.type not in ("navigate", "place") or bool(info["grasped"][0]):
+        if not self.rules.carrying or bool(info["grasped"][0]):  # carrying: a Navigate or a Place
             return False
         if self.sub.type == "place" and bool(info["obj_at_goal"][0]):
             return False
-        obj = self.scene_builder.movable_objects[self.sub.held_object]
-        return bool(torch.linalg.norm(obj.pose.p[0] - info["tcp"][0]) > self.drop_distance)
+        return bool(torch.linalg.norm(self.rules.obj.pose.p[0] - info["tcp"][0]) > self.drop_distance)
 
     def step(self, action):
         obs, reward, _, _, info = super().step(action)
