@@ -69,7 +69,17 @@ def problems_for_layout(layout: int, per: int, seed: int):
 
 def plan_row(r, dt: float, label: str, init: str, feasible: bool) -> dict:
     """One benchmark row of a plan ``r`` that took ``dt`` s."""
-    row = {"label": label, "init": init, "ok": r.ok, "s": dt, "feasible": True}
+    st = r.stats
+    row = {
+        "label": label,
+        "init": init,
+        "ok": r.ok,
+        "s": dt,
+        "feasible": True,
+        "drake_checks": st.checks,
+        "prefilter_checks": st.prefilter_free + st.prefilter_blocked,
+        "verify_checks": st.verify_checks,
+    }
     if r.ok:
         row.update(
             ratio=r.length / max(r.stats.straight_length, 1e-9),
@@ -135,6 +145,7 @@ def main() -> None:
     ap.add_argument("--planners", nargs="+", default=["rrtconnect", "rrtstar", "bitstar", "aorrtc"])
     ap.add_argument("--budget", type=float, default=None, help="seconds per plan (default: PlannerConfig.time_budget)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rows", default=None, metavar="FILE", help="also write every plan's row (JSON list per planner)")
     ap.add_argument(
         "--live", nargs="*", default=[], metavar="TASK:LAYOUT", help="live-state problems of whole chains (see above)"
     )
@@ -214,6 +225,10 @@ def main() -> None:
         **{k: top[k] for k in ("success_rate", "median_s", "p95_s", "mean_path_length_ratio", "verify_median_s")},
         "per_planner": summary,
     }
+    if args.rows:
+        from mpahrl.atomic_io import write_text
+
+        write_text(args.rows, json.dumps(per_planner, default=float))
     print(json.dumps(out, default=float))
 
 
