@@ -10,7 +10,8 @@ region maps G_r (cached in outputs/region_maps; built on first use). Live-state 
 expert on a layout, and every reference path its hand-offs plan (the robot's real
 configuration, the grasp it really holds, the objects placed before, its live G_r; the retries'
 freed starts too) is also planned by every planner, in the same twin state. Every planner runs
-on the same problems, one core, ``--budget`` seconds each.
+on the same problems, one core, within ``--checks`` Drake queries (PlannerConfig.check_budget
+by default) and a ``--budget`` s safety net each.
 
 * ``success_rate``: valid (verified) paths / problems whose start is valid and whose G_r is
   non-empty (the feasible problems);
@@ -79,6 +80,7 @@ def plan_row(r, dt: float, label: str, init: str, feasible: bool) -> dict:
         "drake_checks": st.checks,
         "prefilter_checks": st.prefilter_free + st.prefilter_blocked,
         "verify_checks": st.verify_checks,
+        "search_work": st.search_work,
     }
     if r.ok:
         row.update(
@@ -94,7 +96,7 @@ def plan_row(r, dt: float, label: str, init: str, feasible: bool) -> dict:
     return row
 
 
-def live_problems(task: str, layout: int, planners: list[str], per_planner: dict, budget, seed: int) -> int:
+def live_problems(task: str, layout: int, planners: list[str], per_planner: dict, over: dict, seed: int) -> int:
     """Run ``task`` on ``layout`` with the scripted expert (teleport-free, 2 retries); every
     plan of a hand-off is planned by each of ``planners`` too (the chain goes on with its own
     planner's result). Rows go to ``per_planner``; returns the number of problems."""
@@ -116,7 +118,7 @@ def live_problems(task: str, layout: int, planners: list[str], per_planner: dict
         first = None
         count += 1
         for name in [cfg.planner] + [p for p in planners if p != cfg.planner]:
-            c = replace(cfg, planner=name, seed=seed + cfg.seed, **({"time_budget": budget} if budget else {}))
+            c = replace(cfg, planner=name, seed=seed + cfg.seed, **over)
             t = time.perf_counter()
             res = own(self, sub, base_pose, region, c, q_start, X_GO)
             if name in per_planner:
@@ -143,7 +145,8 @@ def main() -> None:
     ap.add_argument("--layouts", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--per", type=int, default=3, help="spawns per (subtask, init mode)")
     ap.add_argument("--planners", nargs="+", default=["rrtconnect", "rrtstar", "bitstar", "aorrtc"])
-    ap.add_argument("--budget", type=float, default=None, help="seconds per plan (default: PlannerConfig.time_budget)")
+    ap.add_argument("--checks", type=int, default=None, help="Drake queries per plan (PlannerConfig.check_budget)")
+    ap.add_argument("--budget", type=float, default=None, help="safety net, s per plan (PlannerConfig.time_budget)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rows", default=None, metavar="FILE", help="also write every plan's row (JSON list per planner)")
     ap.add_argument(
@@ -162,6 +165,9 @@ def main() -> None:
     from mpahrl.planning.config import PlannerConfig
     from mpahrl.planning.hierarchical import plan
 
+    over = {
+        k: v for k, v in (("check_budget", args.checks), ("time_budget", args.budget)) if v is not None
+    }  # applied to every plan (a live retry's own, larger budgets included)
     per_planner: dict[str, list[dict]] = {p: [] for p in args.planners}
     n_problems = 0
     for layout in args.layouts:
@@ -173,9 +179,7 @@ def main() -> None:
             clearance = ctx.clearance(sub)
             for name in args.planners:
                 ctx.set_state(sub)
-                cfg = PlannerConfig(
-                    planner=name, seed=args.seed, **({"time_budget": args.budget} if args.budget else {})
-                )
+                cfg = PlannerConfig(planner=name, seed=args.seed, **over)
                 t = time.perf_counter()
                 r = plan(ctx.twin, prob, cfg, clearance)
                 per_planner[name].append(plan_row(r, time.perf_counter() - t, label, init, not region.empty))
@@ -185,7 +189,7 @@ def main() -> None:
             ok = sum(r["ok"] for r in rows)
             print(f"  {name}: {ok}/{len(rows)} ok so far", flush=True)
     for task, layout in live:
-        n_problems += live_problems(task, layout, args.planners, per_planner, args.budget, args.seed)
+        n_problems += live_problems(task, layout, args.planners, per_planner, over, args.seed)
 
     summary = {}
     for name, rows in per_planner.items():
@@ -222,6 +226,7 @@ def main() -> None:
         "default_planner": default,
         "n_problems": n_problems,
         "budget_s": args.budget or PlannerConfig().time_budget,
+        "check_budget": args.checks or PlannerConfig().check_budget,
         **{k: top[k] for k in ("success_rate", "median_s", "p95_s", "mean_path_length_ratio", "verify_median_s")},
         "per_planner": summary,
     }

@@ -137,9 +137,13 @@ def _planner_config(args: argparse.Namespace):
     from mpahrl.planning.config import PlannerConfig
 
     cfg = PlannerConfig.from_yaml(args.config) if args.config else PlannerConfig()
-    over = {
-        k: v for k, v in (("planner", args.planner), ("time_budget", args.budget), ("seed", args.seed)) if v is not None
-    }
+    given = (
+        ("planner", args.planner),
+        ("check_budget", args.checks),
+        ("time_budget", args.budget),
+        ("seed", args.seed),
+    )
+    over = {k: v for k, v in given if v is not None}
     return PlannerConfig.from_dict({**cfg.to_dict(), **over})
 
 
@@ -346,7 +350,12 @@ def _planner_args(p: argparse.ArgumentParser) -> None:
     from mpahrl.planning.config import PLANNERS
 
     p.add_argument("--planner", choices=PLANNERS, default=None, help="OMPL planner (default: rrtconnect)")
-    p.add_argument("--budget", type=float, default=None, help="seconds per plan (default: 1)")
+    p.add_argument(
+        "--checks", type=int, default=None, help="Drake queries the search may spend (default: PlannerConfig's)"
+    )
+    p.add_argument(
+        "--budget", type=float, default=None, help="wall-clock safety net, seconds per plan (default: PlannerConfig's)"
+    )
     p.add_argument("--config", default=None, help="YAML file of PlannerConfig fields")
     p.add_argument("--seed", type=int, default=None)
 

@@ -122,13 +122,29 @@ def test_paths_replayed_in_sapien_touch_nothing(planning0):
                 arts[a].set_qpos(np.zeros(1, dtype=np.float32))
 
 
-def test_same_seed_same_path_and_other_seed_allowed_to_differ(planning0):
+@pytest.mark.parametrize("planner", ["rrtconnect", "rrtstar"])
+def test_a_seeded_plan_is_the_same_on_a_slow_machine(planning0, monkeypatch, planner):
+    """The budget counts Drake queries, not seconds: with every query made 0.3 ms slower (a
+    loaded machine) the plan is the same path, and the search spent the same work. RRT* is
+    anytime: it searches until its path is short enough or the budget is spent, both counted."""
     env, ctx, subs, regions = planning0
     sub, region = subs["close:1"], regions["close:1"]
     spawn = _spawns(ctx, sub, region, "door_compartment", n=1, seed=7)[0]
-    a = _plan(ctx, sub, region, spawn, seed=4, time_budget=30.0)
-    b = _plan(ctx, sub, region, spawn, seed=4, time_budget=30.0)
+    a = _plan(ctx, sub, region, spawn, seed=4, planner=planner)
+    real = type(ctx.twin).has_collisions
+
+    def slow(self, *args, **kw):
+        t = time.perf_counter()
+        while time.perf_counter() - t < 3e-4:
+            pass
+        return real(self, *args, **kw)
+
+    monkeypatch.setattr(type(ctx.twin), "has_collisions", slow)
+    b = _plan(ctx, sub, region, spawn, seed=4, planner=planner)
     assert a.ok and b.ok
+    assert not (a.stats.base_direct and a.stats.arm_direct)  # a stage searched: the budget mattered
+    assert a.stats.total_s < b.stats.total_s
+    assert a.stats.search_work == b.stats.search_work > 0
     np.testing.assert_array_equal(a.waypoints, b.waypoints)
 
 
@@ -144,9 +160,8 @@ def test_infeasible_goal_fails_fast_with_a_reason(planning0):
     r = plan(ctx.twin, PlanningProblem(prob.start_q, inside_wall, name="wall"), PlannerConfig(), ctx.clearance(sub))
     assert isinstance(r, PlanningFailure) and not r.ok
     assert r.reason == "infeasible_goal" and "collision-free" in r.message
-    assert (
-        time.perf_counter() - t < 0.5 * PlannerConfig().time_budget
-    )  # rejected up front, not by running out the budget
+    assert time.perf_counter() - t < 1.0  # rejected up front, not by running out the budget
+    assert r.stats.search_work < 0.1 * PlannerConfig().check_budget
     with pytest.raises(Exception, match="infeasible_goal"):
         r.raise_error()
     bad_start = prob.start_q.copy()
@@ -203,17 +218,26 @@ def test_close_of_a_door_plans_to_goals_from_which_the_base_can_orbit_the_hinge(
         check_path_meta(meta, "r", "s", [0.0, 0.0, 0.0], ctx.goal_rules(subs["pick"]), "other")
 
 
-def test_timeout_is_a_typed_failure_within_the_budget(planning0):
+def test_a_spent_budget_is_a_typed_failure_that_names_it(planning0):
+    """A search that spends its Drake queries fails as a timeout within them (a few queries
+    over: the last OMPL motion check finishes); the wall-clock safety net
+    ends a plan whose query budget is large, within its seconds."""
     env, ctx, subs, regions = planning0
     sub, region = subs["close:1"], regions["close:1"]
     spawn = _spawns(ctx, sub, region, "door_compartment", n=1, seed=7)[0]
     ctx.set_state(sub)
     problem, clearance = ctx.problem(sub, spawn, region), ctx.clearance(sub)  # set-up is not the planner's budget
-    t = time.perf_counter()
-    r = plan(ctx.twin, problem, PlannerConfig(time_budget=0.05), clearance)
-    elapsed = time.perf_counter() - t
+    full = plan(ctx.twin, problem, PlannerConfig(), clearance)
+    assert full.ok
+    r = plan(ctx.twin, problem, PlannerConfig(check_budget=30), clearance)
     assert not r.ok and r.reason == "timeout", r
-    assert elapsed < 0.05 + 0.15, elapsed
+    assert "30 Drake queries (check_budget)" in r.message
+    assert r.stats.search_work < 30 + 100 < full.stats.search_work, (r.stats.search_work, full.stats.search_work)
+    t = time.perf_counter()
+    r = plan(ctx.twin, problem, PlannerConfig(check_budget=10**9, time_budget=0.02), clearance)
+    elapsed = time.perf_counter() - t
+    assert not r.ok and r.reason == "timeout" and "safety net (time_budget)" in r.message, r
+    assert elapsed < 0.02 + 0.15, elapsed
 
 
 def test_verification_rejects_a_path_through_an_obstacle(planning0):
@@ -290,6 +314,8 @@ def test_planner_config_errors_are_typed(tmp_path):
         PlannerConfig(planner="astar")
     with pytest.raises(PlannerConfigError, match="time_budget"):
         PlannerConfig(time_budget=-1)
+    with pytest.raises(PlannerConfigError, match="check_budget must be a whole number"):
+        PlannerConfig(check_budget=2.5)
     bad = tmp_path / "p.yaml"
     bad.write_text("planner: rrtconnect\nbudget_s: 3\n")
     with pytest.raises(PlannerConfigError, match="budget_s"):
@@ -427,6 +453,7 @@ def test_a_stage_whose_start_lies_a_hair_past_its_bounds_still_plans():
     """A live start read from the float32 simulation can lie just past a joint limit (the
     torso 2e-9 m above its upper limit, layout 8's bowl Pick): OMPL gave up on it at once,
     reported as a timeout of the arm stage, in 4 of 10 SetTable chains."""
+    from mpahrl.planning.budget import Budget
     from mpahrl.planning.ompl_stage import plan_stage
 
     def valid(x):  # a wall at |x| < 0.2 from the bottom of the box up to y = 0.8
@@ -434,7 +461,7 @@ def test_a_stage_whose_start_lies_a_hair_past_its_bounds_still_plans():
 
     lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
     start, goal = np.array([-0.5, -1.0 - 1e-7]), np.array([0.5, -1.0])
-    r = plan_stage(valid, lo, hi, start, goal, PlannerConfig(), time.perf_counter() + 2.0, 0)
+    r = plan_stage(valid, lo, hi, start, goal, PlannerConfig(), Budget.start(2000, 5.0), 0)
     assert r.path is not None and not r.direct, r.reason
     np.testing.assert_array_equal(r.path[0], start)
     np.testing.assert_array_equal(r.path[-1], goal)

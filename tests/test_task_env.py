@@ -513,9 +513,10 @@ def test_a_retry_plans_with_a_larger_budget_and_another_seed(tidy):
     budget and another seed."""
     from mpahrl.planning.config import PlannerConfig
 
-    base = PlannerConfig(time_budget=2.0, seed=5)
+    base = PlannerConfig(check_budget=1000, time_budget=2.0, seed=5)
     assert base.for_retry(0) is base
-    assert (base.for_retry(2).time_budget, base.for_retry(2).seed) == (6.0, 7)
+    r2 = base.for_retry(2)
+    assert (r2.check_budget, r2.time_budget, r2.seed) == (3000, 6.0, 7)
     u = tidy.unwrapped
     tidy.reset(seed=0)
     u.advance()  # a live hand-off: zeta is planned from the robot's configuration
@@ -530,7 +531,7 @@ def test_a_retry_plans_with_a_larger_budget_and_another_seed(tidy):
         u._retries[u.pointer] = 2
         u._path_cache.clear()
         assert u.reference_path(0) is None
-        assert seen and all(c.time_budget == 3 * PlannerConfig().time_budget and c.seed == 2 for c in seen)
+        assert seen and all(c.check_budget == 3 * PlannerConfig().check_budget and c.seed == 2 for c in seen)
         assert u.planning_failure.startswith("timeout")  # the runner's record of the attempt keeps it
     finally:
         u.ctx.plan = real

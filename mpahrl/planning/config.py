@@ -21,9 +21,16 @@ class PlannerConfig:
     planner: str = "rrtconnect"
     """OMPL planner of both stages (one of PLANNERS). The default plans to the first solution
     and shortcuts it; ``rrtstar`` is the paper's anytime planner."""
-    time_budget: float = 3.0
-    """Seconds for the whole plan (target selection, both stages, shortcutting, verification);
-    typical plans take a tenth of a second, the budget bounds the rare narrow-passage cases."""
+    check_budget: int = 12000
+    """Drake collision queries the search may spend (target selection, both stages,
+    shortcutting; a 2-D prefilter decision counts as ``budget.PREFILTER_COST`` of one). Work,
+    not time, ends a search, so a seeded plan is the same on an idle and on a loaded machine.
+    Typical plans spend a few hundred (median 150 on the planning bench); 12000 is about 3 s
+    on these 2-core machines, and bounds the rare narrow-passage cases."""
+    time_budget: float = 20.0
+    """Wall-clock safety net (s) for the whole plan, verification included; a plan cut by it is
+    a timeout that depends on the machine's speed, so it is set far above what
+    ``check_budget`` takes (~0.25 ms per query)."""
     cost_ratio: float = 1.2
     """Anytime planners stop once a stage's path is at most this times its straight-line length."""
     resolution: float = 0.03
@@ -47,6 +54,11 @@ class PlannerConfig:
     collision-free one (0: off, the default). Region members are collision-free but often within
     millimetres of a fridge's wall (median 1.4 mm for the apple's Pick); with 0.02 the scripted
     expert's success over 8 subtask cases was unchanged within noise, so it is an option."""
+    base_grid: bool = True
+    """Navigate (base-only problems): follow the cheapest grid path over the clearance field
+    (planning.grid_path), OMPL bridging where it collides, before a full OMPL search; off: the
+    straight edge, then OMPL. Manipulation subtasks' short base moves always use OMPL: a guide
+    that drives along its heading turns the robot, holding an object by a table, for 5 cm."""
     base_margin: float = 2.0
     """Base-stage bounds: the box around start and goal grown by this much (m), and by
     doubling margins while it holds no way round the walls (see ClearanceField.box_connecting)."""
@@ -57,10 +69,12 @@ class PlannerConfig:
             raise PlannerConfigError(f"planner {self.planner!r} is unknown; choose one of {', '.join(PLANNERS)}")
         if not (math.isfinite(self.goal_clearance) and self.goal_clearance >= 0):
             raise PlannerConfigError(f"planner config goal_clearance must be >= 0, got {self.goal_clearance!r}")
-        for name in ("time_budget", "resolution", "verify_step", "verify_step_angle", "cost_ratio"):
+        for name in ("check_budget", "time_budget", "resolution", "verify_step", "verify_step_angle", "cost_ratio"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise PlannerConfigError(f"planner config {name} must be a positive number, got {v!r}")
+        if isinstance(self.check_budget, bool) or not isinstance(self.check_budget, int):
+            raise PlannerConfigError(f"planner config check_budget must be a whole number, got {self.check_budget!r}")
         if self.cost_ratio < 1.0:
             raise PlannerConfigError(f"planner config cost_ratio must be >= 1, got {self.cost_ratio}")
 
@@ -68,13 +82,18 @@ class PlannerConfig:
         return asdict(self)
 
     def for_retry(self, attempt: int) -> "PlannerConfig":
-        """The config of the ``attempt``-th retry of a subtask (0: this one): a time budget
-        ``1 + attempt`` times as large and another seed. Planning is seeded, so the same problem
-        with the same seed and budget fails the same way again (a retry after a planning
-        failure re-plans from the same state)."""
+        """The config of the ``attempt``-th retry of a subtask (0: this one): budgets (queries
+        and safety net) ``1 + attempt`` times as large and another seed. Planning is seeded and
+        its budget counts work, so the same problem with the same seed and budget fails the
+        same way again (a retry after a planning failure re-plans from the same state)."""
         if attempt <= 0:
             return self
-        return replace(self, time_budget=self.time_budget * (1 + attempt), seed=self.seed + attempt)
+        return replace(
+            self,
+            check_budget=self.check_budget * (1 + attempt),
+            time_budget=self.time_budget * (1 + attempt),
+            seed=self.seed + attempt,
+        )
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "planner config") -> "PlannerConfig":

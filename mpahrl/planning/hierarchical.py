@@ -4,7 +4,8 @@
    G_r, or the paper's ring candidates) take the best score s = d + w * ||dq_arm||^2 whose goal
    configuration and stage-2 start (goal base, start arm) are both collision-free;
 2. **stage 1**, base in SE(2): (x, y, yaw) from the start to the selected base pose, torso and
-   arm held at the start configuration (a 2-D clearance field proves most states free); the
+   arm held at the start configuration (a 2-D clearance field proves most states free): the
+   straight edge, else (Navigate) OMPL along the clearance grid's cheapest path, else OMPL; the
    path is then rewritten as turn-in-place / straight-drive edges a differential drive can
    execute (kept holonomic, and flagged, where that rewrite would collide);
 3. **stage 2**, torso + arm: from the start arm to the goal arm with the base at the goal;
@@ -13,7 +14,10 @@
    resolution, and a path that still fails is never returned.
 
 Yaw is planned unwrapped (the goal yaw is moved to within pi of the start), so the base turns
-the short way. Everything runs inside one time budget; any failure is a
+the short way. The search (target selection, both stages, shortcutting) runs inside one budget
+of Drake queries (``PlannerConfig.check_budget``), so a seeded plan is the same on any machine
+under any load; the fine verification runs to its end. A wall-clock limit
+(``time_budget``) is a safety net. Any failure is a
 :class:`~mpahrl.planning.reference_path.PlanningFailure` with its reason.
 """
 
@@ -26,7 +30,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mpahrl.planning.budget import Budget
 from mpahrl.planning.config import PlannerConfig
+from mpahrl.planning.grid_path import grid_base_path
 from mpahrl.planning.base_motion import split_long_turns, turn_drive_turn
 from mpahrl.planning.ompl_stage import ANYTIME, edge_valid, plan_stage
 from mpahrl.planning.reference_path import PlannerStats, PlanningFailure, ReferencePath, planning_distance
@@ -70,7 +76,7 @@ def plan(
     from mpahrl.scene.footprint import robot_discs, scene_footprints
 
     t_start = time.perf_counter()
-    deadline = t_start + cfg.time_budget
+    budget = Budget.start(cfg.check_budget, cfg.time_budget)
     spec = twin.spec
     stats = PlannerStats(planner=cfg.planner)
     pidx = spec.indices(PLANNING_JOINTS)
@@ -78,7 +84,13 @@ def plan(
 
     def fail(reason: str, msg: str) -> PlanningFailure:
         stats.total_s = time.perf_counter() - t_start
+        stats.search_work = budget.counter.work
         return PlanningFailure(reason, msg, stats)
+
+    def spent(what: str) -> PlanningFailure:
+        if budget.out_of_time():
+            return fail("timeout", f"{what} within the {cfg.time_budget:g} s safety net (time_budget)")
+        return fail("timeout", f"{what} within the budget of {cfg.check_budget} Drake queries (check_budget)")
 
     start = np.asarray(problem.start_q, dtype=np.float64)
     goals = np.atleast_2d(np.asarray(problem.goal_q, dtype=np.float64))
@@ -99,14 +111,14 @@ def plan(
                 from mpahrl.planning.clearance import ClearanceField
 
                 clearance = ClearanceField(scene_footprints(twin, exclude=(held,) if held else ()))
-            drake = ConfigValidity(twin, start, np.arange(spec.nq))
+            drake = ConfigValidity(twin, start, np.arange(spec.nq), counter=budget.counter)
             if problem.X_GO is not None or held is None:
                 if not drake(start):
                     return fail("invalid_start", "the start configuration is in collision (robot-scene or self)")
 
             # --- target selection -----------------------------------------------------------------
             t0 = time.perf_counter()
-            goal, start_ok = _select_goal(twin, problem, cfg, start, goals, drake, deadline)
+            goal, start_ok = _select_goal(twin, problem, cfg, start, goals, drake, budget)
             stats.select_s = time.perf_counter() - t0
             if goal is None:
                 if start_ok == 0:
@@ -129,20 +141,34 @@ def plan(
             for _ in range(2):  # plan; on a verification failure re-plan once at the verification resolution
                 c = dataclasses.replace(cfg, resolution=res)
                 # --- stage 1: base ------------------------------------------------------------------
-                v1 = ConfigValidity(twin, start, base_i, clearance, discs, blocked, BASE_INSCRIBED_RADIUS)
+                v1 = ConfigValidity(
+                    twin, start, base_i, clearance, discs, blocked, BASE_INSCRIBED_RADIUS, counter=budget.counter
+                )
                 lo_xy, hi_xy = clearance.box_connecting(~v1.blocked, start, goal, cfg.base_margin)
                 lo = np.r_[lo_xy, min(start[2], goal[2]) - math.pi]
                 hi = np.r_[hi_xy, max(start[2], goal[2]) + math.pi]
                 two_stages = not (problem.base_only or np.allclose(start[arm_i], goal[arm_i]))
-                now = time.perf_counter()
-                # anytime planners run to their deadline: leave time for the arm stage and verification
+                # anytime planners spend their whole share: leave some for the arm stage
                 share = (0.6 if two_stages else 0.85) if cfg.planner in ANYTIME else 0.9
+                grid = lambda: grid_base_path(  # noqa: E731
+                    clearance, discs, v1.blocked, start[base_i], goal[base_i], lo, hi
+                )
                 s1 = plan_stage(
-                    v1, lo, hi, start[base_i], goal[base_i], c, now + share * (deadline - now), cfg.seed, deadline
+                    v1,
+                    lo,
+                    hi,
+                    start[base_i],
+                    goal[base_i],
+                    c,
+                    budget.share(share),
+                    cfg.seed,
+                    budget,
+                    grid if cfg.base_grid and problem.base_only else None,
                 )
                 stats.base_s += s1.seconds
                 stats.base_direct = s1.direct
-                if s1.path is not None and time.perf_counter() <= deadline:
+                stats.base_grid = s1.proposed
+                if s1.path is not None and not budget.out_of_time():
                     dd, stats.base_executable = turn_drive_turn(
                         s1.path, edge_ok=lambda a, b: edge_valid(v1, a, b, c.resolution)
                     )
@@ -152,26 +178,23 @@ def plan(
                 stats.checks += v1.n_drake
                 stats.prefilter_free += v1.n_prefilter
                 stats.prefilter_blocked += v1.n_blocked
-                if s1.path is None or time.perf_counter() > deadline:
-                    return fail("timeout", f"base stage did not finish within the {cfg.time_budget:g} s budget")
+                if s1.path is None or budget.out_of_time():
+                    return spent("base stage found no path")
                 # --- stage 2: torso + arm -----------------------------------------------------------
                 mid = start.copy()
                 mid[base_i] = goal[base_i]
-                v2 = ConfigValidity(twin, mid, arm_i)
+                v2 = ConfigValidity(twin, mid, arm_i, counter=budget.counter)
                 if not two_stages:
                     s2p = np.stack([start[arm_i], goal[arm_i]])
                     stats.arm_direct = True
                 else:
                     lo2, hi2 = _arm_bounds(spec, arm_i, start, goal)
-                    now = time.perf_counter()
-                    s2 = plan_stage(
-                        v2, lo2, hi2, start[arm_i], goal[arm_i], c, now + 0.8 * (deadline - now), cfg.seed + 1, deadline
-                    )
+                    s2 = plan_stage(v2, lo2, hi2, start[arm_i], goal[arm_i], c, budget.share(0.8), cfg.seed + 1, budget)
                     stats.arm_s += s2.seconds
                     stats.arm_direct = s2.direct
                     stats.checks += v2.n_drake
                     if s2.path is None:
-                        return fail("timeout", f"arm stage found no path within the {cfg.time_budget:g} s budget")
+                        return spent("arm stage found no path")
                     s2p = s2.path
                     stats.simplify_s += s2.simplify_s
                     stats.raw_length += s2.raw_length
@@ -181,14 +204,15 @@ def plan(
                 wp = _concatenate(start, goal, base_i, arm_i, s1.path, s2p)
                 # --- verification -------------------------------------------------------------------
                 t0 = time.perf_counter()
-                vr = verify_path(twin, wp, cfg.verify_step, cfg.verify_step_angle, deadline)
+                vr = verify_path(twin, wp, cfg.verify_step, cfg.verify_step_angle, budget.deadline)
                 stats.verify_s += time.perf_counter() - t0
                 stats.verify_checks += vr.checks
                 if vr.ok:
                     stats.total_s = time.perf_counter() - t_start
+                    stats.search_work = budget.counter.work
                     return ReferencePath(wp, pidx, stats, {"problem": problem.name, "planner_config": cfg.to_dict()})
                 if vr.first_bad is None:
-                    return fail("timeout", f"verification did not finish within the {cfg.time_budget:g} s budget")
+                    return spent("verification did not finish")
                 stats.repairs += 1
                 res = min(cfg.verify_step, cfg.verify_step_angle)
             return fail(
@@ -202,7 +226,7 @@ def plan(
 
 
 def _select_goal(
-    twin, problem: PlanningProblem, cfg: PlannerConfig, start: np.ndarray, goals: np.ndarray, drake, deadline: float
+    twin, problem: PlanningProblem, cfg: PlannerConfig, start: np.ndarray, goals: np.ndarray, drake, budget: Budget
 ) -> tuple[np.ndarray | None, int | None]:
     """The best-scoring goal (s = d + w * ||dq_arm||^2, dq_arm from rest; for a base-only
     problem with ``score_goal_arm`` the goal member's own torso and arm, though the goal keeps
@@ -245,7 +269,7 @@ def _select_goal(
                 return cand[k], start_ok
             if fallback is None:  # collision-free but tight: taken when no roomier goal is found
                 fallback = cand[k]
-        if time.perf_counter() > deadline:
+        if budget.exhausted():
             break
     if fallback is not None and per_grasp:
         attach_upright_at(twin, problem.held_object, fallback, problem.held_families)

@@ -38,10 +38,14 @@ class PlannerStats:
     verify_s: float = 0.0
     total_s: float = 0.0
     checks: int = 0
+    search_work: float = 0.0
+    """Drake-query equivalents the search spent (what ``PlannerConfig.check_budget`` bounds)."""
     prefilter_free: int = 0
     prefilter_blocked: int = 0
     verify_checks: int = 0
     base_direct: bool = False
+    base_grid: bool = False
+    """The base path is the clearance grid's proposal, shortcut (no OMPL search ran)."""
     base_executable: bool = False
     """The base path is turn-in-place / straight-drive edges (executable by the Fetch's base)."""
     arm_direct: bool = False

@@ -34,6 +34,7 @@ class ConfigValidity:
         discs: np.ndarray | None = None,
         blocked: np.ndarray | None = None,
         blocked_radius: float = 0.25,
+        counter=None,
     ) -> None:
         self.twin = twin
         self.template = np.asarray(template, dtype=np.float64).copy()
@@ -52,6 +53,8 @@ class ConfigValidity:
             raise ValueError("the 2-D prefilters need base x, y, yaw as the first active joints")
         if clearance is not None and self.discs is None:
             raise ValueError("the clearance prefilter needs the robot's footprint discs")
+        self.counter = counter
+        """A :class:`~mpahrl.planning.budget.WorkCounter` every check is also counted in (or None)."""
         self.n_drake = 0
         self.n_prefilter = 0
         self.n_blocked = 0
@@ -64,6 +67,8 @@ class ConfigValidity:
 
     def drake_valid(self, q: np.ndarray) -> bool:
         self.n_drake += 1
+        if self.counter is not None:
+            self.counter.drake += 1
         self.twin.set_robot_q(q, validate=False)
         return not self.twin.has_collisions()
 
@@ -88,9 +93,13 @@ class ConfigValidity:
         x = np.asarray(x, dtype=np.float64)
         if self.blocked is not None and self.proven_blocked(x):
             self.n_blocked += 1
+            if self.counter is not None:
+                self.counter.prefilter += 1
             return False
         if self.clearance is not None and self.proven_free(x):
             self.n_prefilter += 1
+            if self.counter is not None:
+                self.counter.prefilter += 1
             return True
         return self.drake_valid(self.full(x))
 
