@@ -593,3 +593,75 @@ def test_a_navigate_goes_to_the_member_whose_own_arm_is_nearest_rest(planning0):
     score = d + PlannerConfig().score_weight * dq**2
     assert int(np.sum(score < score[chosen] - 1e-9)) == 0  # the best-scoring member is free here
     assert dq[chosen] < dq[nearest] and d[chosen] > d[nearest]  # further for the base, less arm travel
+
+
+def _room_with_a_doorway():
+    """A 4 m room split by a wall at x = 2 with a 0.9 m doorway at 3.0 < y < 3.9."""
+    from mpahrl.planning.clearance import ClearanceField
+
+    def box(x0, y0, x1, y1):
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
+
+    walls = [box(1.9, -0.5, 2.1, 3.0), box(1.9, 3.9, 2.1, 4.5), box(-0.5, -0.5, 4.5, -0.3), box(-0.5, 4.3, 4.5, 4.5)]
+    walls += [box(-0.5, -0.5, -0.3, 4.5), box(4.3, -0.5, 4.5, 4.5)]
+    return ClearanceField(walls)
+
+
+def test_the_grid_guide_goes_through_the_doorway_and_saves_the_search():
+    """Navigate's first try: the clearance grid's cheapest path round a wall, followed with the
+    real validity, replaces a sampling search that must find the doorway (fewer checks)."""
+    from mpahrl.planning.budget import Budget
+    from mpahrl.planning.grid_path import grid_base_path
+    from mpahrl.planning.ompl_stage import plan_stage
+
+    field = _room_with_a_doorway()
+    discs = np.array([[0.0, 0.0, 0.3]])
+    calls = [0]
+
+    def valid(x):  # a disc robot of radius 0.3
+        calls[0] += 1
+        return bool(field.clearance(np.asarray(x[:2]))[0] >= 0.3)
+
+    start, goal = np.array([1.0, 0.6, 0.0]), np.array([3.0, 0.6, math.pi / 2])
+    lo, hi = np.array([-0.5, -0.5, -math.pi]), np.array([4.5, 4.5, 2 * math.pi])
+    guide = grid_base_path(field, discs, None, start, goal, lo[:2], hi[:2])
+    assert guide is not None
+    np.testing.assert_array_equal(guide[0], start)
+    np.testing.assert_array_equal(guide[-1], goal)
+    assert guide[:, 1].max() > 3.0  # through the doorway, not the wall
+    assert len(guide) <= 12  # the cell path simplified to its corners
+    cfg = PlannerConfig(shortcut_rounds=0)  # count the search, not the shortcutting after it
+    with_guide = plan_stage(valid, lo, hi, start, goal, cfg, Budget.start(20000, 30.0), 0, None, lambda: guide)
+    n_guided, calls[0] = calls[0], 0
+    search = plan_stage(valid, lo, hi, start, goal, cfg, Budget.start(20000, 30.0), 0)
+    n_search = calls[0]
+    assert with_guide.proposed and not search.proposed and search.path is not None
+    assert all(valid(x) for x in with_guide.path)
+    assert n_guided < n_search, (n_guided, n_search)  # in this open room; in an apartment far fewer
+
+
+def test_the_grid_guide_is_bridged_where_it_collides_and_absent_where_no_way_exists():
+    """A guide that collides (here with a post the clearance field does not hold) is bridged
+    by a short search round it; a wall with no doorway has no guide."""
+    from mpahrl.planning.budget import Budget
+    from mpahrl.planning.clearance import ClearanceField
+    from mpahrl.planning.grid_path import grid_base_path
+    from mpahrl.planning.ompl_stage import plan_stage
+
+    field = _room_with_a_doorway()
+    discs = np.array([[0.0, 0.0, 0.3]])
+
+    def valid(x):  # a post of radius 5 cm at (1.5, 3.1), on the guide's way to the doorway
+        free = field.clearance(np.asarray(x[:2]))[0] >= 0.3
+        return bool(free and np.hypot(x[0] - 1.5, x[1] - 3.1) > 0.35)
+
+    start, goal = np.array([1.0, 0.6, 0.0]), np.array([3.0, 0.6, 0.0])
+    lo, hi = np.array([-0.5, -0.5, -math.pi]), np.array([4.5, 4.5, math.pi])
+    guide = grid_base_path(field, discs, None, start, goal, lo[:2], hi[:2])
+    assert not all(valid(x) for x in guide)
+    r = plan_stage(valid, lo, hi, start, goal, PlannerConfig(), Budget.start(20000, 10.0), 0, None, lambda: guide)
+    assert r.path is not None and r.proposed
+    assert all(valid(x) for x in r.path)
+    sealed = ClearanceField([np.array([[1.9, -0.5], [2.1, -0.5], [2.1, 4.5], [1.9, 4.5]])])
+    blocked = sealed.blocked_layer(np.array([[2.0, 2.0, 0.1, 2.5, 0.0]]), 0.25)
+    assert grid_base_path(sealed, discs, blocked, start, goal, lo[:2], hi[:2]) is None

@@ -1,15 +1,15 @@
-"""A first try for the base stage: the cheapest 8-connected path over the clearance field's
-grid from the start's cell to the goal's, driven as a differential drive would.
+"""Navigate's guide for the base stage: the cheapest 8-connected path over the clearance
+field's grid from the start's cell to the goal's.
 
 Cells where the base surely collides (the blocked-base layer) are impassable. A cell costs
 more the nearer the scene it is: 1 per metre where the robot is free at any yaw, up to
 ``penalty`` where the corridor the robot sweeps driving along its heading (its half-width
 across the heading) just fits, and ``penalty**2`` nearer than that (the footprints are
 conservative: the base may pass under a table's edge, so such cells are a last resort, not
-walls). The path keeps to open floor. The cell path is pulled straight where a straight line is
-no tighter, then driven: turn in place onto each leg, drive it forwards, turn onto the goal's
-yaw. The result is a proposal: the base stage checks every edge with the real validity
-(prefilter, then Drake) and plans with OMPL when one collides. Around walls the grid finds in
+walls). The path keeps to the middle of open floor. It is simplified (Douglas-Peucker, a few
+centimetres) and given the travel direction as yaw between its ends. The base stage follows it
+with the real validity (prefilter, then Drake), bridging with OMPL where it collides (a tight
+start to back out of, a corridor it misses by a centimetre). Around walls the grid finds in
 milliseconds the way that costs a sampling planner thousands of queries.
 """
 
@@ -45,11 +45,12 @@ def grid_base_path(
     hi: np.ndarray,
     res: float = 0.02,
     penalty: float = 10.0,
-    spacing: float = 0.15,
+    tol: float = 0.05,
 ) -> np.ndarray | None:
-    """(n, 3) base waypoints (x, y, yaw) about ``spacing`` apart from ``start`` to ``goal``
-    ((3,), yaw unwrapped as the stage plans it) through the box [lo, hi] (xy), or None when no
-    passable cells join theirs. ``discs`` (K, 3) cover the robot's footprint in the base frame."""
+    """(n, 3) base waypoints (x, y, yaw) from ``start`` to ``goal`` ((3,), yaw unwrapped as the
+    stage plans it) through the box [lo, hi] (xy), within ``tol`` (m) of the cell path, or None
+    when no passable cells join theirs. ``discs`` (K, 3) cover the robot's footprint in the
+    base frame."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
 
@@ -97,15 +98,28 @@ def grid_base_path(
     chain = np.asarray(chain[::-1])
     xy = origin + np.stack(np.divmod(chain, ny), axis=1) * cell
     xy[0], xy[-1] = start[:2], goal[:2]
-    return _with_headings(start, goal, _resample(xy, spacing))
+    return _with_headings(start, goal, _simplify(xy, tol))
 
 
-def _resample(xy: np.ndarray, spacing: float) -> np.ndarray:
-    """Points along the polyline ``xy`` about ``spacing`` apart, its ends kept."""
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-    n = max(1, int(math.ceil(s[-1] / spacing)))
-    t = np.linspace(0.0, s[-1], n + 1)
-    return np.stack([np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])], axis=1)
+def _simplify(xy: np.ndarray, tol: float) -> np.ndarray:
+    """Douglas-Peucker: the fewest points of the polyline ``xy`` (ends kept) from which no
+    dropped point lies farther than ``tol`` (m)."""
+    keep = np.zeros(len(xy), bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(xy) - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j <= i + 1:
+            continue
+        d = xy[j] - xy[i]
+        n = float(np.hypot(*d))
+        rel = xy[i + 1 : j] - xy[i]
+        dev = np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]) / n if n > 1e-12 else np.linalg.norm(rel, axis=1)
+        k = int(np.argmax(dev))
+        if dev[k] > tol:
+            keep[i + 1 + k] = True
+            stack += [(i, i + 1 + k), (i + 1 + k, j)]
+    return xy[keep]
 
 
 def _with_headings(start: np.ndarray, goal: np.ndarray, xy: np.ndarray) -> np.ndarray:
