@@ -378,30 +378,6 @@ def test_interior_members_have_member_neighbours_in_x_y_and_yaw():
     inner[region.mask] = region.interior()
     assert inner[3:6, 4, :].all() and inner.sum() == 3 * 6
     assert not inner[8, 8].any() and not inner[2].any() and not inner[:, 3].any()
-    n = np.full(mask.shape, -1)
-    n[region.mask] = region.neighbours()
-    assert (n[8, 8, 1:4] == [1, 2, 1]).all()  # the lone column: its yaw neighbours only
-    assert n[2, 3, 0] == 4 and n[4, 4, 0] == 6  # a corner of the block (x-, y- missing); inside it
-
-
-def test_navigate_goals_are_the_members_deepest_in_the_region():
-    """A Navigate's goals are the region's interior members where it has some, else those
-    with the most member neighbours (a base that stops a few centimetres off stays in G_r)."""
-    from types import SimpleNamespace
-
-    from mpahrl.region_goal.region import RegionGoal, RegionGrid
-    from sims.scenes.subtask_context import SubtaskContext
-
-    grid = RegionGrid((0.0, 0.0), half_size=0.25, res=0.05, n_yaw=6)
-    mask = np.zeros((10, 10, 6), dtype=bool)
-    mask[2:4, 3, 0:2] = True  # no interior member: at most 2 member neighbours
-    mask[8, 8, 0] = True  # a lone member
-    region = RegionGoal(grid, mask, np.arange(int(mask.sum()) * 15, dtype=np.float32).reshape(-1, 15), {})
-    sub = SimpleNamespace(type="navigate", target=SimpleNamespace(type="pick"))
-    goals = SubtaskContext.goal_configurations(SimpleNamespace(), sub, region)
-    deep = region.neighbours() == 2
-    assert deep.sum() == 4 and len(goals) == 4
-    np.testing.assert_array_equal(goals, region.q[deep])
 
 
 def test_a_tall_objects_grasps_keep_the_palm_outside_it(scene0):

@@ -202,20 +202,16 @@ class RegionGoal:
         """(M,) bool: members whose neighbouring cells (one step in x, in y and in yaw, yaw
         wrapping round) are members too. A base that ends a few centimetres or degrees off such
         a member is still in G_r; off a member at the edge it may not be."""
-        return self.neighbours() == 6
-
-    def neighbours(self) -> np.ndarray:
-        """(M,) int: how many of each member's six neighbouring cells (one step either way in
-        x, in y and in yaw, yaw wrapping round; none off the grid) are members."""
         m = self.mask
-        n = np.zeros(m.shape, dtype=np.int8)
-        n[1:] += m[:-1]
-        n[:-1] += m[1:]
-        n[:, 1:] += m[:, :-1]
-        n[:, :-1] += m[:, 1:]
-        n += np.roll(m, 1, axis=2)
-        n += np.roll(m, -1, axis=2)
-        return n[m]
+        inner = m.copy()
+        inner[1:] &= m[:-1]
+        inner[:-1] &= m[1:]
+        inner[0] = inner[-1] = False
+        inner[:, 1:] &= m[:, :-1]
+        inner[:, :-1] &= m[:, 1:]
+        inner[:, 0] = inner[:, -1] = False
+        inner &= np.roll(m, 1, axis=2) & np.roll(m, -1, axis=2)
+        return inner[m]
 
     def yaw_fraction(self) -> np.ndarray:
         """(n, n) fraction of feasible yaws per xy cell (for pictures)."""

@@ -253,11 +253,8 @@ class SubtaskContext:
         """(M, nq) goals of the planning problem: the region's members; for Close of a door (and
         the Navigate before it), those from which the base can orbit the hinge while the door
         shuts (see sims.scenes.door_orbit), when there are any; for a Navigate, of those the
-        members deepest inside G_r (the most neighbouring cells members, see
-        RegionGoal.neighbours; all six where there are such): a base that stops a few
-        centimetres off its goal (a sideways offset is not driven out) is then still in G_r. A
-        live region after a failed Place (TidyHouse L8) had no interior member, and a goal with
-        one member neighbour left the base 2.7 cm off, outside G_r, for three retries.
+        members inside G_r (see RegionGoal.interior), when there are any: a base that stops a
+        few centimetres off its goal (a sideways offset is not driven out) is still in G_r.
 
         Open keeps every member: there the base follows the wrist of the grasp instead, and
         orbit goals measured worse (scripted expert, fridge, 10 seeds: 6 against 8 successes)."""
@@ -265,9 +262,9 @@ class SubtaskContext:
         keep = np.ones(len(q), dtype=bool)
         if sub.target.type == "close" and self._is_door(sub.articulation):
             keep = self._orbit_goals(sub, region, q)
-        if sub.type == "navigate" and keep.any():
-            n = region.neighbours()
-            keep = keep & (n == n[keep].max())
+        if sub.type == "navigate":
+            inner = keep & region.interior()
+            keep = inner if inner.any() else keep
         return q if keep.all() else q[keep]
 
     def _orbit_goals(self, sub: ResolvedSubtask, region, q: np.ndarray) -> np.ndarray:
