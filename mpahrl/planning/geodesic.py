@@ -13,13 +13,33 @@ import math
 import numpy as np
 
 
+def grid_graph(cost: np.ndarray, passable: np.ndarray, shape: tuple[int, int], cell: float):
+    """Sparse (CSR) 8-connected graph of a ``shape`` grid of ``cell``-m cells, nodes numbered
+    row-major: an edge joins neighbouring passable cells, weighted by its length times the mean
+    ``cost`` (per metre, flat) of its two cells."""
+    from scipy.sparse import coo_matrix
+
+    nx, ny = shape
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    rows, cols, w = [], [], []
+    for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        a = idx[: nx - di, max(0, -dj) : ny - max(0, dj)].ravel()
+        b = idx[di:, max(0, dj) : ny - max(0, -dj)].ravel()
+        ok = passable[a] & passable[b]
+        a, b = a[ok], b[ok]
+        e = 0.5 * (cost[a] + cost[b]) * cell * math.hypot(di, dj)
+        rows += [a, b]
+        cols += [b, a]
+        w += [e, e]
+    return coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(nx * ny,) * 2).tocsr()
+
+
 class GeodesicField:
     """Distance (m) from every floor cell to the nearest goal cell; ``distance`` looks it up."""
 
     def __init__(
         self, clearance, radius: float, goals_xy: np.ndarray, res: float = 0.05, penalty: float = 10.0
     ) -> None:
-        from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import dijkstra
 
         step = max(1, int(round(res / clearance.res)))
@@ -33,18 +53,7 @@ class GeodesicField:
         )
         cost = np.where(free, 1.0, penalty).ravel()
         idx = np.arange(nx * ny).reshape(nx, ny)
-        rows, cols, w = [], [], []
-        for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
-            a = idx[: nx - di, max(0, -dj) : ny - max(0, dj)]
-            b = idx[di:, max(0, dj) : ny - max(0, -dj)]
-            length = self.res * math.hypot(di, dj)
-            e = 0.5 * (cost[a.ravel()] + cost[b.ravel()]) * length
-            rows += [a.ravel(), b.ravel()]
-            cols += [b.ravel(), a.ravel()]
-            w += [e, e]
-        graph = coo_matrix(
-            (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(nx * ny,) * 2
-        ).tocsr()
+        graph = grid_graph(cost, np.ones(nx * ny, dtype=bool), (nx, ny), self.res)
         ij = self._cells(np.asarray(goals_xy, dtype=np.float64).reshape(-1, 2))
         sources = np.unique(idx[ij[:, 0], ij[:, 1]])
         self.grid = dijkstra(graph, indices=sources, min_only=True).reshape(nx, ny).astype(np.float32)

@@ -51,8 +51,9 @@ def grid_base_path(
     stage plans it) through the box [lo, hi] (xy), within ``tol`` (m) of the cell path, or None
     when no passable cells join theirs. ``discs`` (K, 3) cover the robot's footprint in the
     base frame."""
-    from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
+
+    from mpahrl.planning.geodesic import grid_graph
 
     start, goal = np.asarray(start, dtype=np.float64), np.asarray(goal, dtype=np.float64)
     step = max(1, int(round(res / clearance.res)))
@@ -77,19 +78,8 @@ def grid_base_path(
     passable[[a, b]] = True  # the start and goal are valid states
     tight = np.clip((big - dist.ravel()) / max(big - w, 1e-6), 0.0, 1.0)
     cost = np.where(dist.ravel() >= w, 1.0 + (penalty - 1.0) * tight, penalty**2)
-    idx = np.arange(nx * ny).reshape(nx, ny)
-    rows, cols, wts = [], [], []
-    for di, dj in ((1, 0), (0, 1), (1, 1), (1, -1)):
-        u = idx[: nx - di, max(0, -dj) : ny - max(0, dj)].ravel()
-        v = idx[di:, max(0, dj) : ny - max(0, -dj)].ravel()
-        ok = passable[u] & passable[v]
-        u, v = u[ok], v[ok]
-        e = 0.5 * (cost[u] + cost[v]) * cell * math.hypot(di, dj)
-        rows += [u, v]
-        cols += [v, u]
-        wts += [e, e]
-    graph = coo_matrix((np.concatenate(wts), (np.concatenate(rows), np.concatenate(cols))), shape=(nx * ny,) * 2)
-    d, pred = dijkstra(graph.tocsr(), indices=a, return_predecessors=True)
+    graph = grid_graph(cost, passable, (nx, ny), cell)
+    d, pred = dijkstra(graph, indices=a, return_predecessors=True)
     if not np.isfinite(d[b]):
         return None
     chain = [b]

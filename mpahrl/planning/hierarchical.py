@@ -150,9 +150,11 @@ def plan(
                 two_stages = not (problem.base_only or np.allclose(start[arm_i], goal[arm_i]))
                 # anytime planners spend their whole share: leave some for the arm stage
                 share = (0.6 if two_stages else 0.85) if cfg.planner in ANYTIME else 0.9
-                grid = lambda: grid_base_path(  # noqa: E731
-                    clearance, discs, v1.blocked, start[base_i], goal[base_i], lo, hi
-                )
+                guide = None
+                if cfg.base_grid and problem.base_only:  # Navigate: the clearance grid's path first
+                    guide = lambda: grid_base_path(  # noqa: E731
+                        clearance, discs, v1.blocked, start[base_i], goal[base_i], lo, hi
+                    )
                 s1 = plan_stage(
                     v1,
                     lo,
@@ -163,7 +165,7 @@ def plan(
                     budget.share(share),
                     cfg.seed,
                     budget,
-                    grid if cfg.base_grid and problem.base_only else None,
+                    guide,
                 )
                 stats.base_s += s1.seconds
                 stats.base_direct = s1.direct

@@ -45,7 +45,8 @@ class PlannerStats:
     verify_checks: int = 0
     base_direct: bool = False
     base_grid: bool = False
-    """The base path is the clearance grid's proposal, shortcut (no OMPL search ran)."""
+    """The base path follows the clearance grid's guide (OMPL bridging only where it collides),
+    shortcut; no full OMPL search ran."""
     base_executable: bool = False
     """The base path is turn-in-place / straight-drive edges (executable by the Fetch's base)."""
     arm_direct: bool = False

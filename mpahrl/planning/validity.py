@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from mpahrl.planning.budget import WorkCounter
+
 
 class ConfigValidity:
     """Callable ``valid(x) -> bool`` over the ``active`` joints (SAPIEN indices).
@@ -53,8 +55,9 @@ class ConfigValidity:
             raise ValueError("the 2-D prefilters need base x, y, yaw as the first active joints")
         if clearance is not None and self.discs is None:
             raise ValueError("the clearance prefilter needs the robot's footprint discs")
-        self.counter = counter
-        """A :class:`~mpahrl.planning.budget.WorkCounter` every check is also counted in (or None)."""
+        self.counter = counter if counter is not None else WorkCounter()
+        """The :class:`~mpahrl.planning.budget.WorkCounter` every check is also counted in (a
+        plan's budget shares one across its validities)."""
         self.n_drake = 0
         self.n_prefilter = 0
         self.n_blocked = 0
@@ -67,8 +70,7 @@ class ConfigValidity:
 
     def drake_valid(self, q: np.ndarray) -> bool:
         self.n_drake += 1
-        if self.counter is not None:
-            self.counter.drake += 1
+        self.counter.drake += 1
         self.twin.set_robot_q(q, validate=False)
         return not self.twin.has_collisions()
 
@@ -93,13 +95,11 @@ class ConfigValidity:
         x = np.asarray(x, dtype=np.float64)
         if self.blocked is not None and self.proven_blocked(x):
             self.n_blocked += 1
-            if self.counter is not None:
-                self.counter.prefilter += 1
+            self.counter.prefilter += 1
             return False
         if self.clearance is not None and self.proven_free(x):
             self.n_prefilter += 1
-            if self.counter is not None:
-                self.counter.prefilter += 1
+            self.counter.prefilter += 1
             return True
         return self.drake_valid(self.full(x))
 
