@@ -78,9 +78,13 @@ def test_paths_are_collision_free_and_connect_start_to_goal(planning0, name, ini
             pidx = r.planning_index
             d = np.abs(members[:, pidx[3:]] - r.goal[pidx[3:]]).max(axis=1)
             assert d.min() < 1e-5, "the goal arm configuration is a confirmed G_r configuration"
-        # an independent, finer Drake re-check (0.5 cm / 0.5 deg), held object attached as planned
+        # an independent, finer Drake re-check (0.5 cm / 0.5 deg), held object attached as planned;
+        # the hand touches the grasp target (a handle's whole link) only near the goal's TCP
         ctx.set_state(sub)
-        with ctx.twin.allow_gripper_contact(ctx.problem(sub, spawn, region).allowed_contact):
+        assert r.stats.contact_zone == (sub.type in ("pick", "close")), "Pick / Close: contact only near the grasp"
+        ctx.twin.set_robot_q(r.goal, validate=False)
+        near = ctx.twin.gripper_contact_near(ctx.twin.tcp_pose().translation(), PlannerConfig().contact_radius)
+        with ctx.twin.allow_gripper_contact(ctx.problem(sub, spawn, region).allowed_contact), near:
             if sub.held_object:
                 from mpahrl.planning.hierarchical import attach_upright_at
 

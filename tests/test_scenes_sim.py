@@ -190,6 +190,53 @@ def test_the_fingers_may_close_on_a_grasped_object_the_palm_only_graze_it(env0):
     assert twin.has_collisions()  # the allowance ends with the context
 
 
+def test_the_gripper_may_touch_only_near_its_contact_zone(env0):
+    """``gripper_contact_near``: the allowance holds while the TCP is within the zone's radius
+    of its centre; farther away the fingers touching the allowed body are a collision (a hand
+    sweeping a door panel on its way to the handle), and the allowance returns with the
+    zone's end. A bad radius is a typed error."""
+    from pydrake.math import RigidTransform
+
+    u = env0.unwrapped
+    twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+    twin.set_robot_q(u.agent.robot.get_qpos()[0].numpy().astype(np.float64))
+    X_WG = twin.tcp_pose()
+    twin.set_object_pose("sugar_box", X_WG @ RigidTransform([0.0, 0.0, 0.0]))  # between the fingers
+    p = X_WG.translation()
+    with twin.allow_gripper_contact(["sugar_box"]):
+        with twin.gripper_contact_near(p + [0.0, 0.0, 0.05], 0.06):
+            assert not twin.has_collisions()  # 5 cm from the centre: inside
+        with twin.gripper_contact_near(p + [0.0, 0.0, 0.08], 0.06):
+            assert twin.has_collisions()  # 8 cm: the touch is a collision
+        assert not twin.has_collisions()
+        with pytest.raises(ConfigurationError, match="radius"):
+            twin.gripper_contact_near(p, 0.0)
+    assert twin.has_collisions()
+
+
+def test_a_collision_tolerance_lets_only_a_graze_pass(env0):
+    """``has_collisions(tolerance)``: a box grazing the robot's base a few hundredths of a
+    millimetre deep passes a tolerance of 0.1 mm (what the path verification allows), one
+    2 mm deep does not; without a tolerance both collide."""
+    from pydrake.math import RigidTransform
+
+    u = env0.unwrapped
+    twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+    q = u.agent.robot.get_qpos()[0].numpy().astype(np.float64)
+    twin.set_robot_q(q)
+    c, s = np.cos(q[2]), np.sin(q[2])
+    ahead = np.array([q[0] + 1.0 * c, q[1] + 1.0 * s, 0.15])  # 1 m in front of the base, at its height
+    twin.set_object_pose("sugar_box", RigidTransform(ahead))
+    gap = min(v for (a, b), v in twin.robot_scene_distances(2.0).items() if b == "sugar_box")
+    toward = -np.array([c, s, 0.0])
+    for depth, tolerated in ((2e-5, True), (2e-3, False)):
+        twin.set_object_pose("sugar_box", RigidTransform(ahead + (gap + depth) * toward))
+        deepest = max(d for _, _, b, d in twin.penetrations() if b == "sugar_box")
+        assert 0 < deepest <= 1.5 * depth, (depth, deepest)
+        assert twin.has_collisions()
+        assert twin.has_collisions(1e-4) != tolerated, depth
+
+
 def test_a_placed_apple_stops_rolling(env0):
     """PhysX has no rolling resistance: a sphere set down with a few mm/s rolled on until it
     left its goal. With SPHERE_ROLLING_DAMPING the embedded apple, rolling at 3 cm/s along the

@@ -39,6 +39,12 @@ class PlannerConfig:
     """Largest base translation (m) and torso step (m) between verified states."""
     verify_step_angle: float = math.radians(1.0)
     """Largest step of any revolute joint (base yaw included) between verified states."""
+    verify_tolerance: float = 1e-4
+    """m: the verification accepts a path whose states penetrate the scene at most this deep. A
+    path checked at the planning resolution may graze a surface between its samples (measured:
+    an estop 2e-7 m into an open fridge door, an edge sliding along it), which the re-plan at the
+    verification resolution grazes again elsewhere; a tenth of a millimetre is far below
+    PhysX's contact offset. 0: any contact fails the path."""
     max_step: float = 0.0
     """Extension length of the tree planners (planning metric); 0 keeps OMPL's default (a fifth
     of the space's extent, which extends blindly across narrow passages)."""
@@ -59,6 +65,12 @@ class PlannerConfig:
     (planning.grid_path), OMPL bridging where it collides, before a full OMPL search; off: the
     straight edge, then OMPL. Manipulation subtasks' short base moves always use OMPL: a guide
     that drives along its heading turns the robot, holding an object by a table, for 5 cm."""
+    contact_radius: float = 0.1
+    """m: where the problem lets the gripper touch scene bodies (a handle's link, the object to
+    pick), that contact counts only while the TCP is within this distance of the selected
+    goal's TCP; elsewhere on the path it is a collision (a door handle's link is the whole
+    panel, which the hand must not sweep on its way to the handle). 0: anywhere (the old rule;
+    also used where the start or the goal base's start arm already touches them)."""
     base_margin: float = 2.0
     """Base-stage bounds: the box around start and goal grown by this much (m), and by
     doubling margins while it holds no way round the walls (see ClearanceField.box_connecting)."""
@@ -67,8 +79,10 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
             raise PlannerConfigError(f"planner {self.planner!r} is unknown; choose one of {', '.join(PLANNERS)}")
-        if not (math.isfinite(self.goal_clearance) and self.goal_clearance >= 0):
-            raise PlannerConfigError(f"planner config goal_clearance must be >= 0, got {self.goal_clearance!r}")
+        for name in ("goal_clearance", "contact_radius", "verify_tolerance"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise PlannerConfigError(f"planner config {name} must be a number >= 0, got {v!r}")
         for name in ("check_budget", "time_budget", "resolution", "verify_step", "verify_step_angle", "cost_ratio"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

@@ -13,6 +13,11 @@
    default); a stage whose verification fails is re-planned once at the verification
    resolution, and a path that still fails is never returned.
 
+Where the hand may touch a scene body (the object to pick, a handle's link: a door's handle
+link is the whole panel) that holds only within ``PlannerConfig.contact_radius`` of the goal's
+TCP: the stages and the verification treat it as an obstacle elsewhere, so zeta closes on the
+handle without sweeping the fingers across the door on the way.
+
 Yaw is planned unwrapped (the goal yaw is moved to within pi of the start), so the base turns
 the short way. The search (target selection, both stages, shortcutting) runs inside one budget
 of Drake queries (``PlannerConfig.check_budget``), so a seeded plan is the same on any machine
@@ -23,6 +28,7 @@ under any load; the fine verification runs to its end. A wall-clock limit
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -106,7 +112,7 @@ def plan(
     if held is not None and problem.X_GO is not None:
         twin.attach(held, problem.X_GO)
     try:
-        with twin.allow_gripper_contact(problem.allowed_contact):
+        with twin.allow_gripper_contact(problem.allowed_contact), contextlib.ExitStack() as near_goal:
             if clearance is None:
                 from mpahrl.planning.clearance import ClearanceField
 
@@ -133,6 +139,10 @@ def plan(
                     "is collision-free with the start arm and at the goal (empty or blocked region goal)",
                 )
             stats.straight_length = float(planning_distance(start[pidx], goal[pidx]))
+            zone = _contact_zone(twin, problem, cfg, start, goal, base_i, drake)
+            if zone is not None:  # the stages and the verification: the gripper touches only near the goal
+                near_goal.enter_context(zone)
+                stats.contact_zone = True
 
             twin.set_robot_q(start, validate=False)
             discs = robot_discs(twin)
@@ -206,7 +216,9 @@ def plan(
                 wp = _concatenate(start, goal, base_i, arm_i, s1.path, s2p)
                 # --- verification -------------------------------------------------------------------
                 t0 = time.perf_counter()
-                vr = verify_path(twin, wp, cfg.verify_step, cfg.verify_step_angle, budget.deadline)
+                vr = verify_path(
+                    twin, wp, cfg.verify_step, cfg.verify_step_angle, budget.deadline, cfg.verify_tolerance
+                )
                 stats.verify_s += time.perf_counter() - t0
                 stats.verify_checks += vr.checks
                 if vr.ok:
@@ -225,6 +237,21 @@ def plan(
     finally:
         if held is not None:
             twin.detach()
+
+
+def _contact_zone(twin, problem: PlanningProblem, cfg: PlannerConfig, start, goal, base_i, drake):
+    """The twin's contact zone (``gripper_contact_near``) around the goal's TCP, or None where
+    the problem allows no contact (but with the held object), the radius is 0, or the start or
+    the stage-2 start (goal base, start arm) touches an allowed body outside it (the old rule
+    then holds everywhere)."""
+    if cfg.contact_radius <= 0 or not set(problem.allowed_contact) - {problem.held_object}:
+        return None  # nothing to touch but what the hand holds
+    twin.set_robot_q(goal, validate=False)
+    zone = twin.gripper_contact_near(twin.tcp_pose().translation(), cfg.contact_radius)
+    mid = start.copy()
+    mid[base_i] = goal[base_i]
+    with zone:
+        return zone if drake(start) and drake(mid) else None
 
 
 def _select_goal(

@@ -50,6 +50,8 @@ class PlannerStats:
     base_executable: bool = False
     """The base path is turn-in-place / straight-drive edges (executable by the Fetch's base)."""
     arm_direct: bool = False
+    contact_zone: bool = False
+    """The gripper's allowed contact held only near the goal's TCP (``PlannerConfig.contact_radius``)."""
     raw_length: float = 0.0
     straight_length: float = 0.0
     repairs: int = 0

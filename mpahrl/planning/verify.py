@@ -33,9 +33,15 @@ def segment_steps(spec, a: np.ndarray, b: np.ndarray, step: float, step_angle: f
 
 
 def verify_path(
-    twin, waypoints: np.ndarray, step: float, step_angle: float, deadline: float | None = None
+    twin,
+    waypoints: np.ndarray,
+    step: float,
+    step_angle: float,
+    deadline: float | None = None,
+    tolerance: float = 0.0,
 ) -> VerifyResult:
-    """Check every state of the densified path; stop at the first invalid one."""
+    """Check every state of the densified path; stop at the first invalid one (a penetration
+    at most ``tolerance`` m deep does not count: see ``PlannerConfig.verify_tolerance``)."""
     import time
 
     spec = twin.spec
@@ -51,7 +57,7 @@ def verify_path(
         for q in states:
             checks += 1
             twin.set_robot_q(q, validate=False)
-            if twin.has_collisions():
+            if twin.has_collisions(tolerance):
                 return VerifyResult(False, checks, max(i - 1, 0), q)
         if deadline is not None and time.perf_counter() > deadline:
             return VerifyResult(False, checks, None, None)

@@ -253,6 +253,8 @@ class DrakeSceneTwin:
                 self._owner[g] = ("robot", name)
         self._attached: tuple[str, object] | None = None
         self._palm_pairs: list = []  # (palm geometry, allowed body geometry): see allow_gripper_contact
+        self._grip_pairs: list = []  # (palm or finger geometry, allowed body geometry)
+        self._contact_zone: tuple[np.ndarray, float] | None = None  # see gripper_contact_near
         for tb in self.entities.values():
             if tb.kind == "dynamic":
                 plant.SetFreeBodyPose(self.plant_context, tb.body, tb.initial_pose)  # type: ignore[attr-defined]
@@ -385,6 +387,13 @@ class DrakeSceneTwin:
         optimizers that see only the collision filters, e.g. a minimum-distance constraint)."""
         return _GripperContact(self, tuple(bodies), palm)
 
+    def gripper_contact_near(self, center, radius: float) -> "_ContactZone":
+        """Context manager: the contact ``allow_gripper_contact`` allows holds only while the
+        TCP is within ``radius`` (m) of ``center`` (the grasp); elsewhere the hand touching an
+        allowed body (a held object excepted) is a collision. A path may then close on a handle
+        but not sweep the hand across the door panel that carries it."""
+        return _ContactZone(self, np.asarray(center, dtype=np.float64).reshape(3), float(radius))
+
     def upright_box_slices(self, z: float) -> np.ndarray:
         """(K, 5) rows (cx, cy, hx, hy, yaw) of every scene box that is upright (vertical z
         axis) and spans height ``z``: the exact obstacle footprint at that height. Other
@@ -449,13 +458,26 @@ class DrakeSceneTwin:
         held = self._attached[0] if self._attached is not None else None
         return [g for n, tb in self.entities.items() if n != held for g in tb.geometries]
 
-    def has_collisions(self) -> bool:
+    def has_collisions(self, tolerance: float = 0.0) -> bool:
         """Robot (and held object) in collision with the scene or itself, the palm counted as
-        colliding with a body it may graze when it lies deeper in it than ``PALM_CONTACT_DEPTH``."""
+        colliding with a body it may graze when it lies deeper in it than ``PALM_CONTACT_DEPTH``.
+        ``tolerance`` (m): penetrations at most this deep do not count (a verification's slack
+        for surfaces grazed between a planner's samples; 0: any contact counts)."""
         qo = self._query()
         if qo.HasCollisions():
-            return True
+            if tolerance <= 0:
+                return True
+            if any(pp.depth > tolerance for pp in qo.ComputePointPairPenetration()):
+                return True
         held = set(self.entities[self._attached[0]].geometries) if self._attached is not None else ()
+        if self._contact_zone is not None and self._grip_pairs:
+            center, radius = self._contact_zone
+            if np.linalg.norm(self.tcp_pose().translation() - center) > radius:  # no allowance out here
+                return any(
+                    qo.ComputeSignedDistancePairClosestPoints(a, b).distance < -tolerance
+                    for a, b in self._grip_pairs
+                    if b not in held
+                )
         return any(
             qo.ComputeSignedDistancePairClosestPoints(a, b).distance < -PALM_CONTACT_DEPTH
             for a, b in self._palm_pairs
@@ -520,14 +542,29 @@ class _GripperContact:
             self.id = mgr.ApplyTransient(
                 CollisionFilterDeclaration().ExcludeBetween(GeometrySet(grip), GeometrySet(geoms))
             )
-        self.outer = t._palm_pairs
-        t._palm_pairs = self.outer + [(a, b) for a in palm for b in geoms]
+        self.outer = (t._palm_pairs, t._grip_pairs)
+        t._palm_pairs = self.outer[0] + [(a, b) for a in palm for b in geoms]
+        t._grip_pairs = self.outer[1] + [(a, b) for a in grip for b in geoms]
         return t
 
     def __exit__(self, *exc) -> None:
-        self.twin._palm_pairs = self.outer
+        self.twin._palm_pairs, self.twin._grip_pairs = self.outer
         if self.id is not None:
             self.twin.scene_graph.collision_filter_manager(self.twin.sg_context).RemoveDeclaration(self.id)
+
+
+class _ContactZone:
+    def __init__(self, twin: DrakeSceneTwin, center: np.ndarray, radius: float) -> None:
+        if not (np.isfinite(center).all() and radius > 0):
+            raise ConfigurationError(f"a gripper contact zone needs a finite centre and radius > 0, got {radius}")
+        self.twin, self.zone, self.outer = twin, (center, radius), None
+
+    def __enter__(self):
+        self.outer, self.twin._contact_zone = self.twin._contact_zone, self.zone
+        return self.twin
+
+    def __exit__(self, *exc) -> None:
+        self.twin._contact_zone = self.outer
 
 
 def _shape_dims(shape) -> str:
