@@ -25,7 +25,7 @@ by default) and a ``--budget`` s safety net each.
 
 Last line: one JSON object; the top-level figures are those of the default planner.
 
-    .venv/bin/python bench/planning.py [--json] [--layouts 0 1] [--per 3] [--planners rrtconnect rrtstar]
+    .venv/bin/python bench/planning.py [--json] [--layouts 0 .. 9] [--per 2] [--planners rrtconnect rrtstar]
         [--live set_table:0 tidy_house:1]
 """
 
@@ -142,8 +142,8 @@ def live_problems(task: str, layout: int, planners: list[str], per_planner: dict
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
-    ap.add_argument("--layouts", type=int, nargs="+", default=[0, 1])
-    ap.add_argument("--per", type=int, default=3, help="spawns per (subtask, init mode)")
+    ap.add_argument("--layouts", type=int, nargs="+", default=list(range(10)), help="embedded layouts (all 10)")
+    ap.add_argument("--per", type=int, default=2, help="spawns per (subtask, init mode): 400 problems over 10 layouts")
     ap.add_argument("--planners", nargs="+", default=["rrtconnect", "rrtstar", "bitstar", "aorrtc"])
     ap.add_argument("--checks", type=int, default=None, help="Drake queries per plan (PlannerConfig.check_budget)")
     ap.add_argument("--budget", type=float, default=None, help="safety net, s per plan (PlannerConfig.time_budget)")
