@@ -5,6 +5,7 @@ paths that are resumable and hash-checked."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -597,6 +598,75 @@ def test_a_navigate_goes_to_the_member_whose_own_arm_is_nearest_rest(planning0):
     score = d + PlannerConfig().score_weight * dq**2
     assert int(np.sum(score < score[chosen] - 1e-9)) == 0  # the best-scoring member is free here
     assert dq[chosen] < dq[nearest] and d[chosen] > d[nearest]  # further for the base, less arm travel
+
+
+def test_a_navigate_to_a_handle_prefers_a_member_the_arm_reaches_straight(planning0):
+    """Of the best-scoring members of an Open handle's G_r, the Navigate takes the first whose arm
+    the manipulation can move there from rest in a straight joint-space line (clear of the
+    scene until the hand is at the handle): the score treats every arm move as straight. Here
+    the best member's straight line is made to collide (a validity that refuses its middle):
+    the second is taken; with ``arm_way_candidates=0`` the best; with neither clear, the best."""
+    from mpahrl.planning.budget import Budget
+    from mpahrl.planning.hierarchical import _select_goal
+    from mpahrl.planning.validity import ConfigValidity
+    from mpahrl.robot.fetch_spec import ARM_JOINTS, TORSO_JOINT
+
+    env, ctx, subs, regions = planning0
+    sub, region = subs["navigate:3"], regions["navigate:3"]
+    spec = ctx.twin.spec
+    arm = spec.indices((TORSO_JOINT,) + ARM_JOINTS)
+    spawn = _spawns(ctx, sub, region, "standard", n=1)[0]
+    problem = dataclasses.replace(ctx.problem(sub, spawn, region), prefer_arm_way=True)  # as before an Open
+    ctx.set_state(sub)
+    cfg = PlannerConfig()
+    real = ConfigValidity(ctx.twin, problem.start_q, np.arange(spec.nq))
+    best, _ = _select_goal(
+        ctx.twin,
+        problem,
+        dataclasses.replace(cfg, arm_way_candidates=0),
+        problem.start_q,
+        problem.goal_q,
+        real,
+        Budget.start(1e9, 60.0),
+    )
+    from mpahrl.geometry import wrap_angle
+
+    off = np.abs(problem.goal_q[:, :2] - best[:2]).sum(axis=1) + np.abs(wrap_angle(problem.goal_q[:, 2] - best[2]))
+    k_best = int(np.argmin(off))
+    assert off[k_best] < 1e-9
+    member = problem.goal_q[k_best]
+    rest = problem.start_q[arm]
+
+    def blocking(members):
+        def valid(q):  # a wall across the middle of each blocked member's straight arm line
+            for m in members:
+                v = m[arm] - rest
+                t = float((q[arm] - rest) @ v / (v @ v))
+                if 0.3 < t < 0.7 and np.allclose(q[arm], rest + t * v, atol=1e-6):
+                    return False
+            return real(q)
+
+        return valid
+
+    def chosen(valid, **kw):
+        g, _ = _select_goal(
+            ctx.twin,
+            problem,
+            dataclasses.replace(cfg, **kw),
+            problem.start_q,
+            problem.goal_q,
+            valid,
+            Budget.start(1e9, 60.0),
+        )
+        return g
+
+    assert chosen(real) is not None and np.allclose(chosen(real), best)  # its way is clear: kept
+    other = chosen(blocking([member]))
+    assert not np.allclose(other[:3], best[:3])  # another member, its arm line clear
+    np.testing.assert_allclose(chosen(blocking([member]), arm_way_candidates=0), best)
+    np.testing.assert_allclose(chosen(blocking(list(problem.goal_q)), arm_way_candidates=3), best)
+    with pytest.raises(PlannerConfigError, match="arm_way_candidates"):
+        PlannerConfig(arm_way_candidates=-1)
 
 
 def _room_with_a_doorway():

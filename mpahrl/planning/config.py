@@ -60,6 +60,13 @@ class PlannerConfig:
     collision-free one (0: off, the default). Region members are collision-free but often within
     millimetres of a fridge's wall (median 1.4 mm for the apple's Pick); with 0.02 the scripted
     expert's success over 8 subtask cases was unchanged within noise, so it is an option."""
+    arm_way_candidates: int = 8
+    """Navigate to an Open's handle (``PlanningProblem.prefer_arm_way``): of the best-scoring
+    collision-free members, this many are tried for one the arm reaches from its start in a
+    straight joint-space line (clear until the TCP is within ``contact_radius`` of the grasp),
+    taken first; none: the best-scoring. The score counts the arm's joint travel as if
+    straight, and a member whose arm must go round the door (over it or under it) cost a
+    layout-9 fridge Open its 200 steps. 0: off."""
     base_grid: bool = True
     """Navigate (base-only problems): follow the cheapest grid path over the clearance field
     (planning.grid_path), OMPL bridging where it collides, before a full OMPL search; off: the
@@ -89,6 +96,14 @@ class PlannerConfig:
                 raise PlannerConfigError(f"planner config {name} must be a positive number, got {v!r}")
         if isinstance(self.check_budget, bool) or not isinstance(self.check_budget, int):
             raise PlannerConfigError(f"planner config check_budget must be a whole number, got {self.check_budget!r}")
+        if (
+            isinstance(self.arm_way_candidates, bool)
+            or not isinstance(self.arm_way_candidates, int)
+            or self.arm_way_candidates < 0
+        ):
+            raise PlannerConfigError(
+                f"planner config arm_way_candidates must be a whole number >= 0, got {self.arm_way_candidates!r}"
+            )
         if self.cost_ratio < 1.0:
             raise PlannerConfigError(f"planner config cost_ratio must be >= 1, got {self.cost_ratio}")
 

@@ -59,6 +59,9 @@ class PlanningProblem:
     score_goal_arm: bool = False
     """Base only: score the goals by their own torso and arm (see _select_goal), not by the
     start arm they all keep."""
+    prefer_arm_way: bool = False
+    """Base only (a Navigate to an Open's handle): prefer goals whose own arm is reached from the
+    start arm in a straight joint-space line (``PlannerConfig.arm_way_candidates``)."""
     allowed_contact: tuple[str, ...] = ()
     """Scene bodies the gripper and fingers may touch (the grasped object, the handle link)."""
     held_object: str | None = None
@@ -284,7 +287,7 @@ def _select_goal(
     # a member's own arm: the largest joint travel, which sets how long the arm takes to get there
     dq = np.abs(dev).max(axis=1) if problem.score_goal_arm else np.linalg.norm(dev, axis=1)
     start_ok = 0 if per_grasp else None
-    fallback = None
+    fallback, tried = None, 0
     for k in np.argsort(d + cfg.score_weight * dq**2, kind="stable")[: cfg.goal_candidates]:
         mid = cand[k].copy()
         mid[arm_i] = start[arm_i]
@@ -294,8 +297,17 @@ def _select_goal(
                 continue
             start_ok += 1
         if drake(cand[k]) and drake(mid):
+            if problem.prefer_arm_way and tried < cfg.arm_way_candidates:
+                # a handle's member: prefer one the arm reaches from the start arm in a straight
+                # joint-space line (one whose way round the fridge's door the score does not see)
+                tried += 1
+                if fallback is None:
+                    fallback = cand[k]
+                if _arm_way_clear(twin, drake, cand[k], goals[k], arm_i, cfg.contact_radius):
+                    return cand[k], start_ok
+                continue
             if cfg.goal_clearance <= 0 or arm_clearance(twin, cand[k], cfg.goal_clearance) >= cfg.goal_clearance:
-                return cand[k], start_ok
+                return (fallback if problem.prefer_arm_way and fallback is not None else cand[k]), start_ok
             if fallback is None:  # collision-free but tight: taken when no roomier goal is found
                 fallback = cand[k]
         if budget.exhausted():
@@ -303,6 +315,30 @@ def _select_goal(
     if fallback is not None and per_grasp:
         attach_upright_at(twin, problem.held_object, fallback, problem.held_families)
     return fallback, start_ok
+
+
+ARM_WAY_STEP = 0.05
+"""rad: the largest joint step between the states _arm_way_clear checks."""
+
+
+def _arm_way_clear(twin, drake, q_base: np.ndarray, q_member: np.ndarray, arm_i, radius: float) -> bool:
+    """Whether the straight joint-space line from ``q_base``'s torso and arm to the member's
+    (at ``q_base``'s base) is collision-free until the TCP comes within ``radius`` of the
+    member's TCP (where the hand closes on the handle, as the planner's contact zone allows)."""
+    q = q_base.copy()
+    q[arm_i] = q_member[arm_i]
+    twin.set_robot_q(q, validate=False)
+    tcp_goal = twin.tcp_pose().translation()
+    a, b = q_base[arm_i], q_member[arm_i]
+    n = max(1, math.ceil(float(np.max(np.abs(b - a))) / ARM_WAY_STEP))
+    for t in np.arange(1, n + 1) / n:
+        q[arm_i] = a + t * (b - a)
+        twin.set_robot_q(q, validate=False)
+        if np.linalg.norm(twin.tcp_pose().translation() - tcp_goal) <= radius:
+            return True
+        if not drake(q):
+            return False
+    return True
 
 
 CLEARANCE_EXEMPT_LINKS = ("gripper_link", "l_gripper_finger_link", "r_gripper_finger_link")

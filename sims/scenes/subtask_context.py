@@ -360,6 +360,9 @@ class SubtaskContext:
             goals,
             base_only=sub.type == "navigate",
             score_goal_arm=self._scores_goal_arm(sub),
+            # a straight arm way to an Open's handle; before a Close it measured worse (the
+            # drawer Close of SetTable layout 9 timed out twice in 2 of 2 seeds)
+            prefer_arm_way=sub.type == "navigate" and sub.target.type == "open",
             allowed_contact=allowed,
             held_object=sub.held_object,
             X_GO=X_GO,
