@@ -27,6 +27,10 @@ Last line: one JSON object; the top-level figures are those of the default plann
 
     .venv/bin/python bench/planning.py [--json] [--layouts 0 .. 9] [--per 2] [--planners rrtconnect rrtstar]
         [--live set_table:0 tidy_house:1]
+
+A planner may carry PlannerConfig overrides, ``NAME:key=value,key=value`` (e.g.
+``rrtconnect:restart_work=0``), to compare settings side by side on the same problems; its
+figures are reported under that spec.
 """
 
 from __future__ import annotations
@@ -66,6 +70,24 @@ def problems_for_layout(layout: int, per: int, seed: int):
             for p in spawns:
                 out.append((f"L{layout}/{name}/{mode}", init, sub, ctx.problem(sub, p, region), region))
     return env, ctx, out
+
+
+def planner_spec(spec: str) -> dict:
+    """PlannerConfig fields of a ``--planners`` entry ``NAME[:key=value,...]`` (values as YAML
+    scalars); a malformed entry or an unknown field is a PlannerConfigError naming it."""
+    import yaml
+
+    from mpahrl.planning.config import PlannerConfig, PlannerConfigError
+
+    name, _, rest = spec.partition(":")
+    fields = {"planner": name}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise PlannerConfigError(f"--planners {spec!r}: expected key=value after the planner, got {item!r}")
+        fields[key.strip()] = yaml.safe_load(value)
+    PlannerConfig.from_dict(fields, f"--planners {spec!r}")  # validates names and values
+    return fields
 
 
 def plan_row(r, dt: float, label: str, init: str, feasible: bool) -> dict:
@@ -118,7 +140,7 @@ def live_problems(task: str, layout: int, planners: list[str], per_planner: dict
         first = None
         count += 1
         for name in [cfg.planner] + [p for p in planners if p != cfg.planner]:
-            c = replace(cfg, planner=name, seed=seed + cfg.seed, **over)
+            c = replace(cfg, seed=seed + cfg.seed, **{**planner_spec(name), **over})
             t = time.perf_counter()
             res = own(self, sub, base_pose, region, c, q_start, X_GO)
             if name in per_planner:
@@ -169,6 +191,7 @@ def main() -> None:
         k: v for k, v in (("check_budget", args.checks), ("time_budget", args.budget)) if v is not None
     }  # applied to every plan (a live retry's own, larger budgets included)
     per_planner: dict[str, list[dict]] = {p: [] for p in args.planners}
+    specs = {p: planner_spec(p) for p in args.planners}
     n_problems = 0
     for layout in args.layouts:
         t0 = time.perf_counter()
@@ -179,7 +202,7 @@ def main() -> None:
             clearance = ctx.clearance(sub)
             for name in args.planners:
                 ctx.set_state(sub)
-                cfg = PlannerConfig(planner=name, seed=args.seed, **over)
+                cfg = PlannerConfig(**{"seed": args.seed, **specs[name], **over})
                 t = time.perf_counter()
                 r = plan(ctx.twin, prob, cfg, clearance)
                 per_planner[name].append(plan_row(r, time.perf_counter() - t, label, init, not region.empty))

@@ -505,6 +505,66 @@ def test_turn_drive_turn_is_differential_and_avoids_a_blocked_turn():
     assert not ok
 
 
+def test_a_turn_drive_turn_corner_that_collides_is_never_taken():
+    """The rewrite's corners (the drive's end at the drive's heading) are states the search
+    never checked: the edge check takes its end state too (measured: layout 1's apple Place
+    ended its drive 0.3 mm inside a chair, and its verification failed twice)."""
+    from mpahrl.planning.base_motion import turn_drive_turn
+    from mpahrl.planning.ompl_stage import edge_valid
+
+    def valid(x):  # only the forward drive's corner (1, 0, yaw 0) collides
+        return not (np.hypot(x[0] - 1.0, x[1]) < 0.02 and abs(math.remainder(x[2], 2 * math.pi)) < 0.05)
+
+    holonomic = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, math.pi / 2]])
+    assert valid(holonomic[0]) and valid(holonomic[1])
+    dd, ok = turn_drive_turn(holonomic, edge_ok=lambda a, b: edge_valid(valid, a, b, 0.1, end=True))
+    assert ok and all(valid(q) for q in dd)
+    np.testing.assert_allclose(dd[-1][:2], holonomic[-1][:2])
+    assert abs(math.remainder(dd[-1][2] - holonomic[-1][2], 2 * math.pi)) < 1e-9
+    blind, _ = turn_drive_turn(holonomic, edge_ok=lambda a, b: edge_valid(valid, a, b, 0.1))
+    assert not all(valid(q) for q in blind)  # interior states alone miss the corner
+
+
+def test_the_edge_that_fails_verification_is_repaired_alone():
+    """An edge that grazes an obstacle between its planning-resolution checks is re-planned
+    alone at the verification resolution (the rest of the path kept), and the concatenated
+    path's failing segment is mapped to its stage's edge."""
+    from mpahrl.planning.budget import Budget
+    from mpahrl.planning.hierarchical import _concatenate, _repair_segment, _segment_stage
+    from mpahrl.planning.ompl_stage import edge_states
+
+    def valid(x):  # a 5 mm slab at x in [0.505, 0.51], |y| < 0.2: the 3 cm checks of (0,0)->(1,0) miss it
+        return not (0.505 <= x[0] <= 0.51 and abs(x[1]) < 0.2)
+
+    path = np.array([[-0.5, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 0.5]])
+    assert all(valid(x) for x in edge_states(path[1], path[2], 0.03))
+    assert not all(valid(x) for x in edge_states(path[1], path[2], 0.001))
+    lo, hi = np.array([-1.0, -1.0]), np.array([2.0, 1.0])
+    cfg = PlannerConfig(resolution=0.001)
+    fixed = _repair_segment(path, 1, valid, lo, hi, cfg, Budget.start(50000, 30.0), 0)
+    assert fixed is not None
+    np.testing.assert_array_equal(fixed[:2], path[:2])
+    np.testing.assert_array_equal(fixed[-2:], path[-2:])
+    assert all(valid(x) for a, b in zip(fixed[:-1], fixed[1:]) for x in edge_states(a, b, 0.001))
+    inside = path.copy()
+    inside[2] = [0.507, 0.0]  # an end of the edge is itself invalid: no local repair
+    assert _repair_segment(inside, 1, valid, lo, hi, cfg, Budget.start(50000, 30.0), 0) is None
+
+    base, arm = (
+        np.array([[0.0, 0, 0], [1, 0, 0], [1, 0, 1], [2, 0, 1]]),
+        np.array([np.zeros(8), np.ones(8), 2 * np.ones(8)]),
+    )
+    base_i, arm_i = np.arange(3), np.arange(3, 11)
+    start, goal = np.zeros(15), np.zeros(15)
+    goal[base_i], goal[arm_i] = base[-1], arm[-1]
+    wp = _concatenate(start, goal, base_i, arm_i, base, arm)
+    for i in range(len(wp) - 1):
+        name, j = _segment_stage(i, len(base))
+        stage, cols = (base, base_i) if name == "base" else (arm, arm_i)
+        np.testing.assert_array_equal(wp[i][cols], stage[j])
+        np.testing.assert_array_equal(wp[i + 1][cols], stage[j + 1])
+
+
 def test_a_long_way_turn_is_split_so_every_reader_turns_the_checked_way():
     """turn_drive_turn turns the long way round where the short way is blocked, and the planner
     checked that edge moving linearly in yaw; verification and zeta(t) interpolate along the
@@ -618,7 +678,7 @@ def test_a_navigate_to_a_handle_prefers_a_member_the_arm_reaches_straight(planni
     spawn = _spawns(ctx, sub, region, "standard", n=1)[0]
     problem = dataclasses.replace(ctx.problem(sub, spawn, region), prefer_arm_way=True)  # as before an Open
     ctx.set_state(sub)
-    cfg = PlannerConfig()
+    cfg = PlannerConfig(arm_way_candidates=8)  # the option (off by default)
     real = ConfigValidity(ctx.twin, problem.start_q, np.arange(spec.nq))
     best, _ = _select_goal(
         ctx.twin,
@@ -679,6 +739,65 @@ def _room_with_a_doorway():
     walls = [box(1.9, -0.5, 2.1, 3.0), box(1.9, 3.9, 2.1, 4.5), box(-0.5, -0.5, 4.5, -0.3), box(-0.5, 4.3, 4.5, 4.5)]
     walls += [box(-0.5, -0.5, -0.3, 4.5), box(4.3, -0.5, 4.5, 4.5)]
     return ClearanceField(walls)
+
+
+def test_a_first_solution_search_restarts_with_doubling_attempts_inside_its_budget(monkeypatch):
+    """RRT-Connect's run time on a narrow passage is heavy-tailed (one fridge Close's arm
+    stage: 1.7 k to over 10 k queries over six seeds): a search restarts with a fresh tree and
+    another seed after ``restart_work`` queries without a solution, each attempt twice as long,
+    the last taking what is left, and never spends more than its budget; so does an anytime
+    planner until its first solution."""
+    from mpahrl.planning import ompl_stage
+    from mpahrl.planning.budget import Budget
+
+    attempts = []
+    real = ompl_stage._ompl_attempt
+
+    def counted(valid, lo, hi, start, goal, cfg, budget, seed, first_by):
+        attempts.append((seed, (budget.limit if first_by is None else first_by) - budget.counter.work))
+        return real(valid, lo, hi, start, goal, cfg, budget, seed, first_by)
+
+    monkeypatch.setattr(ompl_stage, "_ompl_attempt", counted)
+
+    def checker(budget, gap):
+        def valid(x):  # a wall at |x| < 0.05 with a slot of width ``gap`` at y = 0.5
+            budget.counter.drake += 1
+            return not (abs(x[0]) < 0.05 and not (0.5 < x[1] < 0.5 + gap))
+
+        return valid
+
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    start, goal = np.array([-0.6, -0.6]), np.array([0.6, 0.6])
+    cfg = PlannerConfig(restart_work=30.0, shortcut_rounds=0)
+    budget = Budget.start(20000, 60.0)
+    r = ompl_stage.plan_stage(checker(budget, 0.02), lo, hi, start, goal, cfg, budget, 3)
+    assert r.path is not None, r.reason
+    assert len(attempts) >= 2  # 30 queries cannot find a 2 cm slot
+    assert len({seed for seed, _ in attempts}) == len(attempts)
+    grants = [w for _, w in attempts[:-1]]
+    assert grants[0] == pytest.approx(30.0) and all(b == pytest.approx(2 * a) for a, b in zip(grants, grants[1:]))
+    crosses = [a for a, b in zip(r.path[:-1], r.path[1:]) if a[0] * b[0] < 0]
+    assert crosses and budget.counter.work <= budget.limit
+
+    attempts.clear()  # no way through: every attempt fails, the last spends what is left, no more
+    sealed = Budget.start(3000, 60.0)
+    r = ompl_stage.plan_stage(checker(sealed, 0.0), lo, hi, start, goal, cfg, sealed, 3)
+    assert r.path is None and r.reason == "checks"
+    assert len(attempts) >= 4 and attempts[-1][1] < 2 * attempts[-2][1]
+    assert sealed.limit <= sealed.counter.work <= sealed.limit + 5
+
+    attempts.clear()  # an anytime planner restarts too until it has a solution, then keeps its tree
+    star = Budget.start(20000, 60.0)
+    r = ompl_stage.plan_stage(
+        checker(star, 0.02), lo, hi, start, goal, dataclasses.replace(cfg, planner="rrtstar"), star, 3
+    )
+    assert r.path is not None and len(attempts) >= 2
+    assert all(abs(x[0]) >= 0.05 or 0.5 < x[1] < 0.52 for x in r.path)
+
+    attempts.clear()  # restart_work 0: one attempt with the whole budget
+    one = Budget.start(3000, 60.0)
+    ompl_stage.plan_stage(checker(one, 0.0), lo, hi, start, goal, dataclasses.replace(cfg, restart_work=0.0), one, 3)
+    assert len(attempts) == 1
 
 
 def test_the_grid_guide_goes_through_the_doorway_and_saves_the_search():

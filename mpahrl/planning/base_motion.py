@@ -35,7 +35,8 @@ def turn_drive_turn(
     along the current heading, True when every new edge passes ``edge_ok``); same start and goal.
 
     For each edge the candidates are: drive forwards or backwards, reaching that heading by
-    turning either way, smallest turn first. With ``edge_ok`` (a collision check of one edge),
+    turning either way, smallest turn first. With ``edge_ok`` (a collision check of one edge
+    and its end state: the corners are new states, which the search never checked),
     the first candidate whose turn and drive both pass is taken: near furniture the smallest
     turn can sweep the arm into it where the other way round, or driving the other way, does
     not. Without it (or when no candidate passes) the smallest turn is taken."""

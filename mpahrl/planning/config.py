@@ -45,13 +45,34 @@ class PlannerConfig:
     an estop 2e-7 m into an open fridge door, an edge sliding along it), which the re-plan at the
     verification resolution grazes again elsewhere; a tenth of a millimetre is far below
     PhysX's contact offset. 0: any contact fails the path."""
+    segment_repairs: int = 3
+    """Edges that fail the fine verification re-planned alone at its resolution (their two
+    ends are valid states of the path), before the whole plan is re-planned at it once."""
     max_step: float = 0.0
     """Extension length of the tree planners (planning metric); 0 keeps OMPL's default (a fifth
     of the space's extent, which extends blindly across narrow passages)."""
+    anytime_max_step: float = 0.3
+    """Extension length of the anytime planners (planning metric; 0: ``max_step``). RRT* checks
+    each new state's edges to its k nearest whole, so a long extension near furniture is
+    mostly spent on edges that collide (layout 4: 38 of 40 problems planned with 0.3, 35 with
+    OMPL's default)."""
+    anytime_patience: float = 1000.0
+    """Drake queries an anytime planner may spend without shortening its best path by
+    ``anytime_min_gain`` before it stops (0: it spends its whole share, as before): a
+    converged base stage left the arm stage and the repair of its verification too little."""
+    anytime_min_gain: float = 0.01
+    """Relative shortening of the best path that counts as progress for ``anytime_patience``."""
+    restart_work: float = 1500.0
+    """Planners that stop at their first solution (all but ANYTIME): Drake queries of a search's first
+    attempt before it restarts with a fresh tree and another seed; each further attempt gets
+    twice the one before, the last whatever is left of the stage's share. 0: one attempt."""
     shortcut_rounds: int = 40
     """Random shortcut attempts per stage (0 disables shortcutting)."""
-    goal_candidates: int = 40
-    """Best-scoring goal configurations tried before the goal is declared infeasible."""
+    goal_candidates: int = 256
+    """Best-scoring goal configurations tried before the goal is declared infeasible. Two Drake
+    queries each (the goal, and the goal base with the start arm), spent only while the better
+    ones fail: the best-scoring members cluster, and by a fridge the start arm can hit the
+    wall at all of the 40 best (layout 7's Close, planned from member 41 onwards)."""
     score_weight: float = 0.1
     """w of the paper's target score s = d + w * ||dq||^2."""
     goal_clearance: float = 0.0
@@ -60,13 +81,17 @@ class PlannerConfig:
     collision-free one (0: off, the default). Region members are collision-free but often within
     millimetres of a fridge's wall (median 1.4 mm for the apple's Pick); with 0.02 the scripted
     expert's success over 8 subtask cases was unchanged within noise, so it is an option."""
-    arm_way_candidates: int = 8
+    arm_way_candidates: int = 0
     """Navigate to an Open's handle (``PlanningProblem.prefer_arm_way``): of the best-scoring
     collision-free members, this many are tried for one the arm reaches from its start in a
     straight joint-space line (clear until the TCP is within ``contact_radius`` of the grasp),
     taken first; none: the best-scoring. The score counts the arm's joint travel as if
     straight, and a member whose arm must go round the door (over it or under it) cost a
-    layout-9 fridge Open its 200 steps. 0: off."""
+    layout-9 fridge Open its 200 steps. 0 (the default): off. With 8, the expert's layout-9
+    fridge Opens passed at the first attempt (4 of 4 seeds that had needed a retry), but the
+    Navigate after each then failed all three attempts: from where the Open now ended, that
+    Navigate's zeta ends with edges the differential drive cannot follow by the open door
+    (SetTable 16 of 20 with recovery, against 20 of 20 without the option)."""
     base_grid: bool = True
     """Navigate (base-only problems): follow the cheapest grid path over the clearance field
     (planning.grid_path), OMPL bridging where it collides, before a full OMPL search; off: the
@@ -86,7 +111,15 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
             raise PlannerConfigError(f"planner {self.planner!r} is unknown; choose one of {', '.join(PLANNERS)}")
-        for name in ("goal_clearance", "contact_radius", "verify_tolerance"):
+        for name in (
+            "goal_clearance",
+            "contact_radius",
+            "verify_tolerance",
+            "restart_work",
+            "anytime_max_step",
+            "anytime_patience",
+            "anytime_min_gain",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise PlannerConfigError(f"planner config {name} must be a number >= 0, got {v!r}")
@@ -96,14 +129,10 @@ class PlannerConfig:
                 raise PlannerConfigError(f"planner config {name} must be a positive number, got {v!r}")
         if isinstance(self.check_budget, bool) or not isinstance(self.check_budget, int):
             raise PlannerConfigError(f"planner config check_budget must be a whole number, got {self.check_budget!r}")
-        if (
-            isinstance(self.arm_way_candidates, bool)
-            or not isinstance(self.arm_way_candidates, int)
-            or self.arm_way_candidates < 0
-        ):
-            raise PlannerConfigError(
-                f"planner config arm_way_candidates must be a whole number >= 0, got {self.arm_way_candidates!r}"
-            )
+        for name in ("arm_way_candidates", "segment_repairs"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise PlannerConfigError(f"planner config {name} must be a whole number >= 0, got {v!r}")
         if self.cost_ratio < 1.0:
             raise PlannerConfigError(f"planner config cost_ratio must be >= 1, got {self.cost_ratio}")
 

@@ -10,8 +10,9 @@
    execute (kept holonomic, and flagged, where that rewrite would collide);
 3. **stage 2**, torso + arm: from the start arm to the goal arm with the base at the goal;
 4. the concatenated path is **verified** by Drake at fine resolution (1 cm / 1 deg by
-   default); a stage whose verification fails is re-planned once at the verification
-   resolution, and a path that still fails is never returned.
+   default); the edge that fails it is re-planned alone at the verification resolution
+   (``PlannerConfig.segment_repairs`` times), else the whole plan once, and a path that still
+   fails is never returned.
 
 Where the hand may touch a scene body (the object to pick, a handle's link: a door's handle
 link is the whole panel) that holds only within ``PlannerConfig.contact_radius`` of the goal's
@@ -150,8 +151,9 @@ def plan(
             twin.set_robot_q(start, validate=False)
             discs = robot_discs(twin)
             blocked = twin.upright_box_slices(BASE_SLICE_Z)
+            fine = min(cfg.verify_step, cfg.verify_step_angle)
             res = cfg.resolution
-            for _ in range(2):  # plan; on a verification failure re-plan once at the verification resolution
+            for _ in range(2):  # plan; where a repair fails, re-plan once at the verification resolution
                 c = dataclasses.replace(cfg, resolution=res)
                 # --- stage 1: base ------------------------------------------------------------------
                 v1 = ConfigValidity(
@@ -184,31 +186,24 @@ def plan(
                 stats.base_direct = s1.direct
                 stats.base_grid = s1.proposed
                 if s1.path is not None and not budget.out_of_time():
-                    dd, stats.base_executable = turn_drive_turn(
-                        s1.path, edge_ok=lambda a, b: edge_valid(v1, a, b, c.resolution)
-                    )
-                    if stats.base_executable:  # else: keep the holonomic path (still collision-free, reward-only)
-                        s1.path = dd
-                    s1.path = split_long_turns(s1.path)  # every consumer then turns the way that was checked
-                stats.checks += v1.n_drake
-                stats.prefilter_free += v1.n_prefilter
-                stats.prefilter_blocked += v1.n_blocked
+                    s1.path, stats.base_executable = _executable(s1.path, v1, c.resolution)
                 if s1.path is None or budget.out_of_time():
+                    _count(stats, v1)
                     return spent("base stage found no path")
                 # --- stage 2: torso + arm -----------------------------------------------------------
                 mid = start.copy()
                 mid[base_i] = goal[base_i]
                 v2 = ConfigValidity(twin, mid, arm_i, counter=budget.counter)
+                lo2, hi2 = _arm_bounds(spec, arm_i, start, goal)
                 if not two_stages:
                     s2p = np.stack([start[arm_i], goal[arm_i]])
                     stats.arm_direct = True
                 else:
-                    lo2, hi2 = _arm_bounds(spec, arm_i, start, goal)
                     s2 = plan_stage(v2, lo2, hi2, start[arm_i], goal[arm_i], c, budget.share(0.8), cfg.seed + 1, budget)
                     stats.arm_s += s2.seconds
                     stats.arm_direct = s2.direct
-                    stats.checks += v2.n_drake
                     if s2.path is None:
+                        _count(stats, v1, v2)
                         return spent("arm stage found no path")
                     s2p = s2.path
                     stats.simplify_s += s2.simplify_s
@@ -216,22 +211,44 @@ def plan(
                 stats.simplify_s += s1.simplify_s
                 stats.raw_length += s1.raw_length
 
-                wp = _concatenate(start, goal, base_i, arm_i, s1.path, s2p)
-                # --- verification -------------------------------------------------------------------
-                t0 = time.perf_counter()
-                vr = verify_path(
-                    twin, wp, cfg.verify_step, cfg.verify_step_angle, budget.deadline, cfg.verify_tolerance
-                )
-                stats.verify_s += time.perf_counter() - t0
-                stats.verify_checks += vr.checks
-                if vr.ok:
-                    stats.total_s = time.perf_counter() - t_start
-                    stats.search_work = budget.counter.work
-                    return ReferencePath(wp, pidx, stats, {"problem": problem.name, "planner_config": cfg.to_dict()})
-                if vr.first_bad is None:
-                    return spent("verification did not finish")
-                stats.repairs += 1
-                res = min(cfg.verify_step, cfg.verify_step_angle)
+                # --- verification, and a local repair of the segment that fails it ------------------
+                stages = {"base": (s1.path, v1, lo, hi), "arm": (s2p, v2, lo2, hi2)}
+                for _repair in range(cfg.segment_repairs + 1):
+                    wp = _concatenate(start, goal, base_i, arm_i, stages["base"][0], stages["arm"][0])
+                    t0 = time.perf_counter()
+                    vr = verify_path(
+                        twin, wp, cfg.verify_step, cfg.verify_step_angle, budget.deadline, cfg.verify_tolerance
+                    )
+                    stats.verify_s += time.perf_counter() - t0
+                    stats.verify_checks += vr.checks
+                    if vr.ok:
+                        _count(stats, v1, v2)
+                        stats.total_s = time.perf_counter() - t_start
+                        stats.search_work = budget.counter.work
+                        return ReferencePath(
+                            wp, pidx, stats, {"problem": problem.name, "planner_config": cfg.to_dict()}
+                        )
+                    if vr.first_bad is None:
+                        _count(stats, v1, v2)
+                        return spent("verification did not finish")
+                    stats.repairs += 1
+                    name, j = _segment_stage(vr.first_bad, len(stages["base"][0]))
+                    path, valid, slo, shi = stages[name]
+                    post = None
+                    if name == "base":  # the detour is rewritten for the differential drive too
+
+                        def post(sub, valid=valid):
+                            sub, ok = _executable(sub, valid, fine)
+                            stats.base_executable &= ok
+                            return sub
+
+                    c_fine = dataclasses.replace(cfg, resolution=fine)
+                    repaired = _repair_segment(path, j, valid, slo, shi, c_fine, budget, cfg.seed + 2, post)
+                    if repaired is None:
+                        break  # the whole plan again, at the verification resolution
+                    stages[name] = (repaired, valid, slo, shi)
+                _count(stats, v1, v2)
+                res = fine
             return fail(
                 "verification_failed",
                 "the path collides between its planning-resolution checks even when "
@@ -240,6 +257,51 @@ def plan(
     finally:
         if held is not None:
             twin.detach()
+
+
+def _count(stats: PlannerStats, *validities) -> None:
+    """Add the checks of a plan attempt's stage validities to ``stats``."""
+    for v in validities:
+        stats.checks += v.n_drake
+        stats.prefilter_free += v.n_prefilter
+        stats.prefilter_blocked += v.n_blocked
+
+
+def _executable(path: np.ndarray, valid, resolution: float) -> tuple[np.ndarray, bool]:
+    """A base path rewritten as turn-in-place / straight-drive edges (every new edge and corner
+    checked at ``resolution``; where that collides the holonomic path is kept, still
+    collision-free and reward-only, and False returned), its long turns split."""
+    dd, ok = turn_drive_turn(path, edge_ok=lambda a, b: edge_valid(valid, a, b, resolution, end=True))
+    return split_long_turns(dd if ok else path), ok
+
+
+def _segment_stage(segment: int, n_base: int) -> tuple[str, int]:
+    """The stage (``"base"`` or ``"arm"``) and its edge index of the concatenated path's
+    ``segment`` (see _concatenate: the base path's ``n_base`` states, then the arm path's
+    after its first)."""
+    return ("base", segment) if segment < n_base - 1 else ("arm", segment - (n_base - 1))
+
+
+def _repair_segment(
+    path: np.ndarray, j: int, valid, lo, hi, cfg: PlannerConfig, budget: Budget, seed: int, post=None
+) -> np.ndarray | None:
+    """``path`` with its edge j -> j+1 (which fails verification between its planning-resolution
+    checks) replaced by a path planned at ``cfg.resolution`` (the verification's), or None
+    where an end of that edge is itself invalid or no path is found in half the budget left.
+    ``post`` (base paths): rewrites the detour (turn-drive-turn); where that ends the detour
+    whole turns away from the edge's end yaw, the rest of the path is moved by them too, so
+    the unwrapped yaw stays continuous."""
+    a, b = path[j], path[j + 1]
+    if not (valid(a) and valid(b)):
+        return None
+    sub = plan_stage(valid, lo, hi, a, b, cfg, budget.share(0.5), seed, budget)
+    if sub.path is None:
+        return None
+    detour, rest = sub.path, path[j + 1 :].copy()
+    if post is not None:
+        detour = post(detour)
+        rest[:, 2] += detour[-1, 2] - b[2]  # 0 or whole turns
+    return np.concatenate([path[: j + 1], detour[1:-1], rest])
 
 
 def _contact_zone(twin, problem: PlanningProblem, cfg: PlannerConfig, start, goal, base_i, drake):

@@ -56,13 +56,17 @@ def edge_states(a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
     return a + t * (b - a)
 
 
-def edge_valid(valid, a: np.ndarray, b: np.ndarray, step: float, budget: Budget | None = None) -> bool:
+def edge_valid(
+    valid, a: np.ndarray, b: np.ndarray, step: float, budget: Budget | None = None, end: bool = False
+) -> bool:
     """Every state between a and b at most ``step`` apart is valid (False, too, once ``budget``
-    is exhausted: the edge is then not known to be valid)."""
+    is exhausted: the edge is then not known to be valid). The end states are the caller's
+    (a search's are valid); ``end``: b is checked too, for an edge to a state made up after the
+    search (a turn-drive-turn corner)."""
     for x in edge_states(a, b, step):
         if not valid(x) or (budget is not None and budget.exhausted()):
             return False
-    return True
+    return not end or bool(valid(b))
 
 
 def path_length(p: np.ndarray) -> float:
@@ -181,6 +185,63 @@ def plan_stage(
 
 
 def _ompl(valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: int) -> np.ndarray | None:
+    """An OMPL path start -> goal in [lo, hi] within ``budget``, or None. A search without a
+    solution after ``cfg.restart_work`` queries restarts with a fresh tree and another seed,
+    each attempt twice as long as the one before, the last taking what is left (the time a
+    seeded RRT-Connect takes to cross a narrow passage is heavy-tailed: one fridge Close's arm
+    stage took 1.7 k to over 10 k queries over six seeds; restarts cut the tail, as Wedge and
+    Branicky found for RRTs in 2008). An anytime planner that has a solution keeps its tree and
+    improves it to the end of the budget. Its one tree grows from the end with less free space
+    around it: a tree grows out of a pocket (a base pose tucked between a table and a wall)
+    towards open space easily, and into one rarely, by goal-biased samples whose straight
+    extension must happen to clear its mouth; path length and validity are the same either way."""
+    if cfg.planner in ANYTIME and _free_share(valid, goal, lo, hi, seed) < _free_share(valid, start, lo, hi, seed):
+        path = _restarts(valid, lo, hi, goal, start, cfg, budget, seed)  # root the tree in the tighter end
+        return None if path is None else path[::-1].copy()
+    return _restarts(valid, lo, hi, start, goal, cfg, budget, seed)
+
+
+FREE_SHARE_SAMPLES = 16
+"""States sampled around each end of an anytime planner's stage to find the tighter one."""
+FREE_SHARE_RADIUS = 0.15
+"""Half-width (planning metric: m and rad per joint) of the box those states are drawn from."""
+
+
+def _free_share(valid, x: np.ndarray, lo, hi, seed: int) -> float:
+    """Share of valid states in a small box around ``x`` (seeded; clipped to [lo, hi])."""
+    rng = np.random.default_rng(seed)
+    xs = np.clip(x + rng.uniform(-FREE_SHARE_RADIUS, FREE_SHARE_RADIUS, (FREE_SHARE_SAMPLES, len(x))), lo, hi)
+    return float(np.mean([bool(valid(q)) for q in xs]))
+
+
+def _restarts(valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: int) -> np.ndarray | None:
+    """``_ompl_attempt`` with restarts (see _ompl)."""
+    if cfg.restart_work <= 0:
+        return _ompl_attempt(valid, lo, hi, start, goal, cfg, budget, seed, None)
+    work, k = float(cfg.restart_work), 0
+    while not budget.exhausted():
+        before = budget.counter.work
+        first_by = before + work
+        last = first_by >= budget.limit
+        out = _ompl_attempt(
+            valid, lo, hi, start, goal, cfg, budget, seed + RESTART_SEED_STEP * k, None if last else first_by
+        )
+        if out is not None or last or budget.counter.work == before:
+            return out
+        work, k = 2.0 * work, k + 1
+    return None
+
+
+RESTART_SEED_STEP = 7919
+"""Seed offset between two restarts of one search (a prime: away from the per-stage and
+per-retry seed offsets of 1)."""
+
+
+def _ompl_attempt(
+    valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: int, first_by: float | None
+) -> np.ndarray | None:
+    """One OMPL search within ``budget``; None also when it has no solution once the budget's
+    work counter reaches ``first_by`` (None: no such limit)."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -205,22 +266,34 @@ def _ompl(valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: 
     b[0:D] = [float(v) for v in goal]
     ss.setStartAndGoalStates(a, b)
     planner = _make_planner(cfg.planner, si)
-    if cfg.max_step > 0 and hasattr(planner, "setRange"):
-        planner.setRange(float(cfg.max_step))
+    step = cfg.anytime_max_step if cfg.planner in ANYTIME and cfg.anytime_max_step > 0 else cfg.max_step
+    if step > 0 and hasattr(planner, "setRange"):
+        planner.setRange(float(step))
     ss.setPlanner(planner)
     straight = float(np.linalg.norm(goal - start))
     out = None
     try:
         if cfg.planner in ANYTIME:
+            best, best_at = math.inf, 0.0  # best length so far, and the work when it last improved enough
             while not budget.exhausted():
+                if first_by is not None and budget.counter.work >= first_by and not ss.haveExactSolutionPath():
+                    break  # no first solution by ``first_by``: the caller restarts
                 chunk, before = budget.chunk(CHUNK_WORK), budget.counter.work
                 ss.solve(ob.PlannerTerminationCondition(chunk.exhausted))
-                if ss.haveExactSolutionPath() and ss.getSolutionPath().length() <= cfg.cost_ratio * straight:
-                    break
                 if budget.counter.work == before:  # the planner gave up without a check (nothing to search)
                     break
+                if not ss.haveExactSolutionPath():
+                    continue
+                length = ss.getSolutionPath().length()
+                if length <= cfg.cost_ratio * straight:
+                    break
+                if length < (1.0 - cfg.anytime_min_gain) * best:
+                    best, best_at = length, budget.counter.work
+                elif cfg.anytime_patience > 0 and budget.counter.work - best_at >= cfg.anytime_patience:
+                    break  # converged: leave the rest to the next stage, the repair and the shortcutting
         else:
-            ss.solve(ob.PlannerTerminationCondition(budget.exhausted))
+            cut = first_by if first_by is not None else math.inf
+            ss.solve(ob.PlannerTerminationCondition(lambda: budget.exhausted() or budget.counter.work >= cut))
         if ss.haveExactSolutionPath():
             p = ss.getSolutionPath()
             out = np.array([p.getState(i)[0:D] for i in range(p.getStateCount())], dtype=np.float64)
