@@ -62,10 +62,15 @@ class PlannerConfig:
     converged base stage left the arm stage and the repair of its verification too little."""
     anytime_min_gain: float = 0.01
     """Relative shortening of the best path that counts as progress for ``anytime_patience``."""
-    restart_work: float = 1500.0
-    """Planners that stop at their first solution (all but ANYTIME): Drake queries of a search's first
-    attempt before it restarts with a fresh tree and another seed; each further attempt gets
-    twice the one before, the last whatever is left of the stage's share. 0: one attempt."""
+    restart_work: float = 0.0
+    """Drake queries a search may spend without a solution before it restarts with a fresh tree
+    and another seed; each further attempt gets twice the one before, the last whatever is left
+    of the stage's share (anytime planners restart only until their first solution). 0 (the
+    default): one attempt. 1500 planned 2 more of the planning bench's 421 problems (0.990 vs
+    0.988; a fridge Close's arm stage took 1.7 k to over 10 k queries over six seeds), but it
+    changed the plans of layout 9's fridge Open, whose failed first attempt the chain's retries
+    then no longer recovered (SetTable on layouts 8-9: 16 of 20 with recovery; with 0, the
+    traced seeds 1 and 3 complete again)."""
     shortcut_rounds: int = 40
     """Random shortcut attempts per stage (0 disables shortcutting)."""
     goal_candidates: int = 256
