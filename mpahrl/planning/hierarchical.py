@@ -152,6 +152,7 @@ def plan(
             discs = robot_discs(twin)
             blocked = twin.upright_box_slices(BASE_SLICE_Z)
             fine = min(cfg.verify_step, cfg.verify_step_angle)
+            c_fine = dataclasses.replace(cfg, resolution=fine)  # the local repairs' config
             res = cfg.resolution
             for _ in range(2):  # plan; where a repair fails, re-plan once at the verification resolution
                 c = dataclasses.replace(cfg, resolution=res)
@@ -242,7 +243,6 @@ def plan(
                             stats.base_executable &= ok
                             return sub
 
-                    c_fine = dataclasses.replace(cfg, resolution=fine)
                     repaired = _repair_segment(path, j, valid, slo, shi, c_fine, budget, cfg.seed + 2, post)
                     if repaired is None:
                         break  # the whole plan again, at the verification resolution

@@ -185,8 +185,9 @@ def plan_stage(
 
 
 def _ompl(valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: int) -> np.ndarray | None:
-    """An OMPL path start -> goal in [lo, hi] within ``budget``, or None. A search without a
-    solution after ``cfg.restart_work`` queries restarts with a fresh tree and another seed,
+    """An OMPL path start -> goal in [lo, hi] within ``budget``, or None. With
+    ``cfg.restart_work`` > 0 (off by default), a search without a solution after that many
+    queries restarts with a fresh tree and another seed,
     each attempt twice as long as the one before, the last taking what is left (the time a
     seeded RRT-Connect takes to cross a narrow passage is heavy-tailed: one fridge Close's arm
     stage took 1.7 k to over 10 k queries over six seeds; restarts cut the tail, as Wedge and
