@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """Scripted-expert success rates per subtask (standard init, cpu, R_MP on so that each episode's
-reference path is planned at reset; the expert tracks it, see sims/envs/scripted_expert.py).
+reference path is planned at reset; the expert tracks it, see sims/policies/expert/).
 
 Every episode rebuilds the scene at reset (``reconfiguration_freq=1``, ~1.5 s): on the cpu
 backend PhysX keeps contact caches across a plain reset, so without it an episode depends on
@@ -46,7 +46,7 @@ def main() -> None:
     torch.set_num_threads(1)
     import sims.envs  # noqa: F401
     from mpahrl.robot.sapien_fetch import make_maniskill_env
-    from sims.envs.scripted_expert import run_expert
+    from sims.policies.expert import run_expert
 
     out = {}
     for case in args.cases:

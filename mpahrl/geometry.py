@@ -53,3 +53,27 @@ def poses_in_frame(X_WF, X_WP):
     p = quat_rotate(q_inv, X_WP[..., :3] - p_F)
     q = quat_mul(q_inv.expand_as(X_WP[..., 3:]), X_WP[..., 3:])
     return torch.cat((p, q), -1)
+
+
+def axis_angle_matrix(axis, angle: float):
+    """3x3 rotation about the unit ``axis`` by ``angle`` (Rodrigues), numpy."""
+    import numpy as np
+
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def rotation_vector(R):
+    """Rotation vector (axis * angle, numpy) of the 3x3 rotation ``R``; exact near 0 and pi."""
+    import numpy as np
+
+    c = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    th = math.acos(c)
+    if th < 1e-6:
+        return 0.5 * v
+    if th > math.pi - 1e-4:  # near pi, (R + I) / 2 = a a^T: the axis from its largest column
+        B = (R + np.eye(3)) / 2.0
+        i = int(np.argmax(np.diag(B)))
+        return th * B[:, i] / math.sqrt(max(B[i, i], 1e-12))
+    return th / (2.0 * math.sin(th)) * v

@@ -81,3 +81,52 @@ def test_a_rim_family_admits_fingers_across_the_wall_only():
     assert rim.admits_approach(top_down(2.0)[:, 0], tol)  # the approach alone does not look at the closing
     err = closing_roll_error(np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), 0.6)
     assert np.allclose(err, [0.6, 0.6, 0.6 - math.pi / 2])
+
+
+def test_rotation_vector_inverts_axis_angle_also_near_pi():
+    import math
+
+    import numpy as np
+
+    from mpahrl.geometry import axis_angle_matrix, rotation_vector
+
+    rng = np.random.default_rng(0)
+    for angle in [1e-8, 0.3, 2.0, math.pi - 1e-5, math.pi - 0.02]:
+        for _ in range(20):
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            R = axis_angle_matrix(axis, angle)
+            assert np.allclose(R @ R.T, np.eye(3), atol=1e-12)
+            w = rotation_vector(R)
+            if angle > math.pi - 1e-3:  # axis and -axis are the same turn by pi
+                w = w if w @ axis >= 0 else -w
+            tol = 1e-4 if angle > math.pi - 1e-3 else 1e-6  # the axis from R + I: ~1e-5 near pi
+            assert np.allclose(w, axis * angle, atol=tol), (angle, w, axis * angle)
+
+
+def test_pose_ik_reaches_poses_of_the_arm_from_elsewhere():
+    """DLS pose IK lands on a reachable TCP pose (FK of a random configuration) from a start
+    up to 0.3 rad away per joint, to a millimetre and a few milliradians."""
+    import numpy as np
+
+    from mpahrl.geometry import rotation_vector
+    from mpahrl.ik.arm_kinematics import ArmChain
+    from mpahrl.ik.pose_ik import PoseIK, PoseIKConfig
+
+    chain = ArmChain()
+    ik = PoseIK(chain, PoseIKConfig(iterations=200))
+    rng = np.random.default_rng(1)
+    lo, hi = np.nan_to_num(chain.lower, nan=-3.0, neginf=-3.0), np.nan_to_num(chain.upper, nan=3.0, posinf=3.0)
+    X_WB = np.eye(4)
+    X_WB[:3, 3] = (1.0, -2.0, 0.0)
+    hits = 0
+    for _ in range(10):
+        q_goal = rng.uniform(lo + 0.2 * (hi - lo), hi - 0.2 * (hi - lo))
+        p, R = chain.forward(q_goal[None])
+        X_WG = np.eye(4)
+        X_WG[:3, :3], X_WG[:3, 3] = R[0], p[0] + X_WB[:3, 3]
+        q = ik.solve(X_WB, q_goal + rng.uniform(-0.3, 0.3, size=len(q_goal)), X_WG, orientation_weight=1.0)
+        assert np.all(q >= ik.lower - 1e-12) and np.all(q <= ik.upper + 1e-12)
+        p2, R2 = chain.forward(q[None])
+        hits += np.linalg.norm(p2[0] - p[0]) < 1e-3 and np.linalg.norm(rotation_vector(R2[0] @ R[0].T)) < 5e-3
+    assert hits >= 9

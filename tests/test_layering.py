@@ -42,3 +42,17 @@ def test_no_module_outside_the_spec_hard_codes_joint_order():
         if '"root_x_axis_joint",\n' in text and '"root_y_axis_joint",\n' in text and '"torso_lift_joint",\n' in text:
             offenders.append(str(path))
     assert not offenders, offenders
+
+
+def test_the_scripted_expert_reads_the_env_only_through_its_view():
+    """No ``<env>.unwrapped.<x>`` in sims/policies/expert other than ``.unwrapped.view``: the
+    expert's inputs are the public SubtaskView, so it runs in the subtask envs and the chain."""
+    offenders = []
+    for path in (REPO_ROOT / "sims" / "policies" / "expert").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Attribute):
+                if node.value.attr == "unwrapped" and node.attr != "view":
+                    offenders.append(f"{path.name}:{node.lineno} .unwrapped.{node.attr}")
+            if isinstance(node, ast.Attribute) and node.attr in ("agent", "scene", "ctx", "rules"):
+                offenders.append(f"{path.name}:{node.lineno} .{node.attr}")
+    assert not offenders, offenders

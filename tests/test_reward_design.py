@@ -24,7 +24,7 @@ def test_the_experts_return_beats_loitering_and_random(name, kw, seed):
     import sims.envs  # noqa: F401
     from mpahrl.robot.fetch_spec import load_fetch_spec
     from mpahrl.robot.sapien_fetch import make_maniskill_env
-    from sims.envs.scripted_expert import ScriptedExpert
+    from sims.policies.expert import ScriptedExpert
     from sims.policies import RandomPolicy, ZeroPolicy, run_episode
 
     env = make_maniskill_env(

@@ -28,7 +28,7 @@ CASES = [
 def test_expert_succeeds_on_a_fixed_seed(name, kw, seed):
     import sims.envs  # noqa: F401
     from mpahrl.robot.sapien_fetch import make_maniskill_env
-    from sims.envs.scripted_expert import run_expert
+    from sims.policies.expert import run_expert
 
     env = make_maniskill_env(
         f"mpahrl/{name}Subtask-v0",
@@ -79,7 +79,7 @@ def test_the_expert_drives_with_the_arm_zeta_was_planned_with():
     import sims.envs  # noqa: F401
     from mpahrl.robot.fetch_spec import load_fetch_spec
     from mpahrl.robot.sapien_fetch import make_maniskill_env
-    from sims.envs.scripted_expert import ScriptedExpert
+    from sims.policies.expert import Phase, ScriptedExpert
 
     env = make_maniskill_env(
         "mpahrl/PickSubtask-v0", target=1, obs_mode="state", sim_backend="cpu", render_backend="none"
@@ -89,7 +89,7 @@ def test_the_expert_drives_with_the_arm_zeta_was_planned_with():
         u = env.unwrapped
         ex = ScriptedExpert(load_fetch_spec())
         ex.reset(env)
-        cols = np.r_[ex.torso_i, ex.arm_i]
+        cols = ex.cols
         zeta_arm = u.reference_path(0).waypoints[0, cols]
 
         def arm_error() -> float:
@@ -98,7 +98,7 @@ def test_the_expert_drives_with_the_arm_zeta_was_planned_with():
         assert arm_error() > 0.05  # the noise this seed draws
         for _ in range(10):
             obs, *_ = env.step(ex.act(obs, env))
-        assert ex.phase == "base" and arm_error() < 0.03
+        assert ex.phase is Phase.BASE and arm_error() < 0.03
     finally:
         env.close()
 
@@ -117,7 +117,8 @@ def test_the_first_handle_grasp_holds(kw, seed):
     import sims.envs  # noqa: F401
     from mpahrl.robot.fetch_spec import load_fetch_spec
     from mpahrl.robot.sapien_fetch import make_maniskill_env
-    from sims.envs.scripted_expert import HANDLE_OBLIQUE_MAX, ScriptedExpert
+    from sims.policies.expert import Phase, ScriptedExpert
+    from sims.policies.expert.handle import HANDLE_OBLIQUE_MAX
 
     env = make_maniskill_env(
         "mpahrl/OpenSubtask-v0",
@@ -135,9 +136,9 @@ def test_the_first_handle_grasp_holds(kw, seed):
         ex.reset(env)
         for _ in range(150):
             obs, *_ = env.step(ex.act(obs, env))
-            if ex.phase == "push" and ex.count >= 5:
+            if ex.phase is Phase.PUSH and ex.st.count >= 5:
                 break
-        assert ex.phase == "push" and ex.regrasps == 0 and bool(u.grasped()[0])
+        assert ex.phase is Phase.PUSH and ex.st.regrasps == 0 and bool(u.grasped()[0])
         if "target" in kw:  # the fridge: the approach near the front's inward normal
             fix = u.ctx.layout.fixture(u.art_name)
             n = fix.to_world(np.array([-1.0, 0.0, 0.0])) - fix.to_world(np.zeros(3))

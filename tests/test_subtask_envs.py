@@ -281,7 +281,7 @@ def test_native_kernel_falls_back_to_torch_without_a_compiler(tmp_path, monkeypa
 def test_a_seed_replays_exactly_with_reconfiguration(make_env):
     """With ``reconfiguration_freq=1`` an episode depends on its seed only, not on the episodes
     before it (a plain reset keeps PhysX contact caches: see the README)."""
-    from sims.envs.scripted_expert import run_expert
+    from sims.policies.expert import run_expert
 
     env = make_env("Place", task="tidy_house", reconfiguration_freq=1)
     rng = np.random.default_rng(0)

@@ -250,7 +250,7 @@ class SubtaskEnv(ApartmentSceneEnv):
                 f"{e}. Workers do not build caches: build them first (e.g. `{command}`, or run once with build_caches=True)"
             ) from None
 
-    # the subtask's bodies and fixture facts, as the rules hold them (read by the scripted expert)
+    # the subtask's bodies and fixture facts, as the rules hold them (policies read them through view())
     obj = property(lambda self: getattr(self.rules, "obj", None))
     art = property(lambda self: getattr(self.rules, "art", None))
     art_name = property(lambda self: getattr(self.rules, "art_name", None))
@@ -334,6 +334,12 @@ class SubtaskEnv(ApartmentSceneEnv):
         if key not in self._path_cache:
             self._path_cache[key] = (zeta, return_path(zeta, zeta.planning_q[-1, :3]))
         return self._path_cache[key][1]
+
+    def view(self):
+        """The read-only view of env 0 that scripted policies act on (sims.envs.subtask_view)."""
+        from sims.envs.subtask_view import SubtaskView
+
+        return SubtaskView(self)
 
     def reference_path(self, env_idx: int = 0):
         """The reference path zeta of env ``env_idx``'s current episode: from its spawn, cached

@@ -235,7 +235,7 @@ class VideoRecorder:
 
 def expert_policies(env) -> dict:
     """The scripted expert for every subtask type (one instance: it resets per subtask)."""
-    from sims.envs.scripted_expert import ScriptedExpert
+    from sims.policies.expert import ScriptedExpert
 
     from mpahrl.tasks.schema import SUBTASK_TYPES
 

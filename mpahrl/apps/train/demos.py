@@ -1,6 +1,6 @@
 """Demonstrations of the scripted expert in ManiSkill's trajectory format, and learning from them.
 
-``collect_demos`` runs the expert (sims/envs/scripted_expert.py) on the training env of a config
+``collect_demos`` runs the expert (sims/policies/expert/) on the training env of a config
 (same rules, reward and init, spawn set 0 of each training layout) through ManiSkill's
 ``RecordEpisode``, so ``<out>/layoutNN/trajectory.{h5,json}`` is what ManiSkill's replay tools
 read. Only successful episodes are kept by default. Each layout's folder is written under a
@@ -48,7 +48,7 @@ def collect_demos(cfg: TrainConfig, out: Path | str, episodes: int, successes_on
 
     from mpahrl.apps.train.envs import make_subtask_env, train_layouts
     from mpahrl.robot.fetch_spec import load_fetch_spec
-    from sims.envs.scripted_expert import ScriptedExpert
+    from sims.policies.expert import ScriptedExpert
     from sims.policies import run_episode
 
     cfg = with_discount(cfg)
