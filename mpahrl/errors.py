@@ -25,6 +25,11 @@ class EnvironmentSetupError(MpahrlError):
     """The machine lacks something the simulator needs (e.g. a Vulkan device)."""
 
 
+class StaleCacheError(MpahrlError):
+    """A cached artifact (region map, spawn set, reference path) was made for another robot
+    model, scene state or input, or is damaged; the message names the command that rebuilds it."""
+
+
 class CacheMissingError(MpahrlError):
     """A cached artifact (region map, spawn set) is missing or stale where building it is not
     allowed (training workers never build); the message names the command that builds it."""

@@ -172,7 +172,9 @@ def build_layout_paths(job: PathJob) -> PathJobResult:
                         if f.is_file() or fail_f.is_file():
                             try:
                                 meta = ReferencePath.load(f).meta if f.is_file() else json.loads(fail_f.read_text())
-                                check_path_meta(meta, robot_hash, scene_hash, spawn, ctx.goal_rules(sub), region_hash)
+                                check_path_meta(
+                                    meta, robot_hash, scene_hash, spawn, ctx.goal_rules(sub), region_hash, f
+                                )
                                 res.skipped += 1
                                 continue
                             except (StalePathError, PlanningError, ValueError, OSError):

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 
@@ -42,10 +42,10 @@ def build_layout(job: BuildJob) -> BuildResult:
     torch.set_num_threads(1)
     from mpahrl.apps.scenes import open_apartment_env
     from mpahrl.region_goal.builder import RegionBuildConfig, build_region, target_record
-    from mpahrl.region_goal.storage import StaleRegionMapError, load_region, robot_model_hash, save_region
+    from mpahrl.region_goal.storage import robot_model_hash, save_region
     from mpahrl.scene.drake_twin import DrakeSceneTwin
     from sims.scenes.layout import make_layout
-    from sims.scenes.region_cache import map_path, region_key
+    from sims.scenes.region_cache import REGION_MAPS, map_path, region_key, region_loader
     from sims.scenes.subtask_context import SubtaskContext
     from sims.scenes.subtask_targets import reset_state, subtask_targets
     from sims.scenes.task_gen import load_embedded_task
@@ -69,13 +69,10 @@ def build_layout(job: BuildJob) -> BuildResult:
                     continue
                 ctx.set_state(ctx.resolve(sub.index))
                 scene_hash = twin.scene_fingerprint()
-                if path.is_file() and not job.force:
-                    try:
-                        load_region(path, robot_hash, scene_hash, asdict(cfg), target_record(sub.target))
-                        res.skipped.append(label)
-                        continue
-                    except StaleRegionMapError:
-                        pass  # rebuild below
+                load = region_loader(robot_hash, scene_hash, cfg, target_record(sub.target))
+                if not job.force and REGION_MAPS.load_current(path, load) is not None:
+                    res.skipped.append(label)
+                    continue
                 t0 = time.perf_counter()
                 region = build_region(twin, sub.target, cfg)
                 save_region(path, region, robot_hash, scene_hash, region_key(job.layout, task, sub))

@@ -25,14 +25,14 @@ import numpy as np
 
 from mpahrl import atomic_io
 from mpahrl.atomic_io import UNREADABLE
-from mpahrl.errors import MpahrlError
+from mpahrl.errors import StaleCacheError
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 
 FORMAT = "mpahrl-region/2"
 """2: membership under the palm rule (the palm may not lie deeper than 5 mm in the target)."""
 
 
-class StaleRegionMapError(MpahrlError):
+class StaleRegionMapError(StaleCacheError):
     """A stored region map was built for another robot model, scene or format."""
 
 
@@ -79,7 +79,9 @@ def read_meta(path: Path | str) -> dict[str, Any]:
         with np.load(path) as z:
             return json.loads(bytes(z["meta"]).decode())
     except UNREADABLE as e:  # (json.JSONDecodeError is a ValueError)
-        raise StaleRegionMapError(f"{path}: not a readable region map ({type(e).__name__}: {e}); rebuild it") from None
+        raise StaleRegionMapError(
+            f"{path}: not a readable region map ({type(e).__name__}: {e}); rebuild it with `mpahrl build-regions`"
+        ) from None
 
 
 def load_region(
@@ -97,7 +99,9 @@ def load_region(
         raise StaleRegionMapError(f"region map not found: {path}; build it with `mpahrl build-regions`")
     meta = read_meta(path)
     if meta.get("format") != FORMAT:
-        raise StaleRegionMapError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}; rebuild it")
+        raise StaleRegionMapError(
+            f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}; rebuild it with `mpahrl build-regions`"
+        )
     for name, want in (("robot_hash", robot_hash), ("scene_hash", scene_hash)):
         if want is not None and meta.get(name) != want:
             raise StaleRegionMapError(
@@ -128,7 +132,11 @@ def load_region(
             mask = np.unpackbits(z["mask"])[:n].astype(bool).reshape(grid.n_xy, grid.n_xy, grid.n_yaw)
             q = z["q"]
     except UNREADABLE as e:
-        raise StaleRegionMapError(f"{path}: not a readable region map ({type(e).__name__}: {e}); rebuild it") from None
+        raise StaleRegionMapError(
+            f"{path}: not a readable region map ({type(e).__name__}: {e}); rebuild it with `mpahrl build-regions`"
+        ) from None
     if int(mask.sum()) != len(q) or int(mask.sum()) != meta["n_poses"]:
-        raise StaleRegionMapError(f"{path}: {int(mask.sum())} members but {len(q)} configurations; rebuild it")
+        raise StaleRegionMapError(
+            f"{path}: {int(mask.sum())} members but {len(q)} configurations; rebuild it with `mpahrl build-regions`"
+        )
     return RegionGoal(grid, mask, q, meta["target"], meta.get("reason", ""), {"stored": meta})

@@ -3,31 +3,34 @@ once (seeded by what they are for), validated (collision-free in the Drake twin,
 the region goal) and stored with the robot-model and scene hashes, so that every episode,
 every worker and ``mpahrl build-paths`` reuse the same starts.
 
-Format ``mpahrl-spawns/1`` (npz): ``poses`` (n, 3) base x, y, yaw; ``meta`` JSON with the
-hashes, the seed, the init mode and the key. A file whose hashes differ from the current
-robot and scene is rebuilt (``build=True``) or refused with :class:`StaleSpawnSetError`.
+Format ``mpahrl-spawns/2`` (npz): ``poses`` (n, 3) base x, y, yaw; ``meta`` JSON with the
+hashes, the seed, the init mode and the key. A cached artifact (mpahrl.artifact_cache): a file
+whose hashes differ from the current robot and scene, or a damaged one, is rebuilt
+(``build=True``) or refused with :class:`StaleSpawnSetError`.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import zlib
 from pathlib import Path
 
 import numpy as np
 
 from mpahrl import atomic_io
-from mpahrl.atomic_io import UNREADABLE
-from mpahrl.errors import MpahrlError
-from mpahrl.paths import REPO_ROOT
+from mpahrl.artifact_cache import ArtifactKind
+from mpahrl.errors import StaleCacheError
 
 FORMAT = "mpahrl-spawns/2"
-DEFAULT_SPAWN_DIR = Path(os.environ.get("MPAHRL_SPAWN_DIR", REPO_ROOT / "outputs" / "spawns"))
 
 
-class StaleSpawnSetError(MpahrlError):
+class StaleSpawnSetError(StaleCacheError):
     """A stored spawn set was drawn for another robot model, scene state, size or seed."""
+
+
+SPAWN_SETS = ArtifactKind(
+    "spawn set", "MPAHRL_SPAWN_DIR", "spawns", "mpahrl build-spawns --layout {layout}", StaleSpawnSetError
+)
 
 
 def spawn_seed(layout: int, task: str, index: int, init: str, seed: int) -> int:
@@ -37,11 +40,11 @@ def spawn_seed(layout: int, task: str, index: int, init: str, seed: int) -> int:
     return zlib.crc32(f"{layout}/{task}/{index}/{stream}/{seed}".encode())
 
 
-def spawn_set_path(out: Path | str, layout: int, task: str, sub, init: str, seed: int = 0) -> Path:
+def spawn_set_path(out: Path | str | None, layout: int, task: str, sub, init: str, seed: int = 0) -> Path:
     """Each spawn seed has its own file (training on set 0 and evaluating on held-out set 1 of
     the same layout must not overwrite each other); set 0 keeps the plain name."""
     tail = f"_s{seed}" if seed else ""
-    return Path(out) / f"layout{layout:02d}" / task / f"{sub.index:02d}_{sub.type}_{init}{tail}.npz"
+    return SPAWN_SETS.file(out, layout, task, f"{sub.index:02d}_{sub.type}_{init}{tail}.npz")
 
 
 def load_spawn_set(
@@ -49,26 +52,17 @@ def load_spawn_set(
 ) -> np.ndarray:
     """The stored spawns at ``path`` when drawn for this robot model, start state, region
     (``RegionGoal.digest``: the hand-off spawns come from it), size and seed; else
-    StaleSpawnSetError."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
+    StaleSpawnSetError (also for a damaged file)."""
+
+    def load(p: Path) -> np.ndarray:
+        with np.load(p, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             poses = z["poses"]
-    except UNREADABLE as e:
-        raise StaleSpawnSetError(f"{path}: unreadable spawn set ({e}); rebuild it with `mpahrl build-spawns`") from None
-    for k, want in (
-        ("format", FORMAT),
-        ("robot_hash", robot_hash),
-        ("scene_hash", scene_hash),
-        ("region_hash", region_hash),
-        ("n", n),
-        ("seed", seed),
-    ):
-        if meta.get(k) != want:
-            raise StaleSpawnSetError(
-                f"{path}: spawn set {k} is {meta.get(k)!r}, expected {want!r}; rebuild it with `mpahrl build-spawns`"
-            )
-    return poses
+        want = {"format": FORMAT, "robot_hash": robot_hash, "scene_hash": scene_hash}
+        SPAWN_SETS.check(p, meta, {**want, "region_hash": region_hash, "n": n, "seed": seed})
+        return poses
+
+    return SPAWN_SETS.read(path, load)
 
 
 def load_or_build_spawns(
@@ -77,21 +71,9 @@ def load_or_build_spawns(
     """(n, 3) spawns of ``sub`` for ``init``: the stored set when current, else drawn and stored."""
     from mpahrl.region_goal.storage import robot_model_hash
 
-    path = spawn_set_path(out or DEFAULT_SPAWN_DIR, ctx.layout_index, ctx.task_name, sub, init, seed)
     ctx.set_state(sub)
     robot_hash, scene_hash = robot_model_hash(), ctx.twin.scene_fingerprint()
     s = spawn_seed(ctx.layout_index, ctx.task_name, sub.index, init, seed)
-    if path.is_file():
-        try:
-            return load_spawn_set(path, robot_hash, scene_hash, n, s, region.digest())
-        except StaleSpawnSetError:
-            if not build:
-                raise
-    elif not build:
-        raise FileNotFoundError(
-            f"no spawn set at {path}; build it with `mpahrl build-spawns --layout {ctx.layout_index}`"
-        )
-    poses = ctx.spawns(sub, init, n, np.random.default_rng(s), region)
     meta = {
         "format": FORMAT,
         "robot_hash": robot_hash,
@@ -105,7 +87,16 @@ def load_or_build_spawns(
         "subtask_index": sub.index,
         "subtask": sub.type,
     }
-    with atomic_io.atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, poses=poses, meta=np.array(json.dumps(meta, sort_keys=True)))
-    return poses
+
+    def save(path: Path, poses: np.ndarray) -> None:
+        with atomic_io.atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, poses=poses, meta=np.array(json.dumps(meta, sort_keys=True)))
+
+    return SPAWN_SETS.load_or_build(
+        spawn_set_path(out, ctx.layout_index, ctx.task_name, sub, init, seed),
+        lambda p: load_spawn_set(p, robot_hash, scene_hash, n, s, region.digest()),
+        lambda: ctx.spawns(sub, init, n, np.random.default_rng(s), region),
+        save,
+        allow_build=build,
+    )
