@@ -6,8 +6,8 @@ Every episode rebuilds the scene at reset (``reconfiguration_freq=1``, ~1.5 s): 
 backend PhysX keeps contact caches across a plain reset, so without it an episode depends on
 the ones before it, and seed k here would not be the seed k of the fixed-seed tests.
 
-Last line: one JSON object with ``success_once`` and ``success_at_end`` per subtask case and
-``min_success_once`` over the cases.
+Last line: one JSON object with ``success_once``, ``success_at_end`` and ``failed_seeds`` per
+subtask case and ``min_success_once`` over the cases.
 
     .venv/bin/python bench/expert.py [--json] [--seeds 10]
 """
@@ -66,8 +66,13 @@ def main() -> None:
             env.close()
         once = sum(r["success_once"] for r in rows) / len(rows)
         end = sum(r["success_at_end"] for r in rows) / len(rows)
-        out[case] = {"success_once": once, "success_at_end": end, "n": len(rows)}
-        print(f"{case}: success_once {once:.2f}, success_at_end {end:.2f} over {len(rows)} seeds", flush=True)
+        failed = [seed for seed, r in enumerate(rows) if not r["success_once"]]
+        out[case] = {"success_once": once, "success_at_end": end, "n": len(rows), "failed_seeds": failed}
+        print(
+            f"{case}: success_once {once:.2f}, success_at_end {end:.2f} over {len(rows)} seeds; "
+            f"failed: {failed} (phases {[rows[k]['phase'] for k in failed]})",
+            flush=True,
+        )
     res = {"per_subtask": out, "min_success_once": min((v["success_once"] for v in out.values()), default=None)}
     print(json.dumps(res))
 
