@@ -20,6 +20,10 @@ its height, as an earlier subtask may leave one), each checked against a full re
 changed state (``incremental_equal``: every update equalled it); ``full_rebuild_seconds``: the
 median of those rebuilds, timed in the same run.
 
+``seconds_per_target``: a build with the reachability tables on disk (they are solved once
+per robot model, family and height, and shared by every target, layout and process);
+``seconds_per_target_cold_tables``: the same build solving its tables first.
+
 Last line: one JSON object (``seconds_per_target`` is the median over the targets).
 
     .venv/bin/python bench/region_goals.py [--json] [--coarse-xy 0.2] [--coarse-yaw 30] [--changes 3]
@@ -32,6 +36,7 @@ import json
 import math
 import os
 import statistics
+import tempfile
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -156,10 +161,24 @@ def main() -> None:
         apply_start_state(twin, sub)
         from mpahrl.region_goal import builder as B
 
-        B._TABLES.clear()  # time every target from scratch
-        t0 = time.perf_counter()
-        region = build_region(twin, sub.target, cfg)
-        secs = time.perf_counter() - t0
+        # cold: the reachability tables solved from scratch (an empty table folder); then the
+        # build as every later one runs, with the tables on disk (shared across targets,
+        # layouts and processes) but nothing kept in this process
+        user_dir = os.environ.get("MPAHRL_TABLE_DIR")
+        with tempfile.TemporaryDirectory() as cold_dir:
+            os.environ["MPAHRL_TABLE_DIR"] = cold_dir
+            B._TABLES.clear(), B._SOLVED.clear()
+            t0 = time.perf_counter()
+            build_region(twin, sub.target, cfg)
+            secs_cold = time.perf_counter() - t0
+            B._TABLES.clear(), B._SOLVED.clear()
+            t0 = time.perf_counter()
+            region = build_region(twin, sub.target, cfg)
+            secs = time.perf_counter() - t0
+        if user_dir is None:
+            os.environ.pop("MPAHRL_TABLE_DIR")
+        else:
+            os.environ["MPAHRL_TABLE_DIR"] = user_dir
         g = region.grid
         sx, sy = int(round(args.coarse_xy / g.res)), int(round(args.coarse_yaw / math.degrees(g.yaw_res)))
         ix, iy, ik = np.meshgrid(
@@ -180,6 +199,7 @@ def main() -> None:
         per[label] = {
             "target": sub.target.name,
             "seconds": round(secs, 3),
+            "seconds_cold_tables": round(secs_cold, 3),
             "n_region_poses": region.n_poses,
             "n_coarse": int(len(coarse)),
             "n_coarse_ik": n_ik,
@@ -205,6 +225,7 @@ def main() -> None:
     inc_s = [t for p in per.values() for t in p["incremental_runs_s"]]
     out = {
         "seconds_per_target": statistics.median(p["seconds"] for p in per.values()),
+        "seconds_per_target_cold_tables": statistics.median(p["seconds_cold_tables"] for p in per.values()),
         "incremental_seconds": statistics.median(inc_s) if inc_s else None,
         "incremental_equal": all(p["incremental_equal"] for p in per.values()),
         "full_rebuild_seconds": statistics.median(t for p in per.values() for t in p["full_rebuild_runs_s"])

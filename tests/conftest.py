@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# the region builder's reachability tables go to a temp folder, not the repo's outputs/
+os.environ.setdefault("MPAHRL_TABLE_DIR", tempfile.mkdtemp(prefix="mpahrl_tables_"))
 
 
 @pytest.fixture(scope="session")

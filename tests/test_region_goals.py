@@ -121,6 +121,35 @@ def test_reachable_target_gives_a_region_confirmed_by_independent_drake_ik(scene
         assert solve_ik_at_base(fresh, sub.target, p) is not None
 
 
+def test_reachability_tables_on_disk_give_the_same_map(scene0, drawer_region, tmp_path, monkeypatch):
+    """The canonical tables are solved once and cached on disk (shared by targets, layouts and
+    processes); a map built from the stored tables, or after a damaged table file was solved
+    again, equals the one built from freshly solved tables, bit for bit."""
+    from mpahrl.region_goal import builder as B
+
+    _, twin, _ = scene0
+    sub, region, fingerprint = drawer_region
+    assert twin.scene_fingerprint() == fingerprint
+    monkeypatch.setenv("MPAHRL_TABLE_DIR", str(tmp_path))
+
+    def fresh_build():
+        B._TABLES.clear()
+        B._SOLVED.clear()
+        return build_region(twin, sub.target)
+
+    solved = fresh_build()
+    files = sorted(tmp_path.glob("*.npz"))
+    assert files, "no table was stored"
+    stamps = [f.stat().st_mtime_ns for f in files]
+    loaded = fresh_build()
+    assert [f.stat().st_mtime_ns for f in files] == stamps  # read, not solved again
+    files[0].write_bytes(files[0].read_bytes()[:100])  # cut short
+    repaired = fresh_build()
+    assert files[0].stat().st_size > 100
+    for other in (loaded, repaired, region):
+        assert np.array_equal(other.mask, solved.mask) and np.array_equal(other.q, solved.q)
+
+
 def test_arm_ball_prefilter_is_sound_against_drake(scene0):
     """Balls sit exactly where the Drake bodies put them, and every configuration the ball test
     calls colliding is in collision in Drake (no counterexample in 1500 random states near the

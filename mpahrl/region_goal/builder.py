@@ -22,6 +22,8 @@ they used up the Drake queries and the per-pose budget of ``max_solutions`` trie
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
 import time
 import weakref
@@ -29,11 +31,14 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from mpahrl import atomic_io
+from mpahrl.artifact_cache import ArtifactKind
 from mpahrl.ik import batched_ik
 from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.arm_spheres import ArmSpheres
 from mpahrl.ik.targets import ApproachFamily, GraspTarget, closing_roll_error
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
+from mpahrl.region_goal.storage import StaleRegionMapError
 from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked  # noqa: F401  (re-exported)
 from mpahrl.scene.obstacle_grid import ObstacleDistanceGrid
 from mpahrl.geometry import wrap_angle
@@ -111,12 +116,78 @@ def _closing_roll(chain: ArmChain, q: np.ndarray, closing: str) -> np.ndarray:
 
 
 _TABLES: dict[tuple, _Table] = {}
+"""Tables per (family, height, build parameters) in this process."""
+_SOLVED: dict[str, tuple] = {}
+"""Solved table arrays per solve key digest (families with the same mode and standoff share them)."""
+
+TABLE_FORMAT = "mpahrl-table/1"
+TABLES = ArtifactKind(
+    "reachability table", "MPAHRL_TABLE_DIR", "region_tables", "mpahrl build-regions", StaleRegionMapError
+)
+"""The canonical tables on disk (``outputs/region_tables``), shared by every target, layout and
+process: keyed by the robot model's hash, the family's mode and standoff, the height and the
+build parameters the solve depends on."""
+
+
+def _solve_key(family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> dict:
+    from mpahrl.region_goal.storage import robot_model_hash
+
+    return {
+        "format": TABLE_FORMAT,
+        "robot_hash": robot_model_hash(),
+        "mode": family.mode,
+        "standoff": family.standoff,
+        "z": round(z, 4),
+        **{
+            k: getattr(cfg, k)
+            for k in (
+                "rho_step",
+                "rho_min",
+                "rho_max",
+                "n_seeds",
+                "fill_rounds",
+                "ik_iters",
+                "seed",
+                "table_tol_ang_deg",
+                "table_tol_pos",
+            )
+        },
+        "approach_tilts_deg": list(cfg.approach_tilts_deg),
+    }
+
+
+def _table_arrays(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> tuple:
+    """(rho, q, ok, beta, delta) of the table: from this process, else from disk, else solved
+    and stored (a stale or damaged file is solved again)."""
+    key = _solve_key(family, z, cfg)
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:20]
+    if digest in _SOLVED:
+        return _SOLVED[digest]
+    path = TABLES.root() / f"{family.mode}_{digest}.npz"
+    names = ("rho", "q", "ok", "beta", "delta")
+
+    def load(p):
+        with np.load(p, allow_pickle=False) as zf:
+            TABLES.check(p, json.loads(str(zf["meta"])), key)
+            return tuple(zf[n] for n in names)
+
+    def solve():
+        t = _solve_table(chain, family, z, cfg)
+        return t.rho, t.q, t.ok, t.beta, t.delta
+
+    def save(p, arrays):
+        with atomic_io.atomic_path(p, suffix=".npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, meta=np.array(json.dumps(key, sort_keys=True)), **dict(zip(names, arrays)))
+
+    _SOLVED[digest] = TABLES.load_or_build(path, load, solve, save)
+    return _SOLVED[digest]
 
 
 def build_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> _Table:
     """The canonical reachability table of ``family`` at height ``z`` (base frame), memoised
-    per process: targets at the same height (objects on one table) share it, and so do rim
-    grasps of any closing azimuth (the roll is set per candidate)."""
+    per process and cached on disk: targets at the same height (objects on one table) share it,
+    and so do rim grasps of any closing azimuth (the roll is set per candidate)."""
     family = dataclasses.replace(family, closing_azimuth=0.0)
     key = (
         family,
@@ -133,7 +204,8 @@ def build_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBu
         cfg.table_tol_pos,
     )
     if key not in _TABLES:
-        _TABLES[key] = _solve_table(chain, family, z, cfg)
+        rho, q, ok, beta, delta = _table_arrays(chain, family, z, cfg)
+        _TABLES[key] = _Table(family, rho, q, ok, beta, delta)
     return _TABLES[key]
 
 
