@@ -505,6 +505,63 @@ def test_turn_drive_turn_is_differential_and_avoids_a_blocked_turn():
     assert not ok
 
 
+def test_an_edge_whose_rewrite_collides_is_replanned_as_differential_motions():
+    """A sideways base edge out of a pocket where the base cannot turn in place (layout 9's
+    Navigate by the open fridge door) has no collision-free turn-drive-turn: it is re-planned
+    locally with the differential drive's own motions (drive out, turn, drive, turn, back in)
+    instead of leaving the whole base path holonomic; with the repair off it stays flagged."""
+    import dataclasses
+
+    from mpahrl.planning.base_motion import is_differential
+    from mpahrl.planning.budget import Budget
+    from mpahrl.planning.config import PlannerConfig
+    from mpahrl.planning.hierarchical import _differential_repair, _executable
+    from mpahrl.planning.ompl_stage import edge_valid
+
+    def valid(x):  # within 0.3 m of either end the base cannot turn more than 0.3 rad off yaw 0
+        pocket = min(np.hypot(x[0], x[1]), np.hypot(x[0], x[1] - 1.0)) < 0.3
+        return not (pocket and abs(math.remainder(x[2], 2 * math.pi)) > 0.3) and -2 < x[0] < 2 and -2 < x[1] < 3
+
+    holonomic = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    assert edge_valid(valid, holonomic[0], holonomic[1], 0.02, end=True)  # the search's edge is free
+    lo, hi = np.array([-2.0, -2.0, -math.pi]), np.array([2.0, 3.0, math.pi])
+    cfg = PlannerConfig(resolution=0.02)
+    kept, ok = _executable(holonomic, valid, cfg.resolution, None)
+    assert not ok and np.array_equal(kept, holonomic)  # no repair: holonomic, flagged
+    fix = _differential_repair(valid, lo, hi, cfg, Budget.start(1e9, 30.0), seed=0)
+    dd, ok = _executable(holonomic, valid, cfg.resolution, fix)
+    assert ok and is_differential(dd, tol=1e-6)
+    np.testing.assert_allclose(dd[0], holonomic[0])
+    np.testing.assert_allclose(dd[-1][:2], holonomic[-1][:2], atol=1e-9)
+    assert abs(math.remainder(dd[-1][2] - holonomic[-1][2], 2 * math.pi)) < 1e-9
+    assert all(edge_valid(valid, a, b, cfg.resolution, end=True) for a, b in zip(dd[:-1], dd[1:]))
+    off = _differential_repair(
+        valid, lo, hi, dataclasses.replace(cfg, differential_repair_share=0.0), Budget.start(1e9, 30.0), 0
+    )
+    assert not _executable(holonomic, valid, cfg.resolution, off)[1]
+
+
+def test_the_last_edge_and_the_goal_turn_are_chosen_together():
+    """Driving the last edge backwards needs the smaller first turn but leaves a 2.5 rad turn at
+    a goal where only small turns are free; driving it forwards ends near the goal yaw. The
+    rewrite takes the forward drive (it used to take the backward one and flag the path)."""
+    from mpahrl.planning.base_motion import is_differential, turn_drive_turn
+    from mpahrl.planning.ompl_stage import edge_valid
+
+    goal = np.array([-1.0, 0.0, math.pi])
+
+    def valid(x):  # within 0.3 m of the goal the yaw must stay near pi or near 0: no turning there
+        near = np.hypot(x[0] - goal[0], x[1] - goal[1]) < 0.3
+        yaw = abs(math.remainder(x[2], 2 * math.pi))
+        return not near or yaw > math.pi - 0.7 or yaw < 0.2
+
+    holonomic = np.array([[0.0, 0.0, 0.3], goal])  # heading pi; backwards means yaw 0 (0.3 away)
+    dd, ok = turn_drive_turn(holonomic, edge_ok=lambda a, b: edge_valid(valid, a, b, 0.02, end=True))
+    assert ok and is_differential(dd)
+    assert all(edge_valid(valid, a, b, 0.02, end=True) for a, b in zip(dd[:-1], dd[1:]))
+    np.testing.assert_allclose(dd[-1][:2], goal[:2], atol=1e-9)
+
+
 def test_a_turn_drive_turn_corner_that_collides_is_never_taken():
     """The rewrite's corners (the drive's end at the drive's heading) are states the search
     never checked: the edge check takes its end state too (measured: layout 1's apple Place
@@ -753,9 +810,9 @@ def test_a_first_solution_search_restarts_with_doubling_attempts_inside_its_budg
     attempts = []
     real = ompl_stage._ompl_attempt
 
-    def counted(valid, lo, hi, start, goal, cfg, budget, seed, first_by):
+    def counted(valid, lo, hi, start, goal, cfg, budget, seed, first_by, edge=None):
         attempts.append((seed, (budget.limit if first_by is None else first_by) - budget.counter.work))
-        return real(valid, lo, hi, start, goal, cfg, budget, seed, first_by)
+        return real(valid, lo, hi, start, goal, cfg, budget, seed, first_by, edge)
 
     monkeypatch.setattr(ompl_stage, "_ompl_attempt", counted)
 

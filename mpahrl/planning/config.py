@@ -97,6 +97,10 @@ class PlannerConfig:
     Navigate after each then failed all three attempts: from where the Open now ended, that
     Navigate's zeta ends with edges the differential drive cannot follow by the open door
     (SetTable 16 of 20 with recovery, against 20 of 20 without the option)."""
+    differential_repair_share: float = 0.25
+    """Share of the budget left that re-plans one base edge whose turn-drive-turn rewrite
+    collides, with the differential drive's own motion as the search's edges
+    (hierarchical._differential_repair); 0: such edges stay holonomic (reward-only)."""
     base_grid: bool = True
     """Navigate (base-only problems): follow the cheapest grid path over the clearance field
     (planning.grid_path), OMPL bridging where it collides, before a full OMPL search; off: the
@@ -124,6 +128,7 @@ class PlannerConfig:
             "anytime_max_step",
             "anytime_patience",
             "anytime_min_gain",
+            "differential_repair_share",
         ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -138,6 +143,10 @@ class PlannerConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise PlannerConfigError(f"planner config {name} must be a whole number >= 0, got {v!r}")
+        if self.differential_repair_share > 1.0:
+            raise PlannerConfigError(
+                f"planner config differential_repair_share must be a share in [0, 1], got {self.differential_repair_share}"
+            )
         if self.cost_ratio < 1.0:
             raise PlannerConfigError(f"planner config cost_ratio must be >= 1, got {self.cost_ratio}")
 

@@ -7,7 +7,8 @@
    arm held at the start configuration (a 2-D clearance field proves most states free): the
    straight edge, else (Navigate) OMPL along the clearance grid's cheapest path, else OMPL; the
    path is then rewritten as turn-in-place / straight-drive edges a differential drive can
-   execute (kept holonomic, and flagged, where that rewrite would collide);
+   execute; an edge whose rewrite collides is re-planned locally with those motions as the
+   search's edges, and only where that fails too is the path kept holonomic (and flagged);
 3. **stage 2**, torso + arm: from the start arm to the goal arm with the base at the goal;
 4. the concatenated path is **verified** by Drake at fine resolution (1 cm / 1 deg by
    default); the edge that fails it is re-planned alone at the verification resolution
@@ -40,7 +41,7 @@ import numpy as np
 from mpahrl.planning.budget import Budget
 from mpahrl.planning.config import PlannerConfig
 from mpahrl.planning.grid_path import grid_base_path
-from mpahrl.planning.base_motion import split_long_turns, turn_drive_turn
+from mpahrl.planning.base_motion import split_long_turns, steer, turn_drive_turn
 from mpahrl.planning.ompl_stage import ANYTIME, edge_valid, plan_stage
 from mpahrl.planning.reference_path import PlannerStats, PlanningFailure, ReferencePath, planning_distance
 from mpahrl.planning.validity import ConfigValidity
@@ -187,7 +188,8 @@ def plan(
                 stats.base_direct = s1.direct
                 stats.base_grid = s1.proposed
                 if s1.path is not None and not budget.out_of_time():
-                    s1.path, stats.base_executable = _executable(s1.path, v1, c.resolution)
+                    fix = _differential_repair(v1, lo, hi, c, budget, cfg.seed + 3)
+                    s1.path, stats.base_executable = _executable(s1.path, v1, c.resolution, fix)
                 if s1.path is None or budget.out_of_time():
                     _count(stats, v1)
                     return spent("base stage found no path")
@@ -238,8 +240,9 @@ def plan(
                     post = None
                     if name == "base":  # the detour is rewritten for the differential drive too
 
-                        def post(sub, valid=valid):
-                            sub, ok = _executable(sub, valid, fine)
+                        def post(sub, valid=valid, slo=slo, shi=shi):
+                            fix = _differential_repair(valid, slo, shi, c_fine, budget, cfg.seed + 4)
+                            sub, ok = _executable(sub, valid, fine, fix)
                             stats.base_executable &= ok
                             return sub
 
@@ -267,12 +270,48 @@ def _count(stats: PlannerStats, *validities) -> None:
         stats.prefilter_blocked += v.n_blocked
 
 
-def _executable(path: np.ndarray, valid, resolution: float) -> tuple[np.ndarray, bool]:
+def _executable(path: np.ndarray, valid, resolution: float, repair=None) -> tuple[np.ndarray, bool]:
     """A base path rewritten as turn-in-place / straight-drive edges (every new edge and corner
-    checked at ``resolution``; where that collides the holonomic path is kept, still
-    collision-free and reward-only, and False returned), its long turns split."""
-    dd, ok = turn_drive_turn(path, edge_ok=lambda a, b: edge_valid(valid, a, b, resolution, end=True))
+    checked at ``resolution``); an edge whose rewrite collides is re-planned by ``repair`` (see
+    _differential_repair); where that fails too the holonomic path is kept, still collision-free
+    and reward-only, and False returned. Long turns are split."""
+    dd, ok = turn_drive_turn(path, edge_ok=lambda a, b: edge_valid(valid, a, b, resolution, end=True), repair=repair)
     return split_long_turns(dd if ok else path), ok
+
+
+def _differential_repair(valid, lo, hi, cfg: PlannerConfig, budget: Budget, seed: int):
+    """``repair(a, b)`` for turn_drive_turn: where no turn-drive-turn of a base edge a -> b is
+    collision-free (turning in place onto its line sweeps the arm into the furniture beside a
+    pocketed pose), a local search from a to b whose every edge is the differential drive's own
+    motion (``base_motion.steer``: turn, drive, turn), checked at ``cfg.resolution``, within
+    ``cfg.differential_repair_share`` of the budget left; its motions' states, or None. Planning
+    the whole base stage with that motion fails far more often (turning in place is blocked in
+    most pocketed states), so it is kept to the edges that need it."""
+
+    def edge_ok(p: np.ndarray, q: np.ndarray) -> bool:
+        return edge_valid(valid, p, q, cfg.resolution, end=True)
+
+    def motion(p: np.ndarray, q: np.ndarray) -> bool:
+        return steer(p, q, edge_ok) is not None
+
+    def repair(a: np.ndarray, b: np.ndarray) -> list[np.ndarray] | None:
+        if cfg.differential_repair_share <= 0 or budget.exhausted() or not (valid(a) and valid(b)):
+            return None
+        sub = plan_stage(
+            valid, lo, hi, a, b, cfg, budget.share(cfg.differential_repair_share), seed, budget, None, motion
+        )
+        if sub.path is None:
+            return None
+        out, cur = [], a
+        for q in sub.path[1:]:
+            seq = steer(cur, q, edge_ok)
+            if seq is None:
+                return None
+            out += seq
+            cur = seq[-1]
+        return out
+
+    return repair
 
 
 def _segment_stage(segment: int, n_base: int) -> tuple[str, int]:

@@ -74,16 +74,27 @@ def path_length(p: np.ndarray) -> float:
 
 
 def shortcut(
-    valid, path: np.ndarray, step: float, rounds: int, rng: np.random.Generator, budget: Budget | None = None
+    valid,
+    path: np.ndarray,
+    step: float,
+    rounds: int,
+    rng: np.random.Generator,
+    budget: Budget | None = None,
+    edge: Callable[[np.ndarray, np.ndarray], bool] | None = None,
 ) -> np.ndarray:
     """Greedy vertex reduction (skip to the farthest directly reachable vertex), then random
     shortcuts between points on the path; both keep the path valid at ``step``. The random
-    rounds stop early when ``budget`` is exhausted: the path is valid after every round."""
+    rounds stop early when ``budget`` is exhausted: the path is valid after every round.
+    ``edge``: the motion between two states where it is not the straight line (the base's
+    turn-drive-turn); a shortcut then checks its three new edges, the pieces of the old edges
+    to and from its ends included (they end at a new yaw)."""
+    straight = edge is None
+    edge = edge or (lambda a, b: edge_valid(valid, a, b, step))
     p = [path[0]]
     i = 0
     while i < len(path) - 1:
         j = len(path) - 1
-        while j > i + 1 and not edge_valid(valid, path[i], path[j], step):
+        while j > i + 1 and not edge(path[i], path[j]):
             j -= 1
         p.append(path[j])
         i = j
@@ -100,12 +111,14 @@ def shortcut(
         b = p[i1] + (t1 - s[i1]) / max(s[i1 + 1] - s[i1], 1e-12) * (p[i1 + 1] - p[i1])
         if np.linalg.norm(b - a) + 1e-9 >= t1 - t0:
             continue
-        if valid(a) and valid(b) and edge_valid(valid, a, b, step):
+        if valid(a) and valid(b) and edge(a, b) and (straight or (edge(p[i0], a) and edge(b, p[i1 + 1]))):
             p = np.concatenate([p[: i0 + 1], [a, b], p[i1 + 1 :]])
     return p
 
 
-def _follow(valid, guide: np.ndarray, lo, hi, cfg: PlannerConfig, budget: Budget, seed: int) -> np.ndarray | None:
+def _follow(
+    valid, guide: np.ndarray, lo, hi, cfg: PlannerConfig, budget: Budget, seed: int, edge=None
+) -> np.ndarray | None:
     """A valid path along ``guide`` (start first, goal last, both valid): its valid waypoints,
     joined by its own edges where those are valid and by a short OMPL search where not (a tight
     start to back out of, a corridor the guide misses by a centimetre); None when a search
@@ -115,17 +128,25 @@ def _follow(valid, guide: np.ndarray, lo, hi, cfg: PlannerConfig, budget: Budget
     while k < len(guide) - 1:
         if budget.exhausted():
             return None
-        if ok[k + 1] and edge_valid(valid, guide[k], guide[k + 1], cfg.resolution, budget):
+        if ok[k + 1] and _edge_ok(valid, guide[k], guide[k + 1], cfg.resolution, budget, edge):
             out.append(guide[k + 1])
             k += 1
             continue
         j = next(j for j in range(k + 1, len(guide)) if ok[j])
-        seg = _ompl(valid, lo, hi, guide[k], guide[j], cfg, budget, seed + k)
+        seg = _ompl(valid, lo, hi, guide[k], guide[j], cfg, budget, seed + k, edge)
         if seg is None:
             return None
         out.extend(seg[1:])
         k = j
     return np.asarray(out)
+
+
+def _edge_ok(valid, a, b, step: float, budget: Budget, edge=None) -> bool:
+    """The motion a -> b is valid (``edge``, else the straight line at ``step``) and ``budget``
+    is not exhausted."""
+    if edge is None:
+        return edge_valid(valid, a, b, step, budget)
+    return edge(a, b) and not budget.exhausted()
 
 
 def _make_planner(name: str, si):
@@ -153,6 +174,7 @@ def plan_stage(
     seed: int,
     plan_budget: Budget | None = None,
     propose: Callable[[], np.ndarray | None] | None = None,
+    edge: Callable[[np.ndarray, np.ndarray], bool] | None = None,
 ) -> StageResult:
     """A valid path start -> goal inside [lo, hi] (start and goal are valid), or none when the
     search spent ``budget``; ``plan_budget`` (the whole plan's) ends the shortcutting. Tried in
@@ -160,10 +182,12 @@ def plan_stage(
     None: no guide) followed with OMPL bridging its colliding stretches (within half the
     budget), an OMPL search from start to goal. Every search grows its box to hold its start and goal: a live
     start read from the float32 simulation can lie a hair past a joint limit (measured: the
-    torso 2e-9 m above its upper limit), and OMPL gives up at once on a start out of bounds."""
+    torso 2e-9 m above its upper limit), and OMPL gives up at once on a start out of bounds.
+    ``edge(a, b)``: the validity of the motion between two states (the end state included) where
+    it is not the straight line; the search, the guide and the shortcuts all use it."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    if edge_valid(valid, start, goal, cfg.resolution, budget):
+    if _edge_ok(valid, start, goal, cfg.resolution, budget, edge):
         p = np.stack([start, goal])
         return StageResult(p, direct=True, raw_length=path_length(p), seconds=time.perf_counter() - t0)
     proposal = propose() if propose is not None else None
@@ -172,20 +196,22 @@ def plan_stage(
         proposal[0], proposal[-1] = start, goal
     raw = None
     if proposal is not None and len(proposal) >= 2:
-        raw = _follow(valid, proposal, lo, hi, cfg, budget.share(0.5), seed)
+        raw = _follow(valid, proposal, lo, hi, cfg, budget.share(0.5), seed, edge)
     proposed = raw is not None
     if raw is None:
-        raw = _ompl(valid, lo, hi, start, goal, cfg, budget, seed)
+        raw = _ompl(valid, lo, hi, start, goal, cfg, budget, seed, edge)
     t1 = time.perf_counter()
     if raw is None:
         return StageResult(None, "clock" if budget.out_of_time() else "checks", seconds=t1 - t0)
-    p = shortcut(valid, raw, cfg.resolution, cfg.shortcut_rounds, rng, plan_budget) if cfg.shortcut_rounds > 0 else raw
+    rounds = cfg.shortcut_rounds
+    p = shortcut(valid, raw, cfg.resolution, rounds, rng, plan_budget, edge) if rounds > 0 else raw
     t2 = time.perf_counter()
     return StageResult(p, proposed=proposed, raw_length=path_length(raw), seconds=t2 - t0, simplify_s=t2 - t1)
 
 
-def _ompl(valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: int) -> np.ndarray | None:
-    """An OMPL path start -> goal in [lo, hi] within ``budget``, or None. With
+def _ompl(valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: int, edge=None) -> np.ndarray | None:
+    """An OMPL path start -> goal in [lo, hi] within ``budget``, or None. ``edge(a, b)``: the
+    motion check where it is not the straight line (OMPL's motion validator). With
     ``cfg.restart_work`` > 0 (off by default), a search without a solution after that many
     queries restarts with a fresh tree and another seed,
     each attempt twice as long as the one before, the last taking what is left (the time a
@@ -197,9 +223,10 @@ def _ompl(valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: 
     towards open space easily, and into one rarely, by goal-biased samples whose straight
     extension must happen to clear its mouth; path length and validity are the same either way."""
     if cfg.planner in ANYTIME and _free_share(valid, goal, lo, hi, seed) < _free_share(valid, start, lo, hi, seed):
-        path = _restarts(valid, lo, hi, goal, start, cfg, budget, seed)  # root the tree in the tighter end
+        back = None if edge is None else (lambda a, b: edge(b, a))  # the tree's motions, run backwards
+        path = _restarts(valid, lo, hi, goal, start, cfg, budget, seed, back)  # rooted in the tighter end
         return None if path is None else path[::-1].copy()
-    return _restarts(valid, lo, hi, start, goal, cfg, budget, seed)
+    return _restarts(valid, lo, hi, start, goal, cfg, budget, seed, edge)
 
 
 FREE_SHARE_SAMPLES = 16
@@ -215,17 +242,17 @@ def _free_share(valid, x: np.ndarray, lo, hi, seed: int) -> float:
     return float(np.mean([bool(valid(q)) for q in xs]))
 
 
-def _restarts(valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: int) -> np.ndarray | None:
+def _restarts(valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: int, edge) -> np.ndarray | None:
     """``_ompl_attempt`` with restarts (see _ompl)."""
     if cfg.restart_work <= 0:
-        return _ompl_attempt(valid, lo, hi, start, goal, cfg, budget, seed, None)
+        return _ompl_attempt(valid, lo, hi, start, goal, cfg, budget, seed, None, edge)
     work, k = float(cfg.restart_work), 0
     while not budget.exhausted():
         before = budget.counter.work
         first_by = before + work
         last = first_by >= budget.limit
         out = _ompl_attempt(
-            valid, lo, hi, start, goal, cfg, budget, seed + RESTART_SEED_STEP * k, None if last else first_by
+            valid, lo, hi, start, goal, cfg, budget, seed + RESTART_SEED_STEP * k, None if last else first_by, edge
         )
         if out is not None or last or budget.counter.work == before:
             return out
@@ -239,10 +266,11 @@ per-retry seed offsets of 1)."""
 
 
 def _ompl_attempt(
-    valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: int, first_by: float | None
+    valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget, seed: int, first_by: float | None, edge=None
 ) -> np.ndarray | None:
     """One OMPL search within ``budget``; None also when it has no solution once the budget's
-    work counter reaches ``first_by`` (None: no such limit)."""
+    work counter reaches ``first_by`` (None: no such limit). ``edge``: OMPL's motion validator
+    (else its straight-line checks at ``cfg.resolution``)."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -262,6 +290,10 @@ def _ompl_attempt(
     ss.setStateValidityChecker(lambda s: bool(valid(np.array(s[0:D]))))
     si = ss.getSpaceInformation()
     si.setStateValidityCheckingResolution(min(0.5, cfg.resolution / space.getMaximumExtent()))
+    motions = None
+    if edge is not None:
+        motions = _MotionValidator(si, edge, D)
+        si.setMotionValidator(motions)
     a, b = space.allocState(), space.allocState()
     a[0:D] = [float(v) for v in start]
     b[0:D] = [float(v) for v in goal]
@@ -300,5 +332,32 @@ def _ompl_attempt(
             out = np.array([p.getState(i)[0:D] for i in range(p.getStateCount())], dtype=np.float64)
             out[0], out[-1] = start, goal
     finally:
-        del ss, planner, si, space, bounds, a, b  # locals only: no nanobind leak warnings at exit
+        del ss, planner, si, space, bounds, a, b, motions  # locals only: no nanobind leak warnings at exit
     return out
+
+
+def _motion_validator_class():
+    from ompl import base as ob
+
+    class MotionValidator(ob.MotionValidator):
+        """OMPL's motion checks by ``edge(a, b)`` (the end state included, as OMPL expects)."""
+
+        def __init__(self, si, edge, dim: int) -> None:
+            super().__init__(si)
+            self.edge, self.dim = edge, dim
+
+        def checkMotion(self, s1, s2, *last_valid) -> bool:  # noqa: N802 (OMPL's name)
+            a, b = np.array(s1[0 : self.dim]), np.array(s2[0 : self.dim])
+            return bool(self.edge(a, b))
+
+    return MotionValidator
+
+
+def _MotionValidator(si, edge, dim: int):  # noqa: N802 (a class, built on first use: OMPL is imported late)
+    global _MV_CLASS
+    if _MV_CLASS is None:
+        _MV_CLASS = _motion_validator_class()
+    return _MV_CLASS(si, edge, dim)
+
+
+_MV_CLASS = None

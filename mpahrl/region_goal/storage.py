@@ -1,7 +1,7 @@
 """Region-goal maps on disk: one ``.npz`` per (layout, task, subtask, target), versioned and
 hash-checked, written atomically.
 
-Format ``mpahrl-region/1`` (numpy ``.npz``):
+Format ``mpahrl-region/2`` (numpy ``.npz``):
 
 * ``mask``: the (n, n, n_yaw) membership grid, bit-packed (``np.packbits``, C order);
 * ``q``: (M, 15) float32 confirmed configurations of the members (SAPIEN joint order);
