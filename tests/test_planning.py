@@ -735,7 +735,7 @@ def test_a_navigate_to_a_handle_prefers_a_member_the_arm_reaches_straight(planni
     spawn = _spawns(ctx, sub, region, "standard", n=1)[0]
     problem = dataclasses.replace(ctx.problem(sub, spawn, region), prefer_arm_way=True)  # as before an Open
     ctx.set_state(sub)
-    cfg = PlannerConfig(arm_way_candidates=8)  # the option (off by default)
+    cfg = PlannerConfig(arm_way_candidates=8)  # the default
     real = ConfigValidity(ctx.twin, problem.start_q, np.arange(spec.nq))
     best, _ = _select_goal(
         ctx.twin,

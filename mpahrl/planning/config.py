@@ -86,17 +86,16 @@ class PlannerConfig:
     collision-free one (0: off, the default). Region members are collision-free but often within
     millimetres of a fridge's wall (median 1.4 mm for the apple's Pick); with 0.02 the scripted
     expert's success over 8 subtask cases was unchanged within noise, so it is an option."""
-    arm_way_candidates: int = 0
+    arm_way_candidates: int = 8
     """Navigate to an Open's handle (``PlanningProblem.prefer_arm_way``): of the best-scoring
     collision-free members, this many are tried for one the arm reaches from its start in a
     straight joint-space line (clear until the TCP is within ``contact_radius`` of the grasp),
     taken first; none: the best-scoring. The score counts the arm's joint travel as if
     straight, and a member whose arm must go round the door (over it or under it) cost a
-    layout-9 fridge Open its 200 steps. 0 (the default): off. With 8, the expert's layout-9
-    fridge Opens passed at the first attempt (4 of 4 seeds that had needed a retry), but the
-    Navigate after each then failed all three attempts: from where the Open now ended, that
-    Navigate's zeta ends with edges the differential drive cannot follow by the open door
-    (SetTable 16 of 20 with recovery, against 20 of 20 without the option)."""
+    layout-9 fridge Open its 200 steps. 0: off. With 8 the layout-9 fridge Opens that needed a
+    retry pass at the first attempt; the Navigate after them, by the open door, needs the
+    local differential repair of base edges (``differential_repair_share``): without it that
+    Navigate's zeta was not executable and all its attempts timed out."""
     differential_repair_share: float = 0.25
     """Share of the budget left that re-plans one base edge whose turn-drive-turn rewrite
     collides, with the differential drive's own motion as the search's edges
