@@ -297,9 +297,8 @@ def _differential_repair(valid, lo, hi, cfg: PlannerConfig, budget: Budget, seed
     def repair(a: np.ndarray, b: np.ndarray) -> list[np.ndarray] | None:
         if cfg.differential_repair_share <= 0 or budget.exhausted() or not (valid(a) and valid(b)):
             return None
-        sub = plan_stage(
-            valid, lo, hi, a, b, cfg, budget.share(cfg.differential_repair_share), seed, budget, None, motion
-        )
+        share = budget.share(cfg.differential_repair_share)  # the search and its shortcuts
+        sub = plan_stage(valid, lo, hi, a, b, cfg, share, seed, share, None, motion)
         if sub.path is None:
             return None
         out, cur = [], a
