@@ -1,6 +1,6 @@
 """The read-only view of a one-env subtask env that scripted policies act on: the subtask's
-facts (fixed for the episode) and live readings of the simulation (numpy, float64, world
-frame, env 0). A policy that reads only this view works in the subtask envs and in the chain
+facts (fixed for the episode) and live readings of the simulation (numpy, world frame, env
+0: poses and joint positions as float64, points as the simulation's float32). A policy that reads only this view works in the subtask envs and in the chain
 (``SequentialTaskEnv`` is a ``SubtaskEnv`` whose subtask changes)."""
 
 from __future__ import annotations
