@@ -97,9 +97,10 @@ class PlannerConfig:
     local differential repair of base edges (``differential_repair_share``): without it that
     Navigate's zeta was not executable and all its attempts timed out."""
     differential_repair_share: float = 0.25
-    """Share of the budget left that re-plans one base edge whose turn-drive-turn rewrite
-    collides, with the differential drive's own motion as the search's edges
-    (hierarchical._differential_repair); 0: such edges stay holonomic (reward-only)."""
+    """Navigate (base-only problems): share of the budget left that re-plans one base edge whose
+    turn-drive-turn rewrite collides, with the differential drive's own motion as the search's
+    edges (hierarchical._differential_repair); 0: such edges stay holonomic (reward-only), as
+    they do in the manipulations' short base moves."""
     base_grid: bool = True
     """Navigate (base-only problems): follow the cheapest grid path over the clearance field
     (planning.grid_path), OMPL bridging where it collides, before a full OMPL search; off: the

@@ -7,8 +7,9 @@
    arm held at the start configuration (a 2-D clearance field proves most states free): the
    straight edge, else (Navigate) OMPL along the clearance grid's cheapest path, else OMPL; the
    path is then rewritten as turn-in-place / straight-drive edges a differential drive can
-   execute; an edge whose rewrite collides is re-planned locally with those motions as the
-   search's edges, and only where that fails too is the path kept holonomic (and flagged);
+   execute; for a Navigate an edge whose rewrite collides is re-planned locally with those
+   motions as the search's edges; where that fails (or in a manipulation's short base move) the
+   path is kept holonomic (and flagged);
 3. **stage 2**, torso + arm: from the start arm to the goal arm with the base at the goal;
 4. the concatenated path is **verified** by Drake at fine resolution (1 cm / 1 deg by
    default); the edge that fails it is re-planned alone at the verification resolution
@@ -188,7 +189,7 @@ def plan(
                 stats.base_direct = s1.direct
                 stats.base_grid = s1.proposed
                 if s1.path is not None and not budget.out_of_time():
-                    fix = _differential_repair(v1, lo, hi, c, budget, cfg.seed + 3)
+                    fix = _differential_repair(v1, lo, hi, c, budget, cfg.seed + 3) if problem.base_only else None
                     s1.path, stats.base_executable = _executable(s1.path, v1, c.resolution, fix)
                 if s1.path is None or budget.out_of_time():
                     _count(stats, v1)
@@ -241,7 +242,11 @@ def plan(
                     if name == "base":  # the detour is rewritten for the differential drive too
 
                         def post(sub, valid=valid, slo=slo, shi=shi):
-                            fix = _differential_repair(valid, slo, shi, c_fine, budget, cfg.seed + 4)
+                            fix = (
+                                _differential_repair(valid, slo, shi, c_fine, budget, cfg.seed + 4)
+                                if problem.base_only
+                                else None
+                            )
                             sub, ok = _executable(sub, valid, fine, fix)
                             stats.base_executable &= ok
                             return sub
@@ -286,7 +291,10 @@ def _differential_repair(valid, lo, hi, cfg: PlannerConfig, budget: Budget, seed
     motion (``base_motion.steer``: turn, drive, turn), checked at ``cfg.resolution``, within
     ``cfg.differential_repair_share`` of the budget left; its motions' states, or None. Planning
     the whole base stage with that motion fails far more often (turning in place is blocked in
-    most pocketed states), so it is kept to the edges that need it."""
+    most pocketed states), so it is kept to the edges that need it, and to Navigate (base-only
+    problems): a manipulation's short base move repaired that way can take most of its 200
+    steps (the expert's Pick from the fridge fell from 0.95 to 0.75), while a Navigate has 500
+    and ends where the manipulation must begin."""
 
     def edge_ok(p: np.ndarray, q: np.ndarray) -> bool:
         return edge_valid(valid, p, q, cfg.resolution, end=True)
