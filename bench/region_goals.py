@@ -167,11 +167,11 @@ def main() -> None:
         user_dir = os.environ.get("MPAHRL_TABLE_DIR")
         with tempfile.TemporaryDirectory() as cold_dir:
             os.environ["MPAHRL_TABLE_DIR"] = cold_dir
-            B._TABLES.clear(), B._SOLVED.clear()
+            B.forget_tables()
             t0 = time.perf_counter()
             build_region(twin, sub.target, cfg)
             secs_cold = time.perf_counter() - t0
-            B._TABLES.clear(), B._SOLVED.clear()
+            B.forget_tables()
             t0 = time.perf_counter()
             region = build_region(twin, sub.target, cfg)
             secs = time.perf_counter() - t0

@@ -133,8 +133,7 @@ def test_reachability_tables_on_disk_give_the_same_map(scene0, drawer_region, tm
     monkeypatch.setenv("MPAHRL_TABLE_DIR", str(tmp_path))
 
     def fresh_build():
-        B._TABLES.clear()
-        B._SOLVED.clear()
+        B.forget_tables()
         return build_region(twin, sub.target)
 
     solved = fresh_build()

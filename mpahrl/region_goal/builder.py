@@ -129,6 +129,12 @@ process: keyed by the robot model's hash, the family's mode and standoff, the he
 build parameters the solve depends on."""
 
 
+def forget_tables() -> None:
+    """Drop this process's tables (the disk cache stays): the next build reads or solves them."""
+    _TABLES.clear()
+    _SOLVED.clear()
+
+
 def _solve_key(family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> dict:
     from mpahrl.region_goal.storage import robot_model_hash
 
