@@ -784,6 +784,9 @@ def test_a_navigate_to_a_handle_prefers_a_member_the_arm_reaches_straight(planni
     np.testing.assert_allclose(chosen(blocking(list(problem.goal_q)), arm_way_candidates=3), best)
     with pytest.raises(PlannerConfigError, match="arm_way_candidates"):
         PlannerConfig(arm_way_candidates=-1)
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(PlannerConfigError, match="differential_repair_share"):
+            PlannerConfig(differential_repair_share=bad)
 
 
 def _room_with_a_doorway():
