@@ -278,6 +278,39 @@ def test_the_base_goes_round_a_wall_by_a_doorway_far_off_the_straight_line(plann
     assert verify_path(ctx.twin, r.waypoints, 0.01, math.radians(1)).ok
 
 
+def test_a_navigate_scores_its_goals_by_the_way_over_the_floor(planning0):
+    """Of two goals, one 1.6 m away straight across layout 0's interior wall (the way round
+    through its doorway is ~7 m) and one ~3.5 m away on the start's side, the geodesic score
+    (the default) takes the near-by-floor one; the straight line takes the one behind the wall."""
+    env, ctx, subs, regions = planning0
+    sub = subs["navigate:3"]
+    ctx.set_state(sub)
+    a = ctx.twin.spec.rest_qpos.copy()
+    across = a.copy()
+    a[:3], across[:3] = (3.2, 5.0, math.pi / 2), (4.8, 5.0, math.pi / 2)
+    field = ctx.clearance(sub)
+    way = plan(ctx.twin, PlanningProblem(a, across[None], base_only=True), PlannerConfig(), field)
+    assert way.ok, way
+    wp = way.waypoints
+    side = wp[(wp[:, 0] < 3.7) & (np.hypot(wp[:, 0] - 3.2, wp[:, 1] - 5.0) > 2.5)]
+    assert len(side), "the way round passes the start's side of the doorway"
+    near = a.copy()
+    near[:3] = side[0, :3]
+    goals = np.stack([across, near])
+    geo = plan(ctx.twin, PlanningProblem(a, goals, base_only=True), PlannerConfig(), field)
+    straight = plan(ctx.twin, PlanningProblem(a, goals, base_only=True), PlannerConfig(goal_distance="straight"), field)
+    assert geo.ok and straight.ok
+    np.testing.assert_allclose(geo.waypoints[-1, :2], near[:2], atol=1e-9)
+    np.testing.assert_allclose(straight.waypoints[-1, :2], across[:2], atol=1e-9)
+
+    def floor_length(w):
+        return float(np.hypot(np.diff(w[:, 0]), np.diff(w[:, 1])).sum())
+
+    assert floor_length(geo.waypoints) < floor_length(straight.waypoints)
+    with pytest.raises(PlannerConfigError, match="goal_distance"):
+        PlannerConfig(goal_distance="manhattan")
+
+
 def test_two_d_prefilters_are_sound(planning0):
     """States proven free are free in Drake; states proven blocked collide in Drake."""
     from mpahrl.planning.validity import ConfigValidity

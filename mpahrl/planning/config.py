@@ -16,6 +16,9 @@ class PlannerConfigError(MpahrlError):
     """A planner configuration (file or keyword) is malformed."""
 
 
+GOAL_DISTANCES = ("geodesic", "straight")
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     planner: str = "rrtconnect"
@@ -106,6 +109,11 @@ class PlannerConfig:
     (planning.grid_path), OMPL bridging where it collides, before a full OMPL search; off: the
     straight edge, then OMPL. Manipulation subtasks' short base moves always use OMPL: a guide
     that drives along its heading turns the robot, holding an object by a table, for 5 cm."""
+    goal_distance: str = "geodesic"
+    """Navigate (base-only problems): the distance d of the goal score, "geodesic" (the
+    shortest way over the floor from the start, around furniture and walls, on the clearance
+    field's 5 cm grid: a member behind an open door or across a counter is far) or "straight"
+    (the straight line, which manipulation problems always use: their base moves are short)."""
     contact_radius: float = 0.1
     """m: where the problem lets the gripper touch scene bodies (a handle's link, the object to
     pick), that contact counts only while the TCP is within this distance of the selected
@@ -146,6 +154,10 @@ class PlannerConfig:
         if self.differential_repair_share > 1.0:
             raise PlannerConfigError(
                 f"planner config differential_repair_share must be a share in [0, 1], got {self.differential_repair_share}"
+            )
+        if self.goal_distance not in GOAL_DISTANCES:
+            raise PlannerConfigError(
+                f"planner config goal_distance must be one of {', '.join(GOAL_DISTANCES)}, got {self.goal_distance!r}"
             )
         if self.cost_ratio < 1.0:
             raise PlannerConfigError(f"planner config cost_ratio must be >= 1, got {self.cost_ratio}")

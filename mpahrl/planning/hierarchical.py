@@ -130,7 +130,7 @@ def plan(
 
             # --- target selection -----------------------------------------------------------------
             t0 = time.perf_counter()
-            goal, start_ok = _select_goal(twin, problem, cfg, start, goals, drake, budget)
+            goal, start_ok = _select_goal(twin, problem, cfg, start, goals, drake, budget, clearance)
             stats.select_s = time.perf_counter() - t0
             if goal is None:
                 if start_ok == 0:
@@ -157,106 +157,109 @@ def plan(
             c_fine = dataclasses.replace(cfg, resolution=fine)  # the local repairs' config
             res = cfg.resolution
             for _ in range(2):  # plan; where a repair fails, re-plan once at the verification resolution
-                c = dataclasses.replace(cfg, resolution=res)
-                # --- stage 1: base ------------------------------------------------------------------
-                v1 = ConfigValidity(
-                    twin, start, base_i, clearance, discs, blocked, BASE_INSCRIBED_RADIUS, counter=budget.counter
-                )
-                lo_xy, hi_xy = clearance.box_connecting(~v1.blocked, start, goal, cfg.base_margin)
-                lo = np.r_[lo_xy, min(start[2], goal[2]) - math.pi]
-                hi = np.r_[hi_xy, max(start[2], goal[2]) + math.pi]
-                two_stages = not (problem.base_only or np.allclose(start[arm_i], goal[arm_i]))
-                # anytime planners spend their whole share: leave some for the arm stage
-                share = (0.6 if two_stages else 0.85) if cfg.planner in ANYTIME else 0.9
-                guide = None
-                if cfg.base_grid and problem.base_only:  # Navigate: the clearance grid's path first
-                    guide = lambda: grid_base_path(  # noqa: E731
-                        clearance, discs, v1.blocked, start[base_i], goal[base_i], lo, hi
+                counted: list = []  # this attempt's stage validities, their checks added to stats once
+                try:
+                    c = dataclasses.replace(cfg, resolution=res)
+                    # --- stage 1: base ------------------------------------------------------------------
+                    v1 = ConfigValidity(
+                        twin, start, base_i, clearance, discs, blocked, BASE_INSCRIBED_RADIUS, counter=budget.counter
                     )
-                s1 = plan_stage(
-                    v1,
-                    lo,
-                    hi,
-                    start[base_i],
-                    goal[base_i],
-                    c,
-                    budget.share(share),
-                    cfg.seed,
-                    budget,
-                    guide,
-                )
-                stats.base_s += s1.seconds
-                stats.base_direct = s1.direct
-                stats.base_grid = s1.proposed
-                if s1.path is not None and not budget.out_of_time():
-                    fix = _differential_repair(v1, lo, hi, c, budget, cfg.seed + 3) if problem.base_only else None
-                    s1.path, stats.base_executable = _executable(s1.path, v1, c.resolution, fix)
-                if s1.path is None or budget.out_of_time():
-                    _count(stats, v1)
-                    return spent("base stage found no path")
-                # --- stage 2: torso + arm -----------------------------------------------------------
-                mid = start.copy()
-                mid[base_i] = goal[base_i]
-                v2 = ConfigValidity(twin, mid, arm_i, counter=budget.counter)
-                lo2, hi2 = _arm_bounds(spec, arm_i, start, goal)
-                if not two_stages:
-                    s2p = np.stack([start[arm_i], goal[arm_i]])
-                    stats.arm_direct = True
-                else:
-                    s2 = plan_stage(v2, lo2, hi2, start[arm_i], goal[arm_i], c, budget.share(0.8), cfg.seed + 1, budget)
-                    stats.arm_s += s2.seconds
-                    stats.arm_direct = s2.direct
-                    if s2.path is None:
-                        _count(stats, v1, v2)
-                        return spent("arm stage found no path")
-                    s2p = s2.path
-                    stats.simplify_s += s2.simplify_s
-                    stats.raw_length += s2.raw_length
-                stats.simplify_s += s1.simplify_s
-                stats.raw_length += s1.raw_length
-
-                # --- verification, and a local repair of the segment that fails it ------------------
-                stages = {"base": (s1.path, v1, lo, hi), "arm": (s2p, v2, lo2, hi2)}
-                for _repair in range(cfg.segment_repairs + 1):
-                    wp = _concatenate(start, goal, base_i, arm_i, stages["base"][0], stages["arm"][0])
-                    t0 = time.perf_counter()
-                    vr = verify_path(
-                        twin, wp, cfg.verify_step, cfg.verify_step_angle, budget.deadline, cfg.verify_tolerance
-                    )
-                    stats.verify_s += time.perf_counter() - t0
-                    stats.verify_checks += vr.checks
-                    if vr.ok:
-                        _count(stats, v1, v2)
-                        stats.total_s = time.perf_counter() - t_start
-                        stats.search_work = budget.counter.work
-                        return ReferencePath(
-                            wp, pidx, stats, {"problem": problem.name, "planner_config": cfg.to_dict()}
+                    counted.append(v1)
+                    lo_xy, hi_xy = clearance.box_connecting(~v1.blocked, start, goal, cfg.base_margin)
+                    lo = np.r_[lo_xy, min(start[2], goal[2]) - math.pi]
+                    hi = np.r_[hi_xy, max(start[2], goal[2]) + math.pi]
+                    two_stages = not (problem.base_only or np.allclose(start[arm_i], goal[arm_i]))
+                    # anytime planners spend their whole share: leave some for the arm stage
+                    share = (0.6 if two_stages else 0.85) if cfg.planner in ANYTIME else 0.9
+                    guide = None
+                    if cfg.base_grid and problem.base_only:  # Navigate: the clearance grid's path first
+                        guide = lambda: grid_base_path(  # noqa: E731
+                            clearance, discs, v1.blocked, start[base_i], goal[base_i], lo, hi
                         )
-                    if vr.first_bad is None:
-                        _count(stats, v1, v2)
-                        return spent("verification did not finish")
-                    stats.repairs += 1
-                    name, j = _segment_stage(vr.first_bad, len(stages["base"][0]))
-                    path, valid, slo, shi = stages[name]
-                    post = None
-                    if name == "base":  # the detour is rewritten for the differential drive too
+                    s1 = plan_stage(
+                        v1,
+                        lo,
+                        hi,
+                        start[base_i],
+                        goal[base_i],
+                        c,
+                        budget.share(share),
+                        cfg.seed,
+                        budget,
+                        guide,
+                    )
+                    stats.base_s += s1.seconds
+                    stats.base_direct = s1.direct
+                    stats.base_grid = s1.proposed
+                    if s1.path is not None and not budget.out_of_time():
+                        fix = _differential_repair(v1, lo, hi, c, budget, cfg.seed + 3) if problem.base_only else None
+                        s1.path, stats.base_executable = _executable(s1.path, v1, c.resolution, fix)
+                    if s1.path is None or budget.out_of_time():
+                        return spent("base stage found no path")
+                    # --- stage 2: torso + arm -----------------------------------------------------------
+                    mid = start.copy()
+                    mid[base_i] = goal[base_i]
+                    v2 = ConfigValidity(twin, mid, arm_i, counter=budget.counter)
+                    counted.append(v2)
+                    lo2, hi2 = _arm_bounds(spec, arm_i, start, goal)
+                    if not two_stages:
+                        s2p = np.stack([start[arm_i], goal[arm_i]])
+                        stats.arm_direct = True
+                    else:
+                        s2 = plan_stage(
+                            v2, lo2, hi2, start[arm_i], goal[arm_i], c, budget.share(0.8), cfg.seed + 1, budget
+                        )
+                        stats.arm_s += s2.seconds
+                        stats.arm_direct = s2.direct
+                        if s2.path is None:
+                            return spent("arm stage found no path")
+                        s2p = s2.path
+                        stats.simplify_s += s2.simplify_s
+                        stats.raw_length += s2.raw_length
+                    stats.simplify_s += s1.simplify_s
+                    stats.raw_length += s1.raw_length
 
-                        def post(sub, valid=valid, slo=slo, shi=shi):
-                            fix = (
-                                _differential_repair(valid, slo, shi, c_fine, budget, cfg.seed + 4)
-                                if problem.base_only
-                                else None
+                    # --- verification, and a local repair of the segment that fails it ------------------
+                    stages = {"base": (s1.path, v1, lo, hi), "arm": (s2p, v2, lo2, hi2)}
+                    for _repair in range(cfg.segment_repairs + 1):
+                        wp = _concatenate(start, goal, base_i, arm_i, stages["base"][0], stages["arm"][0])
+                        t0 = time.perf_counter()
+                        vr = verify_path(
+                            twin, wp, cfg.verify_step, cfg.verify_step_angle, budget.deadline, cfg.verify_tolerance
+                        )
+                        stats.verify_s += time.perf_counter() - t0
+                        stats.verify_checks += vr.checks
+                        if vr.ok:
+                            stats.total_s = time.perf_counter() - t_start
+                            stats.search_work = budget.counter.work
+                            return ReferencePath(
+                                wp, pidx, stats, {"problem": problem.name, "planner_config": cfg.to_dict()}
                             )
-                            sub, ok = _executable(sub, valid, fine, fix)
-                            stats.base_executable &= ok
-                            return sub
+                        if vr.first_bad is None:
+                            return spent("verification did not finish")
+                        stats.repairs += 1
+                        name, j = _segment_stage(vr.first_bad, len(stages["base"][0]))
+                        path, valid, slo, shi = stages[name]
+                        post = None
+                        if name == "base":  # the detour is rewritten for the differential drive too
 
-                    repaired = _repair_segment(path, j, valid, slo, shi, c_fine, budget, cfg.seed + 2, post)
-                    if repaired is None:
-                        break  # the whole plan again, at the verification resolution
-                    stages[name] = (repaired, valid, slo, shi)
-                _count(stats, v1, v2)
-                res = fine
+                            def post(sub, valid=valid, slo=slo, shi=shi):
+                                fix = (
+                                    _differential_repair(valid, slo, shi, c_fine, budget, cfg.seed + 4)
+                                    if problem.base_only
+                                    else None
+                                )
+                                sub, ok = _executable(sub, valid, fine, fix)
+                                stats.base_executable &= ok
+                                return sub
+
+                        repaired = _repair_segment(path, j, valid, slo, shi, c_fine, budget, cfg.seed + 2, post)
+                        if repaired is None:
+                            break  # the whole plan again, at the verification resolution
+                        stages[name] = (repaired, valid, slo, shi)
+                    res = fine
+                finally:
+                    _count(stats, *counted)
             return fail(
                 "verification_failed",
                 "the path collides between its planning-resolution checks even when "
@@ -366,7 +369,14 @@ def _contact_zone(twin, problem: PlanningProblem, cfg: PlannerConfig, start, goa
 
 
 def _select_goal(
-    twin, problem: PlanningProblem, cfg: PlannerConfig, start: np.ndarray, goals: np.ndarray, drake, budget: Budget
+    twin,
+    problem: PlanningProblem,
+    cfg: PlannerConfig,
+    start: np.ndarray,
+    goals: np.ndarray,
+    drake,
+    budget: Budget,
+    clearance=None,
 ) -> tuple[np.ndarray | None, int | None]:
     """The best-scoring goal (s = d + w * ||dq_arm||^2, dq_arm from rest; for a base-only
     problem with ``score_goal_arm`` the goal member's own torso and arm, though the goal keeps
@@ -389,7 +399,7 @@ def _select_goal(
     if problem.base_only:
         cand[:, arm_i] = start[arm_i]
     cand[:, 2] = start[2] + wrap_angle(cand[:, 2] - start[2])
-    d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
+    d = _goal_distances(problem, cfg, start, cand, clearance)
     scored = goals if problem.score_goal_arm else cand  # cand's arm is the goal's unless base-only
     dev = wrap_angle(scored[:, arm_i] - spec.rest_qpos[arm_i])
     # a member's own arm: the largest joint travel, which sets how long the arm takes to get there
@@ -452,6 +462,20 @@ def _arm_way_clear(twin, drake, q_base: np.ndarray, q_member: np.ndarray, arm_i,
 CLEARANCE_EXEMPT_LINKS = ("gripper_link", "l_gripper_finger_link", "r_gripper_finger_link")
 """Links whose distance to the scene a goal's clearance does not count: the hand goes right up
 to what it grasps (an apple's fingers pass 1 cm over the fridge shelf)."""
+
+
+def _goal_distances(problem: PlanningProblem, cfg: PlannerConfig, start, cand, clearance) -> np.ndarray:
+    """(M,) the score's d from ``start`` to the candidate bases: the straight line, or for a
+    base-only problem with ``cfg.goal_distance == "geodesic"`` the shortest way over the floor
+    (GeodesicField from the start; never shorter than the straight line)."""
+    d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
+    if not problem.base_only or cfg.goal_distance != "geodesic" or clearance is None or len(cand) < 2:
+        return d
+    from mpahrl.planning.geodesic import GeodesicField
+    from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS
+
+    field = GeodesicField(clearance, BASE_INSCRIBED_RADIUS, start[None, :2])
+    return np.maximum(d, field.distance(cand[:, :2]).astype(np.float64))
 
 
 def arm_clearance(twin, q: np.ndarray, cap: float) -> float:
