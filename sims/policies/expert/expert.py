@@ -76,7 +76,6 @@ class ScriptedExpert:
         cut = int(near[0]) if len(near) else len(arm) - 1
         pre_back, align_back, obj = object_stand_offs(v, R[-1])
         self.plan = ExpertPlan(
-            kind=v.kind,
             base_wp=base_wp,
             base_carry=carry,
             arm_wp=arm[: max(cut, 1)] if v.kind != "navigate" else arm,
@@ -104,7 +103,7 @@ class ScriptedExpert:
 
     # --- policy --------------------------------------------------------------------------------
     def act(self, obs, env) -> torch.Tensor:
-        st, kind = self.st, self.plan.kind
+        st, kind = self.st, self.view.kind
         if st.phase != st.e_phase:  # integral action is per phase; a handle's grip holds the align's pose with it
             if not (kind == "open" and st.e_phase == Phase.ALIGN and st.phase == Phase.GRIP):
                 st.e_sum = np.zeros(len(self.cols))
@@ -136,7 +135,7 @@ class ScriptedExpert:
         a = self._to(q, self.plan.drive_arm)
         a[ACTION_LAYOUT.base], done = base_action(self.plan.base_wp, self.plan.base_carry, st, q)
         if done:
-            st.phase = Phase.ARM if self.plan.kind != "navigate" else Phase.HOLD
+            st.phase = Phase.ARM if self.view.kind != "navigate" else Phase.HOLD
         return a
 
     def _arm(self, q: np.ndarray) -> np.ndarray:
@@ -166,7 +165,7 @@ class ScriptedExpert:
     def _approach(self, q: np.ndarray) -> np.ndarray:
         """Pre-grasp, then grasp: the base stops ~2 cm off zeta's end, so the TCP is servoed onto
         the target from where the base stands."""
-        st, kind, plan = self.st, self.plan.kind, self.plan
+        st, kind, plan = self.st, self.view.kind, self.plan
         pre = st.phase == Phase.PRE
         back = plan.pre_back if pre else plan.align_back
         G = self._grasp_pose(back)
@@ -204,7 +203,7 @@ class ScriptedExpert:
 
     def _grip(self, q: np.ndarray) -> np.ndarray:
         """Close the fingers (Pick, Open), open them (Place)."""
-        st, kind = self.st, self.plan.kind
+        st, kind = self.st, self.view.kind
         a = self._to(q, self.plan.arm_wp[-1], precise=kind == "open")
         st.grip = 1.0 if kind == "place" else -1.0
         st.count += 1
@@ -218,7 +217,7 @@ class ScriptedExpert:
 
     def _push(self, q: np.ndarray) -> np.ndarray:
         """Move the handle along its joint's path, holding the grasp: pose IK per step."""
-        st, kind, h, v = self.st, self.plan.kind, self.handle, self.view
+        st, kind, h, v = self.st, self.view.kind, self.handle, self.view
         q_art = v.joint_position()
         if kind == "open":
             done, lead = q_art > v.joint_target + 0.02, 0.03
@@ -266,7 +265,7 @@ class ScriptedExpert:
 
     def _release(self, q: np.ndarray) -> np.ndarray:
         """Open the fingers (Close pushed with them open: one still step)."""
-        st, kind, v = self.st, self.plan.kind, self.view
+        st, kind, v = self.st, self.view.kind, self.view
         st.grip = 1.0
         st.count += 1
         if st.count >= (1 if kind == "close" else 6):
@@ -288,7 +287,7 @@ class ScriptedExpert:
 
     def _lift(self, q: np.ndarray) -> np.ndarray:
         """Back out along the gripper axis before retracting along zeta."""
-        st, kind = self.st, self.plan.kind
+        st, kind = self.st, self.view.kind
         if st.lift_T is not None:
             T_tcp = self.view.tcp_pose()
             p = T_tcp[:3, 3]

@@ -43,7 +43,6 @@ class ExpertPlan:
     """What the expert takes from zeta at reset (world-independent: base waypoints in the world,
     arm waypoints and orientations in the base frame)."""
 
-    kind: str
     base_wp: np.ndarray
     """(n, 3) base x, y, yaw: the positions where zeta drives, and its final yaw."""
     base_carry: np.ndarray
