@@ -113,7 +113,11 @@ class PlannerConfig:
     """Navigate (base-only problems): the distance d of the goal score, "geodesic" (the
     shortest way over the floor from the start, around furniture and walls, on the clearance
     field's 5 cm grid: a member behind an open door or across a counter is far) or "straight"
-    (the straight line, which manipulation problems always use: their base moves are short)."""
+    (the straight line, which manipulation problems always use: their base moves are short).
+    The geodesic replaces the line only where it is longer by more than ``geodesic_slack``: on
+    open floor the grid's 5 cm cells would reorder near-equal members at random."""
+    geodesic_slack: float = 0.3
+    """m: see ``goal_distance``."""
     contact_radius: float = 0.1
     """m: where the problem lets the gripper touch scene bodies (a handle's link, the object to
     pick), that contact counts only while the TCP is within this distance of the selected
@@ -137,6 +141,7 @@ class PlannerConfig:
             "anytime_patience",
             "anytime_min_gain",
             "differential_repair_share",
+            "geodesic_slack",
         ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):

@@ -467,7 +467,8 @@ to what it grasps (an apple's fingers pass 1 cm over the fridge shelf)."""
 def _goal_distances(problem: PlanningProblem, cfg: PlannerConfig, start, cand, clearance) -> np.ndarray:
     """(M,) the score's d from ``start`` to the candidate bases: the straight line, or for a
     base-only problem with ``cfg.goal_distance == "geodesic"`` the shortest way over the floor
-    (GeodesicField from the start; never shorter than the straight line)."""
+    (GeodesicField from the start) where it exceeds the line by more than
+    ``cfg.geodesic_slack``."""
     d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
     if not problem.base_only or cfg.goal_distance != "geodesic" or clearance is None or len(cand) < 2:
         return d
@@ -475,7 +476,8 @@ def _goal_distances(problem: PlanningProblem, cfg: PlannerConfig, start, cand, c
     from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS
 
     field = GeodesicField(clearance, BASE_INSCRIBED_RADIUS, start[None, :2])
-    return np.maximum(d, field.distance(cand[:, :2]).astype(np.float64))
+    geo = field.distance(cand[:, :2]).astype(np.float64)
+    return np.where(geo > d + cfg.geodesic_slack, geo, d)
 
 
 def arm_clearance(twin, q: np.ndarray, cap: float) -> float:
