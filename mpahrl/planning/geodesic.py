@@ -91,3 +91,42 @@ class GeodesicField:
         return ((ij[:, 0] < 0) | (ij[:, 0] >= self.shape[0]) | (ij[:, 1] < 0) | (ij[:, 1] >= self.shape[1])).astype(
             np.float64
         )
+
+
+def floor_distances(clearance, radius: float, start_xy, points, res: float = 0.05, snap: float = 0.3) -> np.ndarray:
+    """(N,) length (m) of the shortest 8-connected way from ``start_xy`` to each of ``points``
+    (N, 2) over the cells of ``res`` where a disc of ``radius`` fits (clearance field), inf
+    where none joins them. Unlike GeodesicField nothing is passable at a penalty: a way is
+    free floor or none. A point (or the start) off free floor is moved to the nearest free
+    cell within ``snap`` (that distance added); nan when the start has none."""
+    from scipy.ndimage import distance_transform_edt
+    from scipy.sparse.csgraph import dijkstra
+
+    step = max(1, int(round(res / clearance.res)))
+    nx, ny = clearance.shape[0] // step, clearance.shape[1] // step
+    fine = clearance.dist[: nx * step, : ny * step] >= radius
+    free = fine.reshape(nx, step, ny, step).all(axis=(1, 3))
+    cell = clearance.res * step
+    origin = np.asarray(clearance.origin, dtype=np.float64) + (step - 1) * clearance.res / 2
+    pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
+    if not free.any():
+        return np.full(len(pts), np.nan)
+    _, (ni, nj) = distance_transform_edt(~free, return_indices=True)
+
+    def snapped(xy):
+        ij = np.rint((xy - origin) / cell).astype(np.int64)
+        ij[:, 0] = ij[:, 0].clip(0, nx - 1)
+        ij[:, 1] = ij[:, 1].clip(0, ny - 1)
+        fi, fj = ni[ij[:, 0], ij[:, 1]], nj[ij[:, 0], ij[:, 1]]
+        gap = np.linalg.norm(xy - (origin + np.stack([fi, fj], axis=1) * cell), axis=1)
+        return fi * ny + fj, gap
+
+    (s,), (s_gap,) = snapped(np.asarray(start_xy, dtype=np.float64).reshape(1, 2))
+    if s_gap > snap:
+        return np.full(len(pts), np.nan)
+    graph = grid_graph(np.ones(nx * ny), free.ravel(), (nx, ny), cell)
+    dist = dijkstra(graph, indices=int(s))
+    k, gap = snapped(pts)
+    out = dist[k] + gap + s_gap
+    out[gap > snap] = np.inf
+    return out

@@ -466,17 +466,20 @@ to what it grasps (an apple's fingers pass 1 cm over the fridge shelf)."""
 
 def _goal_distances(problem: PlanningProblem, cfg: PlannerConfig, start, cand, clearance) -> np.ndarray:
     """(M,) the score's d from ``start`` to the candidate bases: the straight line, or for a
-    base-only problem with ``cfg.goal_distance == "geodesic"`` the shortest way over the floor
-    (GeodesicField from the start) where it exceeds the line by more than
-    ``cfg.geodesic_slack``."""
+    base-only problem with ``cfg.goal_distance == "geodesic"`` the way over free floor (cells
+    where the base's inscribed disc fits, planning.geodesic.floor_distances) where it exceeds
+    the line by more than ``cfg.geodesic_slack``; candidates no such way reaches come after
+    every reachable one (straight line + 100 m). A start off free floor keeps the line."""
     d = np.hypot(cand[:, 0] - start[0], cand[:, 1] - start[1])
     if not problem.base_only or cfg.goal_distance != "geodesic" or clearance is None or len(cand) < 2:
         return d
-    from mpahrl.planning.geodesic import GeodesicField
+    from mpahrl.planning.geodesic import floor_distances
     from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS
 
-    field = GeodesicField(clearance, BASE_INSCRIBED_RADIUS, start[None, :2])
-    geo = field.distance(cand[:, :2]).astype(np.float64)
+    geo = floor_distances(clearance, BASE_INSCRIBED_RADIUS - clearance.margin, start[:2], cand[:, :2])
+    if np.isnan(geo).all():
+        return d
+    geo = np.where(np.isfinite(geo), geo, d + 100.0)
     return np.where(geo > d + cfg.geodesic_slack, geo, d)
 
 
