@@ -311,6 +311,31 @@ def test_a_navigate_scores_its_goals_by_the_way_over_the_floor(planning0):
         PlannerConfig(goal_distance="manhattan")
 
 
+def test_an_open_or_close_weighs_the_arm_travel_by_handle_score_weight(spec):
+    """Of a goal 1 cm away whose wrist is flexed 2.4 rad from rest and one 0.5 m away at 1.6 rad,
+    the paper's score with w = 0.1 takes the near one; a handle problem (Open / Close, whose arm
+    must be back at rest within the horizon) weighs the travel with handle_score_weight."""
+    from types import SimpleNamespace
+
+    from mpahrl.planning.budget import Budget
+    from mpahrl.planning.hierarchical import _select_goal
+
+    wrist = spec.index("wrist_flex_joint")
+    start = spec.rest_qpos.copy()
+    near, far = start.copy(), start.copy()
+    near[0], near[wrist] = 0.01, start[wrist] - 2.4
+    far[0], far[wrist] = 0.5, start[wrist] - 1.6
+    goals = np.stack([near, far])
+    twin = SimpleNamespace(spec=spec)
+    cfg = PlannerConfig()
+    for handle, want in ((False, near), (True, far)):
+        problem = PlanningProblem(start, goals, handle=handle)
+        goal, _ = _select_goal(twin, problem, cfg, start, goals, lambda q: True, Budget.start(100, 10.0))
+        np.testing.assert_allclose(goal, want)
+    with pytest.raises(PlannerConfigError, match="handle_score_weight"):
+        PlannerConfig(handle_score_weight=-1.0)
+
+
 def test_two_d_prefilters_are_sound(planning0):
     """States proven free are free in Drake; states proven blocked collide in Drake."""
     from mpahrl.planning.validity import ConfigValidity

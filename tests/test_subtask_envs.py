@@ -76,6 +76,32 @@ def test_challenging_spawns_are_the_standard_ones_turned_by_pi(make_env):
         hard.close()
 
 
+@pytest.mark.parametrize(
+    "name,kw", [("Open", {}), ("Open", {"target": 1}), ("Close", {})], ids=["drawer", "fridge", "close-drawer"]
+)
+def test_open_and_close_spawns_lie_in_ms_habs_front_box(make_env, name, kw):
+    """Besides the hand-off share (poses of G_r), an Open / Close starts inside MS-HAB's box in
+    front of the articulation (the fridge's root frame, a drawer's handle frame), facing the
+    handle up to the yaw noise; the challenging set has the same positions."""
+    from sims.scenes.spawns import HANDOFF_SHARE, YAW_NOISE_CLIP, FrontBox
+
+    std, hard = make_env(name, n_spawns=16, **kw), make_env(name, init="challenging", n_spawns=16, **kw)
+    try:
+        u = std.unwrapped
+        box = FrontBox.of(u.ctx.layout.fixture(u.sub.articulation))
+        s = u.spawn_poses[int(round(HANDOFF_SHARE * 16)) :]
+        assert box.contains(s[:, :2]).all(), box.local(s[:, :2])
+        p = box.local(s[:, :2])
+        assert np.ptp(p[:, 0]) > 0.3 and np.ptp(p[:, 1]) > 0.3, "spread over the box, not one corner"
+        t = np.asarray(u.sub.target.target.position[:2])
+        bearing = np.arctan2(t[1] - s[:, 1], t[0] - s[:, 0])
+        assert np.all(np.abs((s[:, 2] - bearing + math.pi) % (2 * math.pi) - math.pi) <= YAW_NOISE_CLIP + 1e-6)
+        assert np.allclose(hard.unwrapped.spawn_poses[:, :2], u.spawn_poses[:, :2])
+    finally:
+        std.close()
+        hard.close()
+
+
 def test_driving_into_furniture_fails_on_the_force_limit(make_env):
     env = make_env("Pick", mp_reward=False)
     try:

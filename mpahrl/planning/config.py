@@ -82,7 +82,12 @@ class PlannerConfig:
     ones fail: the best-scoring members cluster, and by a fridge the start arm can hit the
     wall at all of the 40 best (layout 7's Close, planned from member 41 onwards)."""
     score_weight: float = 0.1
-    """w of the paper's target score s = d + w * ||dq||^2."""
+    """w of the paper's target score s = d + w * ||dq||^2 (the paper leaves w open)."""
+    handle_score_weight: float = 0.3
+    """w for an Open or Close (``PlanningProblem.handle``): the arm goes to the handle, moves
+    it, and must be back at rest within the horizon, at ~0.6 rad/s per joint; a member at the
+    edge of reach (the wrist flexed 2.4 rad from rest rather than 1.6) leaves no time for the
+    way back, and 0.1 takes it for a few centimetres less base travel."""
     goal_clearance: float = 0.0
     """m between the scene and the robot's links (the hand excepted) preferred at the goal: of
     the ``goal_candidates`` best-scoring goals, the best one this clear is taken, else the best
@@ -142,6 +147,8 @@ class PlannerConfig:
             "anytime_min_gain",
             "differential_repair_share",
             "geodesic_slack",
+            "score_weight",
+            "handle_score_weight",
         ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):

@@ -62,6 +62,8 @@ class PlanningProblem:
     score_goal_arm: bool = False
     """Base only: score the goals by their own torso and arm (see _select_goal), not by the
     start arm they all keep."""
+    handle: bool = False
+    """Open / Close: the goals grasp a handle; scored with ``PlannerConfig.handle_score_weight``."""
     prefer_arm_way: bool = False
     """Base only (a Navigate to an Open's handle): prefer goals whose own arm is reached from the
     start arm in a straight joint-space line (``PlannerConfig.arm_way_candidates``)."""
@@ -406,7 +408,8 @@ def _select_goal(
     dq = np.abs(dev).max(axis=1) if problem.score_goal_arm else np.linalg.norm(dev, axis=1)
     start_ok = 0 if per_grasp else None
     fallback, tried = None, 0
-    for k in np.argsort(d + cfg.score_weight * dq**2, kind="stable")[: cfg.goal_candidates]:
+    w = cfg.handle_score_weight if problem.handle else cfg.score_weight
+    for k in np.argsort(d + w * dq**2, kind="stable")[: cfg.goal_candidates]:
         mid = cand[k].copy()
         mid[arm_i] = start[arm_i]
         if per_grasp:

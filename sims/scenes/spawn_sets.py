@@ -3,7 +3,7 @@ once (seeded by what they are for), validated (collision-free in the Drake twin,
 the region goal) and stored with the robot-model and scene hashes, so that every episode,
 every worker and ``mpahrl build-paths`` reuse the same starts.
 
-Format ``mpahrl-spawns/2`` (npz): ``poses`` (n, 3) base x, y, yaw; ``meta`` JSON with the
+Format ``mpahrl-spawns/3`` (npz; 3: Open / Close in front boxes): ``poses`` (n, 3) base x, y, yaw; ``meta`` JSON with the
 hashes, the seed, the init mode and the key. A cached artifact (mpahrl.artifact_cache): a file
 whose hashes differ from the current robot and scene, or a damaged one, is rebuilt
 (``build=True``) or refused with :class:`StaleSpawnSetError`.
@@ -21,7 +21,7 @@ from mpahrl import atomic_io
 from mpahrl.artifact_cache import ArtifactKind
 from mpahrl.errors import StaleCacheError
 
-FORMAT = "mpahrl-spawns/2"
+FORMAT = "mpahrl-spawns/3"
 
 
 class StaleSpawnSetError(StaleCacheError):

@@ -1,5 +1,6 @@
 """Robot start poses for subtask episodes: ``standard`` (MS-HAB-like: a random collision-free
-base position within 2 m of the target, facing it up to +-0.5 rad of noise), ``challenging``
+base position within 2 m of the target, or for Open and Close inside MS-HAB's box in front of
+the articulation (``FrontBox``), facing the target up to +-0.5 rad of noise), ``challenging``
 (exactly the positions of ``standard``, facing exactly away from the target: drawn from the
 same stream, a position is kept only where both headings are valid) and ``door_compartment`` (Close of the fridge: the
 base inside the area the door swept while opening, facing exactly away from the handle).
@@ -16,6 +17,7 @@ where the base disc fits, to a pose of the subtask's region goal G_r (if one is 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,6 +33,59 @@ HANDOFF_SHARE = 0.25
 """Share of standard / challenging manipulation spawns drawn from G_r (hand-off coverage)."""
 BASE_DISC = 0.26
 """Connectivity test radius: the base's inscribed disc at its widest, slightly padded."""
+
+
+DOOR_FRONT_BOX = ((0.933, 1.833), (-0.6, 0.6))
+"""MS-HAB's Open / Close spawn box of the fridge (a door on a revolute joint), in the fixture's
+root frame: (x range out of its front, lateral range), m (gen_spawn_positions)."""
+DRAWER_FRONT_BOX = ((0.3, 1.5), (-0.6, 0.6))
+"""The same for the kitchen counter's drawers (a prismatic joint), in the handle link's frame."""
+
+
+@dataclass(frozen=True)
+class FrontBox:
+    """A rectangle in front of an articulated fixture where Open and Close episodes start:
+    ``x`` along the fixture's outward front axis, ``y`` across it, from ``origin`` (world xy)."""
+
+    origin: np.ndarray
+    yaw: float
+    x: tuple[float, float]
+    y: tuple[float, float]
+
+    @classmethod
+    def of(cls, fixture) -> "FrontBox":
+        """MS-HAB's box for ``fixture`` (a sims.scenes.layout.Fixture): a door's in the fixture
+        frame, a drawer's in its handle link's (at the handle, the link's axes the fixture's).
+        Our fixture frame is the fridge's centre, as ReplicaCAD's root frame is."""
+        if fixture.links[0].joint.type == "revolute":
+            (x0, x1), (y0, y1) = DOOR_FRONT_BOX
+            origin = np.array([fixture.x, fixture.y])
+        else:
+            (x0, x1), (y0, y1) = DRAWER_FRONT_BOX
+            origin = fixture.to_world(np.asarray(fixture.handle.center[:2], dtype=np.float64))
+        return cls(origin, float(fixture.yaw), (x0, x1), (y0, y1))
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        """A uniform world xy in the box."""
+        u = np.array([rng.uniform(*self.x), rng.uniform(*self.y)])
+        return self.origin + self._R() @ u
+
+    def local(self, xy) -> np.ndarray:
+        """(N, 2) box-frame coordinates of world points (N, 2)."""
+        return (np.atleast_2d(xy) - self.origin) @ self._R()
+
+    def contains(self, xy, tol: float = 1e-9) -> np.ndarray:
+        p = self.local(xy)
+        return (
+            (p[:, 0] >= self.x[0] - tol)
+            & (p[:, 0] <= self.x[1] + tol)
+            & (p[:, 1] >= self.y[0] - tol)
+            & (p[:, 1] <= self.y[1] + tol)
+        )
+
+    def _R(self) -> np.ndarray:
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return np.array([[c, -s], [s, c]])
 
 
 class SpawnError(MpahrlError):
@@ -76,9 +131,12 @@ def sample_spawns(
     max_tries: int = 20000,
     radius: tuple[float, float] | None = None,
     handoff_share: float = 0.0,
+    box: FrontBox | None = None,
 ) -> np.ndarray:
     """(n, 3) base poses (x, y, yaw) for ``init``; ``start_q`` gives the arm (and its validity
-    is checked with the twin as it is: articulations set, held object attached)."""
+    is checked with the twin as it is: articulations set, held object attached). ``box``: the
+    standard / challenging positions are drawn in it instead of the ring ``radius`` around the
+    target (the hand-off share still comes from G_r)."""
     from scipy.ndimage import label
 
     target_xy = np.asarray(target_xy, dtype=np.float64)
@@ -117,6 +175,8 @@ def sample_spawns(
             ang = rng.uniform(min(a0, a1), max(a0, a1))
             r = radius * math.sqrt(rng.uniform(0.0, 1.0))
             xy = hinge + r * np.array([math.cos(ang), math.sin(ang)])
+        elif box is not None:
+            xy = box.sample(rng)
         else:
             ang = rng.uniform(-math.pi, math.pi)
             r0, r1 = radius or SPAWN_RADIUS
@@ -139,7 +199,8 @@ def sample_spawns(
             out.append((xy[0], xy[1], wrap_angle(yaw)))
     if len(out) < n:
         raise SpawnError(
-            f"only {len(out)} of {n} {init} spawns found in {max_tries} tries near {target_xy.round(2).tolist()}; "
+            f"only {len(out)} of {n} {init} spawns found in {max_tries} tries near {target_xy.round(2).tolist()}"
+            f"{' in the front box' if box is not None and init != 'door_compartment' else ''}; "
             "the target may be enclosed or its region goal empty"
         )
     return np.asarray(out)

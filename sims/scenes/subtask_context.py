@@ -221,7 +221,7 @@ class SubtaskContext:
         return q, RigidTransform(X)
 
     def spawns(self, sub: ResolvedSubtask, init: str, n: int, rng: np.random.Generator, region=None) -> np.ndarray:
-        from sims.scenes.spawns import HANDOFF_SHARE, check_init_mode, sample_spawns
+        from sims.scenes.spawns import HANDOFF_SHARE, FrontBox, check_init_mode, sample_spawns
 
         check_init_mode(init, sub.type, sub.articulation)
         self.set_state(sub)
@@ -244,6 +244,7 @@ class SubtaskContext:
                 door,
                 radius=NAV_SPAWN_RADIUS if sub.type == "navigate" else None,
                 handoff_share=0.0 if sub.type == "navigate" else HANDOFF_SHARE,
+                box=FrontBox.of(self.layout.fixture(sub.articulation)) if sub.type in ("open", "close") else None,
             )
 
     def carrying(self, sub: ResolvedSubtask, q0, X_GO):
@@ -360,6 +361,7 @@ class SubtaskContext:
             goals,
             base_only=sub.type == "navigate",
             score_goal_arm=self._scores_goal_arm(sub),
+            handle=sub.type in ("open", "close"),
             # a straight arm way to an Open's handle; before a Close it measured worse (the
             # drawer Close of SetTable layout 9 timed out twice in 2 of 2 seeds)
             prefer_arm_way=sub.type == "navigate" and sub.target.type == "open",
