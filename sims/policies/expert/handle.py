@@ -28,6 +28,8 @@ where the arm reaches (see HandleScript.approach)."""
 PRE_STEPS = 30
 """Most control steps of an Open's pre-grasp servo; it ends earlier once the TCP is on its pose
 (position and PRE_ROT_TOL): a handle grasp may turn the gripper ~1.5 rad from zeta's end."""
+SHUT_STEPS = 4
+"""Control steps a Close holds the articulation shut and still before releasing it."""
 PRE_ROT_TOL = 0.1
 """rad: the pre-grasp orientation error below which the approach along the gripper axis starts."""
 
@@ -160,7 +162,7 @@ class HandleScript:
         st.grasp_in_link = np.linalg.inv(self.view.handle_link_pose()) @ T_grasp
         st.handle_in_base = self.kept_point(st, q)
         st.orbit = self.revolute and self.orbit_geometry(q)
-        st.slipped = 0
+        st.slipped = st.shut = 0
         st.phase, st.count = Phase.PUSH, 0
 
     def kept_point(self, st: ExpertState, q: np.ndarray) -> np.ndarray:

@@ -88,6 +88,8 @@ class ExpertState:
     regrasps: int = 0
     slipped: int = 0
     """Consecutive steps a handle was not held while pulling."""
+    shut: int = 0
+    """Close: consecutive steps the articulation has been shut and still."""
     sweeping: bool = False
     """Open of a door: pushing its inner face, not pulling the handle."""
     sweep_i: int = 0
