@@ -9,7 +9,11 @@ the ones before it, and seed k here would not be the seed k of the fixed-seed te
 Last line: one JSON object with ``success_once``, ``success_at_end`` and ``failed_seeds`` per
 subtask case and ``min_success_once`` over the cases.
 
-    .venv/bin/python bench/expert.py [--json] [--seeds 10]
+    .venv/bin/python bench/expert.py [--json] [--seeds 10] [--cases open_drawer ...]
+        [--planner rrtconnect:score_weight=0.3]
+
+``--planner`` takes the same ``NAME[:key=value,...]`` as bench/planning.py's ``--planners``:
+the reference paths the expert tracks are planned with that PlannerConfig.
 """
 
 from __future__ import annotations
@@ -40,13 +44,18 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--cases", nargs="+", default=list(CASES))
+    ap.add_argument("--planner", default="rrtconnect", help="NAME[:key=value,...] (see bench/planning.py)")
     args = ap.parse_args()
     import torch
 
     torch.set_num_threads(1)
     import sims.envs  # noqa: F401
     from mpahrl.robot.sapien_fetch import make_maniskill_env
+    from mpahrl.planning.config import PlannerConfig
+    from planning import planner_spec
     from sims.policies.expert import run_expert
+
+    planner = PlannerConfig(**planner_spec(args.planner))
 
     out = {}
     for case in args.cases:
@@ -58,6 +67,7 @@ def main() -> None:
             render_backend="none",
             reward_mode="normalized_dense",
             reconfiguration_freq=1,
+            planner=planner,
             **kw,
         )
         try:
@@ -73,7 +83,7 @@ def main() -> None:
             f"failed: {failed} (phases {[rows[k]['phase'] for k in failed]})",
             flush=True,
         )
-    res = {"per_subtask": out, "min_success_once": min((v["success_once"] for v in out.values()), default=None)}
+    res = {"planner": args.planner, "per_subtask": out, "min_success_once": min((v["success_once"] for v in out.values()), default=None)}
     print(json.dumps(res))
 
 
