@@ -281,7 +281,7 @@ def test_the_base_goes_round_a_wall_by_a_doorway_far_off_the_straight_line(plann
 def test_a_navigate_scores_its_goals_by_the_way_over_the_floor(planning0):
     """Of two goals, one 1.6 m away straight across layout 0's interior wall (the way round
     through its doorway is ~7 m) and one ~3.5 m away on the start's side, the geodesic score
-    (the default) takes the near-by-floor one; the straight line takes the one behind the wall."""
+    takes the near-by-floor one; the straight line (the default) takes the one behind the wall."""
     env, ctx, subs, regions = planning0
     sub = subs["navigate:3"]
     ctx.set_state(sub)
@@ -297,8 +297,8 @@ def test_a_navigate_scores_its_goals_by_the_way_over_the_floor(planning0):
     near = a.copy()
     near[:3] = side[0, :3]
     goals = np.stack([across, near])
-    geo = plan(ctx.twin, PlanningProblem(a, goals, base_only=True), PlannerConfig(), field)
-    straight = plan(ctx.twin, PlanningProblem(a, goals, base_only=True), PlannerConfig(goal_distance="straight"), field)
+    geo = plan(ctx.twin, PlanningProblem(a, goals, base_only=True), PlannerConfig(goal_distance="geodesic"), field)
+    straight = plan(ctx.twin, PlanningProblem(a, goals, base_only=True), PlannerConfig(), field)
     assert geo.ok and straight.ok
     np.testing.assert_allclose(geo.waypoints[-1, :2], near[:2], atol=1e-9)
     np.testing.assert_allclose(straight.waypoints[-1, :2], across[:2], atol=1e-9)

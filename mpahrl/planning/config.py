@@ -114,13 +114,14 @@ class PlannerConfig:
     (planning.grid_path), OMPL bridging where it collides, before a full OMPL search; off: the
     straight edge, then OMPL. Manipulation subtasks' short base moves always use OMPL: a guide
     that drives along its heading turns the robot, holding an object by a table, for 5 cm."""
-    goal_distance: str = "geodesic"
-    """Navigate (base-only problems): the distance d of the goal score, "geodesic" (the
-    shortest way over the floor from the start, around furniture and walls, on the clearance
-    field's 5 cm grid: a member behind an open door or across a counter is far) or "straight"
-    (the straight line, which manipulation problems always use: their base moves are short).
-    The geodesic replaces the line only where it is longer by more than ``geodesic_slack``: on
-    open floor the grid's 5 cm cells would reorder near-equal members at random."""
+    goal_distance: str = "straight"
+    """Navigate (base-only problems): the distance d of the goal score, "straight" (the line;
+    manipulation problems always use it: their base moves are short) or "geodesic" (the way
+    over free floor from the start, where it exceeds the line by more than
+    ``geodesic_slack``: a member behind a wall or an open door is far). Not the default: in
+    the live SetTable chain of layout 9 the geodesic took, for the Navigate to the drawer
+    Close, a member from which that Close timed out at every attempt (seeds 0 and 3), where
+    the straight line's member completes the chain."""
     geodesic_slack: float = 0.3
     """m: see ``goal_distance``."""
     contact_radius: float = 0.1
