@@ -6,6 +6,7 @@ contacts, a saved state continues exactly, and the configs reject unknown keys."
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -281,3 +282,64 @@ def test_navigate_stow_holds_the_arm_at_rest_whatever_the_policy_sends(make_subt
 
     assert drive("stow"), "the stowed arm is back at rest within 60 steps"
     assert not drive("policy"), "random arm actions do not keep the arm at rest"
+
+
+def test_a_close_starts_at_ms_habs_articulation_levels_each_with_its_own_caches(make_subtask_env):
+    """Close: every reset opens the articulation to one of ``articulation_levels`` spread over
+    [f, 1] of its range (MS-HAB: uniform there); each level has its own G_r and spawn set (built
+    for it, kept in files of their own), and a state saved at one level, restored after an
+    episode at another, continues exactly."""
+    env = make_subtask_env("Close", articulation_levels=2, reward={"q_star": "time"})
+    try:
+        u = env.unwrapped
+        upper = u.ctx.layout.fixture(u.sub.articulation).links[0].joint.upper
+        f = u.ctx.task.articulation(u.sub.articulation).open_fraction
+        want = [(f + (1 - f) * (k + 0.5) / 2) * upper for k in range(2)]
+        seen, spawns, regions = {}, {}, {}
+        for seed in range(12):
+            env.reset(seed=seed)
+            q = float(u.art.get_qpos()[0, 0])
+            k = int(np.argmin([abs(q - w) for w in want]))
+            assert abs(q - want[k]) < 1e-4, (q, want)
+            assert u._level == k
+            seen[k] = seed
+            spawns[k], regions[k] = u.spawn_poses.copy(), u.region.digest()
+            if len(seen) == 2:
+                break
+        assert len(seen) == 2, "both levels drawn in 12 resets"
+        assert regions[0] != regions[1], "each level has its own G_r"
+        files = {p.name for p in Path(u.spawn_dir).rglob(f"{u.sub.index:02d}_close_open*_standard.npz")}
+        tags = [s.target.variant for s in u._level_subs]
+        assert all(any(t in n for n in files) for t in tags) and tags[0] != tags[1], (tags, files)
+        env.reset(seed=seen[0])
+        rng = np.random.default_rng(0)
+        acts = [torch.as_tensor(rng.uniform(-1, 1, 13), dtype=torch.float32) for _ in range(20)]
+        for a in acts[:5]:
+            env.step(a)
+        state = u.get_state_dict()
+
+        def rollout():
+            return [
+                tuple(float(x[0]) for x in (r, info["cumulative_force"], info["r_mp"]))
+                for a in acts[5:]
+                for _, r, _, _, info in [env.step(a)]
+            ]
+
+        first = rollout()
+        env.reset(seed=seen[1])  # an episode at the other level in between
+        assert u._level == 1
+        u.set_state_dict(state)
+        assert u._level == 0 and np.allclose(u.spawn_poses, spawns[0])
+        again = rollout()
+        assert np.allclose(first, again, rtol=1e-5, atol=1e-5), (first[:3], again[:3])
+        fp = u.cache_fingerprint()
+        assert fp["n_spawns"] == 2 * len(spawns[0]) and u._level == 0
+    finally:
+        env.close()
+
+
+def test_articulation_levels_are_a_close_option(make_subtask_env):
+    with pytest.raises(ConfigurationError, match="articulation_levels is a Close option"):
+        make_subtask_env("Pick", articulation_levels=3)
+    with pytest.raises(ConfigurationError, match="articulation_levels"):
+        make_subtask_env("Close", articulation_levels=0)

@@ -17,7 +17,11 @@ Keyword arguments (all validated, errors name the bad value):
   for ``rules={"goal_mode": ...}``;
 * ``n_spawns`` (default 64), ``spawn_seed``: the stored spawn set used at reset
   (sims/scenes/spawn_sets.py); ``arm_noise`` = (std, clip): MS-HAB's per-episode noise on the
-  seven arm joints (default N(0, 0.1) clipped to +-0.2 rad);
+  seven arm joints (default N(0, 0.1) clipped to +-0.2 rad); ``articulation_levels`` (Close,
+  default 4): the articulation starts opened to one of this many levels spread evenly over
+  [f, 1] of its range (MS-HAB draws it uniformly there; f is the task's Open fraction), each a
+  start-state variant with its own G_r, spawns and paths, one level per reset (per reset that
+  includes env 0 on batched envs); 1: the chain's value f;
 * ``path_dir``: offline reference paths (``mpahrl build-paths``); missing or stale ones are
   planned online at reset; ``planner``: a PlannerConfig for online planning;
 * ``region_dir`` / ``region_config`` / ``spawn_dir``: where region maps and spawn sets are
@@ -99,6 +103,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         rules=None,
         reward=None,
         arm_noise: tuple[float, float] = (0.1, 0.2),
+        articulation_levels: int | None = None,
         build_caches: bool = True,
         robot_uids: str = "fetch",
         **kwargs,
@@ -146,6 +151,16 @@ class SubtaskEnv(ApartmentSceneEnv):
         if len(arm_noise) != 2 or not 0.0 <= arm_noise[0] and 0.0 <= arm_noise[1]:
             raise ConfigurationError(f"arm_noise is (std, clip) in rad, both >= 0; got {arm_noise!r}")
         self.arm_noise = (float(arm_noise[0]), float(arm_noise[1]))
+        if articulation_levels is None:
+            articulation_levels = DEFAULT_ARTICULATION_LEVELS if self.subtask_type == "close" else 1
+        if isinstance(articulation_levels, bool) or not isinstance(articulation_levels, (int, np.integer)):
+            raise ConfigurationError(f"articulation_levels must be a whole number >= 1, got {articulation_levels!r}")
+        if articulation_levels < 1 or (articulation_levels > 1 and self.subtask_type != "close"):
+            raise ConfigurationError(
+                f"articulation_levels is a Close option (a whole number >= 1); got {articulation_levels!r} "
+                f"for {self.subtask_type}"
+            )
+        self.articulation_levels = int(articulation_levels)
         self.layout_index, self.task_name, self.chain_index = int(layout), task, hits[int(target)]
         self.init_mode, self.mp_reward = init, self.reward_config.enabled
         self.horizon = self.rules_config.horizon
@@ -188,6 +203,8 @@ class SubtaskEnv(ApartmentSceneEnv):
         sub0 = self.scene.sub_scenes[0]
         self.ctx = SubtaskContext.from_scene(sub0, self.agent.robot._objs[0], self.layout_index, self.task_name)
         self.sub = self.ctx.resolve(self.chain_index)
+        self._level_subs = self._articulation_variants()
+        self._level = -1
         self._prepared = False  # region, spawns and rules: at the first reset, for the start state the sim holds
         self._finger_i = torch.as_tensor(self.fetch_spec.indices(FINGER_JOINTS), device=self.device)
         self._noise_i = self.fetch_spec.indices(ARM_NOISE_JOINTS)
@@ -258,11 +275,35 @@ class SubtaskEnv(ApartmentSceneEnv):
     art_range = property(lambda self: getattr(self.rules, "art_range", None))
     art_target = property(lambda self: getattr(self.rules, "art_target", None))
 
+    def _articulation_variants(self) -> list | None:
+        """Close with ``articulation_levels`` > 1: the subtask at each level (its start state's
+        articulation at f + (1 - f) (k + 1/2) / K of the range), else None."""
+        import dataclasses
+
+        from sims.scenes.subtask_targets import with_articulation
+
+        if self.articulation_levels <= 1:
+            return None
+        f = self.ctx.task.articulation(self.sub.articulation).open_fraction
+        K = self.articulation_levels
+        out = []
+        for k in range(K):
+            t = with_articulation(self.ctx.twin, self.ctx.layout, self.sub.target, f + (1.0 - f) * (k + 0.5) / K)
+            out.append(dataclasses.replace(self.sub, target=t))
+        return out
+
+    def _use_level(self, level: int) -> None:
+        """Make ``level`` of the articulation variants the subtask of the next start state."""
+        self._level = int(level)
+        self.sub = self._level_subs[self._level]
+
     # --- episodes -------------------------------------------------------------------------------
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             self.scene_builder.initialize(env_idx)
             b = len(env_idx)
+            if self._level_subs is not None and 0 in env_idx.tolist():
+                self._use_level(self._batched_episode_rng[0].randint(0, len(self._level_subs)))
             if place_start_state(self, self.ctx, self.sub, env_idx) or not self._prepared:
                 self._prepare()
             k = torch.as_tensor(
@@ -379,23 +420,49 @@ class SubtaskEnv(ApartmentSceneEnv):
 
     def cache_fingerprint(self) -> dict:
         """What the episode distribution stands on (stored with training checkpoints): the
-        robot model's and the start state's hashes, the spawn set's, and the size of G_r."""
+        robot model's and the start state's hashes, the spawn set's, and the size of G_r; with
+        articulation levels, over all of them (each level is placed in turn, so call this
+        between episodes: prepare_caches does, and it builds every level's caches so)."""
         import hashlib
 
         from mpahrl.region_goal.storage import robot_model_hash
 
         if not self._prepared:
             raise RuntimeError("cache_fingerprint() needs a reset first")
-        self.ctx.set_state(self.sub)
-        spawns = np.ascontiguousarray(self.spawn_poses, dtype=np.float64).tobytes()
+        levels = [self._level] if self._level_subs is None else range(len(self._level_subs))
+        current, parts = self._level, []
+        for k in levels:  # every articulation level's caches are built (or checked) here
+            if self._level_subs is not None:
+                self._place_level(k)
+            self.ctx.set_state(self.sub)
+            parts.append((self.ctx.twin.scene_fingerprint(), self.spawn_poses.copy(), int(self.region.n_poses)))
+        if self._level_subs is not None and current >= 0:
+            self._place_level(current)
+
+        def digest(items) -> str:
+            h = hashlib.sha256()
+            for x in items:
+                h.update(x.encode() if isinstance(x, str) else np.ascontiguousarray(x, dtype=np.float64).tobytes())
+            return h.hexdigest()[:16]
+
         return dict(
             layout=self.layout_index,
             robot_hash=robot_model_hash(),
-            scene_hash=self.ctx.twin.scene_fingerprint(),
-            spawn_hash=hashlib.sha256(spawns).hexdigest()[:16],
-            n_spawns=len(self.spawn_poses),
-            region_members=int(self.region.n_poses),
+            scene_hash=parts[0][0] if len(parts) == 1 else digest(p[0] for p in parts),
+            spawn_hash=digest(p[1] for p in parts),
+            n_spawns=sum(len(p[1]) for p in parts),
+            region_members=sum(p[2] for p in parts),
         )
+
+    def _place_level(self, level: int) -> None:
+        """Articulation level ``level`` placed as the start state of every env (its G_r, spawns
+        and rules loaded or built); the robot is left where it is."""
+        from sims.scenes.start_state import place_start_state
+
+        self._use_level(level)
+        all_envs = torch.arange(self.num_envs, device=self.device)
+        if place_start_state(self, self.ctx, self.sub, all_envs) or not self._prepared:
+            self._prepare()
 
     # --- state ----------------------------------------------------------------------------------
     def get_state_dict(self):
@@ -409,13 +476,19 @@ class SubtaskEnv(ApartmentSceneEnv):
             "sub_start": self._sub_start.clone(),
             "rules": self.rules.state_dict(),
             "tracker": self.tracker.state_dict(),
+            "articulation_level": self._level,
         }
         return d
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None):
-        """Restore a ``get_state_dict``; the episode then continues exactly as from the saved step."""
-        super().set_state_dict(state, env_idx)
+        """Restore a ``get_state_dict``; the episode then continues exactly as from the saved step
+        (an articulation level other than the current one is first placed as the start state:
+        its G_r, spawns and paths are the saved episode's)."""
         task = state.get("task")
+        level = task.get("articulation_level", -1) if task is not None else -1
+        if self._level_subs is not None and level >= 0 and level != self._level:
+            self._place_level(level)
+        super().set_state_dict(state, env_idx)
         if task is None:
             return
         self._cum_force = task["cum_force"].clone().to(self.device)
@@ -598,6 +671,10 @@ class SubtaskEnv(ApartmentSceneEnv):
 
     def compute_sparse_reward(self, obs, action, info):
         return info["success"].float() + self._success_bonus(info, 1.0)
+
+
+DEFAULT_ARTICULATION_LEVELS = 4
+"""Close's default ``articulation_levels``."""
 
 
 @register_env("mpahrl/PickSubtask-v0", max_episode_steps=RULES["pick"].Config().horizon)

@@ -23,7 +23,9 @@ REFERENCE_PATHS = ArtifactKind(
 
 def path_file(out: Path | str | None, layout: int, task: str, sub, init: str, k: int) -> Path:
     """``<out>/layoutNN/<task>/<II>_<type>/<init>/<kkk>.npz``: path of spawn k of the spawn set."""
-    return REFERENCE_PATHS.file(out, layout, task, f"{sub.index:02d}_{sub.type}", init, f"{k:03d}.npz")
+    variant = getattr(sub.target, "variant", "") if sub.target is not None else ""
+    head = f"{sub.index:02d}_{sub.type}" + (f"_{variant}" if variant else "")
+    return REFERENCE_PATHS.file(out, layout, task, head, init, f"{k:03d}.npz")
 
 
 def check_path_meta(

@@ -16,8 +16,9 @@ REGION_MAPS = ArtifactKind(
 
 
 def map_path(out: Path | str | None, layout: int, task: str, sub) -> Path:
-    """``<out>/layoutNN/<task>/<subtask index>_<type>_<target>.npz``."""
-    return REGION_MAPS.file(out, layout, task, f"{sub.index:02d}_{sub.type}_{sub.target.name}.npz")
+    """``<out>/layoutNN/<task>/<subtask index>_<type>_<target>[_<variant>].npz``."""
+    tail = f"_{sub.variant}" if getattr(sub, "variant", "") else ""
+    return REGION_MAPS.file(out, layout, task, f"{sub.index:02d}_{sub.type}_{sub.target.name}{tail}.npz")
 
 
 def region_key(layout: int, task: str, sub) -> dict:
@@ -28,6 +29,7 @@ def region_key(layout: int, task: str, sub) -> dict:
         "subtask": sub.type,
         "articulation_qpos": sub.articulation_qpos,
         "held_object": sub.held_object,
+        "variant": getattr(sub, "variant", ""),
     }
 
 

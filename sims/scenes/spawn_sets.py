@@ -44,7 +44,9 @@ def spawn_set_path(out: Path | str | None, layout: int, task: str, sub, init: st
     """Each spawn seed has its own file (training on set 0 and evaluating on held-out set 1 of
     the same layout must not overwrite each other); set 0 keeps the plain name."""
     tail = f"_s{seed}" if seed else ""
-    return SPAWN_SETS.file(out, layout, task, f"{sub.index:02d}_{sub.type}_{init}{tail}.npz")
+    variant = getattr(sub.target, "variant", "") if sub.target is not None else ""
+    head = f"{sub.index:02d}_{sub.type}" + (f"_{variant}" if variant else "")
+    return SPAWN_SETS.file(out, layout, task, f"{head}_{init}{tail}.npz")
 
 
 def load_spawn_set(

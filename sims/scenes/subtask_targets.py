@@ -14,6 +14,20 @@ from mpahrl.tasks.schema import TaskSpec
 from sims.scenes.layout import Layout, object_spec
 
 
+def with_articulation(twin, layout: Layout, st: SubtaskTarget, fraction: float) -> SubtaskTarget:
+    """``st`` (an Open or Close) with its articulation at ``fraction`` of its joint's upper limit:
+    the handle target moved with the link, tagged as the variant ``open<fraction>``."""
+    import dataclasses
+
+    name = st.target.name.removesuffix("_handle")
+    q = float(fraction) * layout.fixture(name).links[0].joint.upper
+    arts = {**st.articulation_qpos, name: q}
+    for n, v in arts.items():
+        twin.set_articulation_qpos(n, [v])
+    target = _handle_target(twin, layout, name, q, st.type)
+    return dataclasses.replace(st, target=target, articulation_qpos=arts, variant=f"open{fraction:.3f}")
+
+
 def handle_closing(half_size) -> str:
     """How the fingers close across a handle bar of (fixture-frame) ``half_size``: vertically
     across a horizontal bar (its longest side along x or y), horizontally across a vertical one."""
@@ -29,6 +43,10 @@ class SubtaskTarget:
     held_object: str | None = None
     object_at_goal: tuple[str, tuple[float, float, float]] | None = None
     """Place: the object stands at its goal (upright) while the robot releases it."""
+    variant: str = ""
+    """A start-state variant of the subtask (e.g. ``open0.84``: its articulation opened to 0.84
+    of the range instead of the chain's value); cached maps, spawn sets and paths carry it in
+    their file names, so that the variants of one subtask keep their own files."""
 
 
 def _articulation_open(layout: Layout, task: TaskSpec) -> dict[str, float]:
