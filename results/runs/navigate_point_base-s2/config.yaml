@@ -1,6 +1,6 @@
 algo: ppo
-total_timesteps: 500000
-seed: 0
+total_timesteps: 1000000
+seed: 2
 n_envs: 2
 vec_env: subproc
 device: cpu
@@ -10,15 +10,17 @@ env:
   env_id: mpahrl/NavigateSubtask-v0
   layouts:
   - 0
+  - 1
   task: set_table
   target: 0
   init: challenging
   reward_mode: normalized_dense
-  goal_mode: region
+  goal_mode: point
   rules:
+    arm_control: stow
     discount: 0.99
   reward:
-    enabled: true
+    enabled: false
   n_spawns: 64
   spawn_seed: 0
   region: {}
@@ -41,6 +43,7 @@ ppo:
   - 256
   - 256
   log_std_init: -0.5
+  log_std_init_groups: {}
   ortho_init: true
 sac:
   learning_rate: 0.0003
@@ -61,10 +64,18 @@ eval:
   every_steps: 50000
   episodes: 5
   layouts:
+  - 0
   - 8
   - 9
   spawn_seed: 1
   init: null
+  at_start: false
 checkpoint:
   every_steps: 25000
   keep: 3
+demos:
+  path: null
+  bc_epochs: 0
+  bc_lr: 0.001
+  bc_batch_size: 256
+  replay: true
