@@ -15,7 +15,7 @@ CASES = [
     ("Close", {}, 0),
     ("Open", {"target": 1}, 0),
     ("Pick", {"target": 1}, 0),
-    ("Close", {"target": 1}, 1),
+    ("Close", {"target": 1}, 7),  # the door at 0.97 of its range (articulation level 3 of 4)
     ("Open", {"target": 1}, 5),
     ("Pick", {}, 0),  # the bowl by its rim, from the open drawer
     ("Place", {}, 0),  # the bowl, held by its rim, onto the table
