@@ -76,6 +76,8 @@ from sims.scenes.spawns import INIT_MODES
 TASKS = ("set_table", "tidy_house")
 ARM_NOISE_JOINTS = ARM_JOINTS
 """MS-HAB's spawn noise joints: qpos[5] and qpos[7:13], the seven arm joints (torso and head get none)."""
+DEFAULT_ARTICULATION_LEVELS = 4
+"""Close's default ``articulation_levels``."""
 
 
 class SubtaskEnv(ApartmentSceneEnv):
@@ -457,8 +459,6 @@ class SubtaskEnv(ApartmentSceneEnv):
     def _place_level(self, level: int) -> None:
         """Articulation level ``level`` placed as the start state of every env (its G_r, spawns
         and rules loaded or built); the robot is left where it is."""
-        from sims.scenes.start_state import place_start_state
-
         self._use_level(level)
         all_envs = torch.arange(self.num_envs, device=self.device)
         if place_start_state(self, self.ctx, self.sub, all_envs) or not self._prepared:
@@ -671,10 +671,6 @@ class SubtaskEnv(ApartmentSceneEnv):
 
     def compute_sparse_reward(self, obs, action, info):
         return info["success"].float() + self._success_bonus(info, 1.0)
-
-
-DEFAULT_ARTICULATION_LEVELS = 4
-"""Close's default ``articulation_levels``."""
 
 
 @register_env("mpahrl/PickSubtask-v0", max_episode_steps=RULES["pick"].Config().horizon)
