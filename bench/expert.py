@@ -83,7 +83,11 @@ def main() -> None:
             f"failed: {failed} (phases {[rows[k]['phase'] for k in failed]})",
             flush=True,
         )
-    res = {"planner": args.planner, "per_subtask": out, "min_success_once": min((v["success_once"] for v in out.values()), default=None)}
+    res = {
+        "planner": args.planner,
+        "per_subtask": out,
+        "min_success_once": min((v["success_once"] for v in out.values()), default=None),
+    }
     print(json.dumps(res))
 
 
