@@ -107,9 +107,11 @@ def test_the_expert_drives_with_the_arm_zeta_was_planned_with():
 def test_the_first_handle_grasp_holds(kw, seed):
     """The first grasp of a handle holds the bar: across the drawer's horizontal bar at zeta's
     own azimuth (square to the front was out of reach: the servo drifted off the bar), across
-    the fridge's vertical bar near square to the front (at zeta's 33 degrees the open outer
-    finger met the panel first and the fingers closed in front of the bar). Both seeds slipped
-    twice before."""
+    the fridge's vertical bar as square to the front as the arm reaches, and never more
+    oblique than zeta's approach (at zeta's 33 degrees the open outer finger met the panel
+    first and the fingers closed in front of the bar). Both seeds slipped twice before, with the
+    ring spawns; from the front box (1fa2412) the fridge seed's zeta approaches at 31 degrees,
+    square is out of reach, and the grasp at 27 degrees holds."""
     import math
 
     import numpy as np
@@ -134,16 +136,23 @@ def test_the_first_handle_grasp_holds(kw, seed):
         u = env.unwrapped
         ex = ScriptedExpert(load_fetch_spec())
         ex.reset(env)
+        fix = u.ctx.layout.fixture(u.art_name)
+        n = fix.to_world(np.array([-1.0, 0.0, 0.0])) - fix.to_world(np.zeros(3))  # into the front
+
+        def off_square(a):
+            return math.acos(float(np.clip(n[:2] @ a[:2] / np.linalg.norm(a[:2]), -1, 1)))
+
+        zeta_a = None
         for _ in range(150):
+            if ex.phase is Phase.PRE and zeta_a is None:  # zeta's approach, from where the base stopped
+                zeta_a = ex.view.base_pose()[:3, :3] @ ex.plan.approach_R[:, 0]
             obs, *_ = env.step(ex.act(obs, env))
             if ex.phase is Phase.PUSH and ex.st.count >= 5:
                 break
         assert ex.phase is Phase.PUSH and ex.st.regrasps == 0 and bool(u.grasped()[0])
-        if "target" in kw:  # the fridge: the approach near the front's inward normal
-            fix = u.ctx.layout.fixture(u.art_name)
-            n = fix.to_world(np.array([-1.0, 0.0, 0.0])) - fix.to_world(np.zeros(3))
-            a = u.agent.tcp.pose.to_transformation_matrix()[0, :3, 0].numpy()
-            grasp_angle = math.acos(float(np.clip(n[:2] @ a[:2] / np.linalg.norm(a[:2]), -1, 1)))
-            assert grasp_angle < HANDLE_OBLIQUE_MAX + math.radians(8)  # the door has started to turn
+        if "target" in kw:  # the fridge: squared up towards the front's inward normal
+            grasp_angle = off_square(u.agent.tcp.pose.to_transformation_matrix()[0, :3, 0].numpy())
+            slack = math.radians(8)  # the door has started to turn
+            assert grasp_angle < max(HANDLE_OBLIQUE_MAX, off_square(zeta_a)) + slack, (grasp_angle, off_square(zeta_a))
     finally:
         env.close()
