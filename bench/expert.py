@@ -7,7 +7,8 @@ backend PhysX keeps contact caches across a plain reset, so without it an episod
 the ones before it, and seed k here would not be the seed k of the fixed-seed tests.
 
 Last line: one JSON object with ``success_once``, ``success_at_end`` and ``failed_seeds`` per
-subtask case and ``min_success_once`` over the cases.
+subtask case (a Close at articulation levels adds ``per_level``: level -> [episodes,
+successes]) and ``min_success_once`` over the cases.
 
     .venv/bin/python bench/expert.py [--json] [--seeds 10] [--cases open_drawer ...]
         [--planner rrtconnect:score_weight=0.3]
@@ -71,13 +72,22 @@ def main() -> None:
             **kw,
         )
         try:
-            rows = [run_expert(env, seed) for seed in range(args.seeds)]
+            rows = []
+            for seed in range(args.seeds):
+                rows.append(run_expert(env, seed))
+                rows[-1]["level"] = env.unwrapped.articulation_level
         finally:
             env.close()
         once = sum(r["success_once"] for r in rows) / len(rows)
         end = sum(r["success_at_end"] for r in rows) / len(rows)
         failed = [seed for seed, r in enumerate(rows) if not r["success_once"]]
         out[case] = {"success_once": once, "success_at_end": end, "n": len(rows), "failed_seeds": failed}
+        levels = sorted({r["level"] for r in rows if r["level"] >= 0})
+        if levels:  # Close at articulation levels: success_once per level (episodes, successes)
+            out[case]["per_level"] = {
+                str(k): [sum(r["level"] == k for r in rows), sum(r["level"] == k and r["success_once"] for r in rows)]
+                for k in levels
+            }
         print(
             f"{case}: success_once {once:.2f}, success_at_end {end:.2f} over {len(rows)} seeds; "
             f"failed: {failed} (phases {[rows[k]['phase'] for k in failed]})",

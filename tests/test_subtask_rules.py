@@ -301,7 +301,7 @@ def test_a_close_starts_at_ms_habs_articulation_levels_each_with_its_own_caches(
             q = float(u.art.get_qpos()[0, 0])
             k = int(np.argmin([abs(q - w) for w in want]))
             assert abs(q - want[k]) < 1e-4, (q, want)
-            assert u._level == k
+            assert u._level == k and u.articulation_level == k
             seen[k] = seed
             spawns[k], regions[k] = u.spawn_poses.copy(), u.region.digest()
             if len(seen) == 2:

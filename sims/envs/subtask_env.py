@@ -294,6 +294,12 @@ class SubtaskEnv(ApartmentSceneEnv):
             out.append(dataclasses.replace(self.sub, target=t))
         return out
 
+    @property
+    def articulation_level(self) -> int:
+        """Index of the current episode's articulation level (Close with ``articulation_levels``
+        > 1), else -1."""
+        return self._level if self._level_subs is not None else -1
+
     def _use_level(self, level: int) -> None:
         """Make ``level`` of the articulation variants the subtask of the next start state."""
         self._level = int(level)
