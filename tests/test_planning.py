@@ -563,6 +563,35 @@ def test_turn_drive_turn_is_differential_and_avoids_a_blocked_turn():
     assert not ok
 
 
+def test_turn_drive_turn_takes_the_rewrite_that_turns_least_in_all():
+    """Choosing each edge's smallest first turn drives this edge backwards and leaves a
+    half-turn onto the goal yaw (4.33 rad in all); driving it forwards turns 1.96 rad. A
+    waypoint a few millimetres off the straight drive (a search's mostly-turning edge) is
+    dropped instead of being driven to with a turn of its own; a motion that collides is still
+    avoided (the next cheapest rewrite is taken)."""
+    from mpahrl.planning.base_motion import is_differential, turn_drive_turn
+
+    h = 1.658
+    path = np.array([[0.0, 0.0, 0.0], [math.cos(h), math.sin(h), h + 0.3]])
+    dd, ok = turn_drive_turn(path)
+    assert ok and is_differential(dd)
+    assert np.abs(np.diff(dd[:, 2])).sum() == pytest.approx(1.958, abs=1e-6)
+    assert np.allclose(dd[-1], path[-1])
+
+    wiggle = np.array([[0.0, 0.0, 0.0], [0.0, 0.004, 1.2], [0.5, 0.003, -0.7], [1.0, 0.0, 0.0]])
+    dd, ok = turn_drive_turn(wiggle)
+    assert ok and is_differential(dd) and np.allclose(dd[-1], wiggle[-1])
+    assert np.abs(np.diff(dd[:, 2])).sum() < 1e-6  # one straight drive
+
+    def no_forward_start(a, b):  # the first drive forwards is blocked at the start
+        return not (np.allclose(a[:2], 0.0) and not np.allclose(b[:2], a[:2]) and math.cos(b[2] - h) > 0)
+
+    dd, ok = turn_drive_turn(path, edge_ok=no_forward_start)
+    assert ok and is_differential(dd) and np.allclose(dd[-1][:2], path[-1][:2])
+    assert all(no_forward_start(a, b) for a, b in zip(dd[:-1], dd[1:]))
+    assert np.abs(np.diff(dd[:, 2])).sum() > 4.0  # backwards, then the long turn onto the goal
+
+
 def test_an_edge_whose_rewrite_collides_is_replanned_as_differential_motions():
     """A sideways base edge out of a pocket where the base cannot turn in place (layout 9's
     Navigate by the open fridge door) has no collision-free turn-drive-turn: it is re-planned

@@ -5,7 +5,7 @@
         [--inits standard challenging door_compartment] [--per 8] [--out outputs/reference_paths] \
         [--jobs 2] [--planner rrtconnect] [--budget 1.0]
 
-One file per (layout, task, subtask, init, spawn): format mpahrl-path/1 with the robot-model
+One file per (layout, task, subtask, init, spawn): format mpahrl-path/2 with the robot-model
 hash, the scene hash at the subtask's start state and the spawn; current files are skipped,
 stale ones re-planned, failures recorded as .failed.json. See mpahrl/apps/planning.py.
 """

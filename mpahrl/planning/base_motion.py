@@ -3,17 +3,25 @@
 The Fetch base takes a forward velocity (either sign) and a yaw rate, so it cannot slide
 sideways; the base stage's straight edges in (x, y, yaw) generally ask for that. Every edge is
 rewritten as a turn in place onto the edge's direction (or its reverse: the base may drive
-backwards), a straight drive, and, at the end, a turn onto the goal yaw; the smallest turn that
-is collision-free is taken. Yaw stays unwrapped and continuous.
+backwards), a straight drive, and, at the end, a turn onto the goal yaw; of these choices, over
+the whole path, the collision-free one that turns least in all is taken (turning is the slow
+part of a short base move). Yaw stays unwrapped and continuous.
 """
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Callable
 
 import numpy as np
 from mpahrl.geometry import wrap_angle
+from mpahrl.robot.fetch_spec import BASE_SPEED_LIMITS
+
+MERGE_DIST = 0.05
+"""m: a waypoint this near the straight drive past it may be dropped (the drive is checked)."""
+METRES_PER_RAD = BASE_SPEED_LIMITS[0] / BASE_SPEED_LIMITS[1]
+"""Driving this far takes as long as turning one radian at the base's speed limits."""
 
 
 def _near(angle: float, ref: float) -> float:
@@ -70,6 +78,124 @@ def steer(
     return None
 
 
+def _motion_key(p: np.ndarray, q: np.ndarray) -> tuple:
+    """The same motion whatever whole turns its yaws carry (its check does not depend on them)."""
+    return (round(p[0], 9), round(p[1], 9), round(wrap_angle(p[2]), 9), *np.round(q - p, 9).tolist())
+
+
+def _off_segment(pts: list[np.ndarray], i: int, j: int) -> float:
+    """Largest distance of the waypoints strictly between i and j from the segment i -> j."""
+    a, b = pts[i], pts[j]
+    d = b - a
+    L2 = float(d @ d)
+    worst = 0.0
+    for k in range(i + 1, j):
+        t = min(1.0, max(0.0, float((pts[k] - a) @ d) / L2)) if L2 > 0 else 0.0
+        worst = max(worst, float(np.hypot(*(pts[k] - a - t * d))))
+    return worst
+
+
+def _memoized(edge_ok: Callable[[np.ndarray, np.ndarray], bool]) -> Callable[[np.ndarray, np.ndarray], bool]:
+    seen: dict = {}
+
+    def ok(a: np.ndarray, b: np.ndarray) -> bool:
+        k = _motion_key(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+        if k not in seen:
+            seen[k] = bool(edge_ok(a, b))
+        return seen[k]
+
+    return ok
+
+
+def fewest_turns(
+    path: np.ndarray,
+    edge_ok: Callable[[np.ndarray, np.ndarray], bool] | None = None,
+    min_move: float = 1e-4,
+    max_rejections: int = 32,
+    merge_dist: float = MERGE_DIST,
+    metres_per_rad: float = METRES_PER_RAD,
+) -> list[np.ndarray] | None:
+    """The states after ``path[0]`` of the fastest turn-drive-turn rewrite of ``path``: over
+    every choice of driving each edge forwards or backwards, of turning either way round and of
+    dropping waypoints that lie within ``merge_dist`` of the straight drive past them, the one
+    of least cost (radians turned plus metres driven over ``metres_per_rad``) whose every turn
+    and drive passes ``edge_ok``; None when none is found before ``max_rejections`` candidate
+    motions failed their check.
+
+    A search in (x, y, yaw) leaves short edges in every direction (a mostly-turning edge moves
+    the base by millimetres), and rewriting each as its own turn, drive and turn makes the base
+    spin on the spot (measured: a fridge Close, 5 rad of turning for a 0.95 m move). Lazy
+    shortest path (nodes: a waypoint reached at an unwrapped yaw): the cheapest sequence is found
+    ignoring collisions, its motions checked in order, the first that fails is removed and the
+    search repeated, so a free optimum costs one check per motion."""
+    path = np.asarray(path, dtype=np.float64)
+    pts = [path[0, :2]]
+    for p in path[1:]:
+        if float(np.hypot(*(p[:2] - pts[-1]))) > min_move:
+            pts.append(p[:2])
+    if len(pts) > 1:
+        pts[-1] = path[-1, :2]
+    n, goal_yaw = len(pts), float(path[-1, 2])
+    skips = {i: [j for j in range(i + 1, n) if j == i + 1 or _off_segment(pts, i, j) <= merge_dist] for i in range(n)}
+    check = _memoized(edge_ok) if edge_ok is not None else None
+    bad: set = set()
+
+    def moves(i: int, y: float) -> list[tuple[float, int, list[np.ndarray]]]:
+        """(cost, next waypoint, states) of the moves out of waypoint i at yaw y (from the last:
+        the turn onto the goal yaw, to the end node n)."""
+        x = pts[i]
+        if i == n - 1:
+            end = [(abs(g - y), n, [np.array([path[-1, 0], path[-1, 1], g])]) for g in _turns(y, goal_yaw)]
+            return [(0.0, n, [])] if n > 1 and end[0][0] <= 1e-9 else end  # already on the goal yaw
+        out = []
+        for j in skips[i]:
+            d = pts[j] - x
+            heading, dist = math.atan2(d[1], d[0]), float(np.hypot(*d))
+            for back, base in ((0, heading), (1, heading + math.pi)):
+                for h in _turns(y, base):
+                    seq = ([np.array([x[0], x[1], h])] if abs(h - y) > 1e-9 else []) + [np.array([*pts[j], h])]
+                    out.append((abs(h - y) + dist / metres_per_rad + 1e-6 * back, j, seq))  # forwards on a tie
+        return out
+
+    def cheapest() -> list[list[np.ndarray]] | None:
+        heap, done, tie = [(0.0, 0, (0, round(float(path[0, 2]), 9)), float(path[0, 2]), None)], {}, 0
+        while heap:
+            c, _, node, y, parent = heapq.heappop(heap)
+            if node in done:
+                continue
+            done[node] = parent
+            if node[0] == n:  # past the turn onto the goal yaw
+                chain = []
+                while done[node] is not None:
+                    node, seq = done[node]
+                    chain.append(seq)
+                return chain[::-1]
+            cur = np.array([*pts[node[0]], y])
+            for cost, j, seq in moves(node[0], y):
+                states = [cur] + seq
+                if any(_motion_key(a, b) in bad for a, b in zip(states[:-1], states[1:])):
+                    continue
+                y2 = float(seq[-1][2]) if seq else y
+                nxt = (j, round(y2, 9))
+                if nxt not in done:
+                    tie += 1
+                    heapq.heappush(heap, (c + cost, tie, nxt, y2, (node, seq)))
+        return None
+
+    for _ in range(max_rejections + 1):
+        chain = cheapest()
+        if chain is None:
+            return None
+        states = [path[0]] + [s for seq in chain for s in seq]
+        failed = None
+        if check is not None:
+            failed = next((_motion_key(a, b) for a, b in zip(states[:-1], states[1:]) if not check(a, b)), None)
+        if failed is None:
+            return states[1:]
+        bad.add(failed)
+    return None
+
+
 def turn_drive_turn(
     path: np.ndarray,
     min_move: float = 1e-4,
@@ -79,7 +205,8 @@ def turn_drive_turn(
     """(n, 3) base path -> ((m, 3) path whose every edge is a pure rotation or a straight drive
     along the current heading, True when every new edge passes ``edge_ok``); same start and goal.
 
-    For each edge the candidates are: drive forwards or backwards, reaching that heading by
+    The rewrite that turns least in total (:func:`fewest_turns`) is taken where one passes;
+    else, edge by edge: the candidates are: drive forwards or backwards, reaching that heading by
     turning either way, smallest turn first. With ``edge_ok`` (a collision check of one edge
     and its end state: the corners are new states, which the search never checked),
     the first candidate whose turn and drive both pass is taken: near furniture the smallest
@@ -90,6 +217,13 @@ def turn_drive_turn(
     collision-free differential motion from the current state to the edge's end ``b`` (yaw
     included); else the smallest turn is taken and False returned."""
     path = np.asarray(path, dtype=np.float64)
+    if edge_ok is not None:  # one check per motion, whichever search asks
+        edge_ok = _memoized(edge_ok)
+    best = fewest_turns(path, edge_ok, min_move)
+    if best is not None:
+        res = np.asarray([path[0]] + best)
+        res[-1, 2] = path[-1, 2] + round((res[-1, 2] - path[-1, 2]) / (2 * math.pi)) * 2 * math.pi
+        return res, True
     out = [path[0].copy()]
     ok = True
 

@@ -19,7 +19,8 @@ import numpy as np
 from mpahrl.errors import MpahrlError
 from mpahrl.geometry import wrap_angle
 
-FORMAT = "mpahrl-path/1"
+FORMAT = "mpahrl-path/2"
+"""2: base stages rewritten by the fewest-turns search (base_motion.fewest_turns); /1 paths are stale."""
 
 
 class PlanningError(MpahrlError):
@@ -132,7 +133,7 @@ class ReferencePath:
 
     # --- storage ------------------------------------------------------------------------------
     def save(self, path: Path | str, extra_meta: dict[str, Any] | None = None) -> None:
-        """Write ``mpahrl-path/1`` (npz: waypoints, planning_index, meta JSON) atomically."""
+        """Write ``mpahrl-path/2`` (npz: waypoints, planning_index, meta JSON) atomically."""
         from mpahrl import atomic_io
 
         meta = {"format": FORMAT, "stats": self.stats.to_dict(), **self.meta, **(extra_meta or {})}

@@ -99,6 +99,10 @@ REST_QPOS_SAPIEN = np.array(
 )
 """ManiSkill's ``rest`` keyframe (SAPIEN order); also MS-HAB's resting configuration."""
 
+BASE_SPEED_LIMITS = (1.0, 3.14)
+"""Forward speed (m/s) and yaw rate (rad/s) of ManiSkill's Fetch base controller at a normalised
+action of 1 (its ``PDBaseForwardVelControllerConfig``)."""
+
 CONTINUOUS_SAMPLE_RANGE = math.pi
 """Unlimited joints (base yaw, roll joints) are sampled in [-pi, pi]."""
 

@@ -30,6 +30,9 @@ PRE_STEPS = 30
 (position and PRE_ROT_TOL): a handle grasp may turn the gripper ~1.5 rad from zeta's end."""
 SHUT_STEPS = 4
 """Control steps a Close holds the articulation shut and still before releasing it."""
+FOLLOW_SPEED = 0.6 * V_MAX
+"""m/s: the base speed up to which a door is pushed shut (its rate times the base's distance from
+the hinge); faster, a base orbiting at V_MAX falls behind and the open fingers lose the bar."""
 PRE_ROT_TOL = 0.1
 """rad: the pre-grasp orientation error below which the approach along the gripper axis starts."""
 
@@ -204,6 +207,16 @@ class HandleScript:
         w = float(np.clip(-k * (hy0 - hy) / math.copysign(max(abs(hx), 0.15), hx), -1.5, 1.5))
         v = float(np.clip(w * hy - k * (hx0 - hx), -0.8, 0.8))
         return np.array([v / V_MAX, w / W_MAX])
+
+    def followable_share(self, q: np.ndarray) -> float:
+        """Share (0, 1] of the push lead to keep: a door swinging faster than the base can follow
+        (FOLLOW_SPEED at the base's distance from the hinge) gets a proportionally shorter lead;
+        a drawer, or a slow door, the whole."""
+        if not self.revolute:
+            return 1.0
+        _, hinge, _ = self.joint_frame()
+        need = abs(self.view.joint_velocity()) * float(np.hypot(*(q[:2] - hinge[:2])))
+        return min(1.0, FOLLOW_SPEED / max(need, 1e-6))
 
     def sweep_waypoints(self) -> list[np.ndarray]:
         """World TCP poses, at the door's current angle, that take a fist from the handle around

@@ -9,11 +9,11 @@ import numpy as np
 import torch
 
 from mpahrl.geometry import wrap_angle
-from mpahrl.robot.fetch_spec import ACTION_LAYOUT
+from mpahrl.robot.fetch_spec import ACTION_LAYOUT, BASE_SPEED_LIMITS
 from mpahrl.robot.joint_servo import servo_deltas
 from sims.policies.expert.phases import ExpertState
 
-V_MAX, W_MAX = 1.0, 3.14
+V_MAX, W_MAX = BASE_SPEED_LIMITS
 """Base speed (m/s) and yaw rate (rad/s) at a normalised action of 1."""
 BASE_NEAR = 0.05
 """Within this distance (m) of a base waypoint the base stops turning towards it."""
