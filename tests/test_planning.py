@@ -592,6 +592,38 @@ def test_turn_drive_turn_takes_the_rewrite_that_turns_least_in_all():
     assert np.abs(np.diff(dd[:, 2])).sum() > 4.0  # backwards, then the long turn onto the goal
 
 
+def test_an_arm_path_that_detours_is_searched_again_and_the_least_travel_kept(monkeypatch):
+    """An arm stage whose joint travel exceeds arm_detour_ratio times the straight line's is
+    searched again with other seeds (at most arm_retries times) and the path of least travel
+    kept; one within the ratio is kept as it is, with no further search."""
+    from mpahrl.planning import hierarchical
+    from mpahrl.planning.budget import Budget
+    from mpahrl.planning.ompl_stage import StageResult
+
+    start, goal = np.zeros(8), np.r_[np.zeros(7), 1.5]
+    detour = np.stack([start, np.r_[np.full(7, 1.6), 0.0], np.r_[np.full(7, 1.6), 1.5], goal])
+    straight = np.stack([start, goal])
+    seeds = []
+
+    def fake_stage(valid, lo, hi, a, b, cfg, budget, seed, plan_budget=None, *args):
+        seeds.append(seed)
+        return StageResult(straight if seed == 21 else detour, seconds=0.1)
+
+    monkeypatch.setattr(hierarchical, "plan_stage", fake_stage)
+    budget = Budget.start(1e6, 60.0)
+    first = StageResult(detour, seconds=0.1)
+    assert hierarchical.joint_travel(detour) == pytest.approx(4.7)
+    got = hierarchical._fewer_detours(first, None, None, None, start, goal, PlannerConfig(seed=0), budget)
+    assert got.path is straight and seeds == [11, 21] and got.seconds == pytest.approx(0.3)
+    seeds.clear()
+    got = hierarchical._fewer_detours(first, None, None, None, start, goal, PlannerConfig(arm_retries=0), budget)
+    assert got.path is detour and seeds == []
+    got = hierarchical._fewer_detours(StageResult(straight), None, None, None, start, goal, PlannerConfig(), budget)
+    assert got.path is straight and seeds == []
+    with pytest.raises(PlannerConfigError, match="arm_retries"):
+        PlannerConfig(arm_retries=-1)
+
+
 def test_an_edge_whose_rewrite_collides_is_replanned_as_differential_motions():
     """A sideways base edge out of a pocket where the base cannot turn in place (layout 9's
     Navigate by the open fridge door) has no collision-free turn-drive-turn: it is re-planned

@@ -76,6 +76,13 @@ class PlannerConfig:
     traced seeds 1 and 3 complete again)."""
     shortcut_rounds: int = 40
     """Random shortcut attempts per stage (0 disables shortcutting)."""
+    arm_retries: int = 2
+    """Further arm-stage searches, each with another seed, while the arm path's joint travel (the
+    sum over its edges of the largest joint change: what sets how long the arm takes) exceeds
+    ``arm_detour_ratio`` times the straight line's; the least travel is kept. A search that
+    takes a detour around an obstacle keeps it through shortcutting (a fridge Open: 4.8 rad
+    against 1.5 straight with seed 0 and 1000 shortcut rounds, 1.56 with seed 1)."""
+    arm_detour_ratio: float = 1.5
     goal_candidates: int = 256
     """Best-scoring goal configurations tried before the goal is declared infeasible. Two Drake
     queries each (the goal, and the goal base with the start arm), spent only while the better
@@ -154,13 +161,21 @@ class PlannerConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise PlannerConfigError(f"planner config {name} must be a number >= 0, got {v!r}")
-        for name in ("check_budget", "time_budget", "resolution", "verify_step", "verify_step_angle", "cost_ratio"):
+        for name in (
+            "check_budget",
+            "time_budget",
+            "resolution",
+            "verify_step",
+            "verify_step_angle",
+            "cost_ratio",
+            "arm_detour_ratio",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise PlannerConfigError(f"planner config {name} must be a positive number, got {v!r}")
         if isinstance(self.check_budget, bool) or not isinstance(self.check_budget, int):
             raise PlannerConfigError(f"planner config check_budget must be a whole number, got {self.check_budget!r}")
-        for name in ("arm_way_candidates", "segment_repairs"):
+        for name in ("arm_way_candidates", "segment_repairs", "arm_retries"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise PlannerConfigError(f"planner config {name} must be a whole number >= 0, got {v!r}")

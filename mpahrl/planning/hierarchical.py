@@ -211,6 +211,7 @@ def plan(
                         s2 = plan_stage(
                             v2, lo2, hi2, start[arm_i], goal[arm_i], c, budget.share(0.8), cfg.seed + 1, budget
                         )
+                        s2 = _fewer_detours(s2, v2, lo2, hi2, start[arm_i], goal[arm_i], c, budget)
                         stats.arm_s += s2.seconds
                         stats.arm_direct = s2.direct
                         if s2.path is None:
@@ -270,6 +271,32 @@ def plan(
     finally:
         if held is not None:
             twin.detach()
+
+
+def joint_travel(path: np.ndarray) -> float:
+    """Sum over the path's edges of the largest joint change (a joint-space path's duration at
+    a common joint speed)."""
+    return float(np.abs(np.diff(path, axis=0)).max(axis=1).sum()) if len(path) > 1 else 0.0
+
+
+def _fewer_detours(s2, valid, lo, hi, start, goal, cfg: PlannerConfig, budget: Budget):
+    """The arm stage ``s2``, or a search with another seed whose path has less joint travel,
+    while the best exceeds ``cfg.arm_detour_ratio`` times the straight line's (at most
+    ``cfg.arm_retries`` more searches, each within a share of what is left of the budget); the
+    seconds of every search are summed."""
+    straight = float(np.abs(goal - start).max())
+    best, seconds = s2, s2.seconds
+    for k in range(cfg.arm_retries):
+        if best.path is None or joint_travel(best.path) <= cfg.arm_detour_ratio * straight + 1e-9:
+            break
+        if budget.exhausted() or budget.out_of_time():
+            break
+        alt = plan_stage(valid, lo, hi, start, goal, cfg, budget.share(0.3), cfg.seed + 11 + 10 * k, budget)
+        seconds += alt.seconds
+        if alt.path is not None and joint_travel(alt.path) < joint_travel(best.path):
+            best = alt
+    best.seconds = seconds
+    return best
 
 
 def _count(stats: PlannerStats, *validities) -> None:
