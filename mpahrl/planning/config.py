@@ -80,8 +80,8 @@ class PlannerConfig:
     """Further arm-stage searches, each with another seed, while the arm path's joint travel (the
     sum over its edges of the largest joint change: what sets how long the arm takes) exceeds
     ``arm_detour_ratio`` times the straight line's; the least travel is kept. A search that
-    takes a detour around an obstacle keeps it through shortcutting (a fridge Open: 4.8 rad
-    against 1.5 straight with seed 0 and 1000 shortcut rounds, 1.56 with seed 1)."""
+    takes a detour around an obstacle keeps it through shortcutting, and the arm's time goes
+    with it."""
     arm_detour_ratio: float = 1.5
     goal_candidates: int = 256
     """Best-scoring goal configurations tried before the goal is declared infeasible. Two Drake

@@ -24,7 +24,7 @@ from mpahrl.ik.pose_ik import PoseIK
 from mpahrl.robot.fetch_spec import ACTION_LAYOUT, ARM_JOINTS, TORSO_JOINT
 from mpahrl.geometry import wrap_angle
 from sims.policies.expert.grasp import PLACE_LIFT, SERVO_STEP, object_grasp_pose, object_stand_offs, servo_step
-from sims.policies.expert.handle import PRE_STEPS, SHUT_STEPS, SWEEP_MIN_OPEN, HandleScript
+from sims.policies.expert.handle import OPEN_LEAD, PRE_STEPS, SHUT_STEPS, SWEEP_MIN_OPEN, HandleScript
 from sims.policies.expert.phases import ExpertPlan, ExpertState, Phase
 from sims.policies.expert.tracking import ARM_LOOKAHEAD, JointServo, base_action, base_waypoints, track_yaw
 
@@ -220,7 +220,7 @@ class ScriptedExpert:
         st, kind, h, v = self.st, self.view.kind, self.handle, self.view
         q_art = v.joint_position()
         if kind == "open":
-            done, lead = q_art > v.joint_target + 0.02, 0.03
+            done, lead = q_art > v.joint_target + 0.02, OPEN_LEAD
         else:  # shut and at rest for a few steps: a door still swinging bounces off its stop
             # (released at the turn of a bounce, a fridge door swung back open to 0.047 rad)
             st.shut = st.shut + 1 if q_art < v.joint_target and abs(v.joint_velocity()) < 0.05 else 0

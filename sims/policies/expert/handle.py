@@ -28,6 +28,10 @@ where the arm reaches (see HandleScript.approach)."""
 PRE_STEPS = 30
 """Most control steps of an Open's pre-grasp servo; it ends earlier once the TCP is on its pose
 (position and PRE_ROT_TOL): a handle grasp may turn the gripper ~1.5 rad from zeta's end."""
+OPEN_LEAD = 0.05
+"""m along the joint's path that an Open's grasp target leads the handle each step: shorter opens
+a fridge too slowly to leave time for the way back to rest, longer pulls the bar out of the
+fingers."""
 SHUT_STEPS = 4
 """Control steps a Close holds the articulation shut and still before releasing it."""
 FOLLOW_SPEED = 0.6 * V_MAX
