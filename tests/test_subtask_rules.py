@@ -343,3 +343,18 @@ def test_articulation_levels_are_a_close_option(make_subtask_env):
         make_subtask_env("Pick", articulation_levels=3)
     with pytest.raises(ConfigurationError, match="articulation_levels"):
         make_subtask_env("Close", articulation_levels=0)
+
+
+def test_a_planner_config_may_come_as_a_mapping(make_subtask_env):
+    """``planner`` as a mapping (``mpahrl evaluate --env '{"planner": {...}}'``) is a typed
+    PlannerConfig; an unknown field is named."""
+    from mpahrl.planning.config import PlannerConfig, PlannerConfigError
+
+    env = make_subtask_env("Navigate", planner={"arm_retries": 0})
+    try:
+        cfg = env.unwrapped.planner_config
+        assert isinstance(cfg, PlannerConfig) and cfg.arm_retries == 0
+    finally:
+        env.close()
+    with pytest.raises(PlannerConfigError, match="arm_retry"):
+        make_subtask_env("Navigate", planner={"arm_retry": 0})

@@ -172,6 +172,10 @@ class SubtaskEnv(ApartmentSceneEnv):
             from mpahrl.region_goal.builder import RegionBuildConfig
 
             region_config = from_dict(RegionBuildConfig, region_config, "region_config")
+        if isinstance(planner, dict):  # e.g. from `mpahrl evaluate --env '{"planner": {...}}'`
+            from mpahrl.planning.config import PlannerConfig
+
+            planner = PlannerConfig.from_dict(planner, "planner")
         self.planner_config, self.region_config = planner, region_config
         self.build_caches = bool(build_caches)
         self.fetch_spec = load_fetch_spec()
