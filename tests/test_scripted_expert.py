@@ -157,3 +157,37 @@ def test_the_first_handle_grasp_holds(kw, seed):
             assert grasp_angle < max(HANDLE_OBLIQUE_MAX, off_square(zeta_a)) + slack, (grasp_angle, off_square(zeta_a))
     finally:
         env.close()
+
+
+def test_a_drawer_is_pushed_onto_its_stop_slowly():
+    """The expert's drawer Close slows the drawer onto its stop (the lead shrinks with what is
+    left to close; it hit the stop at 0.7 m/s here before): hitting it fast, the base's momentum
+    pushed an oblique gripper up over the bar, and backing off dragged the drawer open again
+    (layout 9's SetTable chain, seeds 1 and 3)."""
+    import numpy as np
+
+    import sims.envs  # noqa: F401
+    from mpahrl.robot.fetch_spec import load_fetch_spec
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+    from sims.policies.expert import ScriptedExpert
+
+    env = make_maniskill_env(
+        "mpahrl/CloseSubtask-v0", obs_mode="state", sim_backend="cpu", render_backend="none", reconfiguration_freq=1
+    )
+    try:
+        u = env.unwrapped
+        ex = ScriptedExpert(load_fetch_spec())
+        obs, _ = env.reset(seed=0)
+        ex.reset(env)
+        speeds = []
+        for _ in range(200):
+            obs, _, term, trunc, info = env.step(ex.act(obs, env))
+            q, qd = float(u.art.get_qpos()[0, 0]), abs(float(u.art.get_qvel()[0, 0]))
+            if q < 0.02:
+                speeds.append(qd)
+            if len(speeds) >= 3 or bool(term[0]) or bool(trunc[0]):
+                break
+        assert speeds, "the drawer was never shut"
+        assert max(speeds) < 0.25, np.round(speeds, 3)  # m/s over its last 2 cm
+    finally:
+        env.close()

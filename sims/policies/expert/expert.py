@@ -226,6 +226,10 @@ class ScriptedExpert:
             st.shut = st.shut + 1 if q_art < v.joint_target and abs(v.joint_velocity()) < 0.05 else 0
             done = st.shut >= SHUT_STEPS
             lead = 0.10 if q_art > 0.08 * (v.joint_range[1] - v.joint_range[0]) else 0.04
+            if not h.revolute:  # a drawer slows onto its stop (a quarter of what is left, >= 1 cm):
+                # hitting it fast, the base's momentum pushed an oblique gripper up over the bar,
+                # which then dragged the drawer open on the way back to rest
+                lead = float(np.clip(0.25 * (q_art - v.joint_target), 0.01, lead))
             lead *= h.followable_share(q)
         M = h.joint_motion(+1.0 if kind == "open" else -1.0, lead)
         T_goal = M @ v.handle_link_pose() @ st.grasp_in_link  # the TCP where the grasp will be
