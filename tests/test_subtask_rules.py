@@ -20,6 +20,17 @@ def _zero():
 
 
 # --- configs ----------------------------------------------------------------------------------
+
+
+def _rollout(env, acts) -> list[tuple[float, float, float]]:
+    """(reward, cumulative force, R_MP) of env 0 at each of ``acts`` stepped in turn."""
+    return [
+        tuple(float(x[0]) for x in (r, info["cumulative_force"], info["r_mp"]))
+        for a in acts
+        for _, r, _, _, info in [env.step(a)]
+    ]
+
+
 def test_rule_configs_load_from_yaml_with_overrides_and_reject_unknown_keys(tmp_path):
     from mpahrl.config_io import load_config, to_dict
     from sims.envs.subtasks import NavigateConfig, PlaceConfig
@@ -230,18 +241,10 @@ def test_a_restored_state_continues_exactly(make_subtask_env):
             env.step(a)
         u = env.unwrapped
         state = u.get_state_dict()
-
-        def rollout():
-            return [
-                tuple(float(x[0]) for x in (r, info["cumulative_force"], info["r_mp"]))
-                for a in acts[10:]
-                for _, r, _, _, info in [env.step(a)]
-            ]
-
-        first = rollout()
+        first = _rollout(env, acts[10:])
         env.reset(seed=3)  # another episode in between
         u.set_state_dict(state)
-        again = rollout()
+        again = _rollout(env, acts[10:])
         assert np.allclose(first, again, rtol=1e-5, atol=1e-5), (first[:3], again[:3])
     finally:
         env.close()
@@ -317,20 +320,12 @@ def test_a_close_starts_at_ms_habs_articulation_levels_each_with_its_own_caches(
         for a in acts[:5]:
             env.step(a)
         state = u.get_state_dict()
-
-        def rollout():
-            return [
-                tuple(float(x[0]) for x in (r, info["cumulative_force"], info["r_mp"]))
-                for a in acts[5:]
-                for _, r, _, _, info in [env.step(a)]
-            ]
-
-        first = rollout()
+        first = _rollout(env, acts[5:])
         env.reset(seed=seen[1])  # an episode at the other level in between
         assert u._level == 1
         u.set_state_dict(state)
         assert u._level == 0 and np.allclose(u.spawn_poses, spawns[0])
-        again = rollout()
+        again = _rollout(env, acts[5:])
         assert np.allclose(first, again, rtol=1e-5, atol=1e-5), (first[:3], again[:3])
         fp = u.cache_fingerprint()
         assert fp["n_spawns"] == 2 * len(spawns[0]) and u._level == 0

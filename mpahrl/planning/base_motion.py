@@ -85,14 +85,13 @@ def _motion_key(p: np.ndarray, q: np.ndarray) -> tuple:
 
 def _off_segment(pts: list[np.ndarray], i: int, j: int) -> float:
     """Largest distance of the waypoints strictly between i and j from the segment i -> j."""
-    a, b = pts[i], pts[j]
-    d = b - a
+    if j <= i + 1:
+        return 0.0
+    a, d = pts[i], pts[j] - pts[i]
+    rel = np.asarray(pts[i + 1 : j]) - a
     L2 = float(d @ d)
-    worst = 0.0
-    for k in range(i + 1, j):
-        t = min(1.0, max(0.0, float((pts[k] - a) @ d) / L2)) if L2 > 0 else 0.0
-        worst = max(worst, float(np.hypot(*(pts[k] - a - t * d))))
-    return worst
+    t = np.clip(rel @ d / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(rel))
+    return float(np.linalg.norm(rel - t[:, None] * d, axis=1).max())
 
 
 def _memoized(edge_ok: Callable[[np.ndarray, np.ndarray], bool]) -> Callable[[np.ndarray, np.ndarray], bool]:
