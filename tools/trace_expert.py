@@ -1,0 +1,84 @@
+#!/usr/bin/env python
+"""Where a scripted-expert episode spends its steps: the step each phase starts at, the
+articulation's position there and the success flags at the end, for the cases of
+bench/expert.py. A tool for finding which phase runs a subtask out of time.
+
+    .venv/bin/python tools/trace_expert.py close_fridge 1 3 8 [--planner rrtconnect]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+
+FLAGS = ("success", "articulation_done", "ee_rest", "robot_rest", "static", "force_ok", "grasped")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("case")
+    ap.add_argument("seeds", type=int, nargs="+")
+    ap.add_argument("--planner", default="rrtconnect", help="NAME[:key=value,...] (see bench/planning.py)")
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    import sims.envs  # noqa: F401
+    from expert import CASES
+    from planning import planner_spec
+
+    from mpahrl.planning.config import PlannerConfig
+    from mpahrl.robot.fetch_spec import load_fetch_spec
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+    from sims.policies import run_episode
+    from sims.policies.expert import ScriptedExpert
+
+    if args.case not in CASES:
+        raise SystemExit(f"unknown case {args.case!r}: one of {', '.join(CASES)}")
+    name, kw = CASES[args.case]
+    env = make_maniskill_env(
+        f"mpahrl/{name}Subtask-v0",
+        obs_mode="state",
+        sim_backend="cpu",
+        render_backend="none",
+        reward_mode="normalized_dense",
+        reconfiguration_freq=1,
+        planner=PlannerConfig(**planner_spec(args.planner)),
+        **kw,
+    )
+    ex = ScriptedExpert(load_fetch_spec())
+    try:
+        for seed in args.seeds:
+            timeline: list[tuple[int, str, float]] = []
+            last: dict = {}
+
+            def on_step(info, timeline=timeline, last=last):
+                t = len(last.setdefault("steps", [])) + 1
+                last["steps"].append(t)
+                if not timeline or timeline[-1][1] != ex.phase.value:
+                    view = env.unwrapped.view()
+                    q_art = view.joint_position() if view.kind in ("open", "close") else float("nan")
+                    timeline.append((t, ex.phase.value, q_art))
+                last["info"] = info
+                if bool(info["success"][0]) and "first" not in last:
+                    last["first"] = t
+
+            r = run_episode(env, ex, seed, on_step=on_step)
+            level = env.unwrapped.articulation_level
+            phases = "  ".join(f"{t}:{p}" + ("" if q != q else f"({q:.2f})") for t, p, q in timeline)
+            info = last["info"]
+            flags = " ".join(f"{k}={int(bool(info[k][0]))}" for k in FLAGS if k in info)
+            print(f"seed {seed} level {level}: success_once={int(r.success_once)} at step {last.get('first', '-')}")
+            print(f"  {phases}")
+            print(f"  end: {flags}", flush=True)
+    finally:
+        env.close()
+
+
+if __name__ == "__main__":
+    main()
