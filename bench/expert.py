@@ -6,9 +6,11 @@ Every episode rebuilds the scene at reset (``reconfiguration_freq=1``, ~1.5 s): 
 backend PhysX keeps contact caches across a plain reset, so without it an episode depends on
 the ones before it, and seed k here would not be the seed k of the fixed-seed tests.
 
-Last line: one JSON object with ``success_once``, ``success_at_end`` and ``failed_seeds`` per
-subtask case (a Close at articulation levels adds ``per_level``: level -> [episodes,
-successes]) and ``min_success_once`` over the cases.
+Last line: one JSON object with ``success_once``, ``success_at_end``, ``failed_seeds`` (no
+success) and ``fail_seeds`` (the episode ended in the env's ``fail``: a force overrun, or the
+horizon without success) per subtask case (a case with start-state variants, Close's articulation levels and Pick's object
+placements, adds ``per_variant``: variant -> [episodes, successes]) and ``min_success_once``
+over the cases.
 
     .venv/bin/python bench/expert.py [--json] [--seeds 10] [--cases open_drawer ...]
         [--planner rrtconnect:score_weight=0.3]
@@ -75,18 +77,28 @@ def main() -> None:
             rows = []
             for seed in range(args.seeds):
                 rows.append(run_expert(env, seed))
-                rows[-1]["level"] = env.unwrapped.articulation_level
+                rows[-1]["variant"] = env.unwrapped.start_variant
         finally:
             env.close()
         once = sum(r["success_once"] for r in rows) / len(rows)
         end = sum(r["success_at_end"] for r in rows) / len(rows)
         failed = [seed for seed, r in enumerate(rows) if not r["success_once"]]
-        out[case] = {"success_once": once, "success_at_end": end, "n": len(rows), "failed_seeds": failed}
-        levels = sorted({r["level"] for r in rows if r["level"] >= 0})
-        if levels:  # Close at articulation levels: success_once per level (episodes, successes)
-            out[case]["per_level"] = {
-                str(k): [sum(r["level"] == k for r in rows), sum(r["level"] == k and r["success_once"] for r in rows)]
-                for k in levels
+        fails = [seed for seed, r in enumerate(rows) if r["fail"]]  # a force overrun, or the horizon without success
+        out[case] = {
+            "success_once": once,
+            "success_at_end": end,
+            "n": len(rows),
+            "failed_seeds": failed,
+            "fail_seeds": fails,
+        }
+        variants = sorted({r["variant"] for r in rows if r["variant"] >= 0})
+        if variants:  # success_once per start-state variant (episodes, successes)
+            out[case]["per_variant"] = {
+                str(k): [
+                    sum(r["variant"] == k for r in rows),
+                    sum(r["variant"] == k and r["success_once"] for r in rows),
+                ]
+                for k in variants
             }
         print(
             f"{case}: success_once {once:.2f}, success_at_end {end:.2f} over {len(rows)} seeds; "

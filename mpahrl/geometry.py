@@ -16,6 +16,11 @@ def wrap_angle(a):
     return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
 
 
+def yaw_quat(yaw: float) -> list[float]:
+    """The wxyz quaternion of a rotation by ``yaw`` about world z."""
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
 def quat_mul(a, b):
     """Hamilton product of (..., 4) wxyz quaternion tensors (broadcasting)."""
     import torch

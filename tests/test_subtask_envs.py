@@ -68,9 +68,9 @@ def test_challenging_spawns_are_the_standard_ones_turned_by_pi(make_env):
         turn = (c[:n_handoff, 2] - s[:n_handoff, 2]) % (2 * math.pi)
         assert np.allclose(turn, math.pi, atol=1e-5)
         assert u.region.contains(s[:n_handoff]).all(), "the hand-off spawns are poses of G_r"
-        hard.reset(seed=0)
+        hard.reset(seed=0)  # (it may draw another placement variant, with its own spawn set)
         k = int(u._spawn_index[0])
-        assert np.allclose(u.agent.robot.get_qpos()[0, :3].numpy(), c[k], atol=1e-5)
+        assert np.allclose(u.agent.robot.get_qpos()[0, :3].numpy(), u.spawn_poses[k], atol=1e-5)
     finally:
         std.close()
         hard.close()

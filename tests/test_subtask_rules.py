@@ -304,7 +304,7 @@ def test_a_close_starts_at_ms_habs_articulation_levels_each_with_its_own_caches(
             q = float(u.art.get_qpos()[0, 0])
             k = int(np.argmin([abs(q - w) for w in want]))
             assert abs(q - want[k]) < 1e-4, (q, want)
-            assert u._level == k and u.articulation_level == k
+            assert u._variant == k and u.articulation_level == k
             seen[k] = seed
             spawns[k], regions[k] = u.spawn_poses.copy(), u.region.digest()
             if len(seen) == 2:
@@ -312,7 +312,7 @@ def test_a_close_starts_at_ms_habs_articulation_levels_each_with_its_own_caches(
         assert len(seen) == 2, "both levels drawn in 12 resets"
         assert regions[0] != regions[1], "each level has its own G_r"
         files = {p.name for p in Path(u.spawn_dir).rglob(f"{u.sub.index:02d}_close_open*_standard.npz")}
-        tags = [s.target.variant for s in u._level_subs]
+        tags = [s.target.variant for s in u._variant_subs]
         assert all(any(t in n for n in files) for t in tags) and tags[0] != tags[1], (tags, files)
         env.reset(seed=seen[0])
         rng = np.random.default_rng(0)
@@ -322,15 +322,97 @@ def test_a_close_starts_at_ms_habs_articulation_levels_each_with_its_own_caches(
         state = u.get_state_dict()
         first = _rollout(env, acts[5:])
         env.reset(seed=seen[1])  # an episode at the other level in between
-        assert u._level == 1
+        assert u._variant == 1
         u.set_state_dict(state)
-        assert u._level == 0 and np.allclose(u.spawn_poses, spawns[0])
+        assert u._variant == 0 and np.allclose(u.spawn_poses, spawns[0])
         again = _rollout(env, acts[5:])
         assert np.allclose(first, again, rtol=1e-5, atol=1e-5), (first[:3], again[:3])
         fp = u.cache_fingerprint()
-        assert fp["n_spawns"] == 2 * len(spawns[0]) and u._level == 0
+        assert fp["n_spawns"] == 2 * len(spawns[0]) and u._variant == 0
     finally:
         env.close()
+
+
+def test_placement_variants_stand_on_the_receptacle_clear_of_the_others():
+    """Pick's placement noise: the layout's own spot first, then draws within +-noise (uniform
+    yaw), each inside the receptacle's surface (shrunk by 0.7 of the footprint radius, the
+    layout's rule) and clear of the other objects on it; the same call gives the same spots."""
+    import math
+
+    from sims.scenes.layout import make_layout, object_spec
+    from sims.scenes.placement_noise import SPACING, placement_variants
+
+    layout = make_layout(0)
+    obj = "mug" if any(p.object == "mug" for p in layout.placements) else layout.placements[-1].object
+    pl = layout.placement(obj)
+    fix, rec = layout.receptacles()[pl.receptacle]
+    o = object_spec(obj)
+    blocker = ("soup_can", np.asarray(pl.position) + [0.0, o.radius_xy + object_spec("soup_can").radius_xy + 0.04, 0.0])
+    starts = placement_variants(layout, obj, [blocker], 12, 0.1, key="t")
+    assert starts == placement_variants(layout, obj, [blocker], 12, 0.1, key="t")
+    assert (starts[0].dx, starts[0].dy, starts[0].yaw) == (0.0, 0.0, pl.yaw)
+    c, s = math.cos(fix.yaw), math.sin(fix.yaw)
+    local0 = np.array([[c, s], [-s, c]]) @ (np.asarray(pl.position[:2]) - [fix.x, fix.y])
+    moved = 0
+    for v in starts[1:]:
+        assert abs(v.dx) <= 0.1 and abs(v.dy) <= 0.1 and -math.pi <= v.yaw < math.pi
+        local = local0 + [v.dx, v.dy]
+        assert np.all(np.abs(local - rec.center[:2]) <= np.asarray(rec.half_extent) - 0.7 * o.radius_xy + 1e-9)
+        w = fix.to_world(local)
+        if (v.dx, v.dy) != (0.0, 0.0):
+            moved += 1
+            gap = float(np.hypot(*(w - blocker[1][:2]))) - o.radius_xy - object_spec("soup_can").radius_xy
+            assert gap > SPACING - 1e-9
+    assert moved >= 8, "most draws find a spot"
+    assert len({round(v.yaw, 3) for v in starts}) == len(starts)
+
+
+def test_a_pick_starts_at_placement_variants_each_with_its_own_caches(make_subtask_env):
+    """Pick: every reset puts the object at one of ``placement_variants`` spots on its
+    receptacle (variant 0 the layout's own), where it stays at rest; the grasp target and G_r
+    move with it (each variant has its own map and spawn set, built for the state the
+    simulation holds), and a state saved in one variant, restored after an episode in another,
+    is back in its variant."""
+    env = make_subtask_env("Pick", task="tidy_house", placement_variants=3, placement_noise=0.1)
+    try:
+        u = env.unwrapped
+        pl = u.ctx.layout.placement(u.sub.target.target.ignore_bodies[0])
+        seen, regions = {}, {}
+        for seed in range(20):
+            env.reset(seed=seed)
+            k = u.placement_variant
+            assert k == u.start_variant and u.articulation_level == -1
+            p0 = u.obj.pose.p[0].numpy().astype(np.float64)
+            offset = np.asarray(u.sub.target.target.position) - p0
+            for _ in range(10):
+                env.step(_zero())
+            p1 = u.obj.pose.p[0].numpy()
+            assert np.linalg.norm(p1 - p0) < 0.005, "the object stands on its receptacle"
+            if k == 0:
+                assert np.allclose(p0, pl.position, atol=1e-4)
+            seen[k], regions[k] = (p0, offset, seed), u.region.digest()
+            if len(seen) == 3:
+                break
+        assert len(seen) == 3, "all three placements drawn in 20 resets"
+        assert len({tuple(np.round(v[0], 4)) for v in seen.values()}) == 3, "three different spots"
+        assert len(set(regions.values())) == 3, "each placement has its own G_r"
+        for p0, offset, _ in seen.values():  # the grasp target moved with the object
+            assert np.allclose(offset, seen[0][1], atol=0.03), (offset, seen[0][1])
+        env.reset(seed=seen[1][2])
+        state = u.get_state_dict()
+        env.reset(seed=seen[2][2])
+        u.set_state_dict(state)
+        assert u.placement_variant == 1 and u.region.digest() == regions[1]
+        assert np.allclose(u.obj.pose.p[0].numpy(), seen[1][0], atol=1e-4)
+    finally:
+        env.close()
+
+
+def test_placement_variants_are_a_pick_option(make_subtask_env):
+    with pytest.raises(ConfigurationError, match="placement_variants is a Pick option"):
+        make_subtask_env("Place", placement_variants=2)
+    with pytest.raises(ConfigurationError, match="placement_noise"):
+        make_subtask_env("Pick", placement_noise=-0.1)
 
 
 def test_articulation_levels_are_a_close_option(make_subtask_env):

@@ -69,11 +69,11 @@ def main() -> None:
                     last["first"] = t
 
             r = run_episode(env, ex, seed, on_step=on_step)
-            level = env.unwrapped.articulation_level
+            level = env.unwrapped.start_variant
             phases = "  ".join(f"{t}:{p}" + ("" if q != q else f"({q:.2f})") for t, p, q in timeline)
             info = last["info"]
             flags = " ".join(f"{k}={int(bool(info[k][0]))}" for k in FLAGS if k in info)
-            print(f"seed {seed} level {level}: success_once={int(r.success_once)} at step {last.get('first', '-')}")
+            print(f"seed {seed} variant {level}: success_once={int(r.success_once)} at step {last.get('first', '-')}")
             print(f"  {phases}")
             print(f"  end: {flags}", flush=True)
     finally:

@@ -21,7 +21,10 @@ Keyword arguments (all validated, errors name the bad value):
   default 4): the articulation starts opened to one of this many levels spread evenly over
   [f, 1] of its range (MS-HAB draws it uniformly there; f is the task's Open fraction), each a
   start-state variant with its own G_r, spawns and paths, one level per reset (per reset that
-  includes env 0 on batched envs); 1: the chain's value f;
+  includes env 0 on batched envs); 1: the chain's value f; ``placement_variants`` (Pick,
+  default 4) and ``placement_noise`` (m, default 0.1): the object starts at one of this many
+  spots on its receptacle, the layout's own and draws within +-noise of it in x and y with a
+  random yaw (MS-HAB's ``target_randomization``), start-state variants as the levels are;
 * ``path_dir``: offline reference paths (``mpahrl build-paths``); missing or stale ones are
   planned online at reset; ``planner``: a PlannerConfig for online planning;
 * ``region_dir`` / ``region_config`` / ``spawn_dir``: where region maps and spawn sets are
@@ -70,6 +73,7 @@ from mpahrl.robot.fetch_spec import (
 )
 from sims.envs.apartment_env import ApartmentSceneEnv
 from sims.envs.subtasks import RULES
+from sims.scenes.placement_noise import PLACEMENT_NOISE
 from sims.scenes.start_state import place_start_state, put
 from sims.scenes.spawns import INIT_MODES
 
@@ -78,6 +82,8 @@ ARM_NOISE_JOINTS = ARM_JOINTS
 """MS-HAB's spawn noise joints: qpos[5] and qpos[7:13], the seven arm joints (torso and head get none)."""
 DEFAULT_ARTICULATION_LEVELS = 4
 """Close's default ``articulation_levels``."""
+DEFAULT_PLACEMENT_VARIANTS = 4
+"""Pick's default ``placement_variants``."""
 
 
 class SubtaskEnv(ApartmentSceneEnv):
@@ -106,6 +112,8 @@ class SubtaskEnv(ApartmentSceneEnv):
         reward=None,
         arm_noise: tuple[float, float] = (0.1, 0.2),
         articulation_levels: int | None = None,
+        placement_variants: int | None = None,
+        placement_noise: float = PLACEMENT_NOISE,
         build_caches: bool = True,
         robot_uids: str = "fetch",
         **kwargs,
@@ -163,6 +171,21 @@ class SubtaskEnv(ApartmentSceneEnv):
                 f"for {self.subtask_type}"
             )
         self.articulation_levels = int(articulation_levels)
+        if placement_variants is None:
+            placement_variants = DEFAULT_PLACEMENT_VARIANTS if self.subtask_type == "pick" else 1
+        if (
+            isinstance(placement_variants, bool)
+            or not isinstance(placement_variants, (int, np.integer))
+            or placement_variants < 1
+            or (placement_variants > 1 and self.subtask_type != "pick")
+        ):
+            raise ConfigurationError(
+                f"placement_variants is a Pick option (a whole number >= 1); got {placement_variants!r} "
+                f"for {self.subtask_type}"
+            )
+        if not 0.0 <= float(placement_noise) <= 0.5:
+            raise ConfigurationError(f"placement_noise is in m, in [0, 0.5]; got {placement_noise!r}")
+        self.placement_variants, self.placement_noise = int(placement_variants), float(placement_noise)
         self.layout_index, self.task_name, self.chain_index = int(layout), task, hits[int(target)]
         self.init_mode, self.mp_reward = init, self.reward_config.enabled
         self.horizon = self.rules_config.horizon
@@ -209,8 +232,8 @@ class SubtaskEnv(ApartmentSceneEnv):
         sub0 = self.scene.sub_scenes[0]
         self.ctx = SubtaskContext.from_scene(sub0, self.agent.robot._objs[0], self.layout_index, self.task_name)
         self.sub = self.ctx.resolve(self.chain_index)
-        self._level_subs = self._articulation_variants()
-        self._level = -1
+        self._variant_subs = self._start_variants()
+        self._variant = -1
         self._prepared = False  # region, spawns and rules: at the first reset, for the start state the sim holds
         self._finger_i = torch.as_tensor(self.fetch_spec.indices(FINGER_JOINTS), device=self.device)
         self._noise_i = self.fetch_spec.indices(ARM_NOISE_JOINTS)
@@ -281,13 +304,17 @@ class SubtaskEnv(ApartmentSceneEnv):
     art_range = property(lambda self: getattr(self.rules, "art_range", None))
     art_target = property(lambda self: getattr(self.rules, "art_target", None))
 
-    def _articulation_variants(self) -> list | None:
-        """Close with ``articulation_levels`` > 1: the subtask at each level (its start state's
-        articulation at f + (1 - f) (k + 1/2) / K of the range), else None."""
+    def _start_variants(self) -> list | None:
+        """The subtask's start-state variants, one drawn per reset: Close with
+        ``articulation_levels`` > 1, the subtask at each level (its start state's articulation
+        at f + (1 - f) (k + 1/2) / K of the range); Pick with ``placement_variants`` > 1, at each
+        placement of its object (sims.scenes.placement_noise); else None."""
         import dataclasses
 
         from sims.scenes.subtask_targets import with_articulation
 
+        if self.placement_variants > 1:
+            return self._placement_variants()
         if self.articulation_levels <= 1:
             return None
         f = self.ctx.task.articulation(self.sub.articulation).open_fraction
@@ -298,24 +325,59 @@ class SubtaskEnv(ApartmentSceneEnv):
             out.append(dataclasses.replace(self.sub, target=t))
         return out
 
+    def _placement_variants(self) -> list:
+        """Pick: the subtask with its object at each of ``placement_variants`` starts on its
+        receptacle (the layout's own first), the other objects where this subtask finds them."""
+        from sims.scenes.placement_noise import placement_variants
+        from sims.scenes.subtask_targets import with_object_placement
+
+        ctx, sub = self.ctx, self.sub
+        obj = sub.target.target.ignore_bodies[0]
+        chain = ctx.task.subtasks[: sub.index]
+        picked = {s.object for s in chain if s.type == "pick"}
+        placed = {s.object for s in chain if s.type == "place"}
+        others = [
+            (o.name, np.asarray(o.goal_position if o.name in placed else ctx.layout.placement(o.name).position))
+            for o in ctx.task.objects
+            if o.name != obj and (o.name in placed or o.name not in picked)
+        ]
+        key = f"{self.task_name}/{sub.index}"
+        starts = placement_variants(ctx.layout, obj, others, self.placement_variants, self.placement_noise, key)
+        return [
+            dataclasses.replace(sub, target=with_object_placement(ctx.twin, ctx.layout, sub.target, pl))
+            for pl in starts
+        ]
+
     @property
     def articulation_level(self) -> int:
         """Index of the current episode's articulation level (Close with ``articulation_levels``
         > 1), else -1."""
-        return self._level if self._level_subs is not None else -1
+        return self._variant if self._variant_subs is not None and self.subtask_type == "close" else -1
 
-    def _use_level(self, level: int) -> None:
-        """Make ``level`` of the articulation variants the subtask of the next start state."""
-        self._level = int(level)
-        self.sub = self._level_subs[self._level]
+    @property
+    def start_variant(self) -> int:
+        """Index of the current episode's start-state variant (an articulation level or an
+        object placement), else -1."""
+        return self._variant if self._variant_subs is not None else -1
+
+    @property
+    def placement_variant(self) -> int:
+        """Index of the current episode's object placement (Pick with ``placement_variants`` >
+        1; 0 is the layout's own), else -1."""
+        return self._variant if self._variant_subs is not None and self.subtask_type == "pick" else -1
+
+    def _use_variant(self, level: int) -> None:
+        """Make variant ``level`` (sims.envs.subtask_env._start_variants) the subtask of the next start state."""
+        self._variant = int(level)
+        self.sub = self._variant_subs[self._variant]
 
     # --- episodes -------------------------------------------------------------------------------
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             self.scene_builder.initialize(env_idx)
             b = len(env_idx)
-            if self._level_subs is not None and 0 in env_idx.tolist():
-                self._use_level(self._batched_episode_rng[0].randint(0, len(self._level_subs)))
+            if self._variant_subs is not None and 0 in env_idx.tolist():
+                self._use_variant(self._batched_episode_rng[0].randint(0, len(self._variant_subs)))
             if place_start_state(self, self.ctx, self.sub, env_idx) or not self._prepared:
                 self._prepare()
             k = torch.as_tensor(
@@ -433,23 +495,24 @@ class SubtaskEnv(ApartmentSceneEnv):
     def cache_fingerprint(self) -> dict:
         """What the episode distribution stands on (stored with training checkpoints): the
         robot model's and the start state's hashes, the spawn set's, and the size of G_r; with
-        articulation levels, over all of them (each level is placed in turn, so call this
-        between episodes: prepare_caches does, and it builds every level's caches so)."""
+        start-state variants (articulation levels, object placements), over all of them (each is
+        placed in turn, so call this between episodes: prepare_caches does, and it builds every
+        variant's caches so)."""
         import hashlib
 
         from mpahrl.region_goal.storage import robot_model_hash
 
         if not self._prepared:
             raise RuntimeError("cache_fingerprint() needs a reset first")
-        levels = [self._level] if self._level_subs is None else range(len(self._level_subs))
-        current, parts = self._level, []
-        for k in levels:  # every articulation level's caches are built (or checked) here
-            if self._level_subs is not None:
-                self._place_level(k)
+        levels = [self._variant] if self._variant_subs is None else range(len(self._variant_subs))
+        current, parts = self._variant, []
+        for k in levels:  # every variant's caches are built (or checked) here
+            if self._variant_subs is not None:
+                self._place_variant(k)
             self.ctx.set_state(self.sub)
             parts.append((self.ctx.twin.scene_fingerprint(), self.spawn_poses.copy(), int(self.region.n_poses)))
-        if self._level_subs is not None and current >= 0:
-            self._place_level(current)
+        if self._variant_subs is not None and current >= 0:
+            self._place_variant(current)
 
         def digest(items) -> str:
             h = hashlib.sha256()
@@ -466,10 +529,10 @@ class SubtaskEnv(ApartmentSceneEnv):
             region_members=sum(p[2] for p in parts),
         )
 
-    def _place_level(self, level: int) -> None:
-        """Articulation level ``level`` placed as the start state of every env (its G_r, spawns
+    def _place_variant(self, level: int) -> None:
+        """Start-state variant ``level`` placed as the start state of every env (its G_r, spawns
         and rules loaded or built); the robot is left where it is."""
-        self._use_level(level)
+        self._use_variant(level)
         all_envs = torch.arange(self.num_envs, device=self.device)
         if place_start_state(self, self.ctx, self.sub, all_envs) or not self._prepared:
             self._prepare()
@@ -486,18 +549,18 @@ class SubtaskEnv(ApartmentSceneEnv):
             "sub_start": self._sub_start.clone(),
             "rules": self.rules.state_dict(),
             "tracker": self.tracker.state_dict(),
-            "articulation_level": self._level,
+            "start_variant": self._variant,
         }
         return d
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None):
         """Restore a ``get_state_dict``; the episode then continues exactly as from the saved step
-        (an articulation level other than the current one is first placed as the start state:
+        (a start-state variant other than the current one is first placed as the start state:
         its G_r, spawns and paths are the saved episode's)."""
         task = state.get("task")
-        level = task.get("articulation_level", -1) if task is not None else -1
-        if self._level_subs is not None and level >= 0 and level != self._level:
-            self._place_level(level)
+        level = task.get("start_variant", task.get("articulation_level", -1)) if task is not None else -1
+        if self._variant_subs is not None and level >= 0 and level != self._variant:
+            self._place_variant(level)
         super().set_state_dict(state, env_idx)
         if task is None:
             return

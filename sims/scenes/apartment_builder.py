@@ -20,6 +20,7 @@ from mani_skill.agents.robots.fetch.fetch import FETCH_WHEELS_COLLISION_BIT
 from mani_skill.utils.building.ground import build_ground
 from mani_skill.utils.scene_builder.scene_builder import SceneBuilder
 from mani_skill.utils.structs import Actor, Articulation
+from mpahrl.geometry import yaw_quat
 from sims.scenes.layout import (
     BOWL_FOOT,
     GRID_RES,
@@ -53,10 +54,6 @@ def _quat_x_to(axis) -> list[float]:
     v = np.cross(x, a)
     q = np.array([1.0 + c, *v])
     return list(q / np.linalg.norm(q))
-
-
-def _yaw_quat(yaw: float) -> list[float]:
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
 
 
 def _material(color) -> sapien.render.RenderMaterial:
@@ -114,7 +111,7 @@ def add_object_shapes(builder, o: ObjectSpec) -> None:
                     "box",
                     sapien.Pose(
                         p=[rm * math.cos(a), rm * math.sin(a), 0.0],
-                        q=(sapien.Pose(q=_yaw_quat(a)) * sapien.Pose(q=tilt)).q,
+                        q=(sapien.Pose(q=yaw_quat(a)) * sapien.Pose(q=tilt)).q,
                     ),
                     (t / 2, seg, half_len),
                 )
@@ -188,7 +185,7 @@ class ApartmentSceneBuilder(SceneBuilder):
             b.initial_pose = sapien.Pose()
             parts_by_name.setdefault("walls", []).append(b.build_static(name=f"{tag}_walls"))
             for f in layout.fixtures:
-                pose = sapien.Pose(p=[f.x, f.y, 0.0], q=_yaw_quat(f.yaw))
+                pose = sapien.Pose(p=[f.x, f.y, 0.0], q=yaw_quat(f.yaw))
                 if f.articulated:
                     art = self._build_fixture_articulation(f, pose, envs, f"{tag}_{f.name}")
                     parts_by_name.setdefault(f.name, []).append(art)
@@ -203,7 +200,7 @@ class ApartmentSceneBuilder(SceneBuilder):
                 add_object_shapes(b, o)
                 b.set_scene_idxs(envs)
                 p = layout.placement(o.name)
-                b.initial_pose = sapien.Pose(p=list(p.position), q=_yaw_quat(p.yaw))
+                b.initial_pose = sapien.Pose(p=list(p.position), q=yaw_quat(p.yaw))
                 actor = b.build(name=f"{tag}_{o.name}")
                 if o.shape == "sphere":
                     for body in actor._bodies:
@@ -262,7 +259,7 @@ class ApartmentSceneBuilder(SceneBuilder):
             for k, e in enumerate(env_list):
                 pl = self.layouts[e].placement(name)
                 p[k, :3] = torch.tensor(pl.position)
-                p[k, 3:] = torch.tensor(_yaw_quat(pl.yaw))
+                p[k, 3:] = torch.tensor(yaw_quat(pl.yaw))
             obj.set_pose(sapien_pose_batch(p))
             obj.set_linear_velocity(torch.zeros((len(env_list), 3)))
             obj.set_angular_velocity(torch.zeros((len(env_list), 3)))

@@ -26,6 +26,7 @@ def place_start_state(env, ctx, sub, env_idx: torch.Tensor) -> bool:
     """Put envs ``env_idx`` of ``env`` (its scene builder's objects and articulations) in the
     start state of ``sub`` (the held object is the env's to place, in the hand); when env 0 is
     among them, record its state in ``ctx``. Returns True when the recorded state changed."""
+    from mpahrl.geometry import yaw_quat
     from sims.scenes.subtask_targets import object_start
     from sims.scenes.twin_sync import read_sim_state
 
@@ -47,7 +48,12 @@ def place_start_state(env, ctx, sub, env_idx: torch.Tensor) -> bool:
             if o.name in placed:
                 p = o.goal_position
             elif o.name not in picked:  # where it was placed, carried along by an opened drawer
-                p = object_start(ctx.twin, ctx.layout, o.name, state)
+                moved = sub.target.object_placement if o.name in sub.target.target.ignore_bodies else None
+                p = object_start(ctx.twin, ctx.layout, o.name, state, moved)
+                if moved is not None:  # a placement-noise variant (sims.scenes.placement_noise)
+                    quat = torch.tensor(yaw_quat(moved.yaw), dtype=torch.float32)
+                    put(obj, env_idx, torch.as_tensor(p, dtype=torch.float32), quat)
+                    continue
             else:
                 continue
             put(obj, env_idx, torch.as_tensor(p, dtype=torch.float32), obj.pose.q[env_idx])

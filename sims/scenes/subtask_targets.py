@@ -28,6 +28,23 @@ def with_articulation(twin, layout: Layout, st: SubtaskTarget, fraction: float) 
     return dataclasses.replace(st, target=target, articulation_qpos=arts, variant=f"open{fraction:.3f}")
 
 
+def with_object_placement(twin, layout: Layout, st: SubtaskTarget, placement) -> SubtaskTarget:
+    """``st`` (a Pick) with its object started at ``placement`` (a
+    sims.scenes.placement_noise.Placement2D) instead of the layout's spot: the grasp target
+    moved with it, tagged as the variant ``placement.tag`` (the layout's own spot keeps the
+    plain subtask)."""
+    import dataclasses
+
+    obj = st.target.ignore_bodies[0]
+    if placement.dx == 0.0 and placement.dy == 0.0 and placement.yaw == layout.placement(obj).yaw:
+        return st
+    for n, v in st.articulation_qpos.items():
+        twin.set_articulation_qpos(n, [v])
+    p = object_start(twin, layout, obj, st.articulation_qpos, placement)
+    target = object_target(layout, obj, p, "pick", layout.placement(obj).receptacle)
+    return dataclasses.replace(st, target=target, object_placement=placement, variant=placement.tag)
+
+
 def handle_closing(half_size) -> str:
     """How the fingers close across a handle bar of (fixture-frame) ``half_size``: vertically
     across a horizontal bar (its longest side along x or y), horizontally across a vertical one."""
@@ -43,6 +60,9 @@ class SubtaskTarget:
     held_object: str | None = None
     object_at_goal: tuple[str, tuple[float, float, float]] | None = None
     """Place: the object stands at its goal (upright) while the robot releases it."""
+    object_placement: object | None = None
+    """Pick: the object's start off the layout's spot (a sims.scenes.placement_noise.Placement2D;
+    None: where the layout places it)."""
     variant: str = ""
     """A start-state variant of the subtask (e.g. ``open0.84``: its articulation opened to 0.84
     of the range instead of the chain's value); cached maps, spawn sets and paths carry it in
@@ -116,11 +136,15 @@ def subtask_targets(twin, layout: Layout, task: TaskSpec) -> list[SubtaskTarget]
     return out
 
 
-def object_start(twin, layout: Layout, obj: str, state: dict[str, float]) -> tuple[float, float, float]:
-    """Object position at pick time: where it was placed, carried along by an opened drawer."""
+def object_start(twin, layout: Layout, obj: str, state: dict[str, float], placement=None) -> tuple[float, float, float]:
+    """Object position at pick time: where it was placed (moved by ``placement``, a
+    Placement2D, in its receptacle fixture's frame), carried along by an opened drawer."""
     pl = layout.placement(obj)
     p = np.asarray(pl.position, dtype=np.float64)
     f, r = layout.receptacles()[pl.receptacle]
+    if placement is not None:
+        c, s = math.cos(f.yaw), math.sin(f.yaw)
+        p = p + [c * placement.dx - s * placement.dy, s * placement.dx + c * placement.dy, 0.0]
     if r.link is not None and state.get(f.name, 0.0):
         j = next(l for l in f.links if l.name == r.link).joint
         if j.type == "prismatic":
