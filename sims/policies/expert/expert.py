@@ -159,8 +159,8 @@ class ScriptedExpert:
             return self.handle.grasp_pose(self.st, back)
         return object_grasp_pose(self.view, self.plan.approach_R, self.plan.grasp_obj, back)
 
-    def _servo(self, q: np.ndarray, G: np.ndarray, T_tcp: np.ndarray) -> np.ndarray:
-        return servo_step(self.ik, self.view.base_pose(), q[self.cols], G, T_tcp, self.plan.zeta_end)
+    def _servo(self, q: np.ndarray, G: np.ndarray, T_tcp: np.ndarray, slow_in: bool = False) -> np.ndarray:
+        return servo_step(self.ik, self.view.base_pose(), q[self.cols], G, T_tcp, self.plan.zeta_end, slow_in)
 
     def _approach(self, q: np.ndarray) -> np.ndarray:
         """Pre-grasp, then grasp: the base stops ~2 cm off zeta's end, so the TCP is servoed onto
@@ -179,7 +179,8 @@ class ScriptedExpert:
                 S[:3, 3] = p - (back - h) * G[:3, 0]
         # integral action only for the last servo step: while the target still moves 2 cm a step
         # it would wind up and overshoot (a placed apple arrived at 0.6 m/s and rolled off)
-        a = self._to(q, self._servo(q, S, T_tcp), precise=float(np.linalg.norm(S[:3, 3] - p)) <= SERVO_STEP)
+        slow_in = kind == "pick" and not pre  # onto the object: arrive slowly, not past it into the palm
+        a = self._to(q, self._servo(q, S, T_tcp, slow_in), precise=float(np.linalg.norm(S[:3, 3] - p)) <= SERVO_STEP)
         st.count += 1
         d = G[:3, 3] - p
         if kind in ("open", "close"):  # G's z is the bar: an offset along it still grasps the bar

@@ -13,6 +13,12 @@ SERVO_STEP = 0.02
 """Largest TCP move (m) per control step in the pre-grasp and grasp approaches."""
 SERVO_ROT_STEP = 0.2
 """Largest TCP rotation (rad) per control step in the same approaches."""
+SLOW_IN = 0.5
+"""Share of the remaining distance a slowed-in servo step covers (``servo_step(slow_in=True)``):
+a Pick's grasp approach at full steps ran 2.4 cm past its target and pressed an apple into the
+palm, which counts against the force limit for as long as it is held."""
+SLOW_IN_MIN = 0.004
+"""m: the shortest slowed-in step."""
 PALM_MARGIN = 0.01
 """m: a Pick's TCP stops this much further back than the grasp's standoff (which leaves the palm
 5 mm off the object): the palm touching a held object counts against the force limit for as
@@ -60,19 +66,28 @@ def object_grasp_pose(view: SubtaskView, approach_R: np.ndarray, grasp_obj, back
 
 
 def servo_step(
-    ik: PoseIK, X_WB: np.ndarray, qa: np.ndarray, G: np.ndarray, T_tcp: np.ndarray, q_ref: np.ndarray | None
+    ik: PoseIK,
+    X_WB: np.ndarray,
+    qa: np.ndarray,
+    G: np.ndarray,
+    T_tcp: np.ndarray,
+    q_ref: np.ndarray | None,
+    slow_in: bool = False,
 ) -> np.ndarray:
     """Torso + arm for a TCP pose at most ``SERVO_STEP`` from the current TCP (world ``T_tcp``) on
     the straight line to ``G``, turned at most ``SERVO_ROT_STEP`` towards G's orientation. A
     joint-space move to the final pose would bend the TCP path and let the fingers sweep into a
     round object; the whole turn at once (zeta's end can be ~1 rad of roll off a handle grasp)
-    leaves the IK centimetres off and jumping between branches."""
+    leaves the IK centimetres off and jumping between branches. ``slow_in``: the step shrinks
+    to SLOW_IN of what is left (>= SLOW_IN_MIN), so that the arm, which lags its commands by
+    about a step, arrives slowly instead of running on past G."""
     p, R = T_tcp[:3, 3], T_tcp[:3, :3]
     d = G[:3, 3] - p
     n = float(np.linalg.norm(d))
     T = G.copy()
-    if n > SERVO_STEP:
-        T[:3, 3] = p + d * (SERVO_STEP / n)
+    step = float(np.clip(SLOW_IN * n, SLOW_IN_MIN, SERVO_STEP)) if slow_in else SERVO_STEP
+    if n > step:
+        T[:3, 3] = p + d * (step / n)
     w = rotation_vector(G[:3, :3] @ R.T)  # world rotation from the current TCP orientation to G's
     th = float(np.linalg.norm(w))
     if th > SERVO_ROT_STEP:
