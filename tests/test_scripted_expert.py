@@ -17,6 +17,7 @@ CASES = [
     ("Pick", {"target": 1}, 0),
     ("Close", {"target": 1}, 7),  # the door at 0.97 of its range (articulation level 3 of 4)
     ("Close", {"target": 1}, 11),  # level 1: the door swung shut faster than the base could follow
+    ("Close", {"target": 1}, 3),  # the arm sets out on the drive's last 30 cm, else the 200 steps run out
     ("Open", {"target": 1}, 5),
     ("Pick", {}, 0),  # the bowl by its rim, from the open drawer
     ("Place", {}, 0),  # the bowl, held by its rim, onto the table

@@ -26,7 +26,15 @@ from mpahrl.geometry import wrap_angle
 from sims.policies.expert.grasp import PLACE_LIFT, SERVO_STEP, object_grasp_pose, object_stand_offs, servo_step
 from sims.policies.expert.handle import OPEN_LEAD, PRE_STEPS, SHUT_STEPS, SWEEP_MIN_OPEN, HandleScript
 from sims.policies.expert.phases import ExpertPlan, ExpertState, Phase
-from sims.policies.expert.tracking import ARM_LOOKAHEAD, JointServo, base_action, base_waypoints, track_yaw
+from sims.policies.expert.tracking import (
+    ARM_EARLY_DIST,
+    ARM_EARLY_YAW,
+    ARM_LOOKAHEAD,
+    JointServo,
+    base_action,
+    base_waypoints,
+    track_yaw,
+)
 
 
 class ScriptedExpert:
@@ -130,22 +138,42 @@ class ScriptedExpert:
         return a
 
     def _base(self, q: np.ndarray) -> np.ndarray:
-        """The arm as zeta drives it (the episode may start with it perturbed)."""
+        """The arm as zeta drives it (the episode may start with it perturbed); for a handle, on
+        the last ARM_EARLY_DIST of the drive, already along zeta's arm waypoints (see
+        ``_arm_early``)."""
         st = self.st
-        a = self._to(q, self.plan.drive_arm)
+        a = self._arm_pursuit(q) if self._arm_early(q) else self._to(q, self.plan.drive_arm)
         a[ACTION_LAYOUT.base], done = base_action(self.plan.base_wp, self.plan.base_carry, st, q)
         if done:
-            st.phase = Phase.ARM if self.view.kind != "navigate" else Phase.HOLD
+            st.phase, st.count = (Phase.ARM if self.view.kind != "navigate" else Phase.HOLD), 0
         return a
 
-    def _arm(self, q: np.ndarray) -> np.ndarray:
-        """Pursue the furthest arm waypoint within ARM_LOOKAHEAD of the joints."""
+    def _arm_early(self, q: np.ndarray) -> bool:
+        """Whether the arm may leave zeta's driving shape before the base stops: Close only (a
+        fridge door's 200 steps hold ~40 steps of arm out, 30-60 of push and ~40 back to rest
+        besides a drive of up to 100 round the open door; an Open's grasp came out different
+        and one more fridge Open in 20 failed), once the base is on its last waypoint within
+        ARM_EARLY_DIST and ARM_EARLY_YAW of it, where zeta's arm motion starts from nearly the
+        same base pose."""
+        st, wp = self.st, self.plan.base_wp
+        if self.view.kind != "close" or st.bi < len(wp) - 1:
+            return False
+        tgt = wp[-1]
+        return float(np.hypot(*(tgt[:2] - q[:2]))) < ARM_EARLY_DIST and abs(tgt[2] - st.yaw_u) < ARM_EARLY_YAW
+
+    def _arm_pursuit(self, q: np.ndarray) -> np.ndarray:
+        """Pursue the furthest arm waypoint within ARM_LOOKAHEAD of the joints (``st.ai``)."""
         st, wps = self.st, self.plan.arm_wp
         cur, n = self.joints.arm(q), len(wps)
         while st.ai < n - 1 and float(np.max(np.abs(wps[st.ai + 1] - cur))) <= ARM_LOOKAHEAD:
             st.ai, st.count = st.ai + 1, 0
-        tgt = wps[st.ai]
-        a = self._to(q, tgt)
+        return self._to(q, wps[st.ai])
+
+    def _arm(self, q: np.ndarray) -> np.ndarray:
+        """Pursue zeta's arm waypoints to the last, then the approach."""
+        st, wps = self.st, self.plan.arm_wp
+        a = self._arm_pursuit(q)
+        tgt, n = wps[st.ai], len(wps)
         st.count += 1
         last = st.ai >= n - 1
         if last and (self.joints.reached(q, tgt, 0.015) or st.count > 15):

@@ -19,6 +19,10 @@ BASE_NEAR = 0.05
 """Within this distance (m) of a base waypoint the base stops turning towards it."""
 ARM_LOOKAHEAD = 0.2
 """Largest joint difference (rad, max over joints) from the arm to the waypoint it pursues."""
+ARM_EARLY_DIST = 0.3
+"""m from the base's last waypoint within which a Close's arm starts along zeta."""
+ARM_EARLY_YAW = 0.3
+"""rad of the last turn that may be left when it does."""
 I_GAIN, I_SUM_MAX, I_BAND = 0.3, 0.1, 0.03
 """Integral action of precise joint moves: gain per step, the bound of the summed error (rad)
 per joint, and the error (rad, max over joints) below which it sums."""
