@@ -34,9 +34,14 @@ def main() -> None:
     ap.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     ap.add_argument("--recovery", type=int, default=2, help="retries per subtask")
     ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--out", default="outputs/bench/long_horizon", help="one folder per task below it")
+    ap.add_argument(
+        "--out", default=None, help="one folder per task below it (default: outputs/bench/long_horizon/<source hash>)"
+    )
     args = ap.parse_args()
     from mpahrl.apps.chain.evaluate import TaskEvalConfig, evaluate_task
+    from mpahrl.apps.source_hash import source_hash
+
+    args.out = args.out or os.path.join("outputs", "bench", "long_horizon", source_hash())
 
     out: dict = {"progressive": {}, "seconds_per_episode": {}, "episodes": {}}
     for task in args.tasks:

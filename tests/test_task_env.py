@@ -293,6 +293,12 @@ def test_evaluate_cli_writes_metrics_and_resumes(tmp_path, task_env_kwargs, monk
     with pytest.raises(SystemExit):
         main(args[:-5] + ["--out", str(out), "--handoff", "sideways"])
     assert main(args[:-5] + ["--handoff", "point", "--out", str(out), "--env", env]) == 2  # another config
+    from mpahrl.apps import source_hash as sh
+
+    monkeypatch.setattr(sh, "source_hash", lambda: "0123456789ab")  # as if the code had changed since
+    monkeypatch.setattr("mpahrl.apps.chain.evaluate.source_hash", sh.source_hash)
+    assert main(args) == 2, "episodes of other code are not resumed"
+    assert ep_file.stat().st_mtime_ns == mtime
 
 
 def test_recovery_retries_a_failed_subtask_from_its_navigate(tidy):

@@ -2,7 +2,7 @@
 
 Each episode is one job (a spawned worker process each, ``workers``), written atomically to
 ``<out>/episodes/layoutNN_seedS.json`` as it finishes, so that a killed evaluation resumes
-where it stopped; ``<out>/metrics.json`` and ``<out>/progressive.png`` are written from all the
+where it stopped (with the same config and code: ``<out>/config.json`` holds both); ``<out>/metrics.json`` and ``<out>/progressive.png`` are written from all the
 stored episodes at the end (see mpahrl.apps.chain.metrics).
 
 Policies (``policies``): comma-separated items, each ``expert``, ``TYPE=expert``,
@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mpahrl.apps.source_hash import source_hash
 from mpahrl.errors import ConfigurationError
 from mpahrl.tasks.schema import SUBTASK_TYPES
 
@@ -294,13 +295,20 @@ def evaluate_task(cfg: TaskEvalConfig, progress: bool = True) -> dict:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     stored = out / "config.json"
-    if stored.is_file() and _canonical(
-        from_dict(TaskEvalConfig, json.loads(stored.read_text()), "config")
-    ) != _canonical(cfg):
-        raise ConfigurationError(
-            f"{out} holds an evaluation with another config ({stored}); use another --out or delete it"
-        )
-    write_json(stored, _jsonable(cfg))
+    code = source_hash()
+    if stored.is_file():
+        held = json.loads(stored.read_text())
+        held_code = held.pop("source_hash", None)
+        if _canonical(from_dict(TaskEvalConfig, held, "config")) != _canonical(cfg):
+            raise ConfigurationError(
+                f"{out} holds an evaluation with another config ({stored}); use another --out or delete it"
+            )
+        if held_code != code:
+            raise ConfigurationError(
+                f"{out} holds an evaluation made by other code (source hash {held_code}, now {code}): "
+                "resuming would mix its episodes with this code's; use another --out or delete it"
+            )
+    write_json(stored, {**_jsonable(cfg), "source_hash": code})
     jobs = [EpisodeJob(cfg, L, cfg.seed + k) for L in cfg.layouts for k in range(cfg.episodes)]
     todo = [j for j in jobs if not j.path.is_file()]
     run_jobs(run_episode_job, todo, cfg.workers, f"evaluate {cfg.task}", progress, unit="episode")
