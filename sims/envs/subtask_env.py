@@ -366,9 +366,9 @@ class SubtaskEnv(ApartmentSceneEnv):
         1; 0 is the layout's own), else -1."""
         return self._variant if self._variant_subs is not None and self.subtask_type == "pick" else -1
 
-    def _use_variant(self, level: int) -> None:
-        """Make variant ``level`` (sims.envs.subtask_env._start_variants) the subtask of the next start state."""
-        self._variant = int(level)
+    def _use_variant(self, k: int) -> None:
+        """Make start-state variant ``k`` (see ``_start_variants``) the subtask of the next start state."""
+        self._variant = int(k)
         self.sub = self._variant_subs[self._variant]
 
     # --- episodes -------------------------------------------------------------------------------
@@ -504,9 +504,9 @@ class SubtaskEnv(ApartmentSceneEnv):
 
         if not self._prepared:
             raise RuntimeError("cache_fingerprint() needs a reset first")
-        levels = [self._variant] if self._variant_subs is None else range(len(self._variant_subs))
+        variants = [self._variant] if self._variant_subs is None else range(len(self._variant_subs))
         current, parts = self._variant, []
-        for k in levels:  # every variant's caches are built (or checked) here
+        for k in variants:  # every variant's caches are built (or checked) here
             if self._variant_subs is not None:
                 self._place_variant(k)
             self.ctx.set_state(self.sub)
@@ -529,10 +529,10 @@ class SubtaskEnv(ApartmentSceneEnv):
             region_members=sum(p[2] for p in parts),
         )
 
-    def _place_variant(self, level: int) -> None:
-        """Start-state variant ``level`` placed as the start state of every env (its G_r, spawns
+    def _place_variant(self, k: int) -> None:
+        """Start-state variant ``k`` placed as the start state of every env (its G_r, spawns
         and rules loaded or built); the robot is left where it is."""
-        self._use_variant(level)
+        self._use_variant(k)
         all_envs = torch.arange(self.num_envs, device=self.device)
         if place_start_state(self, self.ctx, self.sub, all_envs) or not self._prepared:
             self._prepare()
@@ -558,9 +558,9 @@ class SubtaskEnv(ApartmentSceneEnv):
         (a start-state variant other than the current one is first placed as the start state:
         its G_r, spawns and paths are the saved episode's)."""
         task = state.get("task")
-        level = task.get("start_variant", task.get("articulation_level", -1)) if task is not None else -1
-        if self._variant_subs is not None and level >= 0 and level != self._variant:
-            self._place_variant(level)
+        variant = task.get("start_variant", task.get("articulation_level", -1)) if task is not None else -1
+        if self._variant_subs is not None and variant >= 0 and variant != self._variant:
+            self._place_variant(variant)
         super().set_state_dict(state, env_idx)
         if task is None:
             return
