@@ -377,7 +377,7 @@ def test_a_pick_starts_at_placement_variants_each_with_its_own_caches(make_subta
     try:
         u = env.unwrapped
         pl = u.ctx.layout.placement(u.sub.target.target.ignore_bodies[0])
-        seen, regions = {}, {}
+        seen, regions, scenes = {}, {}, {}
         for seed in range(20):
             env.reset(seed=seed)
             k = u.placement_variant
@@ -391,9 +391,15 @@ def test_a_pick_starts_at_placement_variants_each_with_its_own_caches(make_subta
             if k == 0:
                 assert np.allclose(p0, pl.position, atol=1e-4)
             seen[k], regions[k] = (p0, offset, seed), u.region.digest()
+            u.ctx.set_state(u.sub)
+            scenes[k] = u.ctx.twin.scene_fingerprint()
             if len(seen) == 3:
                 break
         assert len(seen) == 3, "all three placements drawn in 20 resets"
+        for k in (2, 0):  # placed after another variant (as prepare_caches does), not after a fresh reset
+            u._place_variant(k)
+            u.ctx.set_state(u.sub)
+            assert u.ctx.twin.scene_fingerprint() == scenes[k], "the same start state as its resets"
         assert len({tuple(np.round(v[0], 4)) for v in seen.values()}) == 3, "three different spots"
         assert len(set(regions.values())) == 3, "each placement has its own G_r"
         for p0, offset, _ in seen.values():  # the grasp target moved with the object

@@ -426,4 +426,7 @@ def test_a_damaged_cache_file_is_reported_and_rebuilt(cache_dir, tmp_path):
     with pytest.raises(CacheMissingError, match="not a readable"):
         prepare_caches(strict)
     prepare_caches(load_train_config(_tiny(mine)))  # rebuilt
-    assert prepare_caches(strict)["0/train"]["n_spawns"] == 4
+    from sims.envs.subtask_env import DEFAULT_PLACEMENT_VARIANTS
+
+    # a Pick: 4 spawns at each of its object placements
+    assert prepare_caches(strict)["0/train"]["n_spawns"] == 4 * DEFAULT_PLACEMENT_VARIANTS

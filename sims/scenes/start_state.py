@@ -41,22 +41,22 @@ def place_start_state(env, ctx, sub, env_idx: torch.Tensor) -> bool:
         chain = ctx.task.subtasks[: sub.index]
         picked = {s.object for s in chain if s.type == "pick"}
         placed = {s.object for s in chain if s.type == "place"}
-        for o in ctx.task.objects:
-            if o.name == sub.held_object or o.name not in sb.movable_objects:
+        # every object is put, the task's and the rest, position and yaw: a start state placed
+        # after another one (a variant after another, as prepare_caches does) is then the one a
+        # fresh reset gives, and so are its maps, which are stored under its name
+        goals = {o.name: o.goal_position for o in ctx.task.objects}
+        for name, obj in sb.movable_objects.items():
+            if name == sub.held_object or (name in picked and name not in placed):
                 continue
-            obj = sb.movable_objects[o.name]
-            if o.name in placed:
-                p = o.goal_position
-            elif o.name not in picked:  # where it was placed, carried along by an opened drawer
-                moved = sub.target.object_placement if o.name in sub.target.target.ignore_bodies else None
-                p = object_start(ctx.twin, ctx.layout, o.name, state, moved)
+            yaw = ctx.layout.placement(name).yaw
+            if name in placed:
+                p = goals[name]
+            else:  # where it was placed, carried along by an opened drawer
+                moved = sub.target.object_placement if name in sub.target.target.ignore_bodies else None
+                p = object_start(ctx.twin, ctx.layout, name, state, moved)
                 if moved is not None:  # a placement-noise variant (sims.scenes.placement_noise)
-                    quat = torch.tensor(yaw_quat(moved.yaw), dtype=torch.float32)
-                    put(obj, env_idx, torch.as_tensor(p, dtype=torch.float32), quat)
-                    continue
-            else:
-                continue
-            put(obj, env_idx, torch.as_tensor(p, dtype=torch.float32), obj.pose.q[env_idx])
+                    yaw = moved.yaw
+            put(obj, env_idx, torch.as_tensor(p, dtype=torch.float32), torch.tensor(yaw_quat(yaw), dtype=torch.float32))
     if 0 not in env_idx.tolist():
         return False
     return ctx.record_start_state(sub, read_sim_state(sb.movable_objects, sb.articulations))
