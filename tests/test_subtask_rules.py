@@ -414,6 +414,28 @@ def test_a_pick_starts_at_placement_variants_each_with_its_own_caches(make_subta
         env.close()
 
 
+def test_a_worker_missing_a_variants_map_is_told_how_to_build_it(make_subtask_env, tmp_path):
+    """mpahrl build-regions builds the chain's own states only: a worker that finds a start-state
+    variant's map missing is told to build the variants (cache_fingerprint, as mpahrl train
+    does first), and after that the variant is found without building."""
+    from mpahrl.errors import CacheMissingError
+
+    env = make_subtask_env("Pick", task="tidy_house", region_dir=str(tmp_path / "r"), spawn_dir=str(tmp_path / "s"))
+    try:
+        u = env.unwrapped
+        u.build_caches = False
+        k = next(i for i in range(1, len(u._variant_subs)) if i != u._variant)
+        with pytest.raises(CacheMissingError, match=r"start-state variant at.*cache_fingerprint\(\)"):
+            u._place_variant(k)
+        u.build_caches = True
+        u.cache_fingerprint()  # every variant's caches
+        u.build_caches = False
+        u._place_variant(k)
+        assert u.placement_variant == k
+    finally:
+        env.close()
+
+
 def test_placement_variants_are_a_pick_option(make_subtask_env):
     with pytest.raises(ConfigurationError, match="placement_variants is a Pick option"):
         make_subtask_env("Place", placement_variants=2)

@@ -258,14 +258,26 @@ class SubtaskEnv(ApartmentSceneEnv):
         (loaded when cached for that state, else built), and a fresh path cache."""
         from sims.scenes.spawn_sets import load_or_build_spawns
 
-        with self._cache_error(f"mpahrl build-regions --layout {self.layout_index}"):
+        variant = self.sub.target.variant if self.sub.target is not None else ""
+        if variant:  # mpahrl build-regions / build-spawns build the chain's own states only
+            build = (
+                f"this is start-state variant {variant}: make the env once with build_caches=True and call "
+                "env.unwrapped.cache_fingerprint(), which builds every variant's caches (mpahrl train does so first)"
+            )
+        else:
+            build = f"e.g. `mpahrl build-regions --layout {self.layout_index}`, or run once with build_caches=True"
+        with self._cache_error(build):
             self.region = self.ctx.region(self.sub, self.region_dir, build=self.build_caches, cfg=self.region_config)
         if self.region.empty:
             raise ConfigurationError(
                 f"the region goal of {self.sub.type} #{self.sub.index} is empty ({self.region.reason}); "
                 "this subtask cannot be solved on this layout"
             )
-        build = f"mpahrl build-spawns --layout {self.layout_index} --n {self.n_spawns} --seed {self.spawn_seed}"
+        if not variant:
+            build = (
+                f"e.g. `mpahrl build-spawns --layout {self.layout_index} --n {self.n_spawns} --seed {self.spawn_seed}`, "
+                "or run once with build_caches=True"
+            )
         with self._cache_error(build):
             self.spawn_poses = load_or_build_spawns(
                 self.ctx,
@@ -283,8 +295,8 @@ class SubtaskEnv(ApartmentSceneEnv):
         self._prepared = True
 
     @contextlib.contextmanager
-    def _cache_error(self, command: str):
-        """With ``build_caches=False``, a missing or stale cache file is a CacheMissingError naming ``command``."""
+    def _cache_error(self, how: str):
+        """With ``build_caches=False``, a missing or stale cache file is a CacheMissingError saying ``how`` to build it."""
         from mpahrl.errors import CacheMissingError
 
         try:
@@ -292,9 +304,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         except (FileNotFoundError, MpahrlError) as e:
             if self.build_caches or isinstance(e, ConfigurationError):
                 raise
-            raise CacheMissingError(
-                f"{e}. Workers do not build caches: build them first (e.g. `{command}`, or run once with build_caches=True)"
-            ) from None
+            raise CacheMissingError(f"{e}. Workers do not build caches: build them first ({how})") from None
 
     # the subtask's bodies and fixture facts, as the rules hold them (policies read them through view())
     obj = property(lambda self: getattr(self.rules, "obj", None))
