@@ -31,13 +31,11 @@ def place_start_state(env, ctx, sub, env_idx: torch.Tensor) -> bool:
     from sims.scenes.twin_sync import read_sim_state
 
     sb = env.scene_builder
-    b = len(env_idx)
     state = dict(sub.target.articulation_qpos)
     with torch.device(env.device):
-        for name, q in state.items():
-            art = sb.articulations[name]
-            art.set_qpos(torch.full((b, 1), float(q)))
-            art.set_qvel(torch.zeros((b, 1)))
+        for name, art in sb.articulations.items():  # those the task does not move: closed
+            art.set_qpos(torch.full_like(art.qpos[env_idx], float(state.get(name, 0.0))))
+            art.set_qvel(torch.zeros_like(art.qvel[env_idx]))
         chain = ctx.task.subtasks[: sub.index]
         picked = {s.object for s in chain if s.type == "pick"}
         placed = {s.object for s in chain if s.type == "place"}
