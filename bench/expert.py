@@ -42,6 +42,25 @@ CASES = {
 }
 
 
+def make_case_env(case: str, planner):
+    """The env of ``case`` as this bench runs it (cpu, state obs, a scene rebuilt at every reset,
+    ``planner`` a PlannerConfig for the paths planned at reset)."""
+    import sims.envs  # noqa: F401
+    from mpahrl.robot.sapien_fetch import make_maniskill_env
+
+    name, kw = CASES[case]
+    return make_maniskill_env(
+        f"mpahrl/{name}Subtask-v0",
+        obs_mode="state",
+        sim_backend="cpu",
+        render_backend="none",
+        reward_mode="normalized_dense",
+        reconfiguration_freq=1,
+        planner=planner,
+        **kw,
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true", help="(the last line is JSON in any case)")
@@ -52,8 +71,6 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    import sims.envs  # noqa: F401
-    from mpahrl.robot.sapien_fetch import make_maniskill_env
     from mpahrl.planning.config import PlannerConfig
     from planning import planner_spec
     from sims.policies.expert import run_expert
@@ -62,17 +79,7 @@ def main() -> None:
 
     out = {}
     for case in args.cases:
-        name, kw = CASES[case]
-        env = make_maniskill_env(
-            f"mpahrl/{name}Subtask-v0",
-            obs_mode="state",
-            sim_backend="cpu",
-            render_backend="none",
-            reward_mode="normalized_dense",
-            reconfiguration_freq=1,
-            planner=planner,
-            **kw,
-        )
+        env = make_case_env(case, planner)
         try:
             rows = []
             for seed in range(args.seeds):

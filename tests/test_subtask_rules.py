@@ -351,8 +351,8 @@ def test_placement_variants_stand_on_the_receptacle_clear_of_the_others():
     starts = placement_variants(layout, obj, [blocker], 12, 0.1, key="t")
     assert starts == placement_variants(layout, obj, [blocker], 12, 0.1, key="t")
     assert (starts[0].dx, starts[0].dy, starts[0].yaw) == (0.0, 0.0, pl.yaw)
-    c, s = math.cos(fix.yaw), math.sin(fix.yaw)
-    local0 = np.array([[c, s], [-s, c]]) @ (np.asarray(pl.position[:2]) - [fix.x, fix.y])
+    local0 = fix.to_local(pl.position[:2])
+    assert np.allclose(fix.to_world(local0), pl.position[:2])
     moved = 0
     for v in starts[1:]:
         assert abs(v.dx) <= 0.1 and abs(v.dy) <= 0.1 and -math.pi <= v.yaw < math.pi

@@ -28,29 +28,17 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    import sims.envs  # noqa: F401
-    from expert import CASES
+    from expert import CASES, make_case_env
     from planning import planner_spec
 
     from mpahrl.planning.config import PlannerConfig
     from mpahrl.robot.fetch_spec import load_fetch_spec
-    from mpahrl.robot.sapien_fetch import make_maniskill_env
     from sims.policies import run_episode
     from sims.policies.expert import ScriptedExpert
 
     if args.case not in CASES:
         raise SystemExit(f"unknown case {args.case!r}: one of {', '.join(CASES)}")
-    name, kw = CASES[args.case]
-    env = make_maniskill_env(
-        f"mpahrl/{name}Subtask-v0",
-        obs_mode="state",
-        sim_backend="cpu",
-        render_backend="none",
-        reward_mode="normalized_dense",
-        reconfiguration_freq=1,
-        planner=PlannerConfig(**planner_spec(args.planner)),
-        **kw,
-    )
+    env = make_case_env(args.case, PlannerConfig(**planner_spec(args.planner)))
     ex = ScriptedExpert(load_fetch_spec())
     try:
         for seed in args.seeds:
@@ -58,8 +46,7 @@ def main() -> None:
             last: dict = {}
 
             def on_step(info, timeline=timeline, last=last):
-                t = len(last.setdefault("steps", [])) + 1
-                last["steps"].append(t)
+                t = last["t"] = last.get("t", 0) + 1
                 if not timeline or timeline[-1][1] != ex.phase.value:
                     view = env.unwrapped.view()
                     q_art = view.joint_position() if view.kind in ("open", "close") else float("nan")

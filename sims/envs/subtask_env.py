@@ -353,10 +353,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         ]
         key = f"{self.task_name}/{sub.index}"
         starts = placement_variants(ctx.layout, obj, others, self.placement_variants, self.placement_noise, key)
-        return [
-            dataclasses.replace(sub, target=with_object_placement(ctx.twin, ctx.layout, sub.target, pl))
-            for pl in starts
-        ]
+        return [dataclasses.replace(sub, target=with_object_placement(ctx.layout, sub.target, pl)) for pl in starts]
 
     @property
     def articulation_level(self) -> int:

@@ -118,6 +118,11 @@ class Fixture:
             return p @ R[:2, :2].T + [self.x, self.y]
         return p @ R.T + [self.x, self.y, 0.0]
 
+    def to_local(self, p) -> np.ndarray:
+        """World (x, y) point(s) to the fixture frame (the inverse of ``to_world`` in the plane)."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return (np.asarray(p, dtype=np.float64) - [self.x, self.y]) @ np.array([[c, -s], [s, c]])
+
     def world_rect(self, x0: float, y0: float, x1: float, y1: float) -> tuple[float, float, float, float]:
         """World AABB of a local rectangle (exact: yaw is a multiple of 90 degrees)."""
         pts = self.to_world(np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]))

@@ -62,8 +62,7 @@ def placement_variants(
     pl = layout.placement(obj)
     fix, rec = layout.receptacles()[pl.receptacle]
     o = object_spec(obj)
-    c, s = math.cos(fix.yaw), math.sin(fix.yaw)
-    local0 = np.array([[c, s], [-s, c]]) @ (np.asarray(pl.position[:2]) - [fix.x, fix.y])
+    local0 = fix.to_local(pl.position[:2])
     hx, hy = rec.half_extent[0] - 0.7 * o.radius_xy, rec.half_extent[1] - 0.7 * o.radius_xy
     z = float(pl.position[2])
     near = [  # on the same surface: about the same height

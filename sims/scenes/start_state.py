@@ -51,7 +51,7 @@ def place_start_state(env, ctx, sub, env_idx: torch.Tensor) -> bool:
                 p = goals[name]
             else:  # where it was placed, carried along by an opened drawer
                 moved = sub.target.object_placement if name in sub.target.target.ignore_bodies else None
-                p = object_start(ctx.twin, ctx.layout, name, state, moved)
+                p = object_start(ctx.layout, name, state, moved)
                 if moved is not None:  # a placement-noise variant (sims.scenes.placement_noise)
                     yaw = moved.yaw
             put(obj, env_idx, torch.as_tensor(p, dtype=torch.float32), torch.tensor(yaw_quat(yaw), dtype=torch.float32))

@@ -28,7 +28,7 @@ def with_articulation(twin, layout: Layout, st: SubtaskTarget, fraction: float) 
     return dataclasses.replace(st, target=target, articulation_qpos=arts, variant=f"open{fraction:.3f}")
 
 
-def with_object_placement(twin, layout: Layout, st: SubtaskTarget, placement) -> SubtaskTarget:
+def with_object_placement(layout: Layout, st: SubtaskTarget, placement) -> SubtaskTarget:
     """``st`` (a Pick) with its object started at ``placement`` (a
     sims.scenes.placement_noise.Placement2D) instead of the layout's spot: the grasp target
     moved with it, tagged as the variant ``placement.tag`` (the layout's own spot keeps the
@@ -38,9 +38,7 @@ def with_object_placement(twin, layout: Layout, st: SubtaskTarget, placement) ->
     obj = st.target.ignore_bodies[0]
     if placement.dx == 0.0 and placement.dy == 0.0 and placement.yaw == layout.placement(obj).yaw:
         return st
-    for n, v in st.articulation_qpos.items():
-        twin.set_articulation_qpos(n, [v])
-    p = object_start(twin, layout, obj, st.articulation_qpos, placement)
+    p = object_start(layout, obj, st.articulation_qpos, placement)
     target = object_target(layout, obj, p, "pick", layout.placement(obj).receptacle)
     return dataclasses.replace(st, target=target, object_placement=placement, variant=placement.tag)
 
@@ -113,7 +111,7 @@ def subtask_targets(twin, layout: Layout, task: TaskSpec) -> list[SubtaskTarget]
         elif s.type == "pick":
             for n, v in state.items():
                 twin.set_articulation_qpos(n, [v])
-            p = object_start(twin, layout, s.object, state)
+            p = object_start(layout, s.object, state)
             t = object_target(layout, s.object, p, "pick", layout.placement(s.object).receptacle)
             out.append(SubtaskTarget(i, "pick", t, dict(state)))
             held = s.object
@@ -136,15 +134,14 @@ def subtask_targets(twin, layout: Layout, task: TaskSpec) -> list[SubtaskTarget]
     return out
 
 
-def object_start(twin, layout: Layout, obj: str, state: dict[str, float], placement=None) -> tuple[float, float, float]:
+def object_start(layout: Layout, obj: str, state: dict[str, float], placement=None) -> tuple[float, float, float]:
     """Object position at pick time: where it was placed (moved by ``placement``, a
     Placement2D, in its receptacle fixture's frame), carried along by an opened drawer."""
     pl = layout.placement(obj)
     p = np.asarray(pl.position, dtype=np.float64)
     f, r = layout.receptacles()[pl.receptacle]
     if placement is not None:
-        c, s = math.cos(f.yaw), math.sin(f.yaw)
-        p = p + [c * placement.dx - s * placement.dy, s * placement.dx + c * placement.dy, 0.0]
+        p = p + f.to_world([placement.dx, placement.dy, 0.0]) - f.to_world(np.zeros(3))
     if r.link is not None and state.get(f.name, 0.0):
         j = next(l for l in f.links if l.name == r.link).joint
         if j.type == "prismatic":

@@ -2,8 +2,9 @@
 
 Each episode is one job (a spawned worker process each, ``workers``), written atomically to
 ``<out>/episodes/layoutNN_seedS.json`` as it finishes, so that a killed evaluation resumes
-where it stopped (with the same config and code: ``<out>/config.json`` holds both); ``<out>/metrics.json`` and ``<out>/progressive.png`` are written from all the
-stored episodes at the end (see mpahrl.apps.chain.metrics).
+where it stopped (with the same config and code: ``<out>/config.json`` holds both);
+``<out>/metrics.json`` and ``<out>/progressive.png`` are written from all the stored episodes
+at the end (see mpahrl.apps.chain.metrics).
 
 Policies (``policies``): comma-separated items, each ``expert``, ``TYPE=expert``,
 ``TYPE=PATH`` (a checkpoint or run folder of ``mpahrl train``) or ``PATH`` (its type read from

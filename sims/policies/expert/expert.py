@@ -138,7 +138,7 @@ class ScriptedExpert:
         return a
 
     def _base(self, q: np.ndarray) -> np.ndarray:
-        """The arm as zeta drives it (the episode may start with it perturbed); for a handle, on
+        """The arm as zeta drives it (the episode may start with it perturbed); for a Close, on
         the last ARM_EARLY_DIST of the drive, already along zeta's arm waypoints (see
         ``_arm_early``)."""
         st = self.st
