@@ -202,6 +202,49 @@ def test_arm_ball_prefilter_is_sound_against_drake(scene0):
     reset_state(twin, L)
 
 
+def test_the_edges_of_the_reach_add_members_drake_confirms(scene0):
+    """The table's extensions to the edges of the reach (inwards towards the body, the widest
+    sideways bearing, a few mm short of an outer cell) keep every plain solution and only add
+    (on the bowl in the open drawer: base poses the plain table misses, each confirmed by an
+    independent Drake twin)."""
+    from mpahrl.ik.drake_ik import verify
+    from mpahrl.region_goal import builder as B
+    from mpahrl.scene.drake_twin import DrakeSceneTwin
+    from sims.scenes.subtask_targets import apply_start_state, reset_state, subtask_targets
+    from sims.scenes.task_gen import load_embedded_task
+
+    env, twin, L = scene0
+    sub = next(
+        s
+        for s in subtask_targets(twin, L, load_embedded_task(0, "set_table"))
+        if s.type == "pick" and s.target.name == "bowl"
+    )
+    reset_state(twin, L)
+    apply_start_state(twin, sub)
+    full = RegionBuildConfig()
+    plain = dataclasses.replace(full, inward_window=0, frontier_substeps=0, edge_slack=0.0)
+    chain = ArmChain(twin.spec)
+    (t_full,), (t_plain,) = B.tables_for(chain, sub.target, full, 0.0), B.tables_for(chain, sub.target, plain, 0.0)
+    n = t_plain.ok.shape[2]  # the plain slots come first, in the same order
+    assert np.all(t_full.ok[:, :, :n] >= t_plain.ok)  # nothing lost ...
+    assert np.array_equal(t_full.q[:, :, :n][t_plain.ok], t_plain.q[t_plain.ok])  # ... or changed
+    assert t_full.ok.sum() > t_plain.ok.sum() * 1.05
+    near = t_full.rho < t_plain.rho[t_plain.ok.any(axis=(1, 2))].min()
+    assert t_full.ok[near].any(), "no solution closer to the body than the plain table's"
+    r_full, r_plain = build_region(twin, sub.target, full), build_region(twin, sub.target, plain)
+    # the per-pose budget of Drake checks goes to the solutions closest to rest, so a new one
+    # can take the place of one that would have passed: a few poses may change hands
+    gained, lost = (r_full.mask & ~r_plain.mask).sum(), (r_plain.mask & ~r_full.mask).sum()
+    assert gained > 0.05 * r_plain.n_poses and lost < 0.005 * r_plain.n_poses, (gained, lost)
+    u = env.unwrapped
+    fresh = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+    apply_start_state(fresh, sub)
+    new = ~r_plain.contains(r_full.member_poses())
+    q_new = r_full.q[new][:: max(1, int(new.sum()) // 15)]
+    assert all(verify(fresh, sub.target, q.astype(np.float64)) for q in q_new)
+    reset_state(twin, L)
+
+
 def test_membership_and_distance_numpy_and_torch(drawer_region):
     import torch
 

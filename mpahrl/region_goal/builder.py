@@ -62,6 +62,21 @@ class RegionBuildConfig:
     rho_min: float = 0.05
     rho_max: float = 1.25
     n_seeds: int = 4
+    bearing_branches: int = 1
+    """IK branches (seeds solved straight ahead) continued sideways in the bearing offset, the
+    ones solved first; each continued branch adds a solution slot per bearing step."""
+    frontier_substeps: int = 3
+    """Where the sideways continuation of a cell stops (solved at one bearing step, not at the
+    next), that many bearings between the two are tried in turn; the farthest solved one is kept
+    in a frontier slot of per-cell bearing. The widest sideways reach decides what lies beyond
+    the pan limit. 0: no frontier slots."""
+    inward_window: int = 3
+    """rho cells: each bearing step's solutions are continued inwards, towards the body, this
+    many cells per round (where straight ahead is out of reach, sideways is not). 0: off."""
+    edge_slack: float = 0.005
+    """m: a table cell no solution reaches exactly may take one that reaches this much short of
+    (or beyond) its rho; with the lookup's <= rho_step / 2 and table_tol_pos it can still land
+    within ``tol_pos``, which Drake confirms. 0: exact cells only."""
     fill_rounds: int = 3
     ik_iters: int = 80
     tol_pos: float = 0.01
@@ -82,6 +97,9 @@ class RegionBuildConfig:
     matters only at the edge of the reach."""
     collision_prefilter: bool = True
     prefilter_res: float = 0.015
+    prefilter_margin: float = 0.5
+    """m: the prefilter's distance grid spans the target +- (rho_max + this) in x and y; arm balls
+    outside it are not tested (no proof, so never a wrong one)."""
     seed: int = 0
 
     def grid(self, center) -> RegionGrid:
@@ -91,14 +109,15 @@ class RegionBuildConfig:
 @dataclass
 class _Table:
     """Canonical solutions: q[rho, beta, k] (8,) with pan = 0, ok[rho, beta, k]; beta: the handle
-    approach azimuth (handles) or the approach tilt (top-down, side); delta[k]: bearing offset."""
+    approach azimuth (handles) or the approach tilt (top-down, side); delta[rho, beta, k]: the
+    bearing offset each solution reaches (one per slot, except the frontier slots)."""
 
     family: ApproachFamily
     rho: np.ndarray
     q: np.ndarray  # (n_rho, n_beta, S, 8), S = seeds x bearing offsets
     ok: np.ndarray  # (n_rho, n_beta, S)
     beta: np.ndarray  # (n_beta,)
-    delta: np.ndarray  # (S,) bearing offset of each solution slot
+    delta: np.ndarray  # (n_rho, n_beta, S) bearing offset of each solution
     slots: dict = field(default_factory=dict, repr=False)
     """(beta index, slot) -> (canonical solutions with the closing roll, their link frames):
     the same for every target the table serves, so computed once."""
@@ -120,7 +139,7 @@ _TABLES: dict[tuple, _Table] = {}
 _SOLVED: dict[str, tuple] = {}
 """Solved table arrays per solve key digest (families with the same mode and standoff share them)."""
 
-TABLE_FORMAT = "mpahrl-table/1"
+TABLE_FORMAT = "mpahrl-table/2"
 TABLES = ArtifactKind(
     "reachability table", "MPAHRL_TABLE_DIR", "region_tables", "mpahrl build-regions", StaleRegionMapError
 )
@@ -151,6 +170,10 @@ def _solve_key(family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> dict
                 "rho_min",
                 "rho_max",
                 "n_seeds",
+                "bearing_branches",
+                "frontier_substeps",
+                "inward_window",
+                "edge_slack",
                 "fill_rounds",
                 "ik_iters",
                 "seed",
@@ -202,6 +225,10 @@ def build_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionBu
         cfg.rho_min,
         cfg.rho_max,
         cfg.n_seeds,
+        cfg.bearing_branches,
+        cfg.frontier_substeps,
+        cfg.inward_window,
+        cfg.edge_slack,
         cfg.fill_rounds,
         cfg.ik_iters,
         cfg.seed,
@@ -237,13 +264,14 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
     nr, nb = len(rho), len(betas)
     mode = {"down": "dir", "horizontal": "horizontal", "azimuth": "dir"}[family.mode]
 
-    def problems(delta, cells: np.ndarray, n_per_cell: int):
-        """Targets at bearing ``delta`` (scalar or one per cell) for every (rho, beta) cell."""
+    def problems(delta, cells: np.ndarray, n_per_cell: int, shift: float = 0.0):
+        """Targets at bearing ``delta`` (scalar or one per cell) for every (rho, beta) cell,
+        ``shift`` (m) farther out than the cell's rho."""
         r, b = cells[:, 0], cells[:, 1]
         delta = np.broadcast_to(np.asarray(delta, dtype=np.float64), (len(cells),))
         P = np.zeros((len(cells), 3))
-        P[:, 0] = sx + rho[r] * np.cos(delta)
-        P[:, 1] = sy + rho[r] * np.sin(delta)
+        P[:, 0] = sx + (rho[r] + shift) * np.cos(delta)
+        P[:, 1] = sy + (rho[r] + shift) * np.sin(delta)
         P[:, 2] = z
         P = np.repeat(P, n_per_cell, axis=0)
         d, tb = np.repeat(delta, n_per_cell), np.repeat(betas[b], n_per_cell)
@@ -254,8 +282,8 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
         ang = tb + d
         return P, np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1), 0.0
 
-    def solve(delta, cells, Q0, n_per_cell):
-        P, D, elevation = problems(delta, cells, n_per_cell)
+    def solve(delta, cells, Q0, n_per_cell, shift=0.0):
+        P, D, elevation = problems(delta, cells, n_per_cell, shift)
         return batched_ik.solve(
             chain,
             P,
@@ -292,30 +320,125 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
         for (r, b), qq, k in zip(todo, rf.q, rf.ok):
             if k:
                 q0[r, b, 0], ok0[r, b, 0] = qq, True
+    # the edges of the reach: a cell still unsolved may take a solution that falls short of its
+    # rho (or overshoots it) by ``edge_slack``, as Drake accepts the TCP within ``tol_pos``
+    if cfg.edge_slack > 0:
+        for shift in (-cfg.edge_slack, cfg.edge_slack):
+            any_ok = ok0.any(axis=2)
+            todo, solved = np.argwhere(~any_ok), np.argwhere(any_ok)
+            if len(todo) == 0 or len(solved) == 0:
+                break
+            seeds_f = []
+            for r, b in todo:
+                pool = solved[solved[:, 1] == b] if np.any(solved[:, 1] == b) else solved
+                nr_i, nb_i = pool[np.argmin(np.abs(pool[:, 0] - r))]
+                seeds_f.append(q0[nr_i, nb_i, np.argmax(ok0[nr_i, nb_i])])
+            rf = solve(0.0, todo, np.stack(seeds_f), 1, shift)
+            for (r, b), qq, k in zip(todo, rf.q, rf.ok):
+                if k:
+                    q0[r, b, 0], ok0[r, b, 0] = qq, True
     # continuation in the bearing offset: reach sideways, step by step from straight ahead
-    # (both sides in one batch)
-    steps = []  # per bearing step: (q, ok) with rows = the +d cells, then the -d cells
-    prev_q, prev_ok = np.concatenate([q0, q0]), np.concatenate([ok0, ok0])
-    two = np.concatenate([cells, cells])
+    # (both sides in one batch), for each of the first ``bearing_branches`` IK branches
+    # (straight-ahead seeds in the order they solved a cell)
+    nbr = max(1, min(cfg.bearing_branches, S0))
+    order = np.argsort(~ok0, axis=2, kind="stable")[:, :, :nbr]  # solved seeds first
+    branch_q = np.take_along_axis(q0, order[..., None], axis=2)  # (nr, nb, nbr, 8)
+    branch_ok = np.take_along_axis(ok0, order, axis=2)
+    prev_q = np.concatenate([branch_q, branch_q]).reshape(2 * nr * nb * nbr, -1)
+    prev_ok = np.concatenate([branch_ok, branch_ok])  # (2 nr, nb, nbr)
+    two = np.repeat(np.concatenate([cells, cells]), nbr, axis=0)
+    plus, minus = [], []  # per bearing step: (q (nr, nb, nbr, 8), ok (nr, nb, nbr))
     for d in BEARING_STEPS:
-        best = np.argmax(prev_ok, axis=2)
-        seed_q = np.take_along_axis(prev_q, best[:, :, None, None], axis=2)[:, :, 0]
-        has = prev_ok.any(axis=2)
-        r = solve(np.repeat([d, -d], len(cells)), two, seed_q.reshape(-1, seed_q.shape[-1]), 1)
-        prev_q = r.q.reshape(2 * nr, nb, 1, -1)
-        prev_ok = (r.ok.reshape(2 * nr, nb) & has.reshape(2 * nr, nb))[:, :, None]
-        steps.append((prev_q, prev_ok))
-    slots_q = [q0] + [q[:nr] for q, _ in steps] + [q[nr:] for q, _ in steps]
-    slots_ok = [ok0] + [ok[:nr] for _, ok in steps] + [ok[nr:] for _, ok in steps]
-    slots_delta = [np.zeros(S0), BEARING_STEPS, -BEARING_STEPS]
+        r = solve(np.repeat([d, -d], len(cells) * nbr), two, prev_q, 1)
+        ok = r.ok.reshape(2 * nr, nb, nbr) & prev_ok
+        q = r.q.reshape(2 * nr, nb, nbr, -1)
+        if cfg.inward_window > 0:
+            _fill_inwards(solve, cells, d, q, ok, cfg.inward_window)
+        plus.append((q[:nr], ok[:nr]))
+        minus.append((q[nr:], ok[nr:]))
+        prev_q, prev_ok = q.reshape(-1, q.shape[-1]), ok
+    slots_q = [q0] + [q for q, _ in plus] + [q for q, _ in minus]
+    slots_ok = [ok0] + [ok for _, ok in plus] + [ok for _, ok in minus]
+    slots_delta = [np.zeros(S0), np.repeat(BEARING_STEPS, nbr), -np.repeat(BEARING_STEPS, nbr)]
+    shape = (nr, nb)
+    slots_delta = [np.broadcast_to(d, (*shape, len(d))) for d in slots_delta]
+    if cfg.frontier_substeps > 0:
+        for sign, side in ((1.0, plus), (-1.0, minus)):
+            fq, fok, fd = _frontier(solve, cells, nbr, side, sign, cfg.frontier_substeps, q0.shape[-1])
+            slots_q.append(fq)
+            slots_ok.append(fok)
+            slots_delta.append(fd)
     return _Table(
         family,
         rho,
         np.concatenate(slots_q, axis=2),
         np.concatenate(slots_ok, axis=2),
         betas,
-        np.concatenate(slots_delta),
+        np.concatenate(slots_delta, axis=2),
     )
+
+
+def _fill_inwards(solve, cells: np.ndarray, d: float, q: np.ndarray, ok: np.ndarray, window: int) -> None:
+    """Continue one bearing step's solutions inwards in rho, in place: close to the body the
+    straight-ahead solution (and so the sideways continuation) fails, while a sideways one
+    with the elbow folded exists. Per side, tilt and branch, the ``window`` cells inside the
+    innermost solved one start from its solution, until a round solves none. ``q`` / ``ok``:
+    (2 nr, nb, nbr, nq) / (2 nr, nb, nbr), rows the +d cells, then the -d cells."""
+    nr2, nb, nbr = ok.shape
+    nr = nr2 // 2
+    while True:
+        todo, seed_rows, signs = [], [], []
+        for side in range(2):
+            blk = ok[side * nr : (side + 1) * nr]
+            for b, k in zip(*np.nonzero(blk.any(axis=0))):
+                r0 = int(np.argmax(blk[:, b, k]))
+                for r in range(max(0, r0 - window), r0):
+                    todo.append((side * nr + r, b, k))
+                    seed_rows.append(side * nr + r0)
+                    signs.append(1.0 - 2.0 * side)
+        if not todo:
+            return
+        todo = np.array(todo)
+        rows, b, k = todo.T
+        seeds = q[np.array(seed_rows), b, k]
+        res = solve(np.array(signs) * d, cells[(rows % nr) * nb + b], seeds, 1)
+        if not res.ok.any():
+            return
+        rows, b, k = todo[res.ok].T
+        q[rows, b, k], ok[rows, b, k] = res.q[res.ok], True
+
+
+def _frontier(solve, cells: np.ndarray, nbr: int, side: list, sign: float, substeps: int, nq: int):
+    """Frontier slots of one side: per cell and branch, the farthest bearing between the last
+    solved step and the first failed one that the continuation from the last solved step still
+    solves ((nr, nb, nbr, nq) solutions, ok, bearings; not ok where the continuation never
+    started or never stopped)."""
+    nr, nb = side[0][1].shape[:2]
+    ok_steps = np.stack([ok for _, ok in side])  # (n_steps, nr, nb, nbr)
+    n_ok = np.cumprod(ok_steps, axis=0).sum(axis=0)  # solved steps before the first failure
+    q = np.zeros((nr, nb, nbr, nq))
+    ok = np.zeros((nr, nb, nbr), dtype=bool)
+    delta = np.zeros((nr, nb, nbr))
+    todo = np.argwhere((n_ok >= 1) & (n_ok < len(side)))  # (m, 3): r, b, branch
+    if len(todo) == 0:
+        return q, ok, delta
+    last = n_ok[tuple(todo.T)] - 1
+    d0, d1 = BEARING_STEPS[last], BEARING_STEPS[last + 1]
+    cur = np.stack([side[i][0][r, b, k] for i, (r, b, k) in zip(last, todo)])
+    cell_rows = todo[:, 0] * nb + todo[:, 1]
+    alive = np.ones(len(todo), dtype=bool)
+    for j in range(1, substeps + 1):
+        d = d0 + (d1 - d0) * j / (substeps + 1)
+        idx = np.flatnonzero(alive)
+        if idx.size == 0:
+            break
+        res = solve(sign * d[idx], cells[cell_rows[idx]], cur[idx], 1)
+        good = idx[res.ok]
+        cur[good] = res.q[res.ok]
+        r, b, k = todo[good].T
+        q[r, b, k], ok[r, b, k], delta[r, b, k] = cur[good], True, sign * d[good]
+        alive[idx[~res.ok]] = False
+    return q, ok, delta
 
 
 @dataclass
@@ -353,10 +476,11 @@ def reach_slots(chain: ArmChain, tables: list, target: GraspTarget, poses: np.nd
         for ib, beta in enumerate(tab.beta):
             for k in range(tab.ok.shape[2]):
                 okk = tab.ok[irc, ib, k] & in_range
-                pan = theta - tab.delta[k] + tab.q[irc, ib, k, ipan]
+                delta = tab.delta[irc, ib, k]
+                pan = theta - delta + tab.q[irc, ib, k, ipan]
                 okk &= (pan >= pan_lo) & (pan <= pan_hi)
                 if tab.family.mode == "azimuth":
-                    world_az = beta + tab.delta[k] + poses[:, 2] + pan
+                    world_az = beta + delta + poses[:, 2] + pan
                     okk &= np.abs(wrap_angle(world_az - tab.family.azimuth)) <= tab.family.half_width
                 idx = np.flatnonzero(okk)
                 if idx.size == 0:
@@ -577,6 +701,7 @@ def _grid_key(twin, fingerprint: str, target: GraspTarget, cfg: RegionBuildConfi
         tuple(np.round(target.position[:2], 6)),
         cfg.rho_max,
         cfg.prefilter_res,
+        cfg.prefilter_margin,
         tuple(target.ignore_bodies),
     )
 
@@ -614,7 +739,7 @@ class _BallTest:
         self.grid = grid or ObstacleDistanceGrid.from_twin(
             twin,
             target.position[:2],
-            cfg.rho_max + 0.5,
+            cfg.rho_max + cfg.prefilter_margin,
             res=cfg.prefilter_res,
             exclude_bodies=target.ignore_bodies,
             robot_geometries=self.spheres.geometries,
