@@ -19,6 +19,15 @@ from mpahrl.paths import REPO_ROOT
 T = TypeVar("T")
 
 
+class CacheFileMissing(FileNotFoundError):
+    """No file where an artifact should be and building it is not allowed; ``reason`` and
+    ``command`` as in StaleCacheError."""
+
+    def __init__(self, reason: str, command: str) -> None:
+        super().__init__(f"{reason}; build it with `{command}`")
+        self.reason, self.command = reason, command
+
+
 @dataclass(frozen=True)
 class ArtifactKind:
     """A kind of cached file: ``name`` for messages, its default folder ``outputs/<subdir>``
@@ -45,7 +54,7 @@ class ArtifactKind:
         return self.command.format(layout=int(found.group(1)) if found else "N")
 
     def stale(self, path: Path | str, what: str) -> StaleCacheError:
-        return self.error(f"{path}: {self.name} {what}; rebuild it with `{self.build_command(path)}`")
+        return self.error(f"{path}: {self.name} {what}", self.build_command(path))
 
     def check(self, path: Path | str, meta: dict[str, Any], want: dict[str, Any]) -> None:
         """Raise the kind's error naming the first field of ``want`` that ``meta`` does not match."""
@@ -58,7 +67,9 @@ class ArtifactKind:
         """``load(path)``, with a damaged file (cut short, garbled) turned into the kind's error."""
         try:
             return load(Path(path))
-        except StaleCacheError:
+        except StaleCacheError as e:
+            if e.command is None:  # the loader knows why, the kind knows the command
+                raise self.error(e.reason, self.build_command(path)) from None
             raise
         except UNREADABLE as e:
             raise self.stale(path, f"file is not a readable {self.name} ({type(e).__name__}: {e})") from None
@@ -90,7 +101,7 @@ class ArtifactKind:
                 if not allow_build:
                     raise
         elif not allow_build:
-            raise FileNotFoundError(f"no {self.name} at {path}; build it with `{self.build_command(path)}`")
+            raise CacheFileMissing(f"no {self.name} at {path}", self.build_command(path))
         value = build()
         save(path, value)
         return value

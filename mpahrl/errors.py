@@ -27,7 +27,12 @@ class EnvironmentSetupError(MpahrlError):
 
 class StaleCacheError(MpahrlError):
     """A cached artifact (region map, spawn set, reference path) was made for another robot
-    model, scene state or input, or is damaged; the message names the command that rebuilds it."""
+    model, scene state or input, or is damaged; the message names the command that rebuilds it.
+    ``reason``: the message without that command, for a caller that knows a better one."""
+
+    def __init__(self, reason: str, command: str | None = None) -> None:
+        super().__init__(f"{reason}; rebuild it with `{command}`" if command else reason)
+        self.reason, self.command = reason, command
 
 
 class CacheMissingError(MpahrlError):

@@ -425,8 +425,9 @@ def test_a_worker_missing_a_variants_map_is_told_how_to_build_it(make_subtask_en
         u = env.unwrapped
         u.build_caches = False
         k = next(i for i in range(1, len(u._variant_subs)) if i != u._variant)
-        with pytest.raises(CacheMissingError, match=r"start-state variant at.*cache_fingerprint\(\)"):
+        with pytest.raises(CacheMissingError, match=r"start-state variant at.*cache_fingerprint\(\)") as e:
             u._place_variant(k)
+        assert "build-regions" not in str(e.value)  # that command builds the chain's own states only
         u.build_caches = True
         u.cache_fingerprint()  # every variant's caches
         u.build_caches = False

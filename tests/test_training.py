@@ -152,8 +152,10 @@ def test_workers_never_build_caches(tmp_path):
     from mpahrl.errors import CacheMissingError
 
     cfg = load_train_config(_tiny(tmp_path / "empty", env={"build_caches": False}))
-    with pytest.raises(CacheMissingError, match="mpahrl build-regions --layout 0"):
+    # Pick's first map is a placement variant's: built by a building env, not by build-regions
+    with pytest.raises(CacheMissingError, match=r"no region map at .*build them first.*cache_fingerprint\(\)") as e:
         prepare_caches(cfg)
+    assert "build-regions" not in str(e.value)
 
 
 def test_subproc_workers_get_their_own_seeds(cache_dir):

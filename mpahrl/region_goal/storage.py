@@ -79,9 +79,7 @@ def read_meta(path: Path | str) -> dict[str, Any]:
         with np.load(path) as z:
             return json.loads(bytes(z["meta"]).decode())
     except UNREADABLE as e:  # (json.JSONDecodeError is a ValueError)
-        raise StaleRegionMapError(
-            f"{path}: not a readable region map ({type(e).__name__}: {e}); rebuild it with `mpahrl build-regions`"
-        ) from None
+        raise StaleRegionMapError(f"{path}: not a readable region map ({type(e).__name__}: {e})") from None
 
 
 def load_region(
@@ -93,20 +91,19 @@ def load_region(
 ) -> RegionGoal:
     """Load a map; with hashes given, refuse one built for another robot model or scene, with
     ``build_config`` (``asdict(RegionBuildConfig)``) one built with other parameters, and with
-    ``target`` (``builder.target_record``) one built for another IK target (another grasp)."""
+    ``target`` (``builder.target_record``) one built for another IK target (another grasp). The error says why; the artifact cache
+    that reads the map (sims.scenes.region_cache) adds the command that rebuilds it."""
     path = Path(path)
     if not path.is_file():
-        raise StaleRegionMapError(f"region map not found: {path}; build it with `mpahrl build-regions`")
+        raise StaleRegionMapError(f"region map not found: {path}")
     meta = read_meta(path)
     if meta.get("format") != FORMAT:
-        raise StaleRegionMapError(
-            f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}; rebuild it with `mpahrl build-regions`"
-        )
+        raise StaleRegionMapError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
     for name, want in (("robot_hash", robot_hash), ("scene_hash", scene_hash)):
         if want is not None and meta.get(name) != want:
             raise StaleRegionMapError(
                 f"{path} was built for a different {'robot model' if name == 'robot_hash' else 'scene or articulation state'} "
-                f"({name} {str(meta.get(name))[:12]}... != current {want[:12]}...); rebuild it with `mpahrl build-regions`"
+                f"({name} {str(meta.get(name))[:12]}... != current {want[:12]}...)"
             )
     if build_config is not None:
         want = json.loads(json.dumps(build_config, sort_keys=True))
@@ -114,15 +111,12 @@ def load_region(
             diff = sorted(
                 k for k in set(want) | set(meta.get("build", {})) if meta.get("build", {}).get(k) != want.get(k)
             )
-            raise StaleRegionMapError(
-                f"{path} was built with other region-builder parameters ({', '.join(diff)}); "
-                "rebuild it with `mpahrl build-regions`"
-            )
+            raise StaleRegionMapError(f"{path} was built with other region-builder parameters ({', '.join(diff)})")
     if target is not None and meta.get("target") != json.loads(json.dumps(target, sort_keys=True)):
         raise StaleRegionMapError(
             f"{path} was built for another target ({meta.get('target', {}).get('name')} at "
             f"{meta.get('target', {}).get('position')} != {target.get('name')} at {target.get('position')}, or "
-            "other approach families); rebuild it with `mpahrl build-regions`"
+            "other approach families)"
         )
     g = meta["grid"]
     grid = RegionGrid(tuple(g["center"]), g["half_size"], g["res"], g["n_yaw"])
@@ -132,11 +126,7 @@ def load_region(
             mask = np.unpackbits(z["mask"])[:n].astype(bool).reshape(grid.n_xy, grid.n_xy, grid.n_yaw)
             q = z["q"]
     except UNREADABLE as e:
-        raise StaleRegionMapError(
-            f"{path}: not a readable region map ({type(e).__name__}: {e}); rebuild it with `mpahrl build-regions`"
-        ) from None
+        raise StaleRegionMapError(f"{path}: not a readable region map ({type(e).__name__}: {e})") from None
     if int(mask.sum()) != len(q) or int(mask.sum()) != meta["n_poses"]:
-        raise StaleRegionMapError(
-            f"{path}: {int(mask.sum())} members but {len(q)} configurations; rebuild it with `mpahrl build-regions`"
-        )
+        raise StaleRegionMapError(f"{path}: {int(mask.sum())} members but {len(q)} configurations")
     return RegionGoal(grid, mask, q, meta["target"], meta.get("reason", ""), {"stored": meta})

@@ -304,7 +304,8 @@ class SubtaskEnv(ApartmentSceneEnv):
         except (FileNotFoundError, MpahrlError) as e:
             if self.build_caches or isinstance(e, ConfigurationError):
                 raise
-            raise CacheMissingError(f"{e}. Workers do not build caches: build them first ({how})") from None
+            why = getattr(e, "reason", e)  # without the cache's own build command: ``how`` is the one for this env
+            raise CacheMissingError(f"{why}. Workers do not build caches: build them first ({how})") from None
 
     # the subtask's bodies and fixture facts, as the rules hold them (policies read them through view())
     obj = property(lambda self: getattr(self.rules, "obj", None))
