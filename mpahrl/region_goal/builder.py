@@ -461,7 +461,7 @@ class _Slot:
 def reach_slots(chain: ArmChain, tables: list, target: GraspTarget, poses: np.ndarray):
     """Every table slot with the poses it reaches the target from: rho in range, pan within
     limits, handle approach azimuth allowed (kinematics only: no geometry)."""
-    ipan, iroll = chain.names.index(PAN), chain.names.index(ROLL)
+    ipan = chain.names.index(PAN)
     pan_lo, pan_hi = chain.lower[ipan], chain.upper[ipan]
     sx, sy = chain.pan_axis_xy()
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
@@ -485,34 +485,51 @@ def reach_slots(chain: ArmChain, tables: list, target: GraspTarget, poses: np.nd
                 idx = np.flatnonzero(okk)
                 if idx.size == 0:
                     continue
-                if (ib, k) not in tab.slots:
-                    qc = tab.q[:, ib, k].copy()  # canonical (pan of the table) solutions of every rho cell
-                    qc[:, iroll] = wrap_angle(qc[:, iroll] + _closing_roll(chain, tab.q[:, ib, k], tab.family.closing))
-                    tab.slots[ib, k] = (qc, chain.link_frames(qc))
+                if not tab.slots:
+                    _fill_slots(chain, tab)
                 qc, frames = tab.slots[ib, k]
                 cell = irc[idx]
                 yield _Slot(idx, qc, frames, cell, pan[idx], pan[idx] - tab.q[cell, ib, k, ipan], fam)
 
 
-def _roll_to_closing(chain: ArmChain, qa: np.ndarray, yaw: np.ndarray, closing_azimuth: float) -> np.ndarray:
-    """``qa`` (n, 8) with the wrist roll turned so that the closing axis of each top-down
-    gripper (base yaw ``yaw``) lies along the world azimuth ``closing_azimuth``: about the
-    approach axis, so the TCP stays where it is. Of the two turns the one that lands closer
-    (the approach may be tilted a few degrees)."""
+def _fill_slots(chain: ArmChain, tab: _Table) -> None:
+    """Every slot's canonical solutions (pan of the table, for every rho cell) with the closing
+    roll applied, and their link frames: in one batch (per-slot calls cost more in overhead
+    than in arithmetic)."""
     iroll = chain.names.index(ROLL)
-    c, s = np.cos(yaw), np.sin(yaw)
+    nr, nb, S, nq = tab.q.shape
+    Q = tab.q.reshape(-1, nq)
+    qc = Q.copy()
+    qc[:, iroll] = wrap_angle(qc[:, iroll] + _closing_roll(chain, Q, tab.family.closing))
+    P, R = chain.link_frames(qc)
+    qc, P, R = qc.reshape(nr, nb, S, nq), P.reshape(nr, nb, S, *P.shape[1:]), R.reshape(nr, nb, S, *R.shape[1:])
+    for ib in range(nb):
+        for k in range(S):
+            tab.slots[ib, k] = (qc[:, ib, k], (P[:, ib, k], R[:, ib, k]))
 
-    def roll_error(q):  # of the closing axes turned into the world by the base yaw
-        _, R = chain.forward(q)
-        y_w = np.stack([c * R[:, 0, 1] - s * R[:, 1, 1], s * R[:, 0, 1] + c * R[:, 1, 1], R[:, 2, 1]], axis=1)
+
+def _roll_to_closing(qa: np.ndarray, R_tcp: np.ndarray, turn: np.ndarray, iroll: int, closing_azimuth: float):
+    """``qa`` (n, 8) with the wrist roll turned so that the closing axis of each top-down
+    gripper lies along the world azimuth ``closing_azimuth``: about the approach axis, so the
+    TCP stays where it is. ``R_tcp`` (n, 3, 3): the TCP frames in base_link before the pan
+    turned by ``turn`` (n,) more, with the base yaw, about the vertical. Of the two turns the
+    one that lands closer (the approach may be tilted a few degrees). The roll joint turns
+    about the gripper's x axis, so a roll e moves the closing axis (gripper y) to
+    cos e y + sin e z: no kinematics needed."""
+    y, z = R_tcp[:, :, 1], R_tcp[:, :, 2]
+
+    def roll_error(e):  # of the closing axes after a roll e, turned into the world
+        y_e = np.cos(e)[:, None] * y + np.sin(e)[:, None] * z
+        c, s = np.cos(turn), np.sin(turn)
+        y_w = np.stack([c * y_e[:, 0] - s * y_e[:, 1], s * y_e[:, 0] + c * y_e[:, 1], y_e[:, 2]], axis=1)
         return closing_roll_error(y_w, closing_azimuth)
 
-    err = roll_error(qa)
+    err = roll_error(np.zeros(len(qa)))
     best, best_res = qa, np.full(len(qa), np.inf)
     for sign in (1.0, -1.0):
         q = qa.copy()
         q[:, iroll] = wrap_angle(q[:, iroll] + sign * err)
-        res = np.abs(roll_error(q))
+        res = np.abs(roll_error(sign * err))
         better = res < best_res
         best = np.where(better[:, None], q, best)
         best_res = np.minimum(res, best_res)
@@ -551,7 +568,7 @@ def solve_poses(
     distance grid of this state when the caller has it (else it is built)."""
     spec = twin.spec
     tables = tables_for(chain, target, cfg, base_height)
-    ipan = chain.names.index(PAN)
+    ipan, iroll = chain.names.index(PAN), chain.names.index(ROLL)
     # the base cannot stand where its inscribed disc meets an obstacle (exact, conservative)
     free_base = ~base_blocked(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
     # candidate (pose, table entry) pairs: reachable from a free base and not proven in
@@ -569,13 +586,14 @@ def solve_poses(
         if balls is not None:
             hit = balls.blocked(sl.qc, cell, dpan, poses[idx], sl.frames)
             n_proven += int(hit.sum())
-            idx, cell, pan = idx[~hit], cell[~hit], pan[~hit]
+            idx, cell, pan, dpan = idx[~hit], cell[~hit], pan[~hit], dpan[~hit]
             if idx.size == 0:
                 continue
         qa = sl.qc[cell].copy()
         qa[:, ipan] = pan
         if sl.family is not None and sl.family.closing == "world":
-            qa = _roll_to_closing(chain, qa, poses[idx, 2], sl.family.closing_azimuth)
+            R_tcp = sl.frames[1][cell, -1]  # canonical TCP frames (pan of the table)
+            qa = _roll_to_closing(qa, R_tcp, poses[idx, 2] + dpan, iroll, sl.family.closing_azimuth)
         cand_pose.append(idx)
         cand_q.append(qa)
     mask = np.zeros(len(poses), dtype=bool)
