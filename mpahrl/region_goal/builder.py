@@ -97,9 +97,11 @@ class RegionBuildConfig:
     matters only at the edge of the reach."""
     collision_prefilter: bool = True
     prefilter_res: float = 0.015
-    prefilter_margin: float = 0.5
+    prefilter_margin: float = 0.2
     """m: the prefilter's distance grid spans the target +- (rho_max + this) in x and y; arm balls
-    outside it are not tested (no proof, so never a wrong one)."""
+    outside it are not tested (no proof, so never a wrong one). The arm's balls stay within
+    about rho_max + 0.2 of the target (pan axis offset, torso link); a wider grid costs
+    distance-transform time (0.5: 1.5x the voxels) and proved nothing more on the bench targets."""
     seed: int = 0
 
     def grid(self, center) -> RegionGrid:
