@@ -149,6 +149,26 @@ def test_reachability_tables_on_disk_give_the_same_map(scene0, drawer_region, tm
         assert np.array_equal(other.mask, solved.mask) and np.array_equal(other.q, solved.q)
 
 
+def test_the_obstacle_distance_transform_is_scipys_exact_one():
+    """distance_to_obstacles (the edt package) gives scipy's exact Euclidean transform: the
+    ball test's upper bound rests on it."""
+    from scipy.ndimage import distance_transform_edt
+
+    from mpahrl.scene.obstacle_grid import distance_to_obstacles
+
+    rng = np.random.default_rng(3)
+    occ = np.zeros((61, 47, 33), dtype=bool)
+    for _ in range(12):
+        lo = rng.integers(0, [55, 40, 28])
+        hi = lo + rng.integers(1, 12, 3)
+        occ[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] = True
+    d = distance_to_obstacles(occ, 0.015)
+    assert d.dtype == np.float32 and d.shape == occ.shape
+    np.testing.assert_allclose(d, distance_transform_edt(~occ, sampling=0.015), atol=1e-6)
+    assert (d[occ] == 0).all() and (d[~occ] > 0).all()
+    assert np.isinf(distance_to_obstacles(np.zeros((4, 4, 4), bool), 0.015)).all()
+
+
 def test_arm_ball_prefilter_is_sound_against_drake(scene0):
     """Balls sit exactly where the Drake bodies put them, and every configuration the ball test
     calls colliding is in collision in Drake (no counterexample in 1500 random states near the

@@ -39,18 +39,12 @@ class ObstacleDistanceGrid:
         """Grid over ``center_xy`` +- ``half_xy`` and ``z_range`` of the twin's scene at its current
         state. ``exclude_bodies`` (e.g. the object to grasp) are left out, and so is every scene
         geometry that a collision filter exempts from any of ``robot_geometries``."""
-        from scipy.ndimage import distance_transform_edt
-
         origin = np.array([center_xy[0] - half_xy, center_xy[1] - half_xy, z_range[0]], dtype=np.float64)
         n = np.array(
             [int(math.ceil(2 * half_xy / res)) + 1] * 2 + [int(math.ceil((z_range[1] - z_range[0]) / res)) + 1]
         )
         occ = _occupancy(twin, origin, res, np.zeros(3, int), n, exclude_bodies, robot_geometries)
-        if occ.any():
-            edt = distance_transform_edt(~occ, sampling=res).astype(np.float32)
-        else:
-            edt = np.full(occ.shape, np.inf, dtype=np.float32)
-        return cls(origin, float(res), edt)
+        return cls(origin, float(res), distance_to_obstacles(occ, res))
 
     def updated(
         self, twin, changed: np.ndarray, cap: float, exclude_bodies: tuple[str, ...] = (), robot_geometries=()
@@ -62,8 +56,6 @@ class ObstacleDistanceGrid:
         A capped distance depends only on the obstacles within ``cap``, so only voxels within
         ``cap`` of a changed sphere are recomputed (from the occupancy within ``2 cap``). A test
         "bound < r" with r <= cap gives the same answers on the capped grid as on a fresh one."""
-        from scipy.ndimage import distance_transform_edt
-
         n = np.array(self.edt.shape)
         edt = np.minimum(self.edt, np.float32(cap))
         pad = int(math.ceil(cap / self.res)) + 1
@@ -75,11 +67,7 @@ class ObstacleDistanceGrid:
                 continue
             c0, c1 = np.maximum(lo - pad, 0), np.minimum(hi + pad, n)  # their context
             occ = _occupancy(twin, self.origin, self.res, c0, c1, exclude_bodies, robot_geometries)
-            local = (
-                distance_transform_edt(~occ, sampling=self.res).astype(np.float32)
-                if occ.any()
-                else np.full(occ.shape, np.inf, np.float32)
-            )
+            local = distance_to_obstacles(occ, self.res)
             a, b = w0 - c0, w1 - c0
             edt[w0[0] : w1[0], w0[1] : w1[1], w0[2] : w1[2]] = np.minimum(
                 local[a[0] : b[0], a[1] : b[1], a[2] : b[2]], np.float32(cap)
@@ -107,6 +95,18 @@ class ObstacleDistanceGrid:
 
 
 _EPS = 1e-9
+
+
+def distance_to_obstacles(occ: np.ndarray, res: float) -> np.ndarray:
+    """(nx, ny, nz) float32: the Euclidean distance (m) from every voxel centre to the nearest
+    obstacle point (``occ`` True), inf where there is none. The ``edt`` package computes the
+    same exact transform as scipy's ``distance_transform_edt`` about 7x faster on these grids
+    (no feature transform), on one thread as every worker here runs."""
+    if not occ.any():
+        return np.full(occ.shape, np.inf, dtype=np.float32)
+    import edt
+
+    return edt.edt(~occ, anisotropy=(res, res, res), black_border=False, parallel=1).astype(np.float32, copy=False)
 
 
 def _occupancy(twin, origin, res: float, i0, i1, exclude_bodies, robot_geometries) -> np.ndarray:
