@@ -200,8 +200,11 @@ class RobotCover:
         W = np.stack(
             [ox + cc * C[..., 0] - ss * C[..., 1], oy + ss * C[..., 0] + cc * C[..., 1], C[..., 2] + base_height], -1
         )
-        d = np.linalg.norm(W[:, :, None, :] - spheres[None, None, :, :3], axis=-1)  # (m, S, K)
-        out[m] = np.any(d < self.radius[None, :, None] + spheres[None, None, :, 3] + NEAR_MARGIN, axis=(1, 2))
+        # |W - c|^2 = |W|^2 - 2 W.c + |c|^2, without an (m, S, K, 3) array; rounding is far below NEAR_MARGIN
+        c3 = spheres[:, :3]
+        d2 = np.einsum("msi,msi->ms", W, W)[:, :, None] - 2.0 * (W @ c3.T) + np.einsum("ki,ki->k", c3, c3)
+        lim = (self.radius[:, None] + spheres[None, :, 3] + NEAR_MARGIN) ** 2  # (S, K)
+        out[m] = (d2 < lim).reshape(len(m), -1).any(axis=1)
         return out
 
 
