@@ -169,6 +169,31 @@ def test_the_obstacle_distance_transform_is_scipys_exact_one():
     assert np.isinf(distance_to_obstacles(np.zeros((4, 4, 4), bool), 0.015)).all()
 
 
+def test_box_distances_are_drakes(scene0):
+    """ObstacleBoxes.distance is Drake's distance to the nearest box (0 inside) wherever it
+    answers, answers near every box, and is an upper bound (inf) elsewhere."""
+    from mpahrl.scene.obstacle_grid import BOX_REACH, ObstacleBoxes
+
+    env, twin, L = scene0
+    lo, hi = np.array([0.0, 0.0, -0.05]), np.array([4.0, 4.0, 2.0])
+    boxes = ObstacleBoxes.from_twin(twin, lo, hi)
+    assert len(boxes.t) >= 10
+    rng = np.random.default_rng(5)
+    P = rng.uniform(lo, hi, (3000, 3))
+    d = boxes.distance(P)
+    qo, insp = twin.query_object(), twin.scene_graph.model_inspector()
+    box_ids = {g for tb in twin.entities.values() for g in tb.geometries if type(insp.GetShape(g)).__name__ == "Box"}
+    answered = 0
+    for p, di in zip(P, d):
+        near = qo.ComputeSignedDistanceToPoint(p, BOX_REACH + 0.5)
+        truth = min((max(sd.distance, 0.0) for sd in near if sd.id_G in box_ids), default=np.inf)
+        assert di >= truth - 1e-9, (p, di, truth)  # an upper bound everywhere
+        if truth <= BOX_REACH:  # exact near a box: every box within BOX_REACH is listed
+            answered += 1
+            assert abs(di - truth) < 1e-9, (p, di, truth)
+    assert answered > 100  # the test has teeth
+
+
 def test_arm_ball_prefilter_is_sound_against_drake(scene0):
     """Balls sit exactly where the Drake bodies put them, and every configuration the ball test
     calls colliding is in collision in Drake (no counterexample in 1500 random states near the
@@ -203,6 +228,8 @@ def test_arm_ball_prefilter_is_sound_against_drake(scene0):
     qa = rng.uniform(lo, hi, (n, 8))
     hit = balls.proven_colliding(grid, base, qa, chain)
     assert 0.2 < hit.mean() < 0.95  # the test has teeth, and is not "everything collides"
+    voxels_only = balls.proven_colliding(dataclasses.replace(grid, boxes=None), base, qa, chain)
+    assert not (voxels_only & ~hit).any() and hit.sum() > voxels_only.sum() + 20  # the exact boxes prove more
     W = balls.world_centers(base[:10], qa[:10], chain)
     names = [spec.joints[j.name].child for j in chain.moving] + ["gripper_link"]
     for i in range(n):

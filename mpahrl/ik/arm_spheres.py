@@ -78,10 +78,23 @@ class ArmSpheres:
 
     def any_hit(self, grid, W: np.ndarray, balls: np.ndarray | None = None) -> np.ndarray:
         """(N,) True where one of the balls (all, or the indices ``balls``) at world centres
-        ``W`` (N, k, 3) certainly meets an obstacle of ``grid``."""
+        ``W`` (N, k, 3) certainly meets an obstacle of ``grid``: by its voxel bound or, where
+        it has them, by the exact distance to its boxes."""
         r = self.radius if balls is None else self.radius[balls]
         d = grid.distance_upper_bound(W.reshape(-1, 3)).reshape(W.shape[:2])
-        return np.any(d < r[None] - MARGIN, axis=1)
+        hit = np.any(d < r[None] - MARGIN, axis=1)
+        boxes = getattr(grid, "boxes", None)
+        if boxes is not None:
+            # exact distances to the boxes for the balls of open candidates that the voxel bound
+            # puts near an obstacle (it overestimates by about a voxel diagonal; a grid capped at
+            # max radius + 2 res, as the incremental update's, selects the same balls)
+            near = d < r[None] + 2.0 * grid.res
+            near[hit] = False
+            i, j = np.nonzero(near)
+            if i.size:
+                proven = boxes.distance(W[i, j]) < r[j] - MARGIN
+                hit[i[proven]] = True
+        return hit
 
 
 def _inscribed_balls(V: np.ndarray) -> list[tuple[np.ndarray, float]]:

@@ -24,6 +24,10 @@ class ObstacleDistanceGrid:
     origin: np.ndarray  # (3,) centre of voxel (0, 0, 0)
     res: float
     edt: np.ndarray  # (nx, ny, nz) float32, distance (m) to the nearest obstacle point; inf where none
+    boxes: "ObstacleBoxes | None" = None
+    """The window's boxes, for exact distances near them where the voxel bound proves nothing
+    (it misses contacts shallower than about a voxel, the most common ones: a forearm dipping
+    into a table top); ``distance_upper_bound`` is the voxel bound alone."""
 
     @classmethod
     def from_twin(
@@ -44,7 +48,8 @@ class ObstacleDistanceGrid:
             [int(math.ceil(2 * half_xy / res)) + 1] * 2 + [int(math.ceil((z_range[1] - z_range[0]) / res)) + 1]
         )
         occ = _occupancy(twin, origin, res, np.zeros(3, int), n, exclude_bodies, robot_geometries)
-        return cls(origin, float(res), distance_to_obstacles(occ, res))
+        boxes = ObstacleBoxes.from_twin(twin, origin, origin + res * (n - 1), exclude_bodies, robot_geometries)
+        return cls(origin, float(res), distance_to_obstacles(occ, res), boxes)
 
     def updated(
         self, twin, changed: np.ndarray, cap: float, exclude_bodies: tuple[str, ...] = (), robot_geometries=()
@@ -72,7 +77,9 @@ class ObstacleDistanceGrid:
             edt[w0[0] : w1[0], w0[1] : w1[1], w0[2] : w1[2]] = np.minimum(
                 local[a[0] : b[0], a[1] : b[1], a[2] : b[2]], np.float32(cap)
             )
-        return ObstacleDistanceGrid(self.origin.copy(), self.res, edt)
+        hi = self.origin + self.res * (n - 1)
+        boxes = ObstacleBoxes.from_twin(twin, self.origin, hi, exclude_bodies, robot_geometries)
+        return ObstacleDistanceGrid(self.origin.copy(), self.res, edt, boxes)
 
     def distance_upper_bound(self, points: np.ndarray) -> np.ndarray:
         """(N,) upper bounds on the distance from ``points`` (N, 3) to the obstacles (inf outside the grid)."""
@@ -109,12 +116,10 @@ def distance_to_obstacles(occ: np.ndarray, res: float) -> np.ndarray:
     return edt.edt(~occ, anisotropy=(res, res, res), black_border=False, parallel=1).astype(np.float32, copy=False)
 
 
-def _occupancy(twin, origin, res: float, i0, i1, exclude_bodies, robot_geometries) -> np.ndarray:
-    """Obstacle points among the voxel centres [i0, i1) of the grid at ``origin`` / ``res``:
-    the twin's scene geometries (current state) except ``exclude_bodies`` and those filtered
-    against every one of ``robot_geometries``."""
-    i0, i1 = np.asarray(i0, int), np.asarray(i1, int)
-    occ = np.zeros(tuple(i1 - i0), dtype=bool)
+def _window_geometries(twin, lo, hi, exclude_bodies, robot_geometries):
+    """(shape, R, t, aabb lo, aabb hi) of the twin's scene geometries (current state) whose world
+    AABB meets the box [lo, hi], except ``exclude_bodies`` and those a collision filter exempts
+    from any of ``robot_geometries``."""
     insp = twin.scene_graph.model_inspector()
     qo = twin.query_object()
     skip = {g for b in exclude_bodies for g in twin.entities[b].geometries}
@@ -124,14 +129,28 @@ def _occupancy(twin, origin, res: float, i0, i1, exclude_bodies, robot_geometrie
             continue
         X = qo.GetPoseInWorld(g)
         R, t = X.rotation().matrix(), X.translation()
-        lo, hi = _world_aabb(insp.GetShape(g), R, t)
-        j0 = np.maximum(np.floor((lo - origin) / res).astype(int), i0)
-        j1 = np.minimum(np.ceil((hi - origin) / res).astype(int) + 1, i1)
-        if np.any(j1 <= j0):  # outside the window: the cheap test first
+        shape = insp.GetShape(g)
+        a, b = _world_aabb(shape, R, t)
+        if np.any(b < lo) or np.any(a > hi):  # outside the window: the cheap test first
             continue
         if any(insp.CollisionFiltered(g, r) for r in robot_geometries):
             continue
-        inside = _inside_fn(insp.GetShape(g))
+        yield shape, R, t, a, b
+
+
+def _occupancy(twin, origin, res: float, i0, i1, exclude_bodies, robot_geometries) -> np.ndarray:
+    """Obstacle points among the voxel centres [i0, i1) of the grid at ``origin`` / ``res``:
+    the twin's scene geometries (current state) except ``exclude_bodies`` and those filtered
+    against every one of ``robot_geometries``."""
+    i0, i1 = np.asarray(i0, int), np.asarray(i1, int)
+    occ = np.zeros(tuple(i1 - i0), dtype=bool)
+    lo, hi = origin + res * i0, origin + res * (i1 - 1)
+    for shape, R, t, a, b in _window_geometries(twin, lo, hi, exclude_bodies, robot_geometries):
+        j0 = np.maximum(np.floor((a - origin) / res).astype(int), i0)
+        j1 = np.minimum(np.ceil((b - origin) / res).astype(int) + 1, i1)
+        if np.any(j1 <= j0):
+            continue
+        inside = _inside_fn(shape)
         if inside is None:
             continue
         axes = [origin[k] + res * np.arange(j0[k], j1[k]) for k in range(3)]
@@ -141,6 +160,80 @@ def _occupancy(twin, origin, res: float, i0, i1, exclude_bodies, robot_geometrie
         block = occ[a[0] : b[0], a[1] : b[1], a[2] : b[2]]
         block |= inside(local).reshape(block.shape)
     return occ
+
+
+BOX_REACH = 0.16
+"""m: ObstacleBoxes answers exactly within this distance of a box (beyond, inf: no bound);
+more than any arm ball's radius (the torso's are 0.15 m)."""
+BOX_CELL = 0.1
+"""m: the cells of ObstacleBoxes' lookup table."""
+
+
+@dataclass
+class ObstacleBoxes:
+    """The Box geometries of a window, for exact point-box distances: a lookup table of cells
+    (BOX_CELL) lists the boxes within BOX_REACH of each cell, so a query costs a few boxes per
+    point. ``distance`` is exact (0 inside) near a box and inf elsewhere: an upper bound on
+    the distance to the obstacles, as ObstacleDistanceGrid's."""
+
+    R: np.ndarray  # (B, 3, 3) box frames in the world
+    t: np.ndarray  # (B, 3)
+    half: np.ndarray  # (B, 3) half extents
+    origin: np.ndarray  # (3,) corner of cell (0, 0, 0)
+    table: np.ndarray  # (nx, ny, nz, L) box indices per cell, -1 padded
+
+    @classmethod
+    def from_twin(cls, twin, lo, hi, exclude_bodies=(), robot_geometries=()) -> "ObstacleBoxes":
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+        rows = [
+            (R, t, np.array([shape.width(), shape.depth(), shape.height()]) / 2, a, b)
+            for shape, R, t, a, b in _window_geometries(twin, lo, hi, exclude_bodies, robot_geometries)
+            if type(shape).__name__ == "Box"
+        ]
+        n = np.maximum(np.ceil((hi - lo) / BOX_CELL).astype(int), 1)
+        lists = [[[[] for _ in range(n[2])] for _ in range(n[1])] for _ in range(n[0])]
+        for k, (_, _, _, a, b) in enumerate(rows):
+            j0 = np.clip(np.floor((a - BOX_REACH - lo) / BOX_CELL).astype(int), 0, n - 1)
+            j1 = np.clip(np.floor((b + BOX_REACH - lo) / BOX_CELL).astype(int), 0, n - 1)
+            for x in range(j0[0], j1[0] + 1):
+                for y in range(j0[1], j1[1] + 1):
+                    for z in range(j0[2], j1[2] + 1):
+                        lists[x][y][z].append(k)
+        width = max((len(c) for p in lists for r in p for c in r), default=0)
+        table = np.full((*n, max(width, 1)), -1, dtype=np.int64)
+        for x in range(n[0]):
+            for y in range(n[1]):
+                for z in range(n[2]):
+                    c = lists[x][y][z]
+                    table[x, y, z, : len(c)] = c
+        if not rows:
+            return cls(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3)), lo, table)
+        R, t, h = (np.stack([r[i] for r in rows]) for i in range(3))
+        return cls(R, t, h, lo, table)
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """(N,) distances (m) from ``points`` (N, 3) to the nearest box listed for their cell (0
+        inside one): exact where some box lies within BOX_REACH, an upper bound elsewhere (inf
+        where no box is listed, or outside the window)."""
+        out = np.full(len(points), np.inf)
+        if len(self.t) == 0 or len(points) == 0:
+            return out
+        n = np.array(self.table.shape[:3])
+        c = np.floor((points - self.origin) / BOX_CELL).astype(np.int64)
+        ok = np.all((c >= 0) & (c < n), axis=1)
+        i = np.flatnonzero(ok)
+        lists = self.table[c[i, 0], c[i, 1], c[i, 2]]  # (m, L)
+        for j in range(lists.shape[1]):
+            b = lists[:, j]
+            has = np.flatnonzero(b >= 0)
+            if has.size == 0:
+                break  # lists are filled from the front
+            k = b[has]
+            local = np.einsum("mi,mij->mj", points[i[has]] - self.t[k], self.R[k])  # world -> box frame
+            q = np.maximum(np.abs(local) - self.half[k], 0.0)
+            d = np.sqrt(np.einsum("mi,mi->m", q, q))
+            out[i[has]] = np.minimum(out[i[has]], d)
+        return out
 
 
 def _inside_fn(shape):
