@@ -569,7 +569,9 @@ def test_an_open_plans_to_the_members_where_the_navigate_stopped(task_env_kwargs
         m = members[len(members) // 2]
         env.reset(seed=0)
         q = u.agent.robot.get_qpos().clone()
-        q[0, :3] = torch.as_tensor(m[:3] + np.array([0.03, -0.02, 0.05]), dtype=q.dtype)
+        # 3 cm on along the member's heading, turned 0.05 rad: the member itself lies ahead of the base
+        off = np.array([0.03 * np.cos(m[2]), 0.03 * np.sin(m[2]), 0.05])
+        q[0, :3] = torch.as_tensor(m[:3] + off, dtype=q.dtype)
         u.agent.robot.set_qpos(q)
         env.step(_zero(env))
         u.advance()
