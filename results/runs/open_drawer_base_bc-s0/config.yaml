@@ -1,5 +1,5 @@
 algo: ppo
-total_timesteps: 300000
+total_timesteps: 150000
 seed: 0
 n_envs: 2
 vec_env: subproc
@@ -7,18 +7,19 @@ device: cpu
 torch_threads: 1
 normalize_obs: true
 env:
-  env_id: mpahrl/NavigateSubtask-v0
+  env_id: mpahrl/OpenSubtask-v0
   layouts:
   - 0
+  - 1
   task: set_table
   target: 0
   init: challenging
   reward_mode: normalized_dense
-  goal_mode: region
+  goal_mode: null
   rules:
     discount: 0.99
   reward:
-    enabled: true
+    enabled: false
   n_spawns: 64
   spawn_seed: 0
   region: {}
@@ -41,6 +42,7 @@ ppo:
   - 256
   - 256
   log_std_init: -0.5
+  log_std_init_groups: {}
   ortho_init: true
 sac:
   learning_rate: 0.0003
@@ -58,10 +60,9 @@ sac:
   - 256
   save_replay_buffer: false
 eval:
-  every_steps: 50000
-  episodes: 5
+  every_steps: 25000
+  episodes: 10
   layouts:
-  - 0
   - 8
   - 9
   spawn_seed: 1
@@ -71,7 +72,7 @@ checkpoint:
   every_steps: 25000
   keep: 3
 demos:
-  path: outputs/demos/navigate_l0
+  path: outputs/demos/open_drawer_base
   bc_epochs: 50
   bc_lr: 0.001
   bc_batch_size: 256
