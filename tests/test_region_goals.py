@@ -555,3 +555,111 @@ def test_spawns_drawn_from_another_region_are_stale(tmp_path, drawer_region):
     for other in (fewer, moved):
         with pytest.raises(StaleSpawnSetError, match="region_hash"):
             load_spawn_set(f, "r", "s", 1, 7, other.digest())
+
+
+def _apple_state(twin, L):
+    from sims.scenes.subtask_targets import apply_start_state, reset_state, subtask_targets
+    from sims.scenes.task_gen import load_embedded_task
+
+    sub = next(
+        s
+        for s in subtask_targets(twin, L, load_embedded_task(0, "set_table"))
+        if s.type == "pick" and s.target.name == "apple"
+    )
+    reset_state(twin, L)
+    apply_start_state(twin, sub)
+    return sub
+
+
+def test_obstacle_lower_bounds_never_exceed_drakes_distance(scene0):
+    """ObstacleLowerBound is below Drake's distance to the scene (boxes, cylinders, spheres)
+    at random points around the open fridge, exact near boxes, and 0 outside its window."""
+    from mpahrl.scene.obstacle_bounds import REACH, ObstacleLowerBound
+
+    env, twin, L = scene0
+    sub = _apple_state(twin, L)
+    c = sub.target.p
+    lo, hi = np.r_[c[:2] - 1.5, -0.05], np.r_[c[:2] + 1.5, 2.0]
+    geoms = twin.scene_geometries()
+    bound = ObstacleLowerBound.from_twin(twin, geoms, lo, hi)
+    assert len(bound.others) >= 1  # non-box shapes are in the window too
+    rng = np.random.default_rng(3)
+    P = rng.uniform(lo - 0.3, hi + 0.3, (2500, 3))
+    d = bound.distance(P)
+    qo = twin.query_object()
+    exact = 0
+    for p, di in zip(P, d):
+        inside = np.all((p >= lo) & (p <= hi))
+        if not inside:
+            assert di == 0.0
+            continue
+        truth = min((max(sd.distance, 0.0) for sd in qo.ComputeSignedDistanceToPoint(p, REACH + 0.5)), default=np.inf)
+        assert di <= truth + 1e-9, (p, di, truth)
+        exact += int(truth < REACH and abs(di - truth) < 1e-9)
+    assert exact > 300 and (d > 0.05).mean() > 0.2  # the bound has teeth
+
+
+def test_cover_trees_hold_every_point_of_the_robot_hulls(scene0):
+    """Every point of a robot collision hull lies in the root of its geometry's tree and in a
+    chain of nodes from there down to a leaf (each a child of the one before)."""
+    from mpahrl.ik.cover_tree import CoverTree, robot_hulls
+
+    env, twin, L = scene0
+    chain = ArmChain(twin.spec)
+    tree = CoverTree.from_twin(twin, chain, 0.045)
+    hulls = robot_hulls(twin, chain, 0.045)
+    assert len(hulls) == len(tree.roots) >= 15
+    rng = np.random.default_rng(0)
+    for gi, (g, k, V) in enumerate(hulls):
+        w = rng.dirichlet(np.full(len(V), 0.05), 200)  # points inside the hull, many near its surface
+        pts = np.vstack([V, w @ V])
+        root = tree.roots[gi]
+        assert np.all(np.linalg.norm(pts - tree.center[root], axis=1) <= tree.radius[root])
+        for p in pts[::7]:  # a chain of nodes holding p from the root down to a leaf
+            front, reached_leaf = np.array([root]), False
+            while front.size and not reached_leaf:
+                reached_leaf = bool((tree.n_child[front] == 0).any())
+                kids, _ = tree.children(front[tree.n_child[front] > 0])
+                front = kids[np.linalg.norm(tree.center[kids] - p, axis=1) <= tree.radius[kids]]
+            assert reached_leaf, (gi, p)
+        assert tree.geom_link[gi] == k
+
+
+def test_the_free_proof_is_sound_against_drake_and_keeps_the_map(scene0):
+    """Every configuration FreeProof calls collision-free is free in Drake (random states near
+    the open fridge, the arm among shelves, walls and the door), and a map built with the
+    proof equals the one built without it."""
+    from mpahrl.region_goal.free_proof import FreeProof
+
+    env, twin, L = scene0
+    sub = _apple_state(twin, L)
+    chain, spec = ArmChain(twin.spec), twin.spec
+    proof = FreeProof(twin, chain, sub.target, 1.25, 0.045, 0.0)
+    rng = np.random.default_rng(7)
+    n = 1200
+    tp = sub.target.p
+    base = np.stack(
+        [tp[0] + rng.uniform(-1.4, 1.4, n), tp[1] + rng.uniform(-1.4, 1.4, n), rng.uniform(-math.pi, math.pi, n)], 1
+    )
+    lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
+    hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
+    qa = rng.uniform(lo, hi, (n, 8))
+    qa[: n // 2] = spec.rest_qpos[chain.index_in_q] + rng.normal(0, 0.3, (n // 2, 8))  # near rest: more free ones
+    qa = np.clip(qa, lo, hi)
+    free = proof.proven_free(base, qa)
+    drake_free = 0
+    with twin.allow_gripper_contact(sub.target.ignore_bodies):
+        for i in range(n):
+            q = spec.rest_qpos.copy()
+            q[:3], q[chain.index_in_q] = base[i], qa[i]
+            q[spec.indices(("l_gripper_finger_joint", "r_gripper_finger_joint"))] = 0.045
+            twin.set_robot_q(q, validate=False)
+            collides = twin.query_object().HasCollisions()
+            drake_free += int(not collides)
+            assert not (free[i] and collides), f"state {i}: proven free but Drake finds a collision"
+    assert free.sum() > 0.3 * drake_free > 30  # the proof has teeth
+    cfg = RegionBuildConfig(res=0.1, n_yaw=18)
+    a = build_region(twin, sub.target, cfg)
+    b = build_region(twin, sub.target, cfg, free_proof=True)
+    assert np.array_equal(a.mask, b.mask) and np.array_equal(a.q, b.q)
+    assert b.meta["n_proven_free"] > 0 and b.meta["n_drake_checks"] < a.meta["n_drake_checks"]

@@ -106,6 +106,16 @@ class ArmChain:
                 J[:, 3:, i] = a
         return p, R, J
 
+    def forward_world(self, qa: np.ndarray, base_poses: np.ndarray, base_height: float = 0.0):
+        """TCP pose in the world ``(p (B, 3), R (B, 3, 3))`` for arm configurations ``qa`` (B, 8)
+        on planar base poses ``base_poses`` (B, 3: x, y, yaw; base_link at ``base_height``)."""
+        p, R = self.forward(qa)
+        c, s = np.cos(base_poses[:, 2]), np.sin(base_poses[:, 2])
+        Rz = np.zeros((len(c), 3, 3))
+        Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+        p_W = np.einsum("bij,bj->bi", Rz, p) + np.c_[base_poses[:, :2], np.full(len(c), base_height)]
+        return p_W, Rz @ R
+
     def link_frames(self, qa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Frames in base_link of the moving joints' child links, then of the TCP link:
         ``(p (B, 9, 3), R (B, 9, 3, 3))`` (torso_lift_link ... wrist_roll_link, gripper_link),

@@ -94,10 +94,16 @@ class GraspTarget:
     def reached(self, p_WG: np.ndarray, R_WG: np.ndarray, tol_pos: float, tol_ang: float) -> bool:
         """Whether a TCP at ``p_WG`` with orientation ``R_WG`` grasps the target: some family
         admits the orientation within ``tol_ang`` and puts its grasped point within ``tol_pos``."""
-        R_WG = np.asarray(R_WG)
-        return any(
-            np.linalg.norm(f.point(p_WG, R_WG) - self.p) <= tol_pos for f in self.families if _matches(f, R_WG, tol_ang)
-        )
+        return bool(self.reached_many(np.asarray(p_WG)[None], np.asarray(R_WG)[None], tol_pos, tol_ang)[0])
+
+    def reached_many(self, p_WG: np.ndarray, R_WG: np.ndarray, tol_pos: float, tol_ang: float) -> np.ndarray:
+        """(n,) :meth:`reached` for TCP positions ``p_WG`` (n, 3) and orientations ``R_WG`` (n, 3, 3)."""
+        p_WG, R_WG = np.asarray(p_WG, dtype=np.float64), np.asarray(R_WG, dtype=np.float64)
+        out = np.zeros(len(p_WG), dtype=bool)
+        for f in self.families:
+            near = np.linalg.norm(f.point(p_WG, R_WG) - self.p, axis=-1) <= tol_pos
+            out |= near & _matches_many(f, R_WG, tol_ang)
+        return out
 
     def standoff_at(self, R_WG: np.ndarray) -> float:
         """:func:`standoff_at` of the target's families."""
@@ -118,33 +124,43 @@ def standoff_at(families, R_WG: np.ndarray) -> float:
     return f.standoff if f is not None else 0.0
 
 
-def _approach_angle(f: ApproachFamily, x_axis: np.ndarray) -> float:
-    """rad: how far the approach axis ``x_axis`` lies from family ``f`` (0 inside it)."""
+def _approach_angle(f: ApproachFamily, x_axis: np.ndarray):
+    """rad: how far the approach axis ``x_axis`` (..., 3) lies from family ``f`` (0 inside it)."""
     from mpahrl.geometry import wrap_angle
 
+    x_axis = np.asarray(x_axis, dtype=np.float64)
+    z = np.clip(x_axis[..., 2], -1.0, 1.0)
     if f.mode == "down":
-        return math.acos(min(1.0, max(-1.0, -float(x_axis[2]))))
-    elevation = abs(math.asin(min(1.0, max(-1.0, float(x_axis[2])))))
+        return np.arccos(-z)
+    elevation = np.abs(np.arcsin(z))
     if f.mode == "horizontal":
         return elevation
-    az = math.atan2(x_axis[1], x_axis[0])
-    return max(elevation, abs(wrap_angle(az - f.azimuth)) - f.half_width)
+    az = np.arctan2(x_axis[..., 1], x_axis[..., 0])
+    return np.maximum(elevation, np.abs(wrap_angle(az - f.azimuth)) - f.half_width)
 
 
-def _approach_ok(f: ApproachFamily, x_axis: np.ndarray, tol: float) -> bool:
+def _approach_ok(f: ApproachFamily, x_axis: np.ndarray, tol: float):
     return _approach_angle(f, x_axis) <= tol
 
 
 def _matches(f: ApproachFamily, R_WG: np.ndarray, tol: float) -> bool:
     """A gripper of world orientation ``R_WG`` in family ``f`` within ``tol``: its approach and,
     for a ``world`` closing, its closing axis."""
-    return _approach_ok(f, R_WG[:, 0], tol) and (f.closing != "world" or _closing_ok(f, R_WG[:, 1], tol))
+    return bool(_matches_many(f, np.asarray(R_WG)[None], tol)[0])
 
 
-def _closing_ok(f: ApproachFamily, y_axis: np.ndarray, tol: float) -> bool:
-    """The closing axis along the family's world azimuth, either sense, within ``tol``."""
+def _matches_many(f: ApproachFamily, R_WG: np.ndarray, tol: float) -> np.ndarray:
+    """(n,) :func:`_matches` for orientations ``R_WG`` (n, 3, 3)."""
+    ok = _approach_ok(f, R_WG[..., :, 0], tol)
+    if f.closing == "world":
+        ok &= _closing_ok(f, R_WG[..., :, 1], tol)
+    return ok
+
+
+def _closing_ok(f: ApproachFamily, y_axis: np.ndarray, tol: float):
+    """The closing axis (..., 3) along the family's world azimuth, either sense, within ``tol``."""
     d = np.array([math.cos(f.closing_azimuth), math.sin(f.closing_azimuth), 0.0])
-    return abs(float(np.dot(y_axis, d))) >= math.cos(tol)
+    return np.abs(np.asarray(y_axis) @ d) >= math.cos(tol)
 
 
 def closing_roll_error(y_world: np.ndarray, closing_azimuth: float) -> np.ndarray:

@@ -37,6 +37,7 @@ from mpahrl.ik import batched_ik
 from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.arm_spheres import ArmSpheres
 from mpahrl.ik.targets import ApproachFamily, GraspTarget, closing_roll_error
+from mpahrl.region_goal.free_proof import FreeProof
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 from mpahrl.region_goal.storage import StaleRegionMapError
 from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked  # noqa: F401  (re-exported)
@@ -545,9 +546,10 @@ class SolvedPoses:
     mask: np.ndarray  # (n,) bool
     q: dict  # pose index -> confirmed 15-D configuration
     reachable: np.ndarray  # (n,) bool: some table solution reaches the target from a free base
-    n_proven: int
-    n_checked: int
+    n_proven: int  # candidate configurations proven colliding (ball test)
+    n_checked: int  # Drake collision queries
     grid: object = None  # the prefilter's ObstacleDistanceGrid (None: no prefilter)
+    n_free: int = 0  # members proven collision-free without Drake (free proof)
 
 
 def tables_for(chain: ArmChain, target: GraspTarget, cfg: RegionBuildConfig, base_height: float) -> list:
@@ -563,21 +565,22 @@ def solve_poses(
     chain: ArmChain,
     poses: np.ndarray,
     grid=None,
+    free_proof: bool = False,
 ) -> SolvedPoses:
     """Membership of each base pose in ``poses`` in the twin's current state. Each pose's
     result depends on that pose alone, so any subset of a grid gives the full build's answer
     for those poses (what the incremental update relies on). ``grid``: the prefilter's
-    distance grid of this state when the caller has it (else it is built)."""
+    distance grid of this state when the caller has it (else it is built). ``free_proof``:
+    candidates the robot's cover spheres prove collision-free skip Drake's broad check
+    (:mod:`mpahrl.region_goal.free_proof`; the same map, in numpy slower than Drake)."""
     spec = twin.spec
     tables = tables_for(chain, target, cfg, base_height)
     ipan, iroll = chain.names.index(PAN), chain.names.index(ROLL)
     # the base cannot stand where its inscribed disc meets an obstacle (exact, conservative)
     free_base = ~base_blocked(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
-    # candidate (pose, table entry) pairs: reachable from a free base and not proven in
-    # collision by the balls inside the arm links (see _BallTest)
+    # candidate (pose, table entry) pairs reachable from a free base (kinematics only)
     balls = _BallTest(twin, chain, target, cfg, base_height, grid) if cfg.collision_prefilter else None
-    cand_pose, cand_q = [], []
-    n_proven = 0  # candidate pairs dropped by the ball test
+    cand_pose, cand_q, cand_row, cand_dpan = [], [], [], []
     reachable = np.zeros(len(poses), dtype=bool)
     for sl in reach_slots(chain, tables, target, poses):
         keep = free_base[sl.idx]
@@ -585,12 +588,6 @@ def solve_poses(
         if idx.size == 0:
             continue
         reachable[idx] = True
-        if balls is not None:
-            hit = balls.blocked(sl.qc, cell, dpan, poses[idx], sl.frames)
-            n_proven += int(hit.sum())
-            idx, cell, pan, dpan = idx[~hit], cell[~hit], pan[~hit], dpan[~hit]
-            if idx.size == 0:
-                continue
         qa = sl.qc[cell].copy()
         qa[:, ipan] = pan
         if sl.family is not None and sl.family.closing == "world":
@@ -598,45 +595,82 @@ def solve_poses(
             qa = _roll_to_closing(qa, R_tcp, poses[idx, 2] + dpan, iroll, sl.family.closing_azimuth)
         cand_pose.append(idx)
         cand_q.append(qa)
+        cand_dpan.append(dpan)
+        if balls is not None:
+            cand_row.append(balls.add_slot(sl.qc, sl.frames) + cell)
     mask = np.zeros(len(poses), dtype=bool)
     q_members: dict[int, np.ndarray] = {}
-    n_checked = 0
+    n_proven = n_checked = n_free = 0  # ball-test drops, Drake collision queries, free proofs
     if cand_pose:
         pose_idx = np.concatenate(cand_pose)
         qa_all = np.concatenate(cand_q)
         rest = spec.rest_qpos
         dq = np.linalg.norm(qa_all - rest[chain.index_in_q], axis=1)
         order = np.lexsort((dq, pose_idx))  # per pose, the solution closest to rest first
-        tries: dict[int, int] = {}
+        pose_idx, qa_all = pose_idx[order], qa_all[order]
+        dpan_all = np.concatenate(cand_dpan)[order]
+        row_all = np.concatenate(cand_row)[order] if balls is not None else None
+        start = np.flatnonzero(np.r_[True, pose_idx[1:] != pose_idx[:-1]])
+        rank = np.arange(len(pose_idx)) - np.repeat(start, np.diff(np.r_[start, len(pose_idx)]))
+        proof = FreeProof(twin, chain, target, cfg.rho_max, cfg.finger_opening, base_height) if free_proof else None
+        tries = np.zeros(len(poses), dtype=np.int64)
+        done = np.zeros(len(poses), dtype=bool)  # member found, or out of tries
         q_full = rest.copy()
         ix, iy, iyaw = (spec.index(j) for j in ("root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"))
         fingers = spec.indices(("l_gripper_finger_joint", "r_gripper_finger_joint"))
-        X_tcp = twin.plant.GetFrameByName("tcp", twin.robot)
         base_group = twin.base_group_bodies()
+        # Each pose tries its candidates in order until one is confirmed or max_solutions have
+        # failed in Drake (the ball test's drops do not count). The candidates go in windows of
+        # rank 0, 1, 2-3, 4-7, ... so that the ball test sees only those of unsettled poses.
+        lo, width, last = 0, 1, int(rank.max())
         with twin.allow_gripper_contact(target.ignore_bodies):
-            for j in order:
-                pi = int(pose_idx[j])
-                if mask[pi] or tries.get(pi, 0) >= cfg.max_solutions:
+            while lo <= last:
+                win = np.flatnonzero((rank >= lo) & (rank < lo + width))
+                win = win[~done[pose_idx[win]]]
+                lo, width = lo + width, 2 * width
+                if win.size == 0:
                     continue
-                tries[pi] = tries.get(pi, 0) + 1
-                q = q_full.copy()
-                q[[ix, iy, iyaw]] = poses[pi]
-                q[chain.index_in_q] = qa_all[j]
-                q[fingers] = cfg.finger_opening
-                twin.set_robot_q(q, validate=False)
-                n_checked += 1
-                X = X_tcp.CalcPoseInWorld(twin.plant_context)
-                if not target.reached(X.translation(), X.rotation().matrix(), cfg.tol_pos, cfg.tol_ang):
+                if balls is not None:
+                    hit = balls.blocked(row_all[win], dpan_all[win], poses[pose_idx[win]])
+                    n_proven += int(hit.sum())
+                    win = win[~hit]
+                if win.size == 0:
                     continue
-                if twin.has_collisions():
-                    if tries[pi] == 1 and any(
-                        kind == "robot-scene" and a in base_group for kind, a, _, _ in twin.penetrations()
-                    ):
-                        tries[pi] = cfg.max_solutions  # the base itself collides: no arm solution can help
-                    continue
-                mask[pi] = True
-                q_members[pi] = q
-    return SolvedPoses(mask, q_members, reachable, n_proven, n_checked, balls.grid if balls is not None else None)
+                p_W, R_W = chain.forward_world(qa_all[win], poses[pose_idx[win]], base_height)
+                at_target = target.reached_many(p_W, R_W, cfg.tol_pos, cfg.tol_ang)
+                free = np.zeros(len(win), dtype=bool)
+                if proof is not None:
+                    free = proof.proven_free(poses[pose_idx[win]], qa_all[win])
+                for j, reaches, proven_free in zip(win.tolist(), at_target.tolist(), free.tolist()):
+                    pi = int(pose_idx[j])
+                    if done[pi]:
+                        continue
+                    tries[pi] += 1
+                    if tries[pi] >= cfg.max_solutions:
+                        done[pi] = True  # this is its last try
+                    if not reaches:
+                        continue
+                    q = q_full.copy()
+                    q[[ix, iy, iyaw]] = poses[pi]
+                    q[chain.index_in_q] = qa_all[j]
+                    q[fingers] = cfg.finger_opening
+                    twin.set_robot_q(q, validate=False)
+                    if proven_free:  # the broad check would find nothing: only the palm's allowance is open
+                        collides = twin.gripper_allowance_exceeded()
+                        n_free += int(not collides)
+                    else:
+                        n_checked += 1
+                        collides = twin.has_collisions()
+                    if collides:
+                        if tries[pi] == 1 and any(
+                            kind == "robot-scene" and a in base_group for kind, a, _, _ in twin.penetrations()
+                        ):
+                            done[pi] = True  # the base itself collides: no arm solution can help
+                        continue
+                    mask[pi] = done[pi] = True
+                    q_members[pi] = q
+    grid = balls.grid if balls is not None else None
+    return SolvedPoses(mask, q_members, reachable, n_proven, n_checked, grid, n_free)
 
 
 def target_record(target: GraspTarget) -> dict:
@@ -656,8 +690,10 @@ def build_region(
     cfg: RegionBuildConfig = RegionBuildConfig(),
     base_height: float = 0.0,
     chain: ArmChain | None = None,
+    free_proof: bool = False,
 ) -> RegionGoal:
-    """G_r of ``target`` in the twin's current state (articulations, held object)."""
+    """G_r of ``target`` in the twin's current state (articulations, held object);
+    ``free_proof``: see :func:`solve_poses`."""
     t0 = time.perf_counter()
     chain = chain or ArmChain(twin.spec)
     spec = twin.spec
@@ -665,7 +701,7 @@ def build_region(
     z = float(target.position[2]) - base_height
     tables_for(chain, target, cfg, base_height)
     t_table = time.perf_counter() - t0
-    res = solve_poses(twin, target, cfg, base_height, chain, grid.all_poses())
+    res = solve_poses(twin, target, cfg, base_height, chain, grid.all_poses(), free_proof=free_proof)
     fingerprint = twin.scene_fingerprint()
     keep_prefilter_grid(twin, fingerprint, target, cfg, res.grid)
     members = np.flatnonzero(res.mask)
@@ -690,6 +726,7 @@ def build_region(
         "n_candidates": int(res.reachable.sum()),
         "n_drake_checks": res.n_checked,
         "n_proven_colliding": res.n_proven,
+        "n_proven_free": res.n_free,
         "config": asdict(cfg),
         "scene_fingerprint": fingerprint,
     }
@@ -765,16 +802,37 @@ class _BallTest:
             robot_geometries=self.spheres.geometries,
         )
         self.pan_xy = chain.pan_axis_xy()
+        self._rows: dict = {}  # id(q_canon) -> (q_canon, first row)
+        self._parts: list = []
+        self._n_rows = 0
+        self._C0 = None  # (rows, S, 3) every registered slot's balls, concatenated
 
-    def blocked(
-        self, q_canon: np.ndarray, cell: np.ndarray, dpan: np.ndarray, poses: np.ndarray, frames=None
-    ) -> np.ndarray:
-        """(n,) True where candidate i (table cell ``cell[i]`` of a slot whose canonical
-        solutions are ``q_canon``, turned by ``dpan[i]`` at base pose ``poses[i]``) certainly collides."""
+    def add_slot(self, q_canon: np.ndarray, frames=None) -> int:
+        """Registers a table slot's canonical solutions ``q_canon`` (n_rho, 8) and returns the
+        row of its first rho cell: candidate rows for :meth:`blocked` are that plus the cell.
+        The slot's balls are placed once, arm balls relative to the pan axis."""
+        key = id(q_canon)
+        hit = self._rows.get(key)
+        if hit is not None and hit[0] is q_canon:
+            return hit[1]
         C0 = self.spheres.world_centers(np.zeros((len(q_canon), 3)), q_canon, self.chain, self.base_height, frames)
         px, py = self.pan_xy
-        C0[..., 0] -= np.where(self.spheres.link >= 1, px, 0.0)  # arm balls relative to the pan axis
+        C0[..., 0] -= np.where(self.spheres.link >= 1, px, 0.0)
         C0[..., 1] -= np.where(self.spheres.link >= 1, py, 0.0)
+        off = self._n_rows
+        self._rows[key] = (q_canon, off)
+        self._parts.append(C0)
+        self._n_rows += len(C0)
+        self._C0 = None
+        return off
+
+    def blocked(self, rows: np.ndarray, dpan: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """(n,) True where candidate i (canonical solution row ``rows[i]`` of
+        :meth:`add_slot`, turned by ``dpan[i]`` at base pose ``poses[i]``) certainly collides."""
+        if self._C0 is None:
+            self._C0 = np.concatenate(self._parts)
+        C0, cell = self._C0, rows
+        px, py = self.pan_xy
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
         # arm balls: W = base + R(yaw) pan_xy + R(yaw + dpan) c'; torso balls: W = base + R(yaw) c
         tx, ty = poses[:, 0] + c * px - s * py, poses[:, 1] + s * px + c * py

@@ -469,6 +469,14 @@ class DrakeSceneTwin:
                 return True
             if any(pp.depth > tolerance for pp in qo.ComputePointPairPenetration()):
                 return True
+        return self.gripper_allowance_exceeded(tolerance)
+
+    def gripper_allowance_exceeded(self, tolerance: float = 0.0) -> bool:
+        """The part of :meth:`has_collisions` the collision filters leave out: the palm deeper
+        than ``PALM_CONTACT_DEPTH`` in a body it may graze (``allow_gripper_contact``), or the
+        hand touching one outside the contact zone (``gripper_contact_near``). False outside
+        those contexts. A caller that has proven every filtered-in pair clear needs only this."""
+        qo = self._query()
         held = set(self.entities[self._attached[0]].geometries) if self._attached is not None else ()
         if self._contact_zone is not None and self._grip_pairs:
             center, radius = self._contact_zone

@@ -190,22 +190,30 @@ class ObstacleBoxes:
             for shape, R, t, a, b in _window_geometries(twin, lo, hi, exclude_bodies, robot_geometries)
             if type(shape).__name__ == "Box"
         ]
+        return cls.from_rows(rows, lo, hi)
+
+    @classmethod
+    def from_rows(cls, rows, lo, hi) -> "ObstacleBoxes":
+        """The table over the window [lo, hi] for boxes given as (R, t, half extents, world
+        AABB lo, AABB hi) rows."""
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         n = np.maximum(np.ceil((hi - lo) / BOX_CELL).astype(int), 1)
-        lists = [[[[] for _ in range(n[2])] for _ in range(n[1])] for _ in range(n[0])]
+        cells, owner = [], []
         for k, (_, _, _, a, b) in enumerate(rows):
             j0 = np.clip(np.floor((a - BOX_REACH - lo) / BOX_CELL).astype(int), 0, n - 1)
             j1 = np.clip(np.floor((b + BOX_REACH - lo) / BOX_CELL).astype(int), 0, n - 1)
-            for x in range(j0[0], j1[0] + 1):
-                for y in range(j0[1], j1[1] + 1):
-                    for z in range(j0[2], j1[2] + 1):
-                        lists[x][y][z].append(k)
-        width = max((len(c) for p in lists for r in p for c in r), default=0)
-        table = np.full((*n, max(width, 1)), -1, dtype=np.int64)
-        for x in range(n[0]):
-            for y in range(n[1]):
-                for z in range(n[2]):
-                    c = lists[x][y][z]
-                    table[x, y, z, : len(c)] = c
+            ix = np.meshgrid(*(np.arange(j0[d], j1[d] + 1) for d in range(3)), indexing="ij")
+            cells.append(np.ravel_multi_index([i.ravel() for i in ix], n))
+            owner.append(np.full(cells[-1].size, k))
+        cell = np.concatenate(cells) if cells else np.zeros(0, np.int64)
+        box = np.concatenate(owner) if owner else np.zeros(0, np.int64)
+        order = np.argsort(cell, kind="stable")  # per cell, boxes in ascending order
+        cell, box = cell[order], box[order]
+        first = np.searchsorted(cell, cell)  # each entry's rank within its cell
+        rank = np.arange(cell.size) - first
+        table = np.full((int(np.prod(n)), max(int(rank.max(initial=-1)) + 1, 1)), -1, dtype=np.int64)
+        table[cell, rank] = box
+        table = table.reshape(*n, -1)
         if not rows:
             return cls(np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3)), lo, table)
         R, t, h = (np.stack([r[i] for r in rows]) for i in range(3))

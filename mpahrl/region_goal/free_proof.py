@@ -1,0 +1,167 @@
+"""Sound "proven collision-free" test for G_r's candidate configurations, without Drake.
+
+A candidate (base pose, arm configuration) is proven free when (a) the cover tree of every
+robot collision geometry (:mod:`mpahrl.ik.cover_tree`), expanded where it comes near an
+obstacle, stays clear of every scene geometry that geometry can collide with (Drake's
+collision filters, with the grasped bodies filtered out for the hand as ``allow_gripper_contact``
+does), by the lower bounds of :mod:`mpahrl.scene.obstacle_bounds`; and (b) the trees of every
+robot geometry pair Drake checks stay clear of each other. Drake's broad ``HasCollisions`` would
+then find nothing, so the builder asks only the twin's ``gripper_allowance_exceeded`` (the
+palm's depth in the grasped bodies, a few pair distances) and the map is the one Drake alone
+gives (tested on random states). The dual of the
+ball test (proven in collision); Drake decides the band where neither proof holds. A twin
+holding an object gets no proof (its held geometry is not covered).
+
+Opt-in (``build_region(..., free_proof=True)``): it proves about half of the members free, but
+its tree walk in numpy costs more than the Drake queries it saves (Drake's broad check is
+~0.07 ms here); a compiled kernel (SIMD sphere tests, as VAMP does) is what would make it pay.
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import numpy as np
+
+from mpahrl.ik.arm_kinematics import ArmChain
+from mpahrl.ik.cover_tree import CoverTree
+from mpahrl.robot.fetch_spec import FINGER_LINKS, TCP_LINK
+from mpahrl.scene.obstacle_bounds import ObstacleLowerBound
+
+MARGIN = 1e-5
+"""m: a sphere counts as clear only this far from the bound (rounding of the transforms)."""
+WINDOW_BEYOND_REACH = 0.6
+"""m: the obstacle window reaches this far beyond the arm's reach around the target (the base
+and arm of a candidate at the rim of the reach); outside it nothing is proven."""
+
+HAND_LINKS = (TCP_LINK, *FINGER_LINKS)
+"""The bodies ``allow_gripper_contact`` filters against the grasped bodies (palm and fingers)."""
+
+_TREES: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
+
+
+def _twin_parts(twin, chain: ArmChain, finger_opening: float) -> dict:
+    """Per twin (cached): the cover tree, each tree geometry's unfiltered scene geometries, the
+    robot geometry pairs Drake checks, and which tree geometries belong to the hand."""
+    per = _TREES.setdefault(twin, {})
+    key = round(float(finger_opening), 9)
+    if key in per:
+        return per[key]
+    tree = CoverTree.from_twin(twin, chain, finger_opening)
+    insp = twin.scene_graph.model_inspector()
+    scene = twin.scene_geometries()
+    sees = [frozenset(s for s in scene if not insp.CollisionFiltered(g, s)) for g in tree.geometries]
+    hand = {g for n in HAND_LINKS for g in twin.plant.GetCollisionGeometriesForBody(twin.robot_bodies[n])}
+    G = len(tree.geometries)
+    pairs = [
+        (a, b)
+        for a in range(G)
+        for b in range(a + 1, G)
+        if not insp.CollisionFiltered(tree.geometries[a], tree.geometries[b])
+    ]
+    per[key] = {
+        "tree": tree,
+        "sees": sees,
+        "hand": np.array([g in hand for g in tree.geometries]),
+        "pairs": np.asarray(pairs, dtype=np.int64).reshape(-1, 2),
+    }
+    return per[key]
+
+
+class FreeProof:
+    """Proves candidates of one target in the twin's current state collision-free."""
+
+    def __init__(self, twin, chain: ArmChain, target, rho_max: float, finger_opening: float, base_height: float):
+        self.chain, self.base_height = chain, float(base_height)
+        self.enabled = twin.attached is None
+        parts = _twin_parts(twin, chain, finger_opening)
+        self.tree, self.pairs = parts["tree"], parts["pairs"]
+        c = np.asarray(target.position[:2], dtype=np.float64)
+        h = rho_max + WINDOW_BEYOND_REACH
+        lo, hi = np.array([c[0] - h, c[1] - h, -0.1]), np.array([c[0] + h, c[1] + h, 2.2])
+        grasped = frozenset(g for b in target.ignore_bodies for g in twin.entities[b].geometries)
+        groups: dict[frozenset, int] = {}
+        self.bounds: list[ObstacleLowerBound] = []
+        geom_group = []
+        for sees, hand in zip(parts["sees"], parts["hand"]):
+            s = sees - grasped if hand else sees
+            if s not in groups:
+                groups[s] = len(self.bounds)
+                self.bounds.append(ObstacleLowerBound.from_twin(twin, sorted(s, key=lambda g: g.get_value()), lo, hi))
+            geom_group.append(groups[s])
+        self.node_group = np.asarray(geom_group, dtype=np.int64)[self.tree.node_geom]
+        self.node_link = self.tree.geom_link[self.tree.node_geom]
+        self.stats = {"node_tests": 0, "pair_tests": 0}
+
+    def _world(self, poses, P, R, ci, ni) -> np.ndarray:
+        """(n, 3) world centres of nodes ``ni`` of candidates ``ci``."""
+        k = self.node_link[ni]
+        c = self.tree.center[ni]
+        b = c.copy()
+        arm = k >= 0
+        if arm.any():
+            ia, ka = ci[arm], k[arm]
+            b[arm] = P[ia, ka] + np.einsum("nij,nj->ni", R[ia, ka], c[arm])
+        yaw = poses[ci, 2]
+        cs, sn = np.cos(yaw), np.sin(yaw)
+        return np.stack(
+            [
+                poses[ci, 0] + cs * b[:, 0] - sn * b[:, 1],
+                poses[ci, 1] + sn * b[:, 0] + cs * b[:, 1],
+                b[:, 2] + self.base_height,
+            ],
+            axis=1,
+        )
+
+    def proven_free(self, poses: np.ndarray, qa: np.ndarray, frames=None) -> np.ndarray:
+        """(n,) True where the robot at base pose ``poses[i]`` (x, y, yaw) with arm
+        configuration ``qa[i]`` (8, chain order), the head at rest, is certainly collision-free."""
+        n = len(poses)
+        alive = np.full(n, self.enabled)
+        if n == 0 or not self.enabled:
+            return alive
+        P, R = frames if frames is not None else self.chain.link_frames(qa)
+        tree = self.tree
+        # (a) scene: every geometry's tree, expanded where it may touch
+        G = len(tree.roots)
+        ci = np.repeat(np.arange(n), G)
+        ni = np.tile(tree.roots, n)
+        while ci.size:
+            W = self._world(poses, P, R, ci, ni)
+            lb = np.empty(len(ci))
+            grp = self.node_group[ni]
+            for gid, bound in enumerate(self.bounds):
+                s = np.flatnonzero(grp == gid)
+                if s.size:
+                    lb[s] = bound.distance(W[s])
+            self.stats["node_tests"] += len(ci)
+            bad = lb <= tree.radius[ni] + MARGIN
+            leaf = tree.n_child[ni] == 0
+            alive[ci[bad & leaf]] = False
+            grow = bad & ~leaf
+            kids, parent = tree.children(ni[grow])
+            ci, ni = ci[grow][parent], kids
+            keep = alive[ci]
+            ci, ni = ci[keep], ni[keep]
+        # (b) self: every pair Drake checks
+        if len(self.pairs):
+            ci = np.repeat(np.flatnonzero(alive), len(self.pairs))
+            na = np.tile(tree.roots[self.pairs[:, 0]], int(alive.sum()))
+            nb = np.tile(tree.roots[self.pairs[:, 1]], int(alive.sum()))
+            while ci.size:
+                d = np.linalg.norm(self._world(poses, P, R, ci, na) - self._world(poses, P, R, ci, nb), axis=1)
+                self.stats["pair_tests"] += len(ci)
+                ra, rb = tree.radius[na], tree.radius[nb]
+                bad = d <= ra + rb + MARGIN
+                la, lb_ = tree.n_child[na] == 0, tree.n_child[nb] == 0
+                alive[ci[bad & la & lb_]] = False
+                grow = bad & ~(la & lb_)
+                split_a = grow & ~la & ((ra >= rb) | lb_)
+                split_b = grow & ~split_a
+                ka, pa = tree.children(na[split_a])
+                kb, pb = tree.children(nb[split_b])
+                ci = np.concatenate([ci[split_a][pa], ci[split_b][pb]])
+                na, nb = np.concatenate([ka, na[split_b][pb]]), np.concatenate([nb[split_a][pa], kb])
+                keep = alive[ci]
+                ci, na, nb = ci[keep], na[keep], nb[keep]
+        return alive
