@@ -183,3 +183,17 @@ def test_bad_mshab_plans_are_named(tmp_path):
         from_mshab_plan(_mshab_set_table_plan(), "ReplicaCADCookDinner")
     with pytest.raises(TaskFileError, match="not found.*ReplicaCADRearrange"):
         load_mshab_plans(tmp_path / "none.json")
+
+
+def test_object_progress_says_what_the_chain_carries_and_has_placed():
+    """Before each subtask: the objects in the hand (picked, not placed) and those at their goals."""
+    t = load_embedded_task(0, "tidy_house")
+    types = [s.type for s in t.subtasks]
+    first_pick, first_place = types.index("pick"), types.index("place")
+    second_pick = types.index("pick", first_place)
+    a, b = t.subtasks[first_pick].object, t.subtasks[second_pick].object
+    assert t.object_progress(first_pick) == (frozenset(), frozenset())
+    assert t.object_progress(first_pick + 1) == (frozenset({a}), frozenset())
+    assert t.object_progress(second_pick + 1) == (frozenset({b}), frozenset({a}))
+    carried, placed = t.object_progress(len(t.subtasks))
+    assert not carried and placed == {o.name for o in t.objects}

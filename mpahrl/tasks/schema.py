@@ -103,6 +103,13 @@ class TaskSpec:
     def articulation(self, name: str) -> ArticulationRef:
         return next(a for a in self.articulations if a.name == name)
 
+    def object_progress(self, index: int) -> tuple[frozenset[str], frozenset[str]]:
+        """Where the subtasks before ``index`` leave the objects: (picked and not yet placed,
+        i.e. carried; placed at their goals). The others stand where the layout put them."""
+        picked = {s.object for s in self.subtasks[:index] if s.type == "pick"}
+        placed = frozenset(s.object for s in self.subtasks[:index] if s.type == "place")
+        return frozenset(picked - placed), placed
+
     def to_dict(self) -> dict[str, Any]:
         scene = {k: v for k, v in asdict(self.scene).items() if v is not None}
         return {

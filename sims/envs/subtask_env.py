@@ -344,13 +344,11 @@ class SubtaskEnv(ApartmentSceneEnv):
 
         ctx, sub = self.ctx, self.sub
         obj = sub.target.target.ignore_bodies[0]
-        chain = ctx.task.subtasks[: sub.index]
-        picked = {s.object for s in chain if s.type == "pick"}
-        placed = {s.object for s in chain if s.type == "place"}
+        carried, placed = ctx.task.object_progress(sub.index)
         others = [
             (o.name, np.asarray(o.goal_position if o.name in placed else ctx.layout.placement(o.name).position))
             for o in ctx.task.objects
-            if o.name != obj and (o.name in placed or o.name not in picked)
+            if o.name != obj and o.name not in carried
         ]
         key = f"{self.task_name}/{sub.index}"
         starts = placement_variants(ctx.layout, obj, others, self.placement_variants, self.placement_noise, key)

@@ -36,15 +36,13 @@ def place_start_state(env, ctx, sub, env_idx: torch.Tensor) -> bool:
         for name, art in sb.articulations.items():  # those the task does not move: closed
             art.set_qpos(torch.full_like(art.qpos[env_idx], float(state.get(name, 0.0))))
             art.set_qvel(torch.zeros_like(art.qvel[env_idx]))
-        chain = ctx.task.subtasks[: sub.index]
-        picked = {s.object for s in chain if s.type == "pick"}
-        placed = {s.object for s in chain if s.type == "place"}
+        carried, placed = ctx.task.object_progress(sub.index)
         # every object is put, the task's and the rest, position and yaw: a start state placed
         # after another one (a variant after another, as prepare_caches does) is then the one a
         # fresh reset gives, and so are its maps, which are stored under its name
         goals = {o.name: o.goal_position for o in ctx.task.objects}
         for name, obj in sb.movable_objects.items():
-            if name == sub.held_object or (name in picked and name not in placed):
+            if name == sub.held_object or name in carried:
                 continue
             yaw = ctx.layout.placement(name).yaw
             if name in placed:
