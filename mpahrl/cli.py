@@ -34,6 +34,16 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _fraction(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {v}")
+    return v
+
+
 def _json_object(text: str) -> dict:
     try:
         v = json.loads(text)
@@ -254,7 +264,12 @@ def cmd_collect_demos(args: argparse.Namespace) -> int:
 
     cfg = load_train_config(args.config, args.overrides)
     res = collect_demos(
-        cfg, args.out, args.episodes, successes_only=not args.all_episodes, progress=sys.stderr.isatty()
+        cfg,
+        args.out,
+        args.episodes,
+        successes_only=not args.all_episodes,
+        progress=sys.stderr.isatty(),
+        action_noise=args.action_noise,
     )
     print(json.dumps(res))
     return 0
@@ -467,6 +482,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=_positive_int, default=50, help="episodes per training layout")
     p.add_argument("--out", required=True, help="demo folder (then: demos.path=<out> in the training config)")
     p.add_argument("--all-episodes", action="store_true", help="keep failed episodes too")
+    p.add_argument(
+        "--action-noise",
+        type=_fraction,
+        default=0.0,
+        help="DART: execute the expert's actions with Gaussian noise of this std (a fraction of each action's "
+        "half range) and clone its clean actions (default: %(default)s, no noise)",
+    )
     p.set_defaults(func=cmd_collect_demos)
 
     p = sub.add_parser("evaluate-policy", help="evaluate a trained checkpoint on held-out spawns of the val layouts")

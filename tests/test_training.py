@@ -347,6 +347,13 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
         with torch.no_grad():
             err1 = float(((ppo.policy.get_distribution(obs).distribution.mean - act) ** 2).mean())
         assert losses[-1] < losses[0] and err1 < 0.5 * err0
+        kept = build_model(cfg, venv)  # bc_fit_std False: the mean is fitted, the log-std kept
+        std0 = kept.policy.log_std.detach().clone()
+        bc_pretrain(kept, demos, venv, epochs=10, lr=3e-3, batch_size=64, fit_std=False)
+        with torch.no_grad():
+            err_kept = float(((kept.policy.get_distribution(obs).distribution.mean - act) ** 2).mean())
+        assert torch.equal(kept.policy.log_std.detach(), std0) and err_kept < err0
+        assert not torch.equal(ppo.policy.log_std.detach(), std0)  # the default fits it
         grouped = with_discount(load_train_config(_nav(cache_dir, ppo={"log_std_init_groups": {"arm": -2.5}})))
         ls = build_model(grouped, venv).policy.log_std.detach()
         assert torch.allclose(ls[0:7], torch.tensor(-2.5)) and torch.allclose(ls[7:], torch.tensor(-0.5))
@@ -432,3 +439,51 @@ def test_a_damaged_cache_file_is_reported_and_rebuilt(cache_dir, tmp_path):
 
     # a Pick: 4 spawns at each of its object placements
     assert prepare_caches(strict)["0/train"]["n_spawns"] == 4 * DEFAULT_PLACEMENT_VARIANTS
+
+
+def test_noisy_expert_executes_noise_and_keeps_the_clean_labels():
+    """NoisyActions (DART) executes the wrapped policy's action plus noise of the asked std
+    (clipped to the action space) and records the clean action as the label."""
+    import gymnasium as gym
+    import torch
+
+    from sims.policies.base import NoisyActions
+
+    class Fixed:
+        def reset(self, env):
+            pass
+
+        def act(self, obs, env):
+            return torch.full((13,), 0.2)
+
+    class Env:
+        action_space = gym.spaces.Box(-1.0, 1.0, (13,))
+
+    p = NoisyActions(Fixed(), 0.1, seed=0)
+    p.reset(Env())
+    acts = torch.stack([p.act(None, Env()) for _ in range(400)])
+    assert len(p.labels) == 400 and all(torch.equal(a, torch.full((13,), 0.2)) for a in p.labels)
+    assert abs(float((acts - 0.2).std()) - 0.1) < 0.01 and abs(float((acts - 0.2).mean())) < 0.01
+    assert float(acts.max()) <= 1.0 and float(acts.min()) >= -1.0
+
+
+def test_demo_labels_beside_the_trajectories_are_what_bc_fits(nav_demos, cache_dir, tmp_path):
+    """A demo folder with expert_actions.npz (noisy collection) gives BC those labels and keeps
+    the executed actions for the replay buffer."""
+    import shutil
+
+    import h5py
+
+    from mpahrl.apps.train.config import with_discount
+    from mpahrl.apps.train.demos import LABELS, load_demos
+
+    d = tmp_path / "noisy"
+    shutil.copytree(nav_demos, d)
+    with h5py.File(d / "layout00" / "trajectory.h5", "r") as f:
+        labels = {k: np.asarray(f[k]["actions"]) * 0.5 for k in f.keys()}
+    np.savez(d / "layout00" / LABELS, **labels)
+    env = with_discount(load_train_config(_nav(cache_dir))).env
+    plain, noisy = load_demos(nav_demos, env), load_demos(d, env)
+    np.testing.assert_array_equal(plain.expert_actions, plain.actions)
+    np.testing.assert_array_equal(noisy.actions, plain.actions)
+    np.testing.assert_allclose(noisy.expert_actions, plain.actions * 0.5)

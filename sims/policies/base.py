@@ -37,6 +37,30 @@ class RandomPolicy:
         return torch.as_tensor(env.action_space.sample())
 
 
+class NoisyActions:
+    """DART-style noise injection around another policy: each step executes the wrapped
+    policy's action plus Gaussian noise of ``std`` times the action space's half range
+    (clipped to it) and keeps the clean action in ``labels``, so that demonstrations visit the
+    states a cloned policy's errors lead to, labelled with what the expert does there."""
+
+    def __init__(self, policy: Policy, std: float, seed: int = 0) -> None:
+        self.policy, self.std = policy, float(std)
+        self.gen = torch.Generator().manual_seed(seed)
+        self.labels: list[torch.Tensor] = []
+
+    def reset(self, env) -> None:
+        self.labels = []
+        self.policy.reset(env)
+
+    def act(self, obs, env) -> torch.Tensor:
+        a = torch.as_tensor(self.policy.act(obs, env), dtype=torch.float32)
+        self.labels.append(a.detach().clone().reshape(-1))
+        lo = torch.as_tensor(env.action_space.low, dtype=torch.float32).reshape(a.shape)
+        hi = torch.as_tensor(env.action_space.high, dtype=torch.float32).reshape(a.shape)
+        noise = torch.randn(a.shape, generator=self.gen) * (self.std * 0.5 * (hi - lo))
+        return torch.clamp(a + noise, lo, hi)
+
+
 @dataclass
 class EpisodeResult:
     success_once: bool

@@ -140,6 +140,10 @@ class DemoConfig:
     actor likewise); algo "bc" trains only this (and needs > 0)."""
     bc_lr: float = 1e-3
     bc_batch_size: int = 256
+    bc_fit_std: bool = True
+    """PPO: behaviour cloning fits the Gaussian's log-std too (it collapses onto near-deterministic
+    demos); False keeps ``ppo.log_std_init``, so RL starts from the cloned mean with its own
+    exploration (the fit is then a weighted least squares on the mean). SAC fits both."""
     replay: bool = True
     """SAC: the demo transitions go into the replay buffer before learning."""
 

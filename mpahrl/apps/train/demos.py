@@ -3,7 +3,10 @@
 ``collect_demos`` runs the expert (sims/policies/expert/) on the training env of a config
 (same rules, reward and init, spawn set 0 of each training layout) through ManiSkill's
 ``RecordEpisode``, so ``<out>/layoutNN/trajectory.{h5,json}`` is what ManiSkill's replay tools
-read. Only successful episodes are kept by default. Each layout's folder is written under a
+read. Only successful episodes are kept by default. With ``action_noise`` > 0 the expert's
+actions are executed with Gaussian noise (DART: the demos then hold the states a cloned
+policy drifts into) and its clean actions, the labels behaviour cloning fits, go to
+``<out>/layoutNN/expert_actions.npz`` (one array per kept trajectory, ``traj_K``). Each layout's folder is written under a
 hidden name and renamed when complete, so a killed collection resumes at the first missing
 layout. ``demos.json`` records the env section the demos were collected with; learning from
 demos of another env section is refused.
@@ -30,6 +33,7 @@ from mpahrl.errors import ConfigurationError
 
 PARTIAL = ".partial-"
 TRAJ = "trajectory"
+LABELS = "expert_actions.npz"
 
 
 def _env_record(env: EnvConfig) -> dict:
@@ -40,16 +44,27 @@ def _env_record(env: EnvConfig) -> dict:
     return d
 
 
-def collect_demos(cfg: TrainConfig, out: Path | str, episodes: int, successes_only: bool = True, progress=False):
+def collect_demos(
+    cfg: TrainConfig,
+    out: Path | str,
+    episodes: int,
+    successes_only: bool = True,
+    progress=False,
+    action_noise: float = 0.0,
+):
     """``episodes`` expert episodes (reset seeds 0..episodes-1) per training layout; returns a
-    summary with the kept and attempted counts per layout."""
+    summary with the kept and attempted counts per layout. ``action_noise``: the std of the
+    noise executed around the expert's actions, as a fraction of each action's half range."""
     from mani_skill.utils.wrappers import RecordEpisode
     from tqdm import tqdm
 
+    import torch
+
     from mpahrl.apps.train.envs import make_subtask_env, train_layouts
     from mpahrl.robot.fetch_spec import load_fetch_spec
-    from sims.policies.expert import ScriptedExpert
     from sims.policies import run_episode
+    from sims.policies.base import NoisyActions
+    from sims.policies.expert import ScriptedExpert
 
     cfg = with_discount(cfg)
     out = Path(out)
@@ -58,9 +73,11 @@ def collect_demos(cfg: TrainConfig, out: Path | str, episodes: int, successes_on
     meta_path = out / "demos.json"
     if meta_path.is_file():
         old = json.loads(meta_path.read_text())
-        if old["env"] != record:
-            raise ConfigurationError(f"{out} holds demos of another env section; use another --out")
-    write_json(meta_path, {"env": record, "episodes": episodes, "successes_only": successes_only})
+        if old["env"] != record or old.get("action_noise", 0.0) != action_noise:
+            raise ConfigurationError(f"{out} holds demos of another env section or action noise; use another --out")
+    write_json(
+        meta_path, {"env": record, "episodes": episodes, "successes_only": successes_only, "action_noise": action_noise}
+    )
     for p in out.glob(PARTIAL + "*"):
         shutil.rmtree(p, ignore_errors=True)
     summary = {}
@@ -84,15 +101,20 @@ def collect_demos(cfg: TrainConfig, out: Path | str, episodes: int, successes_on
             source_type="scripted_expert",
             source_desc="mpahrl ScriptedExpert tracking the planned reference path zeta",
         )
-        kept = 0
+        kept, labels = 0, {}
+        policy = NoisyActions(expert, action_noise, seed=layout) if action_noise > 0 else expert
         try:
             for seed in tqdm(range(episodes), desc=f"demos layout {layout}", unit="ep", disable=not progress):
-                r = run_episode(env, expert, seed=seed, gamma=cfg.gamma)
+                r = run_episode(env, policy, seed=seed, gamma=cfg.gamma)
                 keep = r.success_at_end or not successes_only
                 env.flush_trajectory(save=keep)
+                if keep and action_noise > 0:
+                    labels[f"traj_{kept}"] = torch.stack(policy.labels).numpy()
                 kept += int(keep)
         finally:
             env.close()
+        if action_noise > 0:
+            np.savez(tmp / LABELS, **labels)
         row = {"attempted": episodes, "kept": kept}
         (tmp / "summary.json").write_text(json.dumps(row) + "\n")
         os.replace(tmp, dest)
@@ -105,9 +127,13 @@ class Transitions:
     obs: np.ndarray
     next_obs: np.ndarray
     actions: np.ndarray
+    """The actions executed (with the collection's noise, if any)."""
     rewards: np.ndarray
     terminated: np.ndarray
     truncated: np.ndarray
+    expert_actions: np.ndarray
+    """What the expert chose in each state: the labels behaviour cloning fits (= ``actions``
+    without action noise)."""
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -130,13 +156,17 @@ def load_demos(path: Path | str, env: EnvConfig, rewards: bool = True) -> Transi
         raise ConfigurationError(f"the demos in {path} were collected with another env: {', '.join(diff)} differ")
     parts: dict[str, list] = {k: [] for k in Transitions.__dataclass_fields__}
     for h5 in sorted(path.glob(f"layout*/{TRAJ}.h5")):
+        lab = h5.parent / LABELS
+        labels = np.load(lab) if lab.is_file() else None
         with h5py.File(h5, "r") as f:
             for key in sorted(f.keys(), key=lambda k: int(k.split("_")[-1])):
                 g = f[key]
                 obs = np.asarray(g["obs"], dtype=np.float32)
                 parts["obs"].append(obs[:-1])
                 parts["next_obs"].append(obs[1:])
-                parts["actions"].append(np.asarray(g["actions"], dtype=np.float32))
+                act = np.asarray(g["actions"], dtype=np.float32)
+                parts["actions"].append(act)
+                parts["expert_actions"].append(act if labels is None else np.asarray(labels[key], np.float32))
                 parts["rewards"].append(np.asarray(g["rewards"], dtype=np.float32))
                 parts["terminated"].append(np.asarray(g["terminated"], dtype=bool))
                 parts["truncated"].append(np.asarray(g["truncated"], dtype=bool))
@@ -151,15 +181,24 @@ def fit_obs_normalizer(vecnorm, demos: Transitions) -> None:
 
 
 def bc_pretrain(
-    model, demos: Transitions, vecnorm, epochs: int, lr: float, batch_size: int, seed: int = 0, log=None
+    model,
+    demos: Transitions,
+    vecnorm,
+    epochs: int,
+    lr: float,
+    batch_size: int,
+    seed: int = 0,
+    log=None,
+    fit_std: bool = True,
 ) -> list[float]:
     """Maximum-likelihood fit of ``model``'s policy (PPO's Gaussian or SAC's squashed Gaussian)
-    to the demo actions; returns the mean loss per epoch."""
+    to the demo actions (the expert's labels); returns the mean loss per epoch. ``fit_std``
+    False (PPO): the log-std stays as it is, only the mean is fitted."""
     import torch
 
     obs = demos.obs if vecnorm is None else vecnorm.normalize_obs(demos.obs)
     lo, hi = model.action_space.low, model.action_space.high
-    act = np.clip(demos.actions, lo, hi)
+    act = np.clip(demos.expert_actions, lo, hi)
     from stable_baselines3 import SAC
 
     sac = isinstance(model, SAC)
@@ -170,7 +209,11 @@ def bc_pretrain(
     o_t = torch.as_tensor(obs, dtype=torch.float32, device=dev)
     a_t = torch.as_tensor(act, dtype=torch.float32, device=dev)
     net = model.actor if sac else model.policy
-    params = list(net.parameters()) if sac else [p for n, p in net.named_parameters() if "value" not in n]
+    params = (
+        list(net.parameters())
+        if sac
+        else [p for n, p in net.named_parameters() if "value" not in n and (fit_std or n != "log_std")]
+    )
     opt = torch.optim.Adam(params, lr=lr)
     g = torch.Generator().manual_seed(seed)
     losses = []

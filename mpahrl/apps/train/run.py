@@ -97,7 +97,8 @@ def _learn_from_demos(cfg: TrainConfig, model, vecnorm) -> None:
             model.logger.record("bc/nll", loss)
             model.logger.dump(epoch)
 
-        bc_pretrain(model, demos, vecnorm, cfg.demos.bc_epochs, cfg.demos.bc_lr, cfg.demos.bc_batch_size, cfg.seed, log)
+        d = cfg.demos
+        bc_pretrain(model, demos, vecnorm, d.bc_epochs, d.bc_lr, d.bc_batch_size, cfg.seed, log, fit_std=d.bc_fit_std)
     if replay:
         add_to_replay(model, demos, vecnorm)
 
