@@ -6,7 +6,8 @@
 read. Only successful episodes are kept by default. With ``action_noise`` > 0 the expert's
 actions are executed with Gaussian noise (DART: the demos then hold the states a cloned
 policy drifts into) and its clean actions, the labels behaviour cloning fits, go to
-``<out>/layoutNN/expert_actions.npz`` (one array per kept trajectory, ``traj_K``). Each layout's folder is written under a
+``<out>/layoutNN/expert_actions.npz`` (one array per kept trajectory, ``traj_K``); an episode
+is then kept when it succeeded at some step. Each layout's folder is written under a
 hidden name and renamed when complete, so a killed collection resumes at the first missing
 layout. ``demos.json`` records the env section the demos were collected with; learning from
 demos of another env section is refused.
@@ -106,7 +107,9 @@ def collect_demos(
         try:
             for seed in tqdm(range(episodes), desc=f"demos layout {layout}", unit="ep", disable=not progress):
                 r = run_episode(env, policy, seed=seed, gamma=cfg.gamma)
-                keep = r.success_at_end or not successes_only
+                # with noise the robot seldom stays still to the end: an episode that succeeded
+                # at some step is kept (its labels are the expert's in any case)
+                keep = (r.success_once if action_noise > 0 else r.success_at_end) or not successes_only
                 env.flush_trajectory(save=keep)
                 if keep and action_noise > 0:
                     labels[f"traj_{kept}"] = torch.stack(policy.labels).numpy()

@@ -1,5 +1,5 @@
 algo: ppo
-total_timesteps: 1000000
+total_timesteps: 2000000
 seed: 0
 n_envs: 2
 vec_env: subproc
@@ -7,7 +7,7 @@ device: cpu
 torch_threads: 1
 normalize_obs: true
 env:
-  env_id: mpahrl/NavigateSubtask-v0
+  env_id: mpahrl/OpenSubtask-v0
   layouts:
   - 0
   - 1
@@ -15,12 +15,11 @@ env:
   target: 0
   init: challenging
   reward_mode: normalized_dense
-  goal_mode: point
+  goal_mode: null
   rules:
-    arm_control: stow
     discount: 0.99
   reward:
-    enabled: false
+    enabled: true
   n_spawns: 64
   spawn_seed: 0
   region: {}
@@ -61,10 +60,9 @@ sac:
   - 256
   save_replay_buffer: false
 eval:
-  every_steps: 50000
-  episodes: 5
+  every_steps: 25000
+  episodes: 10
   layouts:
-  - 0
   - 8
   - 9
   spawn_seed: 1
