@@ -329,7 +329,7 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     from mpahrl.apps.train.config import with_discount
-    from mpahrl.apps.train.demos import add_to_replay, bc_pretrain, fit_obs_normalizer, load_demos
+    from mpahrl.apps.train.demos import add_to_replay, bc_pretrain, fit_obs_normalizer, load_demos, value_warmup
     from mpahrl.apps.train.envs import make_worker_env
     from mpahrl.apps.train.run import build_model, train
 
@@ -354,6 +354,11 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
             err_kept = float(((kept.policy.get_distribution(obs).distribution.mean - act) ** 2).mean())
         assert torch.equal(kept.policy.log_std.detach(), std0) and err_kept < err0
         assert not torch.equal(ppo.policy.log_std.detach(), std0)  # the default fits it
+        # value warm-up: the critic is fitted to the cloned policy's returns, the actor kept
+        actor = {n: p.detach().clone() for n, p in ppo.policy.named_parameters() if "value" not in n}
+        mse = value_warmup(ppo, rollouts=1, epochs=6)
+        assert mse[-1] < mse[0] and ppo.num_timesteps == 0
+        assert all(torch.equal(p.detach(), actor[n]) for n, p in ppo.policy.named_parameters() if n in actor)
         grouped = with_discount(load_train_config(_nav(cache_dir, ppo={"log_std_init_groups": {"arm": -2.5}})))
         ls = build_model(grouped, venv).policy.log_std.detach()
         assert torch.allclose(ls[0:7], torch.tensor(-2.5)) and torch.allclose(ls[7:], torch.tensor(-0.5))
@@ -370,6 +375,9 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
         progress=False,
     )
     assert summary["steps"] == 0 and (tmp_path / "bc" / "best" / "model.zip").is_file()
+    # PPO from BC with the critic warmed up: the budget counts only the steps after the warm-up
+    warm = load_train_config(_nav(cache_dir, nav_demos, demos={"bc_epochs": 3, "value_warmup_rollouts": 1}))
+    assert train(warm, tmp_path / "warm", progress=False)["steps"] == warm.total_timesteps
 
 
 # --- ablation grid -------------------------------------------------------------------------------

@@ -144,6 +144,9 @@ class DemoConfig:
     """PPO: behaviour cloning fits the Gaussian's log-std too (it collapses onto near-deterministic
     demos); False keeps ``ppo.log_std_init``, so RL starts from the cloned mean with its own
     exploration (the fit is then a weighted least squares on the mean). SAC fits both."""
+    value_warmup_rollouts: int = 0
+    """PPO after BC: rollouts of the cloned policy whose returns the value function is fitted to
+    before the first policy update (0: none); their env steps do not count in the budget."""
     replay: bool = True
     """SAC: the demo transitions go into the replay buffer before learning."""
 

@@ -244,6 +244,40 @@ def bc_pretrain(
     return losses
 
 
+def value_warmup(model, rollouts: int, epochs: int = 10) -> list[float]:
+    """PPO: fit the value function to the returns of ``rollouts`` rollouts of the current
+    (cloned) policy before any policy update, so that the first advantages are not those of a
+    random critic pulling the actor off the cloned behaviour. The actor is untouched; the step
+    counter and episode buffers are reset, so the budget starts after the warm-up. Returns the
+    mean squared error per epoch."""
+    import torch
+    import torch.nn.functional as F
+
+    _, callback = model._setup_learn(rollouts * model.n_steps * model.n_envs, callback=None)
+    params = [p for n, p in model.policy.named_parameters() if "value" in n]
+    opt = torch.optim.Adam(params, lr=3e-4)
+    losses = []
+    for _ in range(rollouts):
+        model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+        model.policy.set_training_mode(True)
+        for _ in range(epochs):
+            total, n = 0.0, 0
+            for batch in model.rollout_buffer.get(model.batch_size):
+                v = model.policy.predict_values(batch.observations).flatten()
+                loss = F.mse_loss(v, batch.returns)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                total += loss.item() * len(v)
+                n += len(v)
+            losses.append(total / n)
+        model.policy.set_training_mode(False)
+    model.num_timesteps = 0
+    model._last_obs = None  # learn() resets the envs
+    model.ep_info_buffer = model.ep_success_buffer = None
+    return losses
+
+
 def add_to_replay(model, demos: Transitions, vecnorm) -> int:
     """Every demo transition into SAC's replay buffer (raw observations: SB3 stores them
     unnormalized and normalizes at sampling through the VecNormalize env); returns the count."""

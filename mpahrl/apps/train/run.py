@@ -85,22 +85,26 @@ def build_model(cfg: TrainConfig, venv):
 def _learn_from_demos(cfg: TrainConfig, model, vecnorm) -> None:
     """Observation statistics from the demos, then BC of the actor and (SAC) the demos in the
     replay buffer, as ``cfg.demos`` asks."""
-    from mpahrl.apps.train.demos import add_to_replay, bc_pretrain, fit_obs_normalizer, load_demos
+    from mpahrl.apps.train.demos import add_to_replay, bc_pretrain, fit_obs_normalizer, load_demos, value_warmup
 
     replay = cfg.model_algo == "sac" and cfg.demos.replay
     demos = load_demos(cfg.demos.path, cfg.env, rewards=replay)  # BC needs observations and actions only
     if vecnorm is not None:
         fit_obs_normalizer(vecnorm, demos)
-    if cfg.demos.bc_epochs > 0:
+    d = cfg.demos
+    if d.bc_epochs > 0:
 
         def log(epoch, loss):
             model.logger.record("bc/nll", loss)
             model.logger.dump(epoch)
 
-        d = cfg.demos
         bc_pretrain(model, demos, vecnorm, d.bc_epochs, d.bc_lr, d.bc_batch_size, cfg.seed, log, fit_std=d.bc_fit_std)
     if replay:
         add_to_replay(model, demos, vecnorm)
+    if cfg.algo == "ppo" and d.value_warmup_rollouts > 0 and d.bc_epochs > 0:
+        for i, loss in enumerate(value_warmup(model, d.value_warmup_rollouts)):
+            model.logger.record("bc/value_mse", loss)
+            model.logger.dump(i)
 
 
 def _check_caches(start, fingerprints: dict) -> None:
