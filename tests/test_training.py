@@ -356,8 +356,10 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
         assert not torch.equal(ppo.policy.log_std.detach(), std0)  # the default fits it
         # value warm-up: the critic is fitted to the cloned policy's returns, the actor kept
         actor = {n: p.detach().clone() for n, p in ppo.policy.named_parameters() if "value" not in n}
+        mean0 = venv.obs_rms.mean.copy()
         mse = value_warmup(ppo, rollouts=1, epochs=6)
         assert mse[-1] < mse[0] and ppo.num_timesteps == 0
+        assert np.array_equal(venv.obs_rms.mean, mean0) and venv.training  # statistics kept, then unfrozen
         assert all(torch.equal(p.detach(), actor[n]) for n, p in ppo.policy.named_parameters() if n in actor)
         grouped = with_discount(load_train_config(_nav(cache_dir, ppo={"log_std_init_groups": {"arm": -2.5}})))
         ls = build_model(grouped, venv).policy.log_std.detach()

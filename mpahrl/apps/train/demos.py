@@ -248,11 +248,15 @@ def value_warmup(model, rollouts: int, epochs: int = 10) -> list[float]:
     """PPO: fit the value function to the returns of ``rollouts`` rollouts of the current
     (cloned) policy before any policy update, so that the first advantages are not those of a
     random critic pulling the actor off the cloned behaviour. The actor is untouched; the step
-    counter and episode buffers are reset, so the budget starts after the warm-up. Returns the
-    mean squared error per epoch."""
+    counter and episode buffers are reset, so the budget starts after the warm-up, and the
+    observation statistics stay those of the demos. Returns the mean squared error per epoch."""
     import torch
     import torch.nn.functional as F
 
+    norm = model.get_vec_normalize_env()
+    frozen = norm is not None and norm.training
+    if frozen:  # the cloned policy sees the observation statistics it was fitted with
+        norm.training = False
     _, callback = model._setup_learn(rollouts * model.n_steps * model.n_envs, callback=None)
     params = [p for n, p in model.policy.named_parameters() if "value" in n]
     opt = torch.optim.Adam(params, lr=3e-4)
@@ -272,6 +276,8 @@ def value_warmup(model, rollouts: int, epochs: int = 10) -> list[float]:
                 n += len(v)
             losses.append(total / n)
         model.policy.set_training_mode(False)
+    if frozen:
+        norm.training = True
     model.num_timesteps = 0
     model._last_obs = None  # learn() resets the envs
     model.ep_info_buffer = model.ep_success_buffer = None
