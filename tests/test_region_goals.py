@@ -217,15 +217,8 @@ def test_arm_ball_prefilter_is_sound_against_drake(scene0):
     grid = ObstacleDistanceGrid.from_twin(
         twin, sub.target.position[:2], 1.7, exclude_bodies=sub.target.ignore_bodies, robot_geometries=balls.geometries
     )
-    rng = np.random.default_rng(11)
     n = 1500
-    tp = sub.target.p
-    base = np.stack(
-        [tp[0] + rng.uniform(-1.3, 1.3, n), tp[1] + rng.uniform(-1.3, 1.3, n), rng.uniform(-math.pi, math.pi, n)], 1
-    )
-    lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
-    hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
-    qa = rng.uniform(lo, hi, (n, 8))
+    base, qa, lo, hi = _random_states(np.random.default_rng(11), sub.target.p, 1.3, n, chain)
     hit = balls.proven_colliding(grid, base, qa, chain)
     assert 0.2 < hit.mean() < 0.95  # the test has teeth, and is not "everything collides"
     voxels_only = balls.proven_colliding(dataclasses.replace(grid, boxes=None), base, qa, chain)
@@ -557,6 +550,17 @@ def test_spawns_drawn_from_another_region_are_stale(tmp_path, drawer_region):
             load_spawn_set(f, "r", "s", 1, 7, other.digest())
 
 
+def _random_states(rng, tp, half: float, n: int, chain):
+    """n random (base pose within ``half`` of ``tp`` in x and y, any yaw; arm configuration
+    within the limits, +-pi where a joint has none), with those arm bounds."""
+    base = np.stack(
+        [tp[0] + rng.uniform(-half, half, n), tp[1] + rng.uniform(-half, half, n), rng.uniform(-math.pi, math.pi, n)], 1
+    )
+    lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
+    hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
+    return base, rng.uniform(lo, hi, (n, 8)), lo, hi
+
+
 def _apple_state(twin, L):
     from sims.scenes.subtask_targets import apply_start_state, reset_state, subtask_targets
     from sims.scenes.task_gen import load_embedded_task
@@ -637,13 +641,7 @@ def test_the_free_proof_is_sound_against_drake_and_keeps_the_map(scene0):
     proof = FreeProof(twin, chain, sub.target, 1.25, 0.045, 0.0)
     rng = np.random.default_rng(7)
     n = 1200
-    tp = sub.target.p
-    base = np.stack(
-        [tp[0] + rng.uniform(-1.4, 1.4, n), tp[1] + rng.uniform(-1.4, 1.4, n), rng.uniform(-math.pi, math.pi, n)], 1
-    )
-    lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
-    hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
-    qa = rng.uniform(lo, hi, (n, 8))
+    base, qa, lo, hi = _random_states(rng, sub.target.p, 1.4, n, chain)
     qa[: n // 2] = spec.rest_qpos[chain.index_in_q] + rng.normal(0, 0.3, (n // 2, 8))  # near rest: more free ones
     qa = np.clip(qa, lo, hi)
     free = proof.proven_free(base, qa)

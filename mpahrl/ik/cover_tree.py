@@ -67,10 +67,12 @@ class CoverTree:
         return start + run, parent
 
 
-def robot_hulls(twin, chain: ArmChain, finger_opening: float):
-    """(geometry id, chain link index or -1, (n, 3) vertices in that link's frame whose hull
-    contains the geometry) for every robot collision geometry, the head at rest and the
-    fingers at ``finger_opening``."""
+def robot_geometry_poses(twin, chain: ArmChain, finger_opening: float):
+    """(geometry id, chain link index or -1 for the base, shape, R_LG, p_LG) for every robot
+    collision geometry: its pose in the frame of the arm-chain link it is rigid with (the base
+    frame for the bodies welded to the base), the head at rest and the fingers at
+    ``finger_opening``. Shared by every robot cover (these trees, the incremental update's
+    spheres)."""
     spec, plant = twin.spec, twin.plant
     q = spec.rest_qpos.copy()
     q[spec.indices(BASE_JOINTS)] = 0.0
@@ -84,7 +86,7 @@ def robot_hulls(twin, chain: ArmChain, finger_opening: float):
         X_WT = plant.EvalBodyPoseInWorld(twin.plant_context, twin.robot_bodies[TCP_LINK])
         if np.linalg.norm(X_WT.translation() - P[0, -1]) > 1e-4:
             raise ConfigurationError(
-                "CoverTree: the arm chain's gripper_link is not where Drake puts it with the base at the "
+                "robot cover: the arm chain's gripper_link is not where Drake puts it with the base at the "
                 "origin (a robot root offset in the twin?); the cover would be unsound"
             )
         qo, insp = twin.query_object(), twin.scene_graph.model_inspector()
@@ -98,11 +100,23 @@ def robot_hulls(twin, chain: ArmChain, finger_opening: float):
                 b = parent[b]
             for g in plant.GetCollisionGeometriesForBody(body):
                 X = qo.GetPoseInWorld(g)  # base at the origin: world = base frame
-                W = local_points(insp.GetShape(g)) @ X.rotation().matrix().T + X.translation()
-                out.append((g, k, W if k < 0 else (W - P[0, k]) @ R[0, k]))
+                R_WG, p_WG = X.rotation().matrix(), X.translation()
+                if k < 0:
+                    out.append((g, k, insp.GetShape(g), R_WG, p_WG))
+                else:
+                    out.append((g, k, insp.GetShape(g), R[0, k].T @ R_WG, R[0, k].T @ (p_WG - P[0, k])))
     finally:
         plant.SetPositions(twin.plant_context, twin.robot, saved)
     return out
+
+
+def robot_hulls(twin, chain: ArmChain, finger_opening: float):
+    """(geometry id, chain link index or -1, (n, 3) vertices in that link's frame whose hull
+    contains the geometry) for every robot collision geometry (see robot_geometry_poses)."""
+    return [
+        (g, k, local_points(shape) @ R_LG.T + p_LG)
+        for g, k, shape, R_LG, p_LG in robot_geometry_poses(twin, chain, finger_opening)
+    ]
 
 
 def _tree(V: np.ndarray, leaf_radius: float):

@@ -308,16 +308,10 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
     ok0 = res.ok.reshape(nr, nb, S0)
     # continuation in rho: failed cells restart from the nearest solved cell's solution
     for _ in range(cfg.fill_rounds):
-        any_ok = ok0.any(axis=2)
-        todo, solved = np.argwhere(~any_ok), np.argwhere(any_ok)
-        if len(todo) == 0 or len(solved) == 0:
+        todo, seeds_f = _seeds_from_nearest_solved(q0, ok0)
+        if todo is None:
             break
-        seeds_f = []
-        for r, b in todo:
-            pool = solved[solved[:, 1] == b] if np.any(solved[:, 1] == b) else solved
-            nr_i, nb_i = pool[np.argmin(np.abs(pool[:, 0] - r))]
-            seeds_f.append(q0[nr_i, nb_i, np.argmax(ok0[nr_i, nb_i])])
-        rf = solve(0.0, todo, np.stack(seeds_f), 1)
+        rf = solve(0.0, todo, seeds_f, 1)
         if not rf.ok.any():
             break
         for (r, b), qq, k in zip(todo, rf.q, rf.ok):
@@ -327,16 +321,10 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
     # rho (or overshoots it) by ``edge_slack``, as Drake accepts the TCP within ``tol_pos``
     if cfg.edge_slack > 0:
         for shift in (-cfg.edge_slack, cfg.edge_slack):
-            any_ok = ok0.any(axis=2)
-            todo, solved = np.argwhere(~any_ok), np.argwhere(any_ok)
-            if len(todo) == 0 or len(solved) == 0:
+            todo, seeds_f = _seeds_from_nearest_solved(q0, ok0)
+            if todo is None:
                 break
-            seeds_f = []
-            for r, b in todo:
-                pool = solved[solved[:, 1] == b] if np.any(solved[:, 1] == b) else solved
-                nr_i, nb_i = pool[np.argmin(np.abs(pool[:, 0] - r))]
-                seeds_f.append(q0[nr_i, nb_i, np.argmax(ok0[nr_i, nb_i])])
-            rf = solve(0.0, todo, np.stack(seeds_f), 1, shift)
+            rf = solve(0.0, todo, seeds_f, 1, shift)
             for (r, b), qq, k in zip(todo, rf.q, rf.ok):
                 if k:
                     q0[r, b, 0], ok0[r, b, 0] = qq, True
@@ -379,6 +367,22 @@ def _solve_table(chain: ArmChain, family: ApproachFamily, z: float, cfg: RegionB
         betas,
         np.concatenate(slots_delta, axis=2),
     )
+
+
+def _seeds_from_nearest_solved(q0: np.ndarray, ok0: np.ndarray):
+    """(unsolved (rho, beta) cells (k, 2), a seed for each: the first solution of the solved
+    cell nearest in rho, of the same bearing where one is solved), or (None, None) when no
+    cell or every cell is solved."""
+    any_ok = ok0.any(axis=2)
+    todo, solved = np.argwhere(~any_ok), np.argwhere(any_ok)
+    if len(todo) == 0 or len(solved) == 0:
+        return None, None
+    seeds = []
+    for r, b in todo:
+        pool = solved[solved[:, 1] == b] if np.any(solved[:, 1] == b) else solved
+        nr_i, nb_i = pool[np.argmin(np.abs(pool[:, 0] - r))]
+        seeds.append(q0[nr_i, nb_i, np.argmax(ok0[nr_i, nb_i])])
+    return todo, np.stack(seeds)
 
 
 def _fill_inwards(solve, cells: np.ndarray, d: float, q: np.ndarray, ok: np.ndarray, window: int) -> None:

@@ -20,6 +20,7 @@ import numpy as np
 
 from mpahrl.errors import ConfigurationError
 from mpahrl.ik.arm_kinematics import ArmChain
+from mpahrl.ik.cover_tree import robot_geometry_poses
 from mpahrl.ik.targets import GraspTarget
 from mpahrl.region_goal.builder import (
     RegionBuildConfig,
@@ -33,7 +34,6 @@ from mpahrl.region_goal.builder import (
     target_record,
 )
 from mpahrl.region_goal.region import RegionGoal
-from mpahrl.robot.fetch_spec import BASE_JOINTS, FINGER_JOINTS, TCP_LINK
 
 PAN_JOINT = "shoulder_pan_joint"
 
@@ -99,41 +99,10 @@ class RobotCover:
 
     @classmethod
     def from_twin(cls, twin, chain: ArmChain, finger_opening: float) -> "RobotCover":
-        spec, plant = twin.spec, twin.plant
-        q = spec.rest_qpos.copy()
-        q[spec.indices(BASE_JOINTS)] = 0.0
-        q[spec.indices(FINGER_JOINTS)] = finger_opening
-        saved = plant.GetPositions(twin.plant_context, twin.robot).copy()
-        twin.set_robot_q(q, validate=False)
-        try:
-            links = [spec.joints[j.name].child for j in chain.moving] + [TCP_LINK]
-            parent = {j.child: j.parent for j in spec.joints.values()}
-            P, R = chain.link_frames(q[chain.index_in_q][None])
-            X_WT = plant.EvalBodyPoseInWorld(twin.plant_context, twin.robot_bodies[TCP_LINK])
-            if np.linalg.norm(X_WT.translation() - P[0, -1]) > 1e-4:
-                raise ConfigurationError(
-                    "RobotCover: the arm chain's gripper_link is not where Drake puts it with the base at the "
-                    "origin (a robot root offset in the twin?); the cover would be unsound"
-                )
-            qo, insp = twin.query_object(), twin.scene_graph.model_inspector()
-            rows = []
-            for bname, body in twin.robot_bodies.items():
-                geoms = plant.GetCollisionGeometriesForBody(body)
-                if not geoms:
-                    continue
-                k, b = -1, bname
-                while b in parent:  # up the tree to the chain link it is rigid with (base: -1)
-                    if b in links:
-                        k = links.index(b)
-                        break
-                    b = parent[b]
-                for g in geoms:
-                    c, r = shape_bounding_sphere(insp.GetShape(g))
-                    w = qo.GetPoseInWorld(g) @ c  # base at the origin: world = base frame
-                    local = w if k < 0 else R[0, k].T @ (w - P[0, k])
-                    rows.append((k, *local, r))
-        finally:
-            plant.SetPositions(twin.plant_context, twin.robot, saved)
+        rows = []
+        for g, k, shape, R_LG, p_LG in robot_geometry_poses(twin, chain, finger_opening):
+            c, r = shape_bounding_sphere(shape)
+            rows.append((k, *(R_LG @ c + p_LG), r))
         a = np.asarray(rows, dtype=np.float64)
         return cls(a[:, 0].astype(np.int64), a[:, 1:4], a[:, 4])
 
