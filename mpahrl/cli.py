@@ -270,8 +270,33 @@ def cmd_collect_demos(args: argparse.Namespace) -> int:
         successes_only=not args.all_episodes,
         progress=sys.stderr.isatty(),
         action_noise=args.action_noise,
+        learner=args.learner,
+        beta=args.beta,
+        first_seed=args.first_seed,
     )
     print(json.dumps(res))
+    return 0
+
+
+def cmd_dagger(args: argparse.Namespace) -> int:
+    import shlex
+
+    from mpahrl.apps.train.config import load_train_config
+    from mpahrl.apps.train.dagger import dagger
+
+    cfg = load_train_config(args.config, args.overrides)
+    res = dagger(
+        cfg,
+        args.out,
+        rounds=args.rounds,
+        episodes=args.episodes,
+        beta=args.beta,
+        first_demos=args.first_demos,
+        action_noise=args.action_noise,
+        progress=sys.stderr.isatty(),
+        command=" ".join(["mpahrl", *map(shlex.quote, sys.argv[1:])]),
+    )
+    print(json.dumps({"out": args.out, "rounds": res["rounds"]}, default=float))
     return 0
 
 
@@ -489,7 +514,33 @@ def build_parser() -> argparse.ArgumentParser:
         help="DART: execute the expert's actions with Gaussian noise of this std (a fraction of each action's "
         "half range) and clone its clean actions (default: %(default)s, no noise)",
     )
+    p.add_argument(
+        "--learner",
+        default=None,
+        metavar="CHECKPOINT",
+        help="DAgger: this checkpoint's policy acts with probability 1 - --beta at each step, the expert labels "
+        "every state; every episode is kept",
+    )
+    p.add_argument("--beta", type=_fraction, default=0.0, help="with --learner: the expert's share of the steps")
+    p.add_argument("--first-seed", type=int, default=0, help="reset seeds start here (default: %(default)s)")
     p.set_defaults(func=cmd_collect_demos)
+
+    p = sub.add_parser(
+        "dagger", help="behaviour cloning with the expert relabelling the cloned policy's own states, round by round"
+    )
+    p.add_argument("--config", required=True, help="the training config (its demos.bc_* fields shape each fit)")
+    p.add_argument("overrides", nargs="*", metavar="key=value")
+    p.add_argument("--out", required=True, help="folder of the rounds (a killed run resumes here)")
+    p.add_argument("--rounds", type=int, default=3, help="rounds after the expert's round 0 (default: %(default)s)")
+    p.add_argument("--episodes", type=_positive_int, default=32, help="episodes per training layout and round")
+    p.add_argument(
+        "--beta", type=float, default=0.5, help="round k executes the expert at beta**k of the steps (default: 0.5)"
+    )
+    p.add_argument("--first-demos", default=None, metavar="DIR", help="round 0's demos (default: collected here)")
+    p.add_argument(
+        "--action-noise", type=_fraction, default=0.0, help="DART noise executed in every collection (default: 0)"
+    )
+    p.set_defaults(func=cmd_dagger)
 
     p = sub.add_parser("evaluate-policy", help="evaluate a trained checkpoint on held-out spawns of the val layouts")
     p.add_argument("--checkpoint", required=True, help="a checkpoint folder or a run folder (its best checkpoint)")

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -294,7 +295,8 @@ def nav_demos(cache_dir, tmp_path_factory) -> Path:
 
     out = tmp_path_factory.mktemp("demos")
     res = collect_demos(load_train_config(_nav(cache_dir)), out, episodes=2)
-    assert res["per_layout"]["0"] == {"attempted": 2, "kept": res["kept"]} and res["kept"] >= 1
+    row = res["per_layout"]["0"]
+    assert row["attempted"] == 2 and row["kept"] == res["kept"] >= 1 and row["success_once"] >= row["kept"]
     return out
 
 
@@ -382,6 +384,35 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
     assert train(warm, tmp_path / "warm", progress=False)["steps"] == warm.total_timesteps
 
 
+def test_dagger_relabels_the_clones_states_aggregates_the_rounds_and_resumes(nav_demos, cache_dir, tmp_path):
+    """Round 1 runs round 0's clone with the expert in the loop: its folder holds the expert's
+    labels for the executed (partly the learner's) actions, BC is fitted on both rounds'
+    data; a finished run is not redone, a fit killed before its summary is redone, and
+    another plan in the same folder is refused."""
+    from mpahrl.apps.train.config import with_discount
+    from mpahrl.apps.train.dagger import dagger
+    from mpahrl.apps.train.demos import load_demo_sets, load_demos
+
+    cfg = load_train_config(_nav(cache_dir, demos={"bc_epochs": 2}))
+    out = tmp_path / "dagger"
+    res = dagger(cfg, out, rounds=1, episodes=1, beta=0.5, first_demos=nav_demos)
+    r0, r1 = res["rounds"]
+    assert r0["beta"] is None and r1["beta"] == 0.5 and r1["episodes"] == 1 and r1["learner_steps"] > 0
+    env = with_discount(cfg).env
+    got = load_demos(out / "round_01" / "demos", env)
+    assert len(got) > 0 and not np.array_equal(got.actions, got.expert_actions)  # the learner acted
+    fit = load_train_config(out / "round_01" / "bc" / "config.yaml")
+    assert fit.algo == "bc" and fit.demos.folders == (str(nav_demos), str(out / "round_01" / "demos"))
+    assert len(load_demo_sets(fit.demos.folders, env)) == len(load_demos(nav_demos, env)) + len(got)
+    (out / "round_01" / "bc" / "summary.json").unlink()  # as if killed after the fit's config
+    stamp = (out / "round_01" / "demos" / "layout00" / "trajectory.h5").stat().st_mtime_ns
+    again = dagger(cfg, out, rounds=1, episodes=1, beta=0.5, first_demos=nav_demos)
+    assert (out / "round_01" / "bc" / "summary.json").is_file() and len(again["rounds"]) == 2
+    assert (out / "round_01" / "demos" / "layout00" / "trajectory.h5").stat().st_mtime_ns == stamp
+    with pytest.raises(ConfigurationError, match="beta"):
+        dagger(cfg, out, rounds=1, episodes=1, beta=0.25, first_demos=nav_demos)
+
+
 # --- ablation grid -------------------------------------------------------------------------------
 def test_ablate_runs_cells_in_parallel_resumes_cell_by_cell_and_summarises(cache_dir, tmp_path):
     """(The Ray path of the shared job driver is tested with the region builds.)"""
@@ -451,30 +482,57 @@ def test_a_damaged_cache_file_is_reported_and_rebuilt(cache_dir, tmp_path):
     assert prepare_caches(strict)["0/train"]["n_spawns"] == 4 * DEFAULT_PLACEMENT_VARIANTS
 
 
+class _Fixed:
+    def __init__(self, v: float):
+        self.v, self.resets = v, 0
+
+    def reset(self, env):
+        self.resets += 1
+
+    def act(self, obs, env):
+        return torch.full((13,), self.v)
+
+
+class _BoxEnv:
+    action_space = gym.spaces.Box(-1.0, 1.0, (13,))
+
+
 def test_noisy_expert_executes_noise_and_keeps_the_clean_labels():
-    """NoisyActions (DART) executes the wrapped policy's action plus noise of the asked std
-    (clipped to the action space) and records the clean action as the label."""
-    import gymnasium as gym
+    """RelabelledActions without a learner (DART) executes the expert's action plus noise of
+    the asked std (clipped to the action space) and records the clean action as the label."""
     import torch
 
-    from sims.policies.base import NoisyActions
+    from sims.policies.base import RelabelledActions
 
-    class Fixed:
-        def reset(self, env):
-            pass
-
-        def act(self, obs, env):
-            return torch.full((13,), 0.2)
-
-    class Env:
-        action_space = gym.spaces.Box(-1.0, 1.0, (13,))
-
-    p = NoisyActions(Fixed(), 0.1, seed=0)
-    p.reset(Env())
-    acts = torch.stack([p.act(None, Env()) for _ in range(400)])
+    p = RelabelledActions(_Fixed(0.2), 0.1, seed=0)
+    p.reset(_BoxEnv())
+    acts = torch.stack([p.act(None, _BoxEnv()) for _ in range(400)])
     assert len(p.labels) == 400 and all(torch.equal(a, torch.full((13,), 0.2)) for a in p.labels)
     assert abs(float((acts - 0.2).std()) - 0.1) < 0.01 and abs(float((acts - 0.2).mean())) < 0.01
     assert float(acts.max()) <= 1.0 and float(acts.min()) >= -1.0
+
+
+def test_dagger_mixture_executes_the_learner_at_rate_one_minus_beta_and_labels_with_the_expert():
+    """With a learner, each step runs the learner's action with probability 1 - beta (no
+    noise: exactly its action), the expert's otherwise, and every label is the expert's; both
+    policies see every reset; beta outside [0, 1] is refused."""
+    import torch
+
+    from sims.policies.base import RelabelledActions
+
+    expert, learner = _Fixed(0.5), _Fixed(-0.5)
+    p = RelabelledActions(expert, learner=learner, beta=0.25, seed=3)
+    p.reset(_BoxEnv())
+    acts = torch.stack([p.act(None, _BoxEnv()) for _ in range(2000)])
+    ran_learner = acts[:, 0] == -0.5
+    assert torch.all(ran_learner | (acts[:, 0] == 0.5))
+    assert abs(float(ran_learner.float().mean()) - 0.75) < 0.03 and p.learner_steps == int(ran_learner.sum())
+    assert all(torch.equal(a, torch.full((13,), 0.5)) for a in p.labels)
+    assert expert.resets == learner.resets == 1
+    only_learner = RelabelledActions(_Fixed(0.5), learner=_Fixed(-0.5), beta=0.0)
+    assert float(only_learner.act(None, _BoxEnv())[0]) == -0.5
+    with pytest.raises(ValueError, match="beta"):
+        RelabelledActions(expert, learner=learner, beta=1.5)
 
 
 def test_demo_labels_beside_the_trajectories_are_what_bc_fits(nav_demos, cache_dir, tmp_path):

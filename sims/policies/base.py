@@ -1,5 +1,6 @@
 """The ``Policy`` protocol (``reset(env)`` after every env reset, ``act(obs, env)`` per step),
-two reference policies (zero and random actions) and ``run_episode``."""
+two reference policies (zero and random actions), the relabelling wrapper of DART and DAgger
+and ``run_episode``."""
 
 from __future__ import annotations
 
@@ -37,28 +38,44 @@ class RandomPolicy:
         return torch.as_tensor(env.action_space.sample())
 
 
-class NoisyActions:
-    """DART-style noise injection around another policy: each step executes the wrapped
-    policy's action plus Gaussian noise of ``std`` times the action space's half range
-    (clipped to it) and keeps the clean action in ``labels``, so that demonstrations visit the
-    states a cloned policy's errors lead to, labelled with what the expert does there."""
+class RelabelledActions:
+    """The expert labels, something else acts: each step the expert chooses an action (kept in
+    ``labels``, what behaviour cloning fits) and the env executes, with probability ``beta``,
+    that action, else ``learner``'s (DAgger: the states are those the learner's errors lead
+    to), plus Gaussian noise of ``std`` times the action space's half range, clipped to it
+    (DART). The expert is queried every step, so a closed-loop expert follows the real state
+    whoever acted. ``learner`` None is ``beta`` 1: the expert with noise only."""
 
-    def __init__(self, policy: Policy, std: float, seed: int = 0) -> None:
-        self.policy, self.std = policy, float(std)
+    def __init__(
+        self, expert: Policy, std: float = 0.0, learner: Policy | None = None, beta: float = 1.0, seed: int = 0
+    ):
+        if not 0.0 <= beta <= 1.0:
+            raise ValueError(f"beta must lie in [0, 1], got {beta}")
+        if std < 0.0:
+            raise ValueError(f"the noise std must be >= 0, got {std}")
+        self.expert, self.learner, self.std = expert, learner, float(std)
+        self.beta = 1.0 if learner is None else float(beta)
         self.gen = torch.Generator().manual_seed(seed)
         self.labels: list[torch.Tensor] = []
+        self.learner_steps = 0
 
     def reset(self, env) -> None:
         self.labels = []
-        self.policy.reset(env)
+        self.expert.reset(env)
+        if self.learner is not None:
+            self.learner.reset(env)
 
     def act(self, obs, env) -> torch.Tensor:
-        a = torch.as_tensor(self.policy.act(obs, env), dtype=torch.float32)
+        a = torch.as_tensor(self.expert.act(obs, env), dtype=torch.float32)
         self.labels.append(a.detach().clone().reshape(-1))
+        if self.learner is not None and float(torch.rand((), generator=self.gen)) >= self.beta:
+            a = torch.as_tensor(self.learner.act(obs, env), dtype=torch.float32).reshape(a.shape)
+            self.learner_steps += 1
         lo = torch.as_tensor(env.action_space.low, dtype=torch.float32).reshape(a.shape)
         hi = torch.as_tensor(env.action_space.high, dtype=torch.float32).reshape(a.shape)
-        noise = torch.randn(a.shape, generator=self.gen) * (self.std * 0.5 * (hi - lo))
-        return torch.clamp(a + noise, lo, hi)
+        if self.std > 0.0:
+            a = a + torch.randn(a.shape, generator=self.gen) * (self.std * 0.5 * (hi - lo))
+        return torch.clamp(a, lo, hi)
 
 
 @dataclass

@@ -135,6 +135,8 @@ class DemoConfig:
 
     path: str | None = None
     """A collect-demos folder; None: no demonstrations."""
+    extra_paths: tuple[str, ...] = ()
+    """Further collect-demos folders learned from together with ``path`` (DAgger's rounds)."""
     bc_epochs: int = 0
     """Behaviour-cloning epochs of the actor before RL (PPO started from the BC policy; SAC's
     actor likewise); algo "bc" trains only this (and needs > 0)."""
@@ -149,6 +151,10 @@ class DemoConfig:
     before the first policy update (0: none); their env steps do not count in the budget."""
     replay: bool = True
     """SAC: the demo transitions go into the replay buffer before learning."""
+
+    @property
+    def folders(self) -> tuple[str, ...]:
+        return () if self.path is None else (self.path, *self.extra_paths)
 
 
 @dataclass(frozen=True)
@@ -198,6 +204,12 @@ class TrainConfig:
         if unknown:
             raise ConfigurationError(
                 f"ppo.log_std_init_groups: unknown action group {unknown[0]!r}; the groups are arm, gripper, body, base"
+            )
+        if self.demos.extra_paths and self.demos.path is None:
+            raise ConfigurationError("demos.extra_paths needs demos.path (the first demo folder)")
+        if self.demos.value_warmup_rollouts < 0:
+            raise ConfigurationError(
+                f"demos.value_warmup_rollouts must be >= 0, got {self.demos.value_warmup_rollouts}"
             )
         if self.algo == "bc" and (self.demos.path is None or self.demos.bc_epochs < 1):
             raise ConfigurationError("algo bc needs demos.path (mpahrl collect-demos) and demos.bc_epochs >= 1")

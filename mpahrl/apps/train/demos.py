@@ -5,9 +5,12 @@
 ``RecordEpisode``, so ``<out>/layoutNN/trajectory.{h5,json}`` is what ManiSkill's replay tools
 read. Only successful episodes are kept by default. With ``action_noise`` > 0 the expert's
 actions are executed with Gaussian noise (DART: the demos then hold the states a cloned
-policy drifts into) and its clean actions, the labels behaviour cloning fits, go to
-``<out>/layoutNN/expert_actions.npz`` (one array per kept trajectory, ``traj_K``); an episode
-is then kept when it succeeded at some step. Each layout's folder is written under a
+policy drifts into); with a ``learner`` checkpoint the learner acts at each step with
+probability 1 - ``beta`` (DAgger: the states are the learner's own). The expert's actions,
+the labels behaviour cloning fits, then go to ``<out>/layoutNN/expert_actions.npz`` (one
+array per kept trajectory, ``traj_K``); with noise an episode is kept when it succeeded at
+some step, with a learner every episode is kept (its labels are the expert's in every state
+it visited, which is what DAgger aggregates). Each layout's folder is written under a
 hidden name and renamed when complete, so a killed collection resumes at the first missing
 layout. ``demos.json`` records the env section the demos were collected with; learning from
 demos of another env section is refused.
@@ -52,10 +55,15 @@ def collect_demos(
     successes_only: bool = True,
     progress=False,
     action_noise: float = 0.0,
+    learner: str | Path | None = None,
+    beta: float = 0.0,
+    first_seed: int = 0,
 ):
-    """``episodes`` expert episodes (reset seeds 0..episodes-1) per training layout; returns a
-    summary with the kept and attempted counts per layout. ``action_noise``: the std of the
-    noise executed around the expert's actions, as a fraction of each action's half range."""
+    """``episodes`` expert episodes (reset seeds first_seed..first_seed+episodes-1) per training
+    layout; returns a summary with the kept and attempted counts per layout. ``action_noise``:
+    the std of the noise executed around the executed actions, as a fraction of each action's
+    half range; ``learner``: a checkpoint (or run folder: its best) whose deterministic policy
+    acts with probability 1 - ``beta`` at each step."""
     from mani_skill.utils.wrappers import RecordEpisode
     from tqdm import tqdm
 
@@ -64,21 +72,43 @@ def collect_demos(
     from mpahrl.apps.train.envs import make_subtask_env, train_layouts
     from mpahrl.robot.fetch_spec import load_fetch_spec
     from sims.policies import run_episode
-    from sims.policies.base import NoisyActions
+    from sims.policies.base import RelabelledActions
     from sims.policies.expert import ScriptedExpert
 
     cfg = with_discount(cfg)
     out = Path(out)
+    mixer = None
+    if learner is not None:
+        from mpahrl.apps.train import checkpoints as ckpt
+        from mpahrl.apps.train.evaluation import SB3Policy
+
+        cp = ckpt.read_checkpoint(learner)
+        if cp.meta.get("env_id") != cfg.env.env_id:
+            raise ConfigurationError(
+                f"the learner {cp.path} was trained on {cp.meta.get('env_id')}, the demos are for {cfg.env.env_id}"
+            )
+        mixer = SB3Policy.from_checkpoint(cp)
+        learner = str(cp.path)
     out.mkdir(parents=True, exist_ok=True)
     record = _env_record(cfg.env)
     meta_path = out / "demos.json"
+    how = {
+        "action_noise": action_noise,
+        "learner": learner,
+        "beta": beta if learner else None,
+        "first_seed": first_seed,
+    }
     if meta_path.is_file():
         old = json.loads(meta_path.read_text())
-        if old["env"] != record or old.get("action_noise", 0.0) != action_noise:
-            raise ConfigurationError(f"{out} holds demos of another env section or action noise; use another --out")
-    write_json(
-        meta_path, {"env": record, "episodes": episodes, "successes_only": successes_only, "action_noise": action_noise}
-    )
+        old_how = {"action_noise": 0.0, "learner": None, "beta": None, "first_seed": 0} | {
+            k: old[k] for k in how if k in old
+        }
+        if old["env"] != record or old_how != how:
+            raise ConfigurationError(
+                f"{out} holds demos of another env section, action noise, learner or seeds; use another --out"
+            )
+    write_json(meta_path, {"env": record, "episodes": episodes, "successes_only": successes_only, **how})
+    relabel = action_noise > 0 or mixer is not None
     for p in out.glob(PARTIAL + "*"):
         shutil.rmtree(p, ignore_errors=True)
     summary = {}
@@ -103,22 +133,32 @@ def collect_demos(
             source_desc="mpahrl ScriptedExpert tracking the planned reference path zeta",
         )
         kept, labels = 0, {}
-        policy = NoisyActions(expert, action_noise, seed=layout) if action_noise > 0 else expert
+        policy = (
+            RelabelledActions(expert, action_noise, learner=mixer, beta=beta, seed=first_seed * 1000 + layout)
+            if relabel
+            else expert
+        )
+        successes = 0
         try:
-            for seed in tqdm(range(episodes), desc=f"demos layout {layout}", unit="ep", disable=not progress):
+            seeds = range(first_seed, first_seed + episodes)
+            for seed in tqdm(seeds, desc=f"demos layout {layout}", unit="ep", disable=not progress):
                 r = run_episode(env, policy, seed=seed, gamma=cfg.gamma)
-                # with noise the robot seldom stays still to the end: an episode that succeeded
-                # at some step is kept (its labels are the expert's in any case)
-                keep = (r.success_once if action_noise > 0 else r.success_at_end) or not successes_only
+                successes += int(r.success_once)
+                if mixer is not None:
+                    keep = True
+                else:  # with noise the robot seldom stays still to the end: success at some step
+                    keep = (r.success_once if action_noise > 0 else r.success_at_end) or not successes_only
                 env.flush_trajectory(save=keep)
-                if keep and action_noise > 0:
+                if keep and relabel:
                     labels[f"traj_{kept}"] = torch.stack(policy.labels).numpy()
                 kept += int(keep)
         finally:
             env.close()
-        if action_noise > 0:
+        if relabel:
             np.savez(tmp / LABELS, **labels)
-        row = {"attempted": episodes, "kept": kept}
+        row = {"attempted": episodes, "kept": kept, "success_once": successes}
+        if mixer is not None:
+            row["learner_steps"] = policy.learner_steps
         (tmp / "summary.json").write_text(json.dumps(row) + "\n")
         os.replace(tmp, dest)
         summary[str(layout)] = row
@@ -176,6 +216,15 @@ def load_demos(path: Path | str, env: EnvConfig, rewards: bool = True) -> Transi
     if not parts["obs"]:
         raise ConfigurationError(f"no demonstrations under {path}: every episode failed, or none was collected")
     return Transitions(**{k: np.concatenate(v) for k, v in parts.items()})
+
+
+def load_demo_sets(paths, env: EnvConfig, rewards: bool = True) -> Transitions:
+    """The transitions of several ``collect_demos`` folders, concatenated (DAgger's
+    aggregate: the expert's demos, then each round's relabelled learner episodes)."""
+    sets = [load_demos(p, env, rewards) for p in paths]
+    if not sets:
+        raise ConfigurationError("no demo folders given")
+    return Transitions(**{k: np.concatenate([getattr(t, k) for t in sets]) for k in Transitions.__dataclass_fields__})
 
 
 def fit_obs_normalizer(vecnorm, demos: Transitions) -> None:

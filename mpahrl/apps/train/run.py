@@ -85,10 +85,10 @@ def build_model(cfg: TrainConfig, venv):
 def _learn_from_demos(cfg: TrainConfig, model, vecnorm) -> None:
     """Observation statistics from the demos, then BC of the actor and (SAC) the demos in the
     replay buffer, as ``cfg.demos`` asks."""
-    from mpahrl.apps.train.demos import add_to_replay, bc_pretrain, fit_obs_normalizer, load_demos, value_warmup
+    from mpahrl.apps.train.demos import add_to_replay, bc_pretrain, fit_obs_normalizer, load_demo_sets, value_warmup
 
     replay = cfg.model_algo == "sac" and cfg.demos.replay
-    demos = load_demos(cfg.demos.path, cfg.env, rewards=replay)  # BC needs observations and actions only
+    demos = load_demo_sets(cfg.demos.folders, cfg.env, rewards=replay)  # BC needs observations and actions only
     if vecnorm is not None:
         fit_obs_normalizer(vecnorm, demos)
     d = cfg.demos
@@ -189,9 +189,9 @@ def train(
                 model.load_replay_buffer(start.replay_buffer)
             model.set_random_seed(cfg.seed + model.num_timesteps)  # fresh worker seeds after the resume point
             if cfg.model_algo == "sac" and cfg.demos.path and cfg.demos.replay and start.replay_buffer is None:
-                from mpahrl.apps.train.demos import add_to_replay, load_demos
+                from mpahrl.apps.train.demos import add_to_replay, load_demo_sets
 
-                add_to_replay(model, load_demos(cfg.demos.path, cfg.env), None)
+                add_to_replay(model, load_demo_sets(cfg.demos.folders, cfg.env), None)
             model.set_logger(configure(str(run / "tb"), ["tensorboard"]))
 
         def meta(step: int) -> dict:
