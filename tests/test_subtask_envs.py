@@ -136,6 +136,42 @@ def test_mp_reward_switch(make_env):
         off.close()
 
 
+def test_reference_observation_shows_zeta_ahead_in_the_robot_frame_without_changing_the_reward(make_env):
+    """observe_reference adds zeta's timed configuration (now, half a second ahead) minus the
+    robot's, base xy in the base frame, also with R_MP off; the reward and r_mp stay those of
+    the env without it."""
+    from mpahrl.geometry import wrap_angle
+    from sims.envs.subtask_env import REFERENCE_AHEAD
+
+    plain, seen = make_env("Navigate", mp_reward=False), make_env("Navigate", mp_reward=False, observe_reference=True)
+    try:
+        plain.reset(seed=2)
+        obs, info = seen.reset(seed=2)
+        assert obs.shape == (1, 42 + 11 * len(REFERENCE_AHEAD)) and bool(info["mp_has_path"][0])
+        u = seen.unwrapped
+        a = torch.zeros(13)
+        a[12] = 0.5  # turn in place: the robot leaves zeta, its frame turns
+        moved = []
+        for _ in range(25):
+            _, r0, _, _, _ = plain.step(a)
+            obs, r1, _, _, info = seen.step(a)
+            assert float(r0[0]) == float(r1[0]) and float(info["r_mp"][0]) == 0.0
+            q = u.agent.robot.get_qpos().index_select(1, u._planning_idx)[0]
+            for j, ahead in enumerate(REFERENCE_AHEAD):
+                ref = obs[0, 42 + 11 * j : 53 + 11 * j]
+                d = u.tracker.due(ahead)[0] - q
+                yaw = float(q[2])
+                rot = torch.tensor([[math.cos(yaw), math.sin(yaw)], [-math.sin(yaw), math.cos(yaw)]])
+                assert torch.allclose(ref[:2], rot @ d[:2], atol=1e-5)
+                assert abs(float(ref[2]) - float(wrap_angle(d[2]))) < 1e-5
+                assert torch.allclose(ref[3:], d[3:], atol=1e-6)
+            moved.append(float(torch.linalg.vector_norm(obs[0, 53:55] - obs[0, 42:44])))
+        assert max(moved) > 0.05, "half a second ahead lies further along zeta"
+    finally:
+        plain.close()
+        seen.close()
+
+
 @pytest.mark.parametrize(
     "kw,match",
     [

@@ -333,6 +333,17 @@ class PathTracker:
         self.steps += 1
         return r
 
+    def due(self, ahead: int = 0) -> torch.Tensor:
+        """(N, 11) the configuration that the timed reading of zeta (q* "time") names ``ahead``
+        control steps after the current one, on the segment tracked (zeta, or the way back to
+        rest after the hand-off); past a segment's end, its end. Rows of envs without a path
+        are meaningless (see ``has_path``)."""
+        t = (self.steps + int(ahead)).clamp(max=self.time_steps - 1)
+        row = self._due[self._rows, self.returning.long(), t]
+        w = self._wp_flat.index_select(0, row + self._rows * self._k)
+        w[:, 2] -= math.pi  # (index_select copies)
+        return w
+
     def s_traj(self) -> torch.Tensor:
         return self._arc_flat[self._flat]
 

@@ -32,11 +32,14 @@ Keyword arguments (all validated, errors name the bad value):
   ``region_config`` may be a RegionBuildConfig or a mapping of its fields);
   ``build_caches`` (default True): with False a missing or stale map or spawn set is a
   ``CacheMissingError`` naming the command that builds it (training workers never build);
+* ``observe_reference`` (default False): the observation also holds zeta's timed configuration
+  now and half a second ahead relative to the robot's (``reference_wrt_robot``, 22-D), tracked
+  with or without R_MP in the reward;
 
 Control: ``pd_joint_delta_pos``, 13-D action (arm and torso deltas, gripper target, base
 forward velocity and yaw rate); the head dims are zeroed (MS-HAB's stationary head). Sim 100 Hz,
 control 20 Hz. Observation ``state``: 42-D (qpos[3:], qvel[3:], tcp pose, object pose and
-goal position in the base frame, is_grasped). Info: success, fail, the condition flags, the
+goal position in the base frame, is_grasped; 64-D with ``observe_reference``). Info: success, fail, the condition flags, the
 cumulative contact force, ``mp_has_path``, ``r_mp`` (R_MP) and ``reward_mp`` (its part of the
 step's reward), and the count of episodes that ran without R_MP.
 
@@ -86,6 +89,11 @@ DEFAULT_PLACEMENT_VARIANTS = 4
 """Pick's default ``placement_variants``."""
 
 
+REFERENCE_AHEAD = (0, 10)
+"""Control steps ahead (20 Hz) at which ``observe_reference`` shows zeta's timed configuration:
+the one the next step's R_MP reads, and half a second later (where the path is heading)."""
+
+
 class SubtaskEnv(ApartmentSceneEnv):
     """One subtask of an embedded task; subclasses fix ``subtask_type``."""
 
@@ -115,6 +123,7 @@ class SubtaskEnv(ApartmentSceneEnv):
         placement_variants: int | None = None,
         placement_noise: float = PLACEMENT_NOISE,
         build_caches: bool = True,
+        observe_reference: bool = False,
         robot_uids: str = "fetch",
         **kwargs,
     ):
@@ -188,6 +197,9 @@ class SubtaskEnv(ApartmentSceneEnv):
         self.placement_variants, self.placement_noise = int(placement_variants), float(placement_noise)
         self.layout_index, self.task_name, self.chain_index = int(layout), task, hits[int(target)]
         self.init_mode, self.mp_reward = init, self.reward_config.enabled
+        if not isinstance(observe_reference, (bool, np.bool_)):
+            raise ConfigurationError(f"observe_reference is true or false; got {observe_reference!r}")
+        self.observe_reference = bool(observe_reference)
         self.horizon = self.rules_config.horizon
         self.n_spawns, self.spawn_seed = int(n_spawns), int(spawn_seed)
         self.path_dir, self.region_dir, self.spawn_dir = path_dir, region_dir, spawn_dir
@@ -440,7 +452,7 @@ class SubtaskEnv(ApartmentSceneEnv):
 
     def _install_paths(self, env_idx: torch.Tensor, spawn_idx: torch.Tensor) -> None:
         self.episodes += len(env_idx)
-        if not self.mp_reward:
+        if not (self.mp_reward or self.observe_reference):
             self.tracker.set_paths(env_idx, [None] * len(env_idx))
             return
         paths = [self._reference_path(int(k)) for k in spawn_idx.tolist()]
@@ -657,10 +669,11 @@ class SubtaskEnv(ApartmentSceneEnv):
         horizon_out = (steps >= self.horizon) & ~success if cfg.fail_on_horizon else torch.zeros_like(success)
         info["success"], info["fail"], info["horizon_fail"] = success, ~under | horizon_out, horizon_out
         info["mp_has_path"] = self.tracker.has_path.clone()
-        if self.mp_reward:
+        if self.mp_reward or self.observe_reference:  # the reference is tracked for the observation too
             if self.reward_config.return_to_rest:
                 self.tracker.handoff(self.rules.handoff(info), qpos[:, :3])
-            info["r_mp"] = self.tracker.step(qpos.index_select(1, self._planning_idx))
+            r_mp = self.tracker.step(qpos.index_select(1, self._planning_idx))
+            info["r_mp"] = r_mp if self.mp_reward else torch.zeros_like(r_mp)
         else:
             info["r_mp"] = torch.zeros_like(self._cum_force)
         info["mp_returning"] = self.tracker.returning.clone()
@@ -682,12 +695,33 @@ class SubtaskEnv(ApartmentSceneEnv):
         in_base = poses_in_frame(self.agent.base_link.pose.raw_pose, torch.stack(world, 1))  # one batched pass
         obj = in_base[:, 1] if body is not None else torch.zeros((self.num_envs, 7), device=self.device)
         goal = in_base[:, -1, :3] if self.sub.type != "pick" else torch.zeros_like(g)
-        return dict(
+        out = dict(
             tcp_pose_wrt_base=in_base[:, 0],
             obj_pose_wrt_base=obj,
             goal_pos_wrt_base=goal,
             is_grasped=info["grasped"][:, None].float(),
         )
+        if self.observe_reference:
+            out["reference_wrt_robot"] = self._reference_obs()
+        return out
+
+    def _reference_obs(self) -> torch.Tensor:
+        """(N, 11 * len(REFERENCE_AHEAD)): for each look-ahead, zeta's timed configuration minus
+        the robot's (base x, y in the base frame, yaw wrapped, torso, arm); zeros without a path.
+        The policy cannot see the scene; the reference is what tells it where the planner found
+        room (what R_MP rewards tracking)."""
+        from mpahrl.geometry import wrap_angle
+
+        q = self.agent.robot.get_qpos().index_select(1, self._planning_idx)
+        c, s = torch.cos(q[:, 2]), torch.sin(q[:, 2])
+        parts = []
+        for ahead in REFERENCE_AHEAD:
+            d = self.tracker.due(ahead) - q
+            dx, dy = d[:, 0].clone(), d[:, 1].clone()
+            d[:, 0], d[:, 1] = c * dx + s * dy, -s * dx + c * dy
+            d[:, 2] = wrap_angle(d[:, 2])
+            parts.append(d)
+        return torch.cat(parts, 1) * self.tracker.has_path[:, None]
 
     # --- actions --------------------------------------------------------------------------------
     def step(self, action):

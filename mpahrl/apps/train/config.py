@@ -44,6 +44,10 @@ class EnvConfig:
     """Fields of the subtask's rules config (horizon, termination, force_limit, ...)."""
     reward: dict[str, Any] = field(default_factory=dict)
     """Fields of MPRewardConfig (enabled, weight, normalization, q_star, ...)."""
+    observe_reference: bool = False
+    """Add zeta's timed configuration, now and half a second ahead, relative to the robot's to
+    the observation (+22 dims; the env's ``observe_reference``). Both arms of an ablation may
+    observe it: only R_MP is the reward."""
     n_spawns: int = 64
     spawn_seed: int = 0
     region: dict[str, Any] = field(default_factory=dict)

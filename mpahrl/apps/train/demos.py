@@ -48,6 +48,12 @@ def _env_record(env: EnvConfig) -> dict:
     return d
 
 
+def _stored_env_record(meta: dict) -> dict:
+    """A demo folder's env record, fields added to EnvConfig since it was written at their
+    defaults (which is what those demos were collected with)."""
+    return {**_env_record(EnvConfig()), **meta["env"]}
+
+
 def collect_demos(
     cfg: TrainConfig,
     out: Path | str,
@@ -103,7 +109,7 @@ def collect_demos(
         old_how = {"action_noise": 0.0, "learner": None, "beta": None, "first_seed": 0} | {
             k: old[k] for k in how if k in old
         }
-        if old["env"] != record or old_how != how:
+        if _stored_env_record(old) != record or old_how != how:
             raise ConfigurationError(
                 f"{out} holds demos of another env section, action noise, learner or seeds; use another --out"
             )
@@ -192,7 +198,7 @@ def load_demos(path: Path | str, env: EnvConfig, rewards: bool = True) -> Transi
     meta = path / "demos.json"
     if not meta.is_file():
         raise ConfigurationError(f"{path} is not a demo folder (no demos.json); make one with `mpahrl collect-demos`")
-    rec = json.loads(meta.read_text())["env"]
+    rec = _stored_env_record(json.loads(meta.read_text()))
     want = _env_record(env)
     diff = sorted(k for k in set(rec) | set(want) if rec.get(k) != want.get(k) and (rewards or k != "reward"))
     if diff:

@@ -46,6 +46,8 @@ def env_kwargs(env: EnvConfig, layout: int, *, spawn_seed: int | None = None, in
     )
     if env.goal_mode is not None:
         kw["goal_mode"] = env.goal_mode
+    if env.observe_reference:  # (left out otherwise: the env kwargs of older demos stay equal)
+        kw["observe_reference"] = True
     return kw
 
 
