@@ -213,7 +213,9 @@ def test_a_checkpoints_action_rules_travel_with_it(tmp_path, monkeypatch):
     run = tmp_path / "nav_run"
     run.mkdir()
     trained = SimpleNamespace(
-        env=SimpleNamespace(env_id="mpahrl/NavigateSubtask-v0", rules={"arm_control": "stow", "horizon": 9})
+        env=SimpleNamespace(
+            env_id="mpahrl/NavigateSubtask-v0", rules={"arm_control": "stow", "horizon": 9}, observe_reference=False
+        )
     )
     monkeypatch.setattr(checkpoints, "read_checkpoint", lambda p: p)
     monkeypatch.setattr(policy_eval, "config_of", lambda cp: trained)
@@ -227,6 +229,9 @@ def test_a_checkpoints_action_rules_travel_with_it(tmp_path, monkeypatch):
     )
     assert ev.env_rules(cfg) == {"navigate": {"arm_control": "policy"}, "pick": {"horizon": 50}}
     assert ev.env_rules(ev.TaskEvalConfig(task="tidy_house", out=str(tmp_path))) == {}
+    trained.env.observe_reference = True  # its observation holds zeta, which the task envs do not give
+    with pytest.raises(ConfigurationError, match="observe_reference"):
+        ev.env_rules(ev.TaskEvalConfig(task="tidy_house", policies=f"{run},expert", out=str(tmp_path)))
 
 
 def test_metrics_count_progress_and_causes():

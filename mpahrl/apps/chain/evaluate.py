@@ -145,7 +145,14 @@ def env_rules(cfg: TaskEvalConfig) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for typ, what in parse_policies(cfg.policies).items():
         if what != "expert":
-            trained = dict(config_of(ckpt.read_checkpoint(what)).env.rules)
+            env = config_of(ckpt.read_checkpoint(what)).env
+            if env.observe_reference:
+                raise ConfigurationError(
+                    f"policies: {what} was trained with env.observe_reference (zeta in its observation); "
+                    "the task envs give the subtask envs' 42-D observation only, so run it in its "
+                    "subtask env (mpahrl evaluate-policy) or use a policy trained without it"
+                )
+            trained = dict(env.rules)
             out[typ] = {k: trained[k] for k in ACTION_RULES if k in trained}
     for typ, rules in (cfg.env.get("rules") or {}).items():
         out[typ] = {**out.get(typ, {}), **rules}
