@@ -33,6 +33,43 @@ def _dataclass_of(tp) -> type | None:
     return None
 
 
+_SCALARS = (bool, int, float, str)
+
+
+def _scalar_of(tp) -> tuple[type | None, bool]:
+    """(the scalar type of ``tp``, whether None is allowed); (None, _) when ``tp`` is no plain
+    scalar (mappings, tuples, unions of several types, Any)."""
+    if tp in _SCALARS:
+        return tp, False
+    args = typing.get_args(tp)
+    rest = [a for a in args if a is not type(None)]
+    if args and len(rest) == 1 and len(rest) < len(args) and rest[0] in _SCALARS:
+        return rest[0], True
+    return None, False
+
+
+def _coerce(tp, v, key: str):
+    """``v`` as the scalar field type ``tp``: a number for a float field (YAML 1.1 reads
+    ``1e-4`` as a string), a whole number for an int field; a value of another kind is a
+    ConfigurationError naming the key."""
+    want, optional = _scalar_of(tp)
+    if want is None or (v is None and optional) or (type(v) is want):
+        return v
+    if want is float and isinstance(v, (int, str)) and not isinstance(v, bool):
+        try:
+            return float(v)
+        except ValueError:
+            pass
+    if want is int and not isinstance(v, bool):
+        try:
+            f = float(v)
+            if f.is_integer():
+                return int(f)
+        except (TypeError, ValueError):
+            pass
+    raise ConfigurationError(f"config key {key!r} takes a {want.__name__}, got {v!r}")
+
+
 def from_dict(cls: type[T], data: dict[str, Any] | T | None, where: str = "") -> T:
     """``cls`` from a mapping (nested mappings for nested dataclasses); an instance passes through."""
     if data is None:
@@ -58,6 +95,8 @@ def from_dict(cls: type[T], data: dict[str, Any] | T | None, where: str = "") ->
             v = from_dict(sub, v, key)
         elif isinstance(v, list):
             v = tuple(v)
+        else:
+            v = _coerce(types[k], v, key)
         kw[k] = v
     try:
         return cls(**kw)

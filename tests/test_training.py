@@ -74,6 +74,18 @@ def test_unknown_keys_are_rejected_naming_the_key():
         load_train_config("no_such_config")
 
 
+def test_scalar_fields_take_their_type_or_fail_naming_the_key():
+    """YAML 1.1 reads 1e-4 as a string: a float field takes it as the number, an int field a
+    whole number written as a float; a value of another kind is refused naming the key."""
+    cfg = load_train_config("open_ppo", ["ppo.learning_rate=1e-4", "total_timesteps=3e5", "ppo.clip_range=1"])
+    assert cfg.ppo.learning_rate == 1e-4 and isinstance(cfg.ppo.learning_rate, float)
+    assert cfg.total_timesteps == 300000 and isinstance(cfg.total_timesteps, int)
+    assert isinstance(cfg.ppo.clip_range, float)
+    for bad, key in (("ppo.n_steps=1.5", "ppo.n_steps"), ("normalize_obs=3", "normalize_obs"), ("seed=abc", "seed")):
+        with pytest.raises(ConfigurationError, match=key):
+            load_train_config("open_ppo", [bad])
+
+
 def test_overrides_apply_and_bad_values_fail():
     cfg = load_train_config("open_ppo", ["seed=3", "ppo.n_steps=512", "env.reward.enabled=false", "env.layouts=[4]"])
     assert (cfg.seed, cfg.ppo.n_steps, cfg.env.reward["enabled"], cfg.env.layouts) == (3, 512, False, (4,))

@@ -57,7 +57,9 @@ class RelabelledActions:
         self.beta = 1.0 if learner is None else float(beta)
         self.gen = torch.Generator().manual_seed(seed)
         self.labels: list[torch.Tensor] = []
+        """The expert's action at every step of the current episode."""
         self.learner_steps = 0
+        """Steps the learner's action was executed, over every episode since construction."""
 
     def reset(self, env) -> None:
         self.labels = []
