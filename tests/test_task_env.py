@@ -229,9 +229,44 @@ def test_a_checkpoints_action_rules_travel_with_it(tmp_path, monkeypatch):
     )
     assert ev.env_rules(cfg) == {"navigate": {"arm_control": "policy"}, "pick": {"horizon": 50}}
     assert ev.env_rules(ev.TaskEvalConfig(task="tidy_house", out=str(tmp_path))) == {}
-    trained.env.observe_reference = True  # its observation holds zeta, which the task envs do not give
+    assert ev.observe_reference(cfg) == {}
+    trained.env.observe_reference = True  # a policy that sees zeta: the env then observes it for all
+    cfg = ev.TaskEvalConfig(task="tidy_house", policies=f"{run},expert", out=str(tmp_path))
+    assert ev.observe_reference(cfg) == {"observe_reference": True}
+    off = ev.TaskEvalConfig(
+        task="tidy_house", policies=f"{run},expert", out=str(tmp_path), env={"observe_reference": False}
+    )
     with pytest.raises(ConfigurationError, match="observe_reference"):
-        ev.env_rules(ev.TaskEvalConfig(task="tidy_house", policies=f"{run},expert", out=str(tmp_path)))
+        ev.observe_reference(off)
+
+
+def test_a_policy_trained_without_zeta_drops_it_from_an_env_that_observes_it():
+    """In a chain where another policy observes zeta, the env appends its block; a policy
+    trained on the 42-D observation gets the first 42 dims, and another width is refused."""
+    from types import SimpleNamespace
+
+    import gymnasium as gym
+
+    from mpahrl.apps.train.evaluation import SB3Policy
+    from sims.envs.subtask_env import REFERENCE_DIMS
+
+    seen = []
+
+    class Model:
+        observation_space = gym.spaces.Box(-1.0, 1.0, (42,))
+
+        def predict(self, o, deterministic=True):
+            seen.append(o)
+            return np.zeros((1, 13), np.float32), None
+
+    policy = SB3Policy(Model())
+    obs = torch.arange(42 + REFERENCE_DIMS, dtype=torch.float32)
+    policy.act(obs, SimpleNamespace())
+    assert seen[-1].shape == (1, 42) and np.array_equal(seen[-1][0], obs[:42].numpy())
+    policy.act(obs[:42], SimpleNamespace())
+    assert seen[-1].shape == (1, 42)
+    with pytest.raises(ConfigurationError, match="observe_reference"):
+        policy.act(obs[:50], SimpleNamespace())
 
 
 def test_metrics_count_progress_and_causes():

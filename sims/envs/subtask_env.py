@@ -92,6 +92,8 @@ DEFAULT_PLACEMENT_VARIANTS = 4
 REFERENCE_AHEAD = (0, 10)
 """Control steps ahead (20 Hz) at which ``observe_reference`` shows zeta's timed configuration:
 the one the next step's R_MP reads, and half a second later (where the path is heading)."""
+REFERENCE_DIMS = 11 * len(REFERENCE_AHEAD)
+"""Width of that block; it comes last in the flat observation."""
 
 
 class SubtaskEnv(ApartmentSceneEnv):

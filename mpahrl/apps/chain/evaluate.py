@@ -145,18 +145,33 @@ def env_rules(cfg: TaskEvalConfig) -> dict[str, dict]:
     out: dict[str, dict] = {}
     for typ, what in parse_policies(cfg.policies).items():
         if what != "expert":
-            env = config_of(ckpt.read_checkpoint(what)).env
-            if env.observe_reference:
-                raise ConfigurationError(
-                    f"policies: {what} was trained with env.observe_reference (zeta in its observation); "
-                    "the task envs give the subtask envs' 42-D observation only, so run it in its "
-                    "subtask env (mpahrl evaluate-policy) or use a policy trained without it"
-                )
-            trained = dict(env.rules)
+            trained = dict(config_of(ckpt.read_checkpoint(what)).env.rules)
             out[typ] = {k: trained[k] for k in ACTION_RULES if k in trained}
     for typ, rules in (cfg.env.get("rules") or {}).items():
         out[typ] = {**out.get(typ, {}), **rules}
     return {t: r for t, r in out.items() if r}
+
+
+def observe_reference(cfg: TaskEvalConfig) -> dict:
+    """``{"observe_reference": True}`` when a checkpoint among the policies was trained with
+    zeta in its observation (the env then gives it to every policy; the others drop it, see
+    ``SB3Policy``), else {}; an ``--env`` that switches it off for such a policy is refused."""
+    from mpahrl.apps.train import checkpoints as ckpt
+    from mpahrl.apps.train.policy_eval import config_of
+
+    needs = [
+        what
+        for what in parse_policies(cfg.policies).values()
+        if what != "expert" and config_of(ckpt.read_checkpoint(what)).env.observe_reference
+    ]
+    if not needs:
+        return {}
+    if cfg.env.get("observe_reference") is False:
+        raise ConfigurationError(
+            f"--env observe_reference=false, but {needs[0]} was trained with zeta in its observation; "
+            "leave observe_reference out"
+        )
+    return {"observe_reference": True}
 
 
 def make_policies(env, spec: dict[str, str]) -> dict:
@@ -193,7 +208,7 @@ def make_task_env(cfg: TaskEvalConfig, layout: int, render: bool = False):
             teleport=cfg.teleport,
             max_episode_steps=cap,
             **(kw if render else {}),
-            **{**cfg.env, "rules": env_rules(cfg)},
+            **{**cfg.env, **observe_reference(cfg), "rules": env_rules(cfg)},
         )
     except TypeError as e:
         if "keyword argument" not in str(e):
@@ -244,7 +259,16 @@ class IsolatedJob:
         )
 
 
-SUBTASK_ENV_KEYS = ("region_dir", "spawn_dir", "region_config", "n_spawns", "reward", "planner", "path_dir")
+SUBTASK_ENV_KEYS = (
+    "region_dir",
+    "spawn_dir",
+    "region_config",
+    "n_spawns",
+    "reward",
+    "planner",
+    "path_dir",
+    "observe_reference",
+)
 """Task env kwargs that the subtask envs take as they are (``rules`` is per type in the task env)."""
 
 
@@ -262,6 +286,7 @@ def run_isolated_job(job: IsolatedJob) -> dict:
     typ = chain[job.index].type
     target = sum(s.type == typ for s in chain[: job.index])
     kw = {k: v for k, v in job.cfg.env.items() if k in SUBTASK_ENV_KEYS}
+    kw.update(observe_reference(job.cfg))
     rules = env_rules(job.cfg)
     if typ in rules:
         kw["rules"] = rules[typ]

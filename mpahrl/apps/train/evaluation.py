@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from mpahrl.apps.train.config import EnvConfig
+from mpahrl.errors import ConfigurationError
 
 
 class SB3Policy:
@@ -40,9 +41,26 @@ class SB3Policy:
     def reset(self, env) -> None:
         pass
 
+    def _own_part(self, o: np.ndarray) -> np.ndarray:
+        """The observation this model was trained on: an env that also observes zeta
+        (``observe_reference``, for another policy of a chain) appends it, and a model trained
+        without it drops that trailing block; any other width is an error."""
+        from sims.envs.subtask_env import REFERENCE_DIMS
+
+        want = int(self.model.observation_space.shape[0])
+        if o.shape[1] == want:
+            return o
+        if o.shape[1] == want + REFERENCE_DIMS:
+            return o[:, :want]
+        raise ConfigurationError(
+            f"the policy takes {want}-D observations, the env gives {o.shape[1]}-D: a policy trained with "
+            "env.observe_reference needs an env that observes zeta (observe_reference=True)"
+        )
+
     def act(self, obs, env) -> torch.Tensor:
         o = obs.detach().cpu().numpy() if isinstance(obs, torch.Tensor) else np.asarray(obs)
         o = o.reshape(1, -1).astype(np.float32)
+        o = self._own_part(o)
         if self.vecnorm is not None:
             o = self.vecnorm.normalize_obs(o)
         a, _ = self.model.predict(o, deterministic=self.deterministic)
