@@ -368,6 +368,17 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
             err_kept = float(((kept.policy.get_distribution(obs).distribution.mean - act) ** 2).mean())
         assert torch.equal(kept.policy.log_std.detach(), std0) and err_kept < err0
         assert not torch.equal(ppo.policy.log_std.detach(), std0)  # the default fits it
+        from mpahrl.apps.train.run import _learn_from_demos
+
+        reset = with_discount(load_train_config(_nav(cache_dir, nav_demos, demos={"bc_epochs": 2, "rl_log_std": -2.3})))
+        m = build_model(reset, venv)
+        from stable_baselines3.common.logger import configure
+
+        m.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+        _learn_from_demos(reset, m, venv)  # BC fits the std, then RL's exploration is set
+        assert torch.allclose(m.policy.log_std.detach(), torch.tensor(-2.3))
+        with pytest.raises(ConfigurationError, match="rl_log_std"):
+            load_train_config(_nav(cache_dir, nav_demos, algo="sac", demos={"rl_log_std": -2.3}))
         # value warm-up: the critic is fitted to the cloned policy's returns, the actor kept
         actor = {n: p.detach().clone() for n, p in ppo.policy.named_parameters() if "value" not in n}
         mean0 = venv.obs_rms.mean.copy()

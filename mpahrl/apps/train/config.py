@@ -150,6 +150,11 @@ class DemoConfig:
     """PPO: behaviour cloning fits the Gaussian's log-std too (it collapses onto near-deterministic
     demos); False keeps ``ppo.log_std_init``, so RL starts from the cloned mean with its own
     exploration (the fit is then a weighted least squares on the mean). SAC fits both."""
+    rl_log_std: float | None = None
+    """PPO after BC: every action's log-std is set to this before RL (None: as BC left it).
+    A std fitted to near-deterministic demos (~0.03) makes each PPO step a large change of the
+    policy (measured: approx_kl 1.5 at the first update); the DART noise of the demos (-2.3,
+    std 0.1) is exploration the expert still succeeds under."""
     value_warmup_rollouts: int = 0
     """PPO after BC: rollouts of the cloned policy whose returns the value function is fitted to
     before the first policy update (0: none); their env steps do not count in the budget."""
@@ -209,6 +214,8 @@ class TrainConfig:
             raise ConfigurationError(
                 f"ppo.log_std_init_groups: unknown action group {unknown[0]!r}; the groups are arm, gripper, body, base"
             )
+        if self.demos.rl_log_std is not None and self.model_algo != "ppo":
+            raise ConfigurationError("demos.rl_log_std sets PPO's log-std after BC; SAC learns its own (leave it out)")
         if self.demos.extra_paths and self.demos.path is None:
             raise ConfigurationError("demos.extra_paths needs demos.path (the first demo folder)")
         if self.demos.value_warmup_rollouts < 0:

@@ -99,6 +99,11 @@ def _learn_from_demos(cfg: TrainConfig, model, vecnorm) -> None:
             model.logger.dump(epoch)
 
         bc_pretrain(model, demos, vecnorm, d.bc_epochs, d.bc_lr, d.bc_batch_size, cfg.seed, log, fit_std=d.bc_fit_std)
+        if d.rl_log_std is not None and cfg.algo == "ppo":
+            import torch
+
+            with torch.no_grad():
+                model.policy.log_std.fill_(float(d.rl_log_std))
     if replay:
         add_to_replay(model, demos, vecnorm)
     if cfg.algo == "ppo" and d.value_warmup_rollouts > 0 and d.bc_epochs > 0:
