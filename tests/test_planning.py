@@ -245,6 +245,54 @@ def test_a_spent_budget_is_a_typed_failure_that_names_it(planning0):
     assert elapsed < 0.02 + 0.15, elapsed
 
 
+def test_clearance_skipping_verifies_exactly_as_checking_every_state(planning0):
+    """On base-only edges the verification skips states proven free by a checked state's
+    clearance; on random base paths (most through furniture) and planned ones, with and
+    without the palm's allowance, it finds the same first invalid state as checking every
+    state, with fewer queries; the yaw turns the robot about base_link's origin (the axis the
+    motion bound assumes)."""
+    env, ctx, subs, regions = planning0
+    twin = ctx.twin
+    rng = np.random.default_rng(5)
+    q = twin.spec.rest_qpos.copy()
+    q[:3] = (2.0, 2.0, 0.3)
+    twin.set_robot_q(q, validate=False)
+    X0 = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin.plant.GetBodyByName("base_link", twin.robot))
+    q[2] += 1.0
+    twin.set_robot_q(q, validate=False)
+    X1 = twin.plant.EvalBodyPoseInWorld(twin.plant_context, twin.plant.GetBodyByName("base_link", twin.robot))
+    assert np.allclose(X0.translation(), X1.translation(), atol=1e-9)
+    saved = {"skip": 0, "all": 0}
+    outcomes = set()
+    for name in ("navigate:3", "pick"):
+        sub, region = subs[name], regions[name]
+        ctx.set_state(sub)
+        spawns = _spawns(ctx, sub, region, "standard", n=6, seed=3)
+        prob = ctx.problem(sub, spawns[0], region)
+        with twin.allow_gripper_contact(prob.allowed_contact if name == "pick" else ()):
+            paths = [_plan(ctx, sub, region, sp).waypoints for sp in spawns[:2]]
+            for sp in spawns:
+                start = np.asarray(ctx.problem(sub, sp, region).start_q, dtype=np.float64)
+                for _ in range(5):
+                    wp = np.repeat(start[None], 4, axis=0)
+                    wp[1:, :2] += np.cumsum(rng.uniform(-0.8, 0.8, (3, 2)), axis=0)
+                    wp[1:, 2] += np.cumsum(rng.uniform(-1.5, 1.5, 3))
+                    paths.append(wp)
+            for wp in paths:
+                fast = verify_path(twin, wp, 0.01, math.radians(1))
+                slow = verify_path(twin, wp, 0.01, math.radians(1), clearance_skip=False)
+                assert (fast.ok, fast.first_bad) == (slow.ok, slow.first_bad)
+                assert (fast.bad_q is None) == (slow.bad_q is None)
+                if fast.bad_q is not None:
+                    np.testing.assert_array_equal(fast.bad_q, slow.bad_q)
+                outcomes.add(fast.ok)
+                if fast.ok:
+                    saved["skip"] += fast.checks
+                    saved["all"] += slow.checks
+    assert outcomes == {True, False}, "both free and colliding paths were compared"
+    assert saved["skip"] < 0.6 * saved["all"], saved
+
+
 def test_verification_rejects_a_path_through_an_obstacle(planning0):
     env, ctx, subs, regions = planning0
     sub, region = subs["navigate:3"], regions["navigate:3"]

@@ -1,6 +1,13 @@
 """Fine-resolution verification of a reference path in the Drake twin: every state at most
 ``verify_step`` (m, base translation and torso) and ``verify_step_angle`` (rad, any revolute
-joint, base yaw included) from the next is checked, waypoints included."""
+joint, base yaw included) from the next is checked, waypoints included.
+
+Along an edge where only the base moves, a checked state's clearance d (the twin's
+``scene_clearance``: how far the robot may move rigidly before any checked pair could
+collide) also proves the next states whose rigid motion from it is shorter: a point at
+horizontal distance rho from the yaw axis moves at most |dxy| + rho |dyaw|, rho up to the
+robot's reach R in the base frame (``robot_discs``); the self pairs do not change. Those
+states need no query of their own, which is most of a Navigate's path in open floor."""
 
 from __future__ import annotations
 
@@ -11,6 +18,16 @@ import numpy as np
 
 from mpahrl.planning.reference_path import interpolate
 from mpahrl.geometry import wrap_angle
+
+
+CLEARANCE_RANGE = 0.25
+"""m: the farthest distance the clearance query looks (its cost grows with it): at most this
+much motion is proven by one query."""
+CLEARANCE_MARGIN = 1e-4
+"""m kept between the motion bound and the clearance (rounding of the transforms)."""
+RETRY_AFTER = 4
+"""States checked one by one after a clearance that proved fewer than two, before asking again
+(near furniture the query costs more than it saves)."""
 
 
 @dataclass
@@ -32,6 +49,20 @@ def segment_steps(spec, a: np.ndarray, b: np.ndarray, step: float, step_angle: f
     return max(1, math.ceil(max(n_xy, n_lin, n_ang) - 1e-9))
 
 
+def _reach(twin) -> float:
+    """R: the largest horizontal distance of a robot or held-object point from the base's yaw
+    axis at the twin's current configuration."""
+    from mpahrl.scene.footprint import robot_discs
+
+    d = robot_discs(twin)
+    return float(np.max(np.hypot(d[:, 0], d[:, 1]) + d[:, 2]))
+
+
+def _rigid_motion(states: np.ndarray, q: np.ndarray, reach: float) -> np.ndarray:
+    """Bound on how far any robot point moves from base pose ``q`` to each of ``states``."""
+    return np.hypot(states[:, 0] - q[0], states[:, 1] - q[1]) + reach * np.abs(wrap_angle(states[:, 2] - q[2]))
+
+
 def verify_path(
     twin,
     waypoints: np.ndarray,
@@ -39,13 +70,18 @@ def verify_path(
     step_angle: float,
     deadline: float | None = None,
     tolerance: float = 0.0,
+    clearance_skip: bool = True,
 ) -> VerifyResult:
     """Check every state of the densified path; stop at the first invalid one (a penetration
-    at most ``tolerance`` m deep does not count: see ``PlannerConfig.verify_tolerance``)."""
+    at most ``tolerance`` m deep does not count: see ``PlannerConfig.verify_tolerance``).
+    ``clearance_skip``: states proven by a checked state's clearance on base-only edges are not
+    queried (the module docstring); False queries every state. ``checks`` counts the queries
+    (collision and clearance)."""
     import time
 
     spec = twin.spec
     checks = 0
+    reach: dict[bytes, float] = {}  # per configuration of the joints other than the base
     for i in range(len(waypoints)):
         a = waypoints[i]
         if i == 0:
@@ -54,11 +90,33 @@ def verify_path(
             p = waypoints[i - 1]
             n = segment_steps(spec, p, a, step, step_angle)
             states = interpolate(p, a, (np.arange(1, n + 1, dtype=np.float64) / n)[:, None], 2)
-        for q in states:
+        base_only = clearance_skip and i > 0 and np.array_equal(p[3:], a[3:])
+        k, wait = 0, 0
+        while k < len(states):
+            q = states[k]
             checks += 1
             twin.set_robot_q(q, validate=False)
             if twin.has_collisions(tolerance):
                 return VerifyResult(False, checks, max(i - 1, 0), q)
+            k += 1
+            if not base_only or k == len(states):
+                continue
+            if wait > 0:
+                wait -= 1
+                continue
+            d = twin.scene_clearance(CLEARANCE_RANGE)
+            checks += 1
+            if d is None:
+                base_only = False
+                continue
+            key = q[3:].tobytes()
+            if key not in reach:
+                reach[key] = _reach(twin)
+            free = _rigid_motion(states[k:], q, reach[key]) < d - CLEARANCE_MARGIN
+            proven = len(free) if free.all() else int(np.argmin(free))  # the motion grows along the edge
+            k += proven
+            if proven < 2:
+                wait = RETRY_AFTER
         if deadline is not None and time.perf_counter() > deadline:
             return VerifyResult(False, checks, None, None)
     return VerifyResult(True, checks)

@@ -492,6 +492,33 @@ class DrakeSceneTwin:
             if b not in held  # a held object is checked against the scene, not the hand holding it
         )
 
+    def scene_clearance(self, max_distance: float) -> float | None:
+        """How far every robot (and held-object) point may move, the links' relative poses
+        kept, before :meth:`has_collisions` could turn true: the least signed distance of a
+        robot or held geometry to a scene geometry it is checked against (capped at
+        ``max_distance``), a palm pair of ``allow_gripper_contact`` counted with its allowance
+        ``PALM_CONTACT_DEPTH``. None inside ``gripper_contact_near`` (whose test depends on
+        where the TCP is) or where Drake has no distance for a pair. Only meaningful at a
+        configuration that :meth:`has_collisions` passes; self pairs do not count (they do not
+        change under a rigid motion of the robot)."""
+        if self._contact_zone is not None:
+            return None
+        qo = self._query()
+        d = float(max_distance)
+        try:
+            for sd in qo.ComputeSignedDistancePairwiseClosestPoints(max_distance):
+                a, b = self._owner.get(sd.id_A), self._owner.get(sd.id_B)
+                if a is None or b is None or (a[0] == "scene") == (b[0] == "scene"):
+                    continue
+                d = min(d, float(sd.distance))
+            held = set(self.entities[self._attached[0]].geometries) if self._attached is not None else ()
+            for a, b in self._palm_pairs:
+                if b not in held:
+                    d = min(d, float(qo.ComputeSignedDistancePairClosestPoints(a, b).distance) + PALM_CONTACT_DEPTH)
+        except RuntimeError:  # a shape pair without a signed distance in Drake
+            return None
+        return d
+
     def penetrations(self) -> list[tuple[str, str, str, float]]:
         """(kind, robot/held body, other body, depth) of every penetrating pair, deepest first."""
         out = []
