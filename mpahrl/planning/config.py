@@ -42,6 +42,9 @@ class PlannerConfig:
     """Largest base translation (m) and torso step (m) between verified states."""
     verify_step_angle: float = math.radians(1.0)
     """Largest step of any revolute joint (base yaw included) between verified states."""
+    verify_clearance_skip: bool = True
+    """Base-only edges: states proven free by a checked state's clearance are not queried
+    (planning/verify.py; the same verdict, fewer queries). False queries every state."""
     verify_tolerance: float = 1e-4
     """m: the verification accepts a path whose states penetrate the scene at most this deep. A
     path checked at the planning resolution may graze a surface between its samples (measured:
@@ -179,6 +182,10 @@ class PlannerConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise PlannerConfigError(f"planner config {name} must be a whole number >= 0, got {v!r}")
+        if not isinstance(self.verify_clearance_skip, bool):
+            raise PlannerConfigError(
+                f"planner config verify_clearance_skip must be true or false, got {self.verify_clearance_skip!r}"
+            )
         if self.differential_repair_share > 1.0:
             raise PlannerConfigError(
                 f"planner config differential_repair_share must be a share in [0, 1], got {self.differential_repair_share}"

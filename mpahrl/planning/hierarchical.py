@@ -228,7 +228,13 @@ def plan(
                         wp = _concatenate(start, goal, base_i, arm_i, stages["base"][0], stages["arm"][0])
                         t0 = time.perf_counter()
                         vr = verify_path(
-                            twin, wp, cfg.verify_step, cfg.verify_step_angle, budget.deadline, cfg.verify_tolerance
+                            twin,
+                            wp,
+                            cfg.verify_step,
+                            cfg.verify_step_angle,
+                            budget.deadline,
+                            cfg.verify_tolerance,
+                            cfg.verify_clearance_skip,
                         )
                         stats.verify_s += time.perf_counter() - t0
                         stats.verify_checks += vr.checks
