@@ -6,7 +6,7 @@ Along an edge where only the base moves, a checked state's clearance d (the twin
 ``scene_clearance``: how far the robot may move rigidly before any checked pair could
 collide) also proves the next states whose rigid motion from it is shorter: a point at
 horizontal distance rho from the yaw axis moves at most |dxy| + rho |dyaw|, rho up to the
-robot's reach R in the base frame (``robot_discs``); the self pairs do not change. Those
+robot's reach R about that axis (``robot_xy_radius``); the self pairs do not change. Those
 states need no query of their own, which is most of a Navigate's path in open floor."""
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 
 from mpahrl.planning.reference_path import interpolate
 from mpahrl.geometry import wrap_angle
+from mpahrl.scene.footprint import robot_xy_radius
 
 
 CLEARANCE_RANGE = 0.25
@@ -47,15 +48,6 @@ def segment_steps(spec, a: np.ndarray, b: np.ndarray, step: float, step_angle: f
     n_lin = float(np.max(d[lin & ~np.isin(np.arange(len(d)), (0, 1))], initial=0.0)) / step
     n_ang = float(np.max(d[~lin], initial=0.0)) / step_angle
     return max(1, math.ceil(max(n_xy, n_lin, n_ang) - 1e-9))
-
-
-def _reach(twin) -> float:
-    """R: the largest horizontal distance of a robot or held-object point from the base's yaw
-    axis at the twin's current configuration."""
-    from mpahrl.scene.footprint import robot_discs
-
-    d = robot_discs(twin)
-    return float(np.max(np.hypot(d[:, 0], d[:, 1]) + d[:, 2]))
 
 
 def _rigid_motion(states: np.ndarray, q: np.ndarray, reach: float) -> np.ndarray:
@@ -111,7 +103,7 @@ def verify_path(
                 continue
             key = q[3:].tobytes()
             if key not in reach:
-                reach[key] = _reach(twin)
+                reach[key] = robot_xy_radius(twin)  # about base_link's origin, the yaw axis
             free = _rigid_motion(states[k:], q, reach[key]) < d - CLEARANCE_MARGIN
             proven = len(free) if free.all() else int(np.argmin(free))  # the motion grows along the edge
             k += proven

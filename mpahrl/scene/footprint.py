@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+import weakref
+
 import numpy as np
 
 BASE_SLICE_Z = 0.2
@@ -64,6 +66,9 @@ def local_points(shape) -> np.ndarray:
     raise NotImplementedError(f"no footprint for Drake shape {name}")
 
 
+_LOCAL_POINTS: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
+
+
 class FootprintSet:
     """Footprint points of a set of geometries, re-posed from the twin's current state."""
 
@@ -71,7 +76,11 @@ class FootprintSet:
         insp = twin.scene_graph.model_inspector()
         self.twin = twin
         self.ids = list(geometry_ids)
-        self.local = [local_points(insp.GetShape(g)) for g in self.ids]
+        cache = _LOCAL_POINTS.setdefault(twin, {})  # a shape's points in its frame never change
+        for g in self.ids:
+            if g not in cache:
+                cache[g] = local_points(insp.GetShape(g))
+        self.local = [cache[g] for g in self.ids]
 
     def world_points(self) -> list[np.ndarray]:
         """World (n, 3) points per geometry at the twin's current state."""
