@@ -80,7 +80,9 @@ def steer(
 
 def _motion_key(p: np.ndarray, q: np.ndarray) -> tuple:
     """The same motion whatever whole turns its yaws carry (its check does not depend on them)."""
-    return (round(p[0], 9), round(p[1], 9), round(wrap_angle(p[2]), 9), *np.round(q - p, 9).tolist())
+    x, y, yaw = p.tolist()
+    dx, dy, dyaw = (q - p).tolist()  # Python floats: round() on numpy scalars is ~10x slower
+    return (round(x, 9), round(y, 9), round(wrap_angle(yaw), 9), round(dx, 9), round(dy, 9), round(dyaw, 9))
 
 
 def _off_segment(pts: list[np.ndarray], i: int, j: int) -> float:
@@ -156,6 +158,25 @@ def fewest_turns(
                     out.append((abs(h - y) + dist / metres_per_rad + 1e-6 * back, j, seq))  # forwards on a tie
         return out
 
+    expanded: dict = {}  # node -> its out-moves [cost, next node, yaw there, states, motion keys]
+
+    def out_of(node: tuple, y: float) -> list[list]:
+        """A node's moves, built once for every search (only ``bad`` changes between them)."""
+        if node not in expanded:
+            rows = []
+            for cost, j, seq in moves(node[0], y):
+                y2 = float(seq[-1][2]) if seq else y
+                rows.append([cost, (j, round(y2, 9)), y2, seq, None])
+            expanded[node] = rows
+        return expanded[node]
+
+    def blocked(row: list, node: tuple, y: float) -> bool:
+        """Whether one of the move's motions failed its check (keys made on first need)."""
+        if row[4] is None:
+            states = [np.array([*pts[node[0]], y])] + row[3]
+            row[4] = tuple(_motion_key(a, b) for a, b in zip(states[:-1], states[1:]))
+        return any(k in bad for k in row[4])
+
     def cheapest() -> list[list[np.ndarray]] | None:
         heap, done, tie = [(0.0, 0, (0, round(float(path[0, 2]), 9)), float(path[0, 2]), None)], {}, 0
         while heap:
@@ -169,16 +190,12 @@ def fewest_turns(
                     node, seq = done[node]
                     chain.append(seq)
                 return chain[::-1]
-            cur = np.array([*pts[node[0]], y])
-            for cost, j, seq in moves(node[0], y):
-                states = [cur] + seq
-                if any(_motion_key(a, b) in bad for a, b in zip(states[:-1], states[1:])):
+            for row in out_of(node, y):
+                cost, nxt, y2, seq, _ = row
+                if nxt in done or (bad and blocked(row, node, y)):
                     continue
-                y2 = float(seq[-1][2]) if seq else y
-                nxt = (j, round(y2, 9))
-                if nxt not in done:
-                    tie += 1
-                    heapq.heappush(heap, (c + cost, tie, nxt, y2, (node, seq)))
+                tie += 1
+                heapq.heappush(heap, (c + cost, tie, nxt, y2, (node, seq)))
         return None
 
     for _ in range(max_rejections + 1):
