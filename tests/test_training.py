@@ -407,6 +407,55 @@ def test_bc_fits_the_demo_actions_and_sac_gets_them_in_its_buffer(nav_demos, cac
     assert train(warm, tmp_path / "warm", progress=False)["steps"] == warm.total_timesteps
 
 
+def test_the_demo_regularizer_pulls_the_mean_back_to_the_demos_and_decays(nav_demos, cache_dir, tmp_path):
+    """demos.reg_steps: after each PPO update (not before the first) the actor's mean takes
+    steps on the demos' NLL at a learning rate that decays per update; the log-std and the
+    value head are PPO's alone; the option needs PPO with demos."""
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from mpahrl.apps.train.config import with_discount
+    from mpahrl.apps.train.demo_regularizer import DemoRegularizer
+    from mpahrl.apps.train.demos import demo_nll, demo_tensors, fit_obs_normalizer, load_demos
+    from mpahrl.apps.train.envs import make_worker_env
+    from mpahrl.apps.train.run import build_model
+
+    cfg = with_discount(load_train_config(_nav(cache_dir, nav_demos, demos={"reg_steps": 20, "reg_lr": 3e-3})))
+    demos = load_demos(nav_demos, cfg.env, rewards=False)
+    venv = VecNormalize(DummyVecEnv([lambda: make_worker_env(cfg.env, 0, build_caches=False)]), norm_reward=False)
+    try:
+        fit_obs_normalizer(venv, demos)
+        ppo = build_model(cfg, venv)
+        ppo.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+        reg = DemoRegularizer(demos, venv, cfg.demos.reg_steps, cfg.demos.reg_lr, 0.5, 64, 0)
+        reg.init_callback(ppo)
+        reg.on_training_start({}, {})
+        obs, act = demo_tensors(ppo, demos, venv)
+        kept = {n: p.detach().clone() for n, p in ppo.policy.named_parameters() if "value" in n or n == "log_std"}
+
+        def nll():
+            with torch.no_grad():
+                return float(demo_nll(ppo, obs, act))
+
+        before = nll()
+        reg.on_rollout_start()  # the first rollout: no update yet, nothing to pull back
+        assert nll() == before and reg.history == []
+        per = ppo.n_steps * ppo.n_envs
+        for k in (1, 2, 3):
+            ppo.num_timesteps = k * per
+            reg.on_rollout_start()
+        assert [h[0] for h in reg.history] == [1, 2, 3]
+        assert [h[1] for h in reg.history] == pytest.approx([3e-3, 1.5e-3, 7.5e-4])
+        assert nll() < before - 0.1
+        assert all(torch.equal(p.detach(), kept[n]) for n, p in ppo.policy.named_parameters() if n in kept)
+    finally:
+        venv.close()
+    with pytest.raises(ConfigurationError, match="reg_steps"):
+        load_train_config(_nav(cache_dir, None, demos={"reg_steps": 5}))
+    with pytest.raises(ConfigurationError, match="reg_steps"):
+        load_train_config(_nav(cache_dir, nav_demos, algo="sac", demos={"reg_steps": 5}))
+
+
 def test_dagger_relabels_the_clones_states_aggregates_the_rounds_and_resumes(nav_demos, cache_dir, tmp_path):
     """Round 1 runs round 0's clone with the expert in the loop: its folder holds the expert's
     labels for the executed (partly the learner's) actions, BC is fitted on both rounds'

@@ -160,6 +160,13 @@ class DemoConfig:
     before the first policy update (0: none); their env steps do not count in the budget."""
     replay: bool = True
     """SAC: the demo transitions go into the replay buffer before learning."""
+    reg_steps: int = 0
+    """PPO: minibatch steps of the actor's mean on the demos' negative log-likelihood after every
+    policy update, DAPG's demo term alternated with PPO's (``demo_regularizer``); 0: off."""
+    reg_lr: float = 1e-4
+    """Learning rate of those steps after the first update, ``reg_decay`` times itself after
+    each further one (0.97: a tenth after ~75 updates, 150 k steps with 2 x 1024 a rollout)."""
+    reg_decay: float = 0.97
 
     @property
     def folders(self) -> tuple[str, ...]:
@@ -218,6 +225,17 @@ class TrainConfig:
             raise ConfigurationError("demos.rl_log_std sets PPO's log-std after BC; SAC learns its own (leave it out)")
         if self.demos.extra_paths and self.demos.path is None:
             raise ConfigurationError("demos.extra_paths needs demos.path (the first demo folder)")
+        if self.demos.reg_steps < 0:
+            raise ConfigurationError(f"demos.reg_steps must be >= 0, got {self.demos.reg_steps}")
+        if self.demos.reg_steps > 0 and (self.algo != "ppo" or self.demos.path is None):
+            raise ConfigurationError(
+                "demos.reg_steps keeps the demos in PPO's updates: it needs algo ppo and demos.path "
+                "(SAC keeps them in its replay buffer: demos.replay)"
+            )
+        if self.demos.reg_steps > 0 and not (self.demos.reg_lr > 0 and 0 < self.demos.reg_decay <= 1):
+            raise ConfigurationError(
+                f"demos.reg_lr must be > 0 and demos.reg_decay in (0, 1], got {self.demos.reg_lr}, {self.demos.reg_decay}"
+            )
         if self.demos.value_warmup_rollouts < 0:
             raise ConfigurationError(
                 f"demos.value_warmup_rollouts must be >= 0, got {self.demos.value_warmup_rollouts}"

@@ -238,6 +238,45 @@ def fit_obs_normalizer(vecnorm, demos: Transitions) -> None:
     vecnorm.obs_rms.update(demos.obs.astype(np.float64))
 
 
+def demo_tensors(model, demos: Transitions, vecnorm):
+    """(observations, actions) of the demos as ``model``'s policy sees and acts them: observations
+    normalized by ``vecnorm``'s current statistics, actions clipped to the bounds (SAC's actor:
+    scaled to [-1, 1], just inside, where its squashed Gaussian has a density)."""
+    import torch
+    from stable_baselines3 import SAC
+
+    obs = demos.obs if vecnorm is None else vecnorm.normalize_obs(demos.obs)
+    lo, hi = model.action_space.low, model.action_space.high
+    act = np.clip(demos.expert_actions, lo, hi)
+    if isinstance(model, SAC):
+        act = np.clip(2.0 * (act - lo) / (hi - lo) - 1.0, -0.999, 0.999)
+    dev = model.device
+    return torch.as_tensor(obs, dtype=torch.float32, device=dev), torch.as_tensor(act, dtype=torch.float32, device=dev)
+
+
+def actor_parameters(model, fit_std: bool = True) -> list:
+    """The parameters behaviour cloning fits: SAC's actor; PPO's policy without the value head
+    (and without the log-std unless ``fit_std``)."""
+    from stable_baselines3 import SAC
+
+    if isinstance(model, SAC):
+        return list(model.actor.parameters())
+    return [p for n, p in model.policy.named_parameters() if "value" not in n and (fit_std or n != "log_std")]
+
+
+def demo_nll(model, obs, act):
+    """Mean negative log-likelihood of demo actions ``act`` at ``obs`` under the policy (a torch
+    scalar with its graph): the one BC loss, before RL and beside it."""
+    from stable_baselines3 import SAC
+
+    if isinstance(model, SAC):
+        mean, log_std, kw = model.actor.get_action_dist_params(obs)
+        dist = model.actor.action_dist.proba_distribution(mean, log_std, **kw)
+    else:
+        dist = model.policy.get_distribution(obs)
+    return -dist.log_prob(act).mean()
+
+
 def bc_pretrain(
     model,
     demos: Transitions,
@@ -254,25 +293,8 @@ def bc_pretrain(
     False (PPO): the log-std stays as it is, only the mean is fitted."""
     import torch
 
-    obs = demos.obs if vecnorm is None else vecnorm.normalize_obs(demos.obs)
-    lo, hi = model.action_space.low, model.action_space.high
-    act = np.clip(demos.expert_actions, lo, hi)
-    from stable_baselines3 import SAC
-
-    sac = isinstance(model, SAC)
-    if sac:  # a squashed Gaussian has no density on the bounds; SAC's actor acts in [-1, 1]
-        act = 2.0 * (act - lo) / (hi - lo) - 1.0
-        act = np.clip(act, -0.999, 0.999)
-    dev = model.device
-    o_t = torch.as_tensor(obs, dtype=torch.float32, device=dev)
-    a_t = torch.as_tensor(act, dtype=torch.float32, device=dev)
-    net = model.actor if sac else model.policy
-    params = (
-        list(net.parameters())
-        if sac
-        else [p for n, p in net.named_parameters() if "value" not in n and (fit_std or n != "log_std")]
-    )
-    opt = torch.optim.Adam(params, lr=lr)
+    o_t, a_t = demo_tensors(model, demos, vecnorm)
+    opt = torch.optim.Adam(actor_parameters(model, fit_std), lr=lr)
     g = torch.Generator().manual_seed(seed)
     losses = []
     model.policy.set_training_mode(True)
@@ -281,12 +303,7 @@ def bc_pretrain(
         total, n = 0.0, 0
         for i in range(0, len(perm), batch_size):
             b = perm[i : i + batch_size]
-            if sac:
-                mean, log_std, kw = net.get_action_dist_params(o_t[b])
-                dist = net.action_dist.proba_distribution(mean, log_std, **kw)
-            else:
-                dist = net.get_distribution(o_t[b])
-            loss = -dist.log_prob(a_t[b]).mean()
+            loss = demo_nll(model, o_t[b], a_t[b])
             opt.zero_grad()
             loss.backward()
             opt.step()

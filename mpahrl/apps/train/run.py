@@ -217,6 +217,16 @@ def train(
         metrics = EpisodeMetricsCallback()
         saver = EvalCheckpointCallback(run, eval_fn, meta, config_yaml, cfg, console=tqdm.write)
         callbacks = [metrics, TqdmCallback(cfg.total_timesteps, metrics, enabled=progress), saver]
+        if cfg.demos.reg_steps > 0:
+            from mpahrl.apps.train.demo_regularizer import DemoRegularizer
+            from mpahrl.apps.train.demos import load_demo_sets
+
+            d = cfg.demos
+            demos = load_demo_sets(d.folders, cfg.env, rewards=False)
+            vecnorm = venv if cfg.normalize_obs else None
+            callbacks.append(
+                DemoRegularizer(demos, vecnorm, d.reg_steps, d.reg_lr, d.reg_decay, d.bc_batch_size, cfg.seed)
+            )
         remaining = 0 if cfg.algo == "bc" else cfg.total_timesteps - model.num_timesteps
         t0 = time.perf_counter()
         if remaining > 0:
