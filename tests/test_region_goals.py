@@ -454,6 +454,60 @@ def test_an_incremental_update_equals_a_full_rebuild_on_random_changes(scene0):
         reset_state(twin, L)
 
 
+def test_the_incremental_robot_cover_holds_the_robot_where_drake_puts_it(scene0):
+    """The update's cover of a G_r candidate touches every point of the robot's collision
+    hulls where Drake puts them in that configuration (the canonical solutions turned by the
+    pan, placed at the base pose) and misses a point far above the robot."""
+    from mpahrl.region_goal.builder import reach_slots, tables_for
+    from mpahrl.region_goal.incremental import robot_cover
+    from mpahrl.robot.fetch_spec import BASE_JOINTS, FINGER_JOINTS
+    from mpahrl.scene.footprint import local_points
+    from sims.scenes.subtask_targets import apply_start_state, reset_state, subtask_targets
+    from sims.scenes.task_gen import load_embedded_task
+
+    env, twin, L = scene0
+    cfg = RegionBuildConfig(res=0.1, n_yaw=18)
+    sub = next(s for s in subtask_targets(twin, L, load_embedded_task(0, "tidy_house")) if s.type == "pick")
+    reset_state(twin, L)
+    apply_start_state(twin, sub)
+    chain, spec = ArmChain(twin.spec), twin.spec
+    cover = robot_cover(twin, chain, cfg.finger_opening)
+    poses = cfg.grid(sub.target.position[:2]).all_poses()
+    ipan = chain.names.index("shoulder_pan_joint")
+    rng = np.random.default_rng(1)
+    qo, insp = twin.query_object(), twin.scene_graph.model_inspector()
+    checked = 0
+    saved = twin.plant.GetPositions(twin.plant_context, twin.robot).copy()
+    try:
+        for sl in reach_slots(chain, tables_for(chain, sub.target, cfg, 0.0), sub.target, poses):
+            if checked >= 6:
+                break
+            i = int(rng.integers(len(sl.idx)))
+            qa = sl.qc[sl.cell[i]].copy()
+            qa[ipan] += sl.dpan[i]
+            q = spec.rest_qpos.copy()
+            q[spec.indices(BASE_JOINTS)] = poses[sl.idx[i]]
+            q[spec.indices(FINGER_JOINTS)] = cfg.finger_opening
+            q[chain.index_in_q] = qa
+            twin.set_robot_q(q, validate=False)
+            qo = twin.query_object()
+            pts = []
+            for body in twin.robot_bodies.values():
+                for g in twin.plant.GetCollisionGeometriesForBody(body):
+                    V = local_points(insp.GetShape(g))
+                    pts.append(qo.GetPoseInWorld(g).multiply(V[rng.choice(len(V), 3)].T).T)
+            pts = np.vstack(pts)
+            one = [sl.qc, sl.cell[i : i + 1], sl.dpan[i : i + 1], poses[sl.idx[i : i + 1]]]
+            for p in pts:
+                assert cover.near(*one, np.r_[p, 1e-4][None], chain, 0.0, sl.frames)[0], p
+            assert not cover.near(*one, np.array([[p[0], p[1], pts[:, 2].max() + 1.0, 0.05]]), chain, 0.0, sl.frames)[0]
+            checked += 1
+    finally:
+        twin.plant.SetPositions(twin.plant_context, twin.robot, saved)
+        reset_state(twin, L)
+    assert checked == 6
+
+
 def test_a_rim_grasp_region_holds_the_fingers_across_the_bowls_wall(scene0):
     """Every member of the bowl's Pick map (coarse grid) puts the TCP on the rim point, top-down,
     with the closing axis along the rim's radial (either sense), checked with Drake FK."""
