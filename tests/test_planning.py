@@ -420,6 +420,31 @@ def test_two_d_prefilters_are_sound(planning0):
             assert n_free > 100 and n_blocked > 20
 
 
+def test_the_blocked_grid_tests_each_box_near_it_only_and_gives_the_same_cells():
+    """base_blocked_grid (each box on the cells within its reach) equals base_blocked at every
+    cell centre of the floor, for boxes turned, off the grid and across its edges."""
+    from mpahrl.scene.footprint import base_blocked, base_blocked_grid
+
+    rng = np.random.default_rng(0)
+    origin, res, shape = np.array([-1.3, 0.7]), 0.05, (90, 70)
+    boxes = np.column_stack(
+        [
+            rng.uniform(-2.0, 4.5, 40),
+            rng.uniform(0.0, 5.0, 40),
+            rng.uniform(0.01, 0.6, 40),
+            rng.uniform(0.01, 0.6, 40),
+            rng.uniform(-math.pi, math.pi, 40),
+        ]
+    )
+    boxes[0] = [20.0, 20.0, 0.3, 0.3, 0.0]  # far off the grid
+    xs, ys = origin[0] + res * np.arange(shape[0]), origin[1] + res * np.arange(shape[1])
+    centres = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2)
+    for radius in (0.05, 0.2313):
+        grid = base_blocked_grid(origin, res, shape, boxes, radius)
+        assert np.array_equal(grid, base_blocked(centres, boxes, radius).reshape(shape))
+        assert 0 < grid.sum() < grid.size
+
+
 def test_planner_config_errors_are_typed(tmp_path):
     with pytest.raises(PlannerConfigError, match="unknown"):
         PlannerConfig(planner="astar")

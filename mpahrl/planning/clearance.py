@@ -43,6 +43,8 @@ class ClearanceField:
             sd = (X[..., None] - hull[:, 0]) * nrm[:, 0] + (Y[..., None] - hull[:, 1]) * nrm[:, 1]
             occ[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1] |= sd.max(axis=-1) <= reach
         self.shape = occ.shape
+        self.origin_xy = (float(self.origin[0]), float(self.origin[1]))
+        """``origin`` as Python floats, for the scalar lookups."""
         self.margin = res * math.sqrt(2)
         self.lookup_slack = res * math.sqrt(2) / 2
         """A nearest-cell lookup moves the point by up to this much."""
@@ -58,22 +60,23 @@ class ClearanceField:
         """(nx, ny) True where a disc of ``radius`` anywhere in the cell surely meets one of the
         upright ``boxes`` (rows cx, cy, hx, hy, yaw): the cell centre's disc is shrunk by the
         distance to the cell's corners."""
-        from mpahrl.scene.footprint import base_blocked
+        from mpahrl.scene.footprint import base_blocked_grid
 
         key = (radius, boxes.tobytes())
         cache = self.__dict__.setdefault("_blocked", {})
         if key not in cache:
-            c = self.cell_centres().reshape(-1, 2)
             r = radius - self.res * math.sqrt(2) / 2
             cache[key] = (
-                base_blocked(c, boxes, r).reshape(self.shape) if r > 0 and len(boxes) else np.zeros(self.shape, bool)
+                base_blocked_grid(self.origin, self.res, self.shape, boxes, r)
+                if r > 0 and len(boxes)
+                else np.zeros(self.shape, bool)
             )
         return cache[key]
 
     def lookup(self, layer: np.ndarray, x: float, y: float, default):
         """Value of ``layer`` at the cell holding (x, y) (scalar; ``default`` off the grid)."""
-        i = int(round((x - self.origin[0]) / self.res))
-        j = int(round((y - self.origin[1]) / self.res))
+        i = int(round((x - self.origin_xy[0]) / self.res))
+        j = int(round((y - self.origin_xy[1]) / self.res))
         if 0 <= i < self.shape[0] and 0 <= j < self.shape[1]:
             return layer[i, j]
         return default

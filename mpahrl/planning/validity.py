@@ -77,8 +77,8 @@ class ConfigValidity:
     def proven_free(self, x: np.ndarray) -> bool:
         # scalar loop, largest disc first: most states that are not provably free fail at once
         cf = self.clearance
-        dist, (ox, oy), res, (nx, ny) = cf.dist, cf.origin, cf.res, cf.shape
-        slack = cf.lookup_slack
+        dist, (ox, oy), res, (nx, ny) = cf.dist, cf.origin_xy, cf.res, cf.shape
+        slack = cf.lookup_slack  # Python floats throughout: round() of a numpy scalar is ~8x slower
         px, py = float(x[0]), float(x[1])
         c, s = math.cos(float(x[2])), math.sin(float(x[2]))
         for dx, dy, r in self._disc_list:

@@ -33,6 +33,33 @@ def base_blocked(xy: np.ndarray, boxes: np.ndarray, radius: float = BASE_INSCRIB
     return out
 
 
+def base_blocked_grid(origin, res: float, shape, boxes: np.ndarray, radius: float) -> np.ndarray:
+    """``base_blocked`` at the centres ``origin + res * (i, j)`` of a (nx, ny) grid: the same
+    values, each box tested only on the cells of its bounding rectangle grown by ``radius``
+    (farther cells are farther than ``radius`` from it), not on the whole floor."""
+    nx, ny = int(shape[0]), int(shape[1])
+    out = np.zeros((nx, ny), dtype=bool)
+    ox, oy = float(origin[0]), float(origin[1])
+    for box in np.asarray(boxes, dtype=np.float64).reshape(-1, 5):
+        cx, cy, hx, hy, yaw = box
+        c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+        ex, ey = c * hx + s * hy + radius, s * hx + c * hy + radius
+        i0, i1 = (
+            max(int(math.floor((cx - ex - ox) / res)) - 1, 0),
+            min(int(math.ceil((cx + ex - ox) / res)) + 1, nx - 1),
+        )
+        j0, j1 = (
+            max(int(math.floor((cy - ey - oy) / res)) - 1, 0),
+            min(int(math.ceil((cy + ey - oy) / res)) + 1, ny - 1),
+        )
+        if i0 > i1 or j0 > j1:
+            continue
+        X, Y = np.meshgrid(ox + res * np.arange(i0, i1 + 1), oy + res * np.arange(j0, j1 + 1), indexing="ij")
+        sub = base_blocked(np.stack([X.ravel(), Y.ravel()], 1), box[None], radius)
+        out[i0 : i1 + 1, j0 : j1 + 1] |= sub.reshape(X.shape)
+    return out
+
+
 _N_GON = 16
 _GON = np.stack([np.cos(np.arange(_N_GON) * 2 * math.pi / _N_GON), np.sin(np.arange(_N_GON) * 2 * math.pi / _N_GON)], 1)
 _GON_SCALE = 1.0 / math.cos(math.pi / _N_GON)  # circumscribed polygon of the unit circle
