@@ -139,7 +139,8 @@ def fewest_turns(
     n, goal_yaw = len(pts), float(path[-1, 2])
     skips = {i: [j for j in range(i + 1, n) if j == i + 1 or _off_segment(pts, i, j) <= merge_dist] for i in range(n)}
     check = _memoized(edge_ok) if edge_ok is not None else None
-    bad: set = set()
+    key_id: dict = {}  # motion key -> small int: the searches test ints, not tuples of floats
+    bad: set = set()  # ids of the motions that failed their check
 
     def moves(i: int, y: float) -> list[tuple[float, int, list[np.ndarray]]]:
         """(cost, next waypoint, states) of the moves out of waypoint i at yaw y (from the last:
@@ -170,12 +171,11 @@ def fewest_turns(
             expanded[node] = rows
         return expanded[node]
 
-    def blocked(row: list, node: tuple, y: float) -> bool:
-        """Whether one of the move's motions failed its check (keys made on first need)."""
-        if row[4] is None:
-            states = [np.array([*pts[node[0]], y])] + row[3]
-            row[4] = tuple(_motion_key(a, b) for a, b in zip(states[:-1], states[1:]))
-        return any(k in bad for k in row[4])
+    def motion_ids(row: list, node: tuple, y: float) -> frozenset:
+        """The ids of a move's motions (made on first need, kept in the row)."""
+        states = [np.array([*pts[node[0]], y])] + row[3]
+        row[4] = frozenset(key_id.setdefault(_motion_key(a, b), len(key_id)) for a, b in zip(states[:-1], states[1:]))
+        return row[4]
 
     def cheapest() -> list[list[np.ndarray]] | None:
         heap, done, tie = [(0.0, 0, (0, round(float(path[0, 2]), 9)), float(path[0, 2]), None)], {}, 0
@@ -191,9 +191,11 @@ def fewest_turns(
                     chain.append(seq)
                 return chain[::-1]
             for row in out_of(node, y):
-                cost, nxt, y2, seq, _ = row
-                if nxt in done or (bad and blocked(row, node, y)):
+                cost, nxt, y2, seq, ids = row
+                if nxt in done:
                     continue
+                if bad and not bad.isdisjoint(ids if ids is not None else motion_ids(row, node, y)):
+                    continue  # one of the move's motions failed its check
                 tie += 1
                 heapq.heappush(heap, (c + cost, tie, nxt, y2, (node, seq)))
         return None
@@ -208,7 +210,7 @@ def fewest_turns(
             failed = next((_motion_key(a, b) for a, b in zip(states[:-1], states[1:]) if not check(a, b)), None)
         if failed is None:
             return states[1:]
-        bad.add(failed)
+        bad.add(key_id.setdefault(failed, len(key_id)))
     return None
 
 
