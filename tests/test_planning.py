@@ -422,8 +422,9 @@ def test_two_d_prefilters_are_sound(planning0):
 
 def test_the_blocked_grid_tests_each_box_near_it_only_and_gives_the_same_cells():
     """base_blocked_grid (each box on the cells within its reach) equals base_blocked at every
-    cell centre of the floor, for boxes turned, off the grid and across its edges."""
-    from mpahrl.scene.footprint import base_blocked, base_blocked_grid
+    cell centre of the floor, for boxes turned, off the grid and across its edges; so does
+    base_blocked_runs (once per run of equal points) on a pose grid and on shuffled poses."""
+    from mpahrl.scene.footprint import base_blocked, base_blocked_grid, base_blocked_runs
 
     rng = np.random.default_rng(0)
     origin, res, shape = np.array([-1.3, 0.7]), 0.05, (90, 70)
@@ -443,6 +444,11 @@ def test_the_blocked_grid_tests_each_box_near_it_only_and_gives_the_same_cells()
         grid = base_blocked_grid(origin, res, shape, boxes, radius)
         assert np.array_equal(grid, base_blocked(centres, boxes, radius).reshape(shape))
         assert 0 < grid.sum() < grid.size
+        poses = np.repeat(centres, 4, axis=0)  # 4 yaws per cell, as a G_r grid in C order
+        assert np.array_equal(base_blocked_runs(poses, boxes, radius), base_blocked(poses, boxes, radius))
+        mixed = poses[rng.permutation(len(poses))[:3000]]
+        assert np.array_equal(base_blocked_runs(mixed, boxes, radius), base_blocked(mixed, boxes, radius))
+    assert base_blocked_runs(np.zeros((0, 2)), boxes).shape == (0,)
 
 
 def test_planner_config_errors_are_typed(tmp_path):

@@ -40,7 +40,12 @@ from mpahrl.ik.targets import ApproachFamily, GraspTarget, closing_roll_error
 from mpahrl.region_goal.free_proof import FreeProof
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 from mpahrl.region_goal.storage import StaleRegionMapError
-from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked  # noqa: F401  (re-exported)
+from mpahrl.scene.footprint import (  # noqa: F401  (BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked re-exported)
+    BASE_INSCRIBED_RADIUS,
+    BASE_SLICE_Z,
+    base_blocked,
+    base_blocked_runs,
+)
 from mpahrl.scene.obstacle_grid import ObstacleDistanceGrid
 from mpahrl.geometry import wrap_angle
 
@@ -581,7 +586,7 @@ def solve_poses(
     tables = tables_for(chain, target, cfg, base_height)
     ipan, iroll = chain.names.index(PAN), chain.names.index(ROLL)
     # the base cannot stand where its inscribed disc meets an obstacle (exact, conservative)
-    free_base = ~base_blocked(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
+    free_base = ~base_blocked_runs(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
     # candidate (pose, table entry) pairs reachable from a free base (kinematics only)
     balls = _BallTest(twin, chain, target, cfg, base_height, grid) if cfg.collision_prefilter else None
     cand_pose, cand_q, cand_row, cand_dpan = [], [], [], []

@@ -33,6 +33,17 @@ def base_blocked(xy: np.ndarray, boxes: np.ndarray, radius: float = BASE_INSCRIB
     return out
 
 
+def base_blocked_runs(xy: np.ndarray, boxes: np.ndarray, radius: float = BASE_INSCRIBED_RADIUS) -> np.ndarray:
+    """``base_blocked`` once per run of equal consecutive points of ``xy`` (N, 2) (a pose grid
+    in C order repeats each cell's xy for every yaw): the same values."""
+    xy = np.asarray(xy, dtype=np.float64)
+    if len(xy) == 0:
+        return np.zeros(0, dtype=bool)
+    start = np.flatnonzero(np.r_[True, np.any(xy[1:] != xy[:-1], axis=1)])
+    runs = np.diff(np.r_[start, len(xy)])
+    return np.repeat(base_blocked(xy[start], boxes, radius), runs)
+
+
 def base_blocked_grid(origin, res: float, shape, boxes: np.ndarray, radius: float) -> np.ndarray:
     """``base_blocked`` at the centres ``origin + res * (i, j)`` of a (nx, ny) grid: the same
     values, each box tested only on the cells of its bounding rectangle grown by ``radius``
