@@ -177,10 +177,16 @@ def fewest_turns(
         row[4] = frozenset(key_id.setdefault(_motion_key(a, b), len(key_id)) for a, b in zip(states[:-1], states[1:]))
         return row[4]
 
+    # A*: the drive still to come is at least the straight line to the last waypoint (every
+    # move costs at least its drive), a consistent lower bound, so the first goal popped is
+    # the cheapest, as without it, after fewer expansions
+    last = pts[-1]
+    togo = [float(np.hypot(*(last - p))) / metres_per_rad for p in pts] + [0.0]
+
     def cheapest() -> list[list[np.ndarray]] | None:
-        heap, done, tie = [(0.0, 0, (0, round(float(path[0, 2]), 9)), float(path[0, 2]), None)], {}, 0
+        heap, done, tie = [(togo[0], 0, 0.0, (0, round(float(path[0, 2]), 9)), float(path[0, 2]), None)], {}, 0
         while heap:
-            c, _, node, y, parent = heapq.heappop(heap)
+            _, _, c, node, y, parent = heapq.heappop(heap)
             if node in done:
                 continue
             done[node] = parent
@@ -197,7 +203,7 @@ def fewest_turns(
                 if bad and not bad.isdisjoint(ids if ids is not None else motion_ids(row, node, y)):
                     continue  # one of the move's motions failed its check
                 tie += 1
-                heapq.heappush(heap, (c + cost, tie, nxt, y2, (node, seq)))
+                heapq.heappush(heap, (c + cost + togo[nxt[0]], tie, c + cost, nxt, y2, (node, seq)))
         return None
 
     for _ in range(max_rejections + 1):
