@@ -50,12 +50,6 @@ class ClearanceField:
         """A nearest-cell lookup moves the point by up to this much."""
         self.dist = (distance_transform_edt(~occ, sampling=res) - self.margin).astype(np.float32)
 
-    def cell_centres(self) -> np.ndarray:
-        """(nx, ny, 2) world xy of every cell centre."""
-        xs = self.origin[0] + self.res * np.arange(self.shape[0])
-        ys = self.origin[1] + self.res * np.arange(self.shape[1])
-        return np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
-
     def blocked_layer(self, boxes: np.ndarray, radius: float) -> np.ndarray:
         """(nx, ny) True where a disc of ``radius`` anywhere in the cell surely meets one of the
         upright ``boxes`` (rows cx, cy, hx, hy, yaw): the cell centre's disc is shrunk by the

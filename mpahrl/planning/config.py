@@ -56,10 +56,8 @@ class PlannerConfig:
     ends are valid states of the path), before the whole plan is re-planned at it once."""
     max_step: float = 1.0
     """Extension length of the tree planners (planning metric); 0 keeps OMPL's default (a fifth
-    of the space's extent, which extends blindly across narrow passages: a fridge Close's arm
-    stage, torso and 7 joints, spent 4.4-6.3 k queries in its first search). 1.0 planned all 421
-    planning-bench problems (0.998 with OMPL's default) in 28 % less search work (p95 1.2 k
-    queries, 1.7 k with it); 0.5 planned all 421 too, with a little more."""
+    of the space's extent), which extends blindly across narrow passages such as a fridge
+    Close's arm stage and searches much longer there (figures in 4b9252d's message)."""
     anytime_max_step: float = 0.3
     """Extension length of the anytime planners (planning metric; 0: ``max_step``). RRT* checks
     each new state's edges to its k nearest whole, so a long extension near furniture is

@@ -40,12 +40,7 @@ from mpahrl.ik.targets import ApproachFamily, GraspTarget, closing_roll_error
 from mpahrl.region_goal.free_proof import FreeProof
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 from mpahrl.region_goal.storage import StaleRegionMapError
-from mpahrl.scene.footprint import (  # noqa: F401  (BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked re-exported)
-    BASE_INSCRIBED_RADIUS,
-    BASE_SLICE_Z,
-    base_blocked,
-    base_blocked_runs,
-)
+from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked_runs  # noqa: F401  (re-exported)
 from mpahrl.scene.obstacle_grid import ObstacleDistanceGrid
 from mpahrl.geometry import wrap_angle
 

@@ -152,9 +152,8 @@ class DemoConfig:
     exploration (the fit is then a weighted least squares on the mean). SAC fits both."""
     rl_log_std: float | None = None
     """PPO after BC: every action's log-std is set to this before RL (None: as BC left it).
-    A std fitted to near-deterministic demos (~0.03) makes each PPO step a large change of the
-    policy (measured: approx_kl 1.5 at the first update); the DART noise of the demos (-2.3,
-    std 0.1) is exploration the expert still succeeds under."""
+    A std fitted to near-deterministic demos makes each PPO step a large change of the policy;
+    the DART noise of the demos (-2.3, std 0.1) is exploration the expert still succeeds under."""
     value_warmup_rollouts: int = 0
     """PPO after BC: rollouts of the cloned policy whose returns the value function is fitted to
     before the first policy update (0: none); their env steps do not count in the budget."""

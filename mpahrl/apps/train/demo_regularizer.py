@@ -1,7 +1,7 @@
 """PPO that keeps the demonstrations in its objective (DAPG's demo term, alternated).
 
 Started from a clone, plain PPO drifts off the few successes the clone has before its critic
-can rank them (Open drawer: 0.15 -> 0.0 in 25 k steps at every learning rate and std tried).
+can rank them (results/README.md: Open drawer).
 DAPG (Rajeswaran et al., 2018) adds the demos' log-likelihood to the policy-gradient loss with
 a weight that decays each update. Here the term is a separate step: after every PPO update,
 ``steps`` minibatch steps of the actor's mean on the demos' negative log-likelihood, at a
