@@ -214,6 +214,86 @@ def test_the_gripper_may_touch_only_near_its_contact_zone(env0):
     assert twin.has_collisions()
 
 
+def test_the_hand_sphere_holds_the_hand_at_any_finger_opening(env0):
+    """The sphere the gripper allowance culls pairs with holds every hull vertex of the palm
+    and the fingers, fingers closed, half open and open."""
+    from mpahrl.robot.fetch_spec import FINGER_JOINTS, FINGER_LINKS, TCP_LINK
+    from mpahrl.scene.bounding_spheres import hand_sphere
+
+    u = env0.unwrapped
+    twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+    plant, insp, bodies = twin.plant, twin.scene_graph.model_inspector(), twin.robot_bodies
+    c, r = hand_sphere(plant, insp, twin.robot, bodies[TCP_LINK], [bodies[n] for n in FINGER_LINKS], FINGER_JOINTS)
+    ctx = plant.CreateDefaultContext()
+    farthest = 0.0
+    for f in (0.0, 0.5, 1.0):
+        for n in FINGER_JOINTS:
+            j = plant.GetJointByName(n, twin.robot)
+            lo, hi = j.position_lower_limits()[0], j.position_upper_limits()[0]
+            j.set_translation(ctx, lo + f * (hi - lo))
+        for n in (TCP_LINK, *FINGER_LINKS):
+            X_PB = plant.CalcRelativeTransform(ctx, bodies[TCP_LINK].body_frame(), bodies[n].body_frame())
+            for g in plant.GetCollisionGeometriesForBody(bodies[n]):
+                hull = insp.GetShape(g).GetConvexHull()
+                X_PG = X_PB @ insp.GetPoseInFrame(g)
+                for i in range(hull.num_vertices()):
+                    farthest = max(farthest, float(np.linalg.norm(X_PG.multiply(hull.vertex(i)) - c)))
+    assert farthest <= r + 1e-9
+    assert r < 0.2  # a bound that culls: the hand is about 0.25 m long
+
+
+def test_the_gripper_allowance_culls_only_pairs_that_are_apart(env0):
+    """The allowance's sphere culling answers as one Drake query per pair does, for the palm
+    in the zone, the whole hand outside it and the clearance, on random arm configurations
+    with the allowed box placed at random around the hand, moved inside the context (its
+    cached sphere must follow)."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    from mpahrl.robot.fetch_spec import ARM_JOINTS
+    from mpahrl.scene.drake_twin import PALM_CONTACT_DEPTH
+
+    u = env0.unwrapped
+    twin = DrakeSceneTwin(u.scene.sub_scenes[0], u.agent.robot._objs[0])
+    q0 = u.agent.robot.get_qpos()[0].numpy().astype(np.float64)
+    spec = twin.spec
+    rng = np.random.default_rng(0)
+    lo, hi = spec.sample_bounds()
+    arm = spec.indices(ARM_JOINTS)
+
+    def brute(pairs, below):
+        qo = twin.query_object()
+        return any(qo.ComputeSignedDistancePairClosestPoints(a, b).distance < below for a, b in pairs)
+
+    def brute_clearance(cap):
+        qo, d = twin.query_object(), cap
+        for sd in qo.ComputeSignedDistancePairwiseClosestPoints(cap):
+            a, b = twin._owner.get(sd.id_A), twin._owner.get(sd.id_B)
+            if a is not None and b is not None and (a[0] == "scene") != (b[0] == "scene"):
+                d = min(d, sd.distance)
+        for a, b in twin._palm_pairs:
+            d = min(d, qo.ComputeSignedDistancePairClosestPoints(a, b).distance + PALM_CONTACT_DEPTH)
+        return d
+
+    hits = {"palm": 0, "grip": 0}
+    with twin.allow_gripper_contact(["sugar_box"]):
+        for _ in range(150):
+            q = q0.copy()
+            q[arm] = rng.uniform(lo[arm], hi[arm])
+            twin.set_robot_q(q)
+            p = twin.tcp_pose().translation()
+            offset = rng.normal(0.0, 0.08, 3)
+            twin.set_object_pose("sugar_box", RigidTransform(RollPitchYaw(rng.uniform(-3, 3, 3)), p + offset))
+            palm = brute(twin._palm_pairs, -PALM_CONTACT_DEPTH)
+            grip = brute(twin._grip_pairs, 0.0)
+            hits["palm"] += palm
+            hits["grip"] += grip
+            assert twin.gripper_allowance_exceeded() == palm
+            with twin.gripper_contact_near(p + [0.0, 0.0, 1.0], 0.5):  # the TCP outside the zone
+                assert twin.gripper_allowance_exceeded() == grip
+            assert twin.scene_clearance(0.25) == pytest.approx(brute_clearance(0.25), abs=1e-12)
+    assert hits["palm"] > 10 and 150 - hits["grip"] > 10  # both answers occur
+
+
 def test_a_collision_tolerance_lets_only_a_graze_pass(env0):
     """``has_collisions(tolerance)``: a box grazing the robot's base a few hundredths of a
     millimetre deep passes a tolerance of 0.1 mm (what the path verification allows), one

@@ -18,6 +18,7 @@ Configurations are in SAPIEN order.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,7 @@ import numpy as np
 
 from mpahrl.errors import ConfigurationError
 from mpahrl.robot.drake_fetch import Penetration, add_fetch, apply_srdf_filters
-from mpahrl.robot.fetch_spec import BASE_LINK, FINGER_LINKS, TCP_LINK, FetchSpec, load_fetch_spec
+from mpahrl.robot.fetch_spec import BASE_LINK, FINGER_JOINTS, FINGER_LINKS, TCP_LINK, FetchSpec, load_fetch_spec
 from mpahrl.scene.shapes import drake_shapes, sapien_pose_to_rigid_transform
 
 _PREFIX = re.compile(r"^scene-\d+_(L\d+_)?")
@@ -254,7 +255,10 @@ class DrakeSceneTwin:
         self._attached: tuple[str, object] | None = None
         self._palm_pairs: list = []  # (palm geometry, allowed body geometry): see allow_gripper_contact
         self._grip_pairs: list = []  # (palm or finger geometry, allowed body geometry)
-        self._contact_zone: tuple[np.ndarray, float] | None = None  # see gripper_contact_near
+        self._contact_zone: tuple[tuple[float, float, float], float] | None = None  # see gripper_contact_near
+        self._scene_version = 0  # bumped by every setter of scene state or contact pairs (caches key on it)
+        self._spheres: dict = {}  # geometry id -> bounding sphere in its frame (bounding_spheres)
+        self._pair_rows: dict = {}  # see _sphere_pairs
         for tb in self.entities.values():
             if tb.kind == "dynamic":
                 plant.SetFreeBodyPose(self.plant_context, tb.body, tb.initial_pose)  # type: ignore[attr-defined]
@@ -299,12 +303,14 @@ class DrakeSceneTwin:
                 j.set_translation(self.plant_context, v)
             else:
                 j.set_angle(self.plant_context, v)
+        self._scene_version += 1
 
     def set_object_pose(self, name: str, pose) -> None:
         """World pose of dynamic object ``name`` (a sapien.Pose or a RigidTransform)."""
         tb = self._dynamic(name)
         X = pose if hasattr(pose, "rotation") else sapien_pose_to_rigid_transform(pose)
         self.plant.SetFreeBodyPose(self.plant_context, tb.body, X)
+        self._scene_version += 1
 
     def object_pose(self, name: str):
         return self.plant.EvalBodyPoseInWorld(self.plant_context, self._dynamic(name).body)
@@ -339,6 +345,7 @@ class DrakeSceneTwin:
         )
         self._attached = (name, X_GO)
         self._owner.update({g: ("held", name) for g in tb.geometries})
+        self._scene_version += 1
 
     @property
     def attached(self):
@@ -372,6 +379,7 @@ class DrakeSceneTwin:
         self.scene_graph.collision_filter_manager(self.sg_context).RemoveDeclaration(self._filter_id)
         self._owner.update({g: ("scene", name) for g in self.entities[name].geometries})
         self._attached = None
+        self._scene_version += 1
 
     def base_group_bodies(self) -> frozenset[str]:
         """Robot bodies rigidly attached to base_link (their pose depends on the base alone)."""
@@ -477,20 +485,88 @@ class DrakeSceneTwin:
         hand touching one outside the contact zone (``gripper_contact_near``). False outside
         those contexts. A caller that has proven every filtered-in pair clear needs only this."""
         qo = self._query()
-        held = set(self.entities[self._attached[0]].geometries) if self._attached is not None else ()
         if self._contact_zone is not None and self._grip_pairs:
             center, radius = self._contact_zone
-            if np.linalg.norm(self.tcp_pose().translation() - center) > radius:  # no allowance out here
+            if math.dist(self.tcp_pose().translation().tolist(), center) > radius:  # no allowance out here
                 return any(
                     qo.ComputeSignedDistancePairClosestPoints(a, b).distance < -tolerance
-                    for a, b in self._grip_pairs
-                    if b not in held
+                    for a, b in self._sphere_pairs(qo, "grip", 0.0)
                 )
         return any(
             qo.ComputeSignedDistancePairClosestPoints(a, b).distance < -PALM_CONTACT_DEPTH
-            for a, b in self._palm_pairs
-            if b not in held  # a held object is checked against the scene, not the hand holding it
+            for a, b in self._sphere_pairs(qo, "palm", 0.0)
         )
+
+    def _sphere_pairs(self, qo, which: str, gap: float):
+        """The pairs of ``allow_gripper_contact`` (``which``: "palm" or "grip") whose bounding
+        spheres lie closer than ``gap`` (m): every other pair is at least ``gap`` apart, so a
+        caller testing for a smaller distance skips it. A sphere holding the whole hand at any
+        finger opening is tested first against each allowed geometry, then each hand geometry's
+        own. A held object's pairs are left out (it is checked against the scene, not the hand
+        holding it). The allowed geometries' spheres are cached per scene state."""
+        rows = self._pair_rows.get((which, self._scene_version))
+        if rows is None:
+            rows = self._sphere_rows(qo, which)
+        hand, unbounded, groups = rows
+        yield from unbounded
+        if not groups:
+            return
+        M = qo.GetPoseInWorld(hand[0]).GetAsMatrix34().tolist()
+        hx, hy, hz = _place(M, hand[1])
+        poses = {hand[0]: M}
+        centres: dict = {}
+        for bx, by, bz, rb, members in groups:
+            dx, dy, dz, reach = hx - bx, hy - by, hz - bz, hand[2] + rb + gap
+            if dx * dx + dy * dy + dz * dz > reach * reach:
+                continue
+            for a, b, ca, ra in members:
+                c = centres.get(a)
+                if c is None:
+                    M = poses.get(a) or qo.GetPoseInWorld(a).GetAsMatrix34().tolist()
+                    c = centres[a] = _place(M, ca)
+                dx, dy, dz, reach = c[0] - bx, c[1] - by, c[2] - bz, ra + rb + gap
+                if dx * dx + dy * dy + dz * dz <= reach * reach:
+                    yield a, b
+
+    def _sphere_rows(self, qo, which: str):
+        """Cache of :meth:`_sphere_pairs` at the current scene state: (the hand sphere as (a
+        palm geometry, centre in its frame, radius), the pairs without a bound, per allowed
+        geometry (world centre x, y, z, radius, its pairs with each hand geometry's sphere))."""
+        from mpahrl.scene.bounding_spheres import geometry_sphere, hand_sphere
+
+        if "hand" not in self._spheres:
+            palm = self._robot_bodies[TCP_LINK]
+            c, r = hand_sphere(
+                self.plant,
+                self._inspector,
+                self.robot,
+                palm,
+                [self._robot_bodies[n] for n in FINGER_LINKS],
+                FINGER_JOINTS,
+            )
+            g = self.plant.GetCollisionGeometriesForBody(palm)[0]
+            X_PG = self._inspector.GetPoseInFrame(g)  # the palm body's frame -> its first geometry's
+            self._spheres["hand"] = (g, tuple(map(float, X_PG.inverse().multiply(c))), r)
+        held = set(self.entities[self._attached[0]].geometries) if self._attached is not None else ()
+        unbounded, groups = [], {}
+        for a, b in self._palm_pairs if which == "palm" else self._grip_pairs:
+            if b in held:
+                continue
+            for g in (a, b):
+                if g not in self._spheres:
+                    self._spheres[g] = geometry_sphere(self._inspector, g)
+            sa, sb = self._spheres[a], self._spheres[b]
+            if sa is None or sb is None:
+                unbounded.append((a, b))
+                continue
+            if b not in groups:
+                cb = qo.GetPoseInWorld(b).multiply(sb[0])
+                groups[b] = (float(cb[0]), float(cb[1]), float(cb[2]), sb[1], [])
+            groups[b][4].append((a, b, tuple(map(float, sa[0])), sa[1]))
+        rows = (self._spheres["hand"], unbounded, list(groups.values()))
+        self._pair_rows = {k: v for k, v in self._pair_rows.items() if k[1] == self._scene_version}
+        self._pair_rows[(which, self._scene_version)] = rows
+        return rows
 
     def scene_clearance(self, max_distance: float) -> float | None:
         """How far every robot (and held-object) point may move, the links' relative poses
@@ -511,10 +587,8 @@ class DrakeSceneTwin:
                 if a is None or b is None or (a[0] == "scene") == (b[0] == "scene"):
                     continue
                 d = min(d, float(sd.distance))
-            held = set(self.entities[self._attached[0]].geometries) if self._attached is not None else ()
-            for a, b in self._palm_pairs:
-                if b not in held:
-                    d = min(d, float(qo.ComputeSignedDistancePairClosestPoints(a, b).distance) + PALM_CONTACT_DEPTH)
+            for a, b in self._sphere_pairs(qo, "palm", max(d - PALM_CONTACT_DEPTH, 0.0)):
+                d = min(d, float(qo.ComputeSignedDistancePairClosestPoints(a, b).distance) + PALM_CONTACT_DEPTH)
         except RuntimeError:  # a shape pair without a signed distance in Drake
             return None
         return d
@@ -580,10 +654,12 @@ class _GripperContact:
         self.outer = (t._palm_pairs, t._grip_pairs)
         t._palm_pairs = self.outer[0] + [(a, b) for a in palm for b in geoms]
         t._grip_pairs = self.outer[1] + [(a, b) for a in grip for b in geoms]
+        t._scene_version += 1
         return t
 
     def __exit__(self, *exc) -> None:
         self.twin._palm_pairs, self.twin._grip_pairs = self.outer
+        self.twin._scene_version += 1
         if self.id is not None:
             self.twin.scene_graph.collision_filter_manager(self.twin.sg_context).RemoveDeclaration(self.id)
 
@@ -592,7 +668,7 @@ class _ContactZone:
     def __init__(self, twin: DrakeSceneTwin, center: np.ndarray, radius: float) -> None:
         if not (np.isfinite(center).all() and radius > 0):
             raise ConfigurationError(f"a gripper contact zone needs a finite centre and radius > 0, got {radius}")
-        self.twin, self.zone, self.outer = twin, (center, radius), None
+        self.twin, self.zone, self.outer = twin, (tuple(map(float, center)), radius), None
 
     def __enter__(self):
         self.outer, self.twin._contact_zone = self.twin._contact_zone, self.zone
@@ -600,6 +676,17 @@ class _ContactZone:
 
     def __exit__(self, *exc) -> None:
         self.twin._contact_zone = self.outer
+
+
+def _place(M: list, c: tuple) -> tuple[float, float, float]:
+    """The point ``c`` of a frame whose world pose is the 3x4 ``M`` (nested lists), in the world."""
+    r0, r1, r2 = M
+    x, y, z = c
+    return (
+        r0[0] * x + r0[1] * y + r0[2] * z + r0[3],
+        r1[0] * x + r1[1] * y + r1[2] * z + r1[3],
+        r2[0] * x + r2[1] * y + r2[2] * z + r2[3],
+    )
 
 
 def _shape_dims(shape) -> str:
