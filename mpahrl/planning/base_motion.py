@@ -80,9 +80,20 @@ def steer(
 
 def _motion_key(p: np.ndarray, q: np.ndarray) -> tuple:
     """The same motion whatever whole turns its yaws carry (its check does not depend on them)."""
-    x, y, yaw = p.tolist()
-    dx, dy, dyaw = (q - p).tolist()  # Python floats: round() on numpy scalars is ~10x slower
-    return (round(x, 9), round(y, 9), round(wrap_angle(yaw), 9), round(dx, 9), round(dy, 9), round(dyaw, 9))
+    return _float_motion_key(p.tolist(), q.tolist())  # Python floats: round() on numpy scalars is ~10x slower
+
+
+def _float_motion_key(p: list, q: list) -> tuple:
+    """:func:`_motion_key` of two (x, y, yaw) float sequences (equal floats, equal key)."""
+    x, y, yaw = p
+    return (
+        round(x, 9),
+        round(y, 9),
+        round(wrap_angle(yaw), 9),
+        round(q[0] - x, 9),
+        round(q[1] - y, 9),
+        round(q[2] - yaw, 9),
+    )
 
 
 def _off_segment(pts: list[np.ndarray], i: int, j: int) -> float:
@@ -137,6 +148,7 @@ def fewest_turns(
     if len(pts) > 1:
         pts[-1] = path[-1, :2]
     n, goal_yaw = len(pts), float(path[-1, 2])
+    pts_f = [tuple(p.tolist()) for p in pts]
     skips = {i: [j for j in range(i + 1, n) if j == i + 1 or _off_segment(pts, i, j) <= merge_dist] for i in range(n)}
     check = _memoized(edge_ok) if edge_ok is not None else None
     key_id: dict = {}  # motion key -> small int: the searches test ints, not tuples of floats
@@ -173,8 +185,11 @@ def fewest_turns(
 
     def motion_ids(row: list, node: tuple, y: float) -> frozenset:
         """The ids of a move's motions (made on first need, kept in the row)."""
-        states = [np.array([*pts[node[0]], y])] + row[3]
-        row[4] = frozenset(key_id.setdefault(_motion_key(a, b), len(key_id)) for a, b in zip(states[:-1], states[1:]))
+        x0, y0 = pts_f[node[0]]
+        states = [(x0, y0, y)] + [s.tolist() for s in row[3]]
+        row[4] = frozenset(
+            key_id.setdefault(_float_motion_key(a, b), len(key_id)) for a, b in zip(states[:-1], states[1:])
+        )
         return row[4]
 
     # A*: the drive still to come is at least the straight line to the last waypoint (every

@@ -515,9 +515,11 @@ class DrakeSceneTwin:
         hx, hy, hz = _place(M, hand[1])
         poses = {hand[0]: M}
         centres: dict = {}
-        for bx, by, bz, rb, members in groups:
+        for bx, by, bz, rb, box, members in groups:
             dx, dy, dz, reach = hx - bx, hy - by, hz - bz, hand[2] + rb + gap
             if dx * dx + dy * dy + dz * dz > reach * reach:
+                continue
+            if box is not None and _box_gap2((hx, hy, hz), box) > (hand[2] + gap) ** 2:
                 continue
             for a, b, ca, ra in members:
                 c = centres.get(a)
@@ -525,13 +527,16 @@ class DrakeSceneTwin:
                     M = poses.get(a) or qo.GetPoseInWorld(a).GetAsMatrix34().tolist()
                     c = centres[a] = _place(M, ca)
                 dx, dy, dz, reach = c[0] - bx, c[1] - by, c[2] - bz, ra + rb + gap
-                if dx * dx + dy * dy + dz * dz <= reach * reach:
+                if dx * dx + dy * dy + dz * dz > reach * reach:
+                    continue
+                if box is None or _box_gap2(c, box) <= (ra + gap) ** 2:
                     yield a, b
 
     def _sphere_rows(self, qo, which: str):
         """Cache of :meth:`_sphere_pairs` at the current scene state: (the hand sphere as (a
         palm geometry, centre in its frame, radius), the pairs without a bound, per allowed
-        geometry (world centre x, y, z, radius, its pairs with each hand geometry's sphere))."""
+        geometry (world centre x, y, z, radius, the exact box when it is one, its pairs with each
+        hand geometry's sphere))."""
         from mpahrl.scene.bounding_spheres import geometry_sphere, hand_sphere
 
         if "hand" not in self._spheres:
@@ -560,9 +565,18 @@ class DrakeSceneTwin:
                 unbounded.append((a, b))
                 continue
             if b not in groups:
-                cb = qo.GetPoseInWorld(b).multiply(sb[0])
-                groups[b] = (float(cb[0]), float(cb[1]), float(cb[2]), sb[1], [])
-            groups[b][4].append((a, b, tuple(map(float, sa[0])), sa[1]))
+                X_WB = qo.GetPoseInWorld(b)
+                cb = X_WB.multiply(sb[0])
+                shape, box = self._inspector.GetShape(b), None
+                if type(shape).__name__ == "Box":  # the exact box: far tighter than its sphere for a panel
+                    R, t = X_WB.rotation().matrix(), X_WB.translation()
+                    box = (
+                        tuple(map(float, t)),
+                        tuple(tuple(map(float, R[:, k])) for k in range(3)),
+                        tuple(map(float, shape.size() / 2)),
+                    )
+                groups[b] = (float(cb[0]), float(cb[1]), float(cb[2]), sb[1], box, [])
+            groups[b][5].append((a, b, tuple(map(float, sa[0])), sa[1]))
         rows = (self._spheres["hand"], unbounded, list(groups.values()))
         self._pair_rows = {k: v for k, v in self._pair_rows.items() if k[1] == self._scene_version}
         self._pair_rows[(which, self._scene_version)] = rows
@@ -687,6 +701,19 @@ def _place(M: list, c: tuple) -> tuple[float, float, float]:
         r1[0] * x + r1[1] * y + r1[2] * z + r1[3],
         r2[0] * x + r2[1] * y + r2[2] * z + r2[3],
     )
+
+
+def _box_gap2(c: tuple, box: tuple) -> float:
+    """Squared distance from the point ``c`` to the solid ``box`` ((centre, its three axes in the
+    world, half sizes); 0 inside)."""
+    t, axes, h = box
+    rx, ry, rz = c[0] - t[0], c[1] - t[1], c[2] - t[2]
+    out = 0.0
+    for (ax, ay, az), hk in zip(axes, h):
+        e = abs(rx * ax + ry * ay + rz * az) - hk
+        if e > 0.0:
+            out += e * e
+    return out
 
 
 def _shape_dims(shape) -> str:
