@@ -1116,3 +1116,29 @@ def test_the_grid_guide_is_bridged_where_it_collides_and_absent_where_no_way_exi
     sealed = ClearanceField([np.array([[1.9, -0.5], [2.1, -0.5], [2.1, 4.5], [1.9, 4.5]])])
     blocked = sealed.blocked_layer(np.array([[2.0, 2.0, 0.1, 2.5, 0.0]]), 0.25)
     assert grid_base_path(sealed, discs, blocked, start, goal, lo[:2], hi[:2]) is None
+
+
+def test_a_shortcut_gaining_less_than_the_minimum_is_not_checked():
+    """``shortcut(min_gain=...)``: a random shortcut that would shorten the path by less than
+    that share of its length costs no validity check, while the corner of a detour round an
+    obstacle is still cut (PlannerConfig.shortcut_min_gain's default)."""
+    from mpahrl.planning.ompl_stage import path_length, shortcut
+
+    calls = []
+
+    def valid(x) -> bool:  # a square obstacle in the corner the path goes round
+        calls.append(1)
+        return not (0.5 < x[0] < 1.5 and 0.5 < x[1] < 1.5)
+
+    path = np.array([[0.0, 0.0], [0.0, 2.0], [2.0, 2.0]])
+    greedy = shortcut(valid, path, 0.02, 0, np.random.default_rng(0))
+    n_greedy = len(calls)
+    assert len(greedy) == 3  # the diagonal is blocked: the corner stays
+
+    calls.clear()
+    kept = shortcut(valid, path, 0.02, 40, np.random.default_rng(0), min_gain=10.0)  # no gain is that large
+    assert len(calls) == n_greedy and np.array_equal(kept, greedy)
+
+    cut = shortcut(valid, path, 0.02, 40, np.random.default_rng(0), min_gain=PlannerConfig().shortcut_min_gain)
+    assert path_length(cut) < 3.6  # from 4.0: the corner is cut
+    assert all(valid(x) for a, b in zip(cut[:-1], cut[1:]) for x in np.linspace(a, b, 200))

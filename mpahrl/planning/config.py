@@ -80,6 +80,10 @@ class PlannerConfig:
     traced seeds 1 and 3 complete again)."""
     shortcut_rounds: int = 40
     """Random shortcut attempts per stage (0 disables shortcutting)."""
+    shortcut_min_gain: float = 0.002
+    """A random shortcut is checked only when it would shorten the path by at least this share
+    of its length (0: any gain): on a path that is already nearly straight most shortcuts gain
+    a thousandth or less, each at the price of a whole edge's checks."""
     arm_retries: int = 2
     """Further arm-stage searches, each with another seed, while the arm path's joint travel (the
     sum over its edges of the largest joint change: what sets how long the arm takes) exceeds

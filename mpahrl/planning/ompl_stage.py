@@ -81,10 +81,12 @@ def shortcut(
     rng: np.random.Generator,
     budget: Budget | None = None,
     edge: Callable[[np.ndarray, np.ndarray], bool] | None = None,
+    min_gain: float = 0.0,
 ) -> np.ndarray:
     """Greedy vertex reduction (skip to the farthest directly reachable vertex), then random
     shortcuts between points on the path; both keep the path valid at ``step``. The random
-    rounds stop early when ``budget`` is exhausted: the path is valid after every round.
+    rounds stop early when ``budget`` is exhausted: the path is valid after every round. A round
+    whose shortcut would gain less than ``min_gain`` times the path's length checks nothing.
     ``edge``: the motion between two states where it is not the straight line (the base's
     turn-drive-turn); a shortcut then checks its three new edges, the pieces of the old edges
     to and from its ends included (they end at a new yaw)."""
@@ -109,7 +111,7 @@ def shortcut(
             continue
         a = p[i0] + (t0 - s[i0]) / max(s[i0 + 1] - s[i0], 1e-12) * (p[i0 + 1] - p[i0])
         b = p[i1] + (t1 - s[i1]) / max(s[i1 + 1] - s[i1], 1e-12) * (p[i1 + 1] - p[i1])
-        if np.linalg.norm(b - a) + 1e-9 >= t1 - t0:
+        if np.linalg.norm(b - a) + max(1e-9, min_gain * s[-1]) >= t1 - t0:
             continue
         if valid(a) and valid(b) and edge(a, b) and (straight or (edge(p[i0], a) and edge(b, p[i1 + 1]))):
             p = np.concatenate([p[: i0 + 1], [a, b], p[i1 + 1 :]])
@@ -204,7 +206,11 @@ def plan_stage(
     if raw is None:
         return StageResult(None, "clock" if budget.out_of_time() else "checks", seconds=t1 - t0)
     rounds = cfg.shortcut_rounds
-    p = shortcut(valid, raw, cfg.resolution, rounds, rng, plan_budget, edge) if rounds > 0 else raw
+    p = (
+        shortcut(valid, raw, cfg.resolution, rounds, rng, plan_budget, edge, cfg.shortcut_min_gain)
+        if rounds > 0
+        else raw
+    )
     t2 = time.perf_counter()
     return StageResult(p, proposed=proposed, raw_length=path_length(raw), seconds=t2 - t0, simplify_s=t2 - t1)
 
