@@ -96,7 +96,7 @@ def incremental_changes(twin, sub, region, cfg, n: int, rng) -> dict:
         twin.set_object_pose(name, RigidTransform(X0.rotation(), t + [d * math.cos(a), d * math.sin(a), 0]))
         after = body_spheres(twin, [name])
         t0 = time.perf_counter()
-        upd = update_region(region, twin, sub.target, np.vstack([before, after]), cfg)
+        upd = update_region(region, twin, sub.target, before, after, cfg)
         times.append(time.perf_counter() - t0)
         affected.append(upd.meta["n_affected"])
         t0 = time.perf_counter()

@@ -401,6 +401,8 @@ def test_an_incremental_update_equals_a_full_rebuild_on_random_changes(scene0):
     """update_region re-proves only the poses near what moved (objects nudged, taken away, put
     next to the target; a door turned) and gives exactly the full build of the new state;
     a map of another target or config is refused."""
+    from dataclasses import replace
+
     from pydrake.math import RigidTransform
 
     from mpahrl.errors import ConfigurationError
@@ -426,9 +428,10 @@ def test_an_incremental_update_equals_a_full_rebuild_on_random_changes(scene0):
     ]
     arts = sorted(twin.articulations)
     changed_any = 0
+    n_affected = [0, 0]  # poses proven again, with and without the deciding ranks
     try:
         for name, move in moves + [(arts[0], None)]:
-            before = body_spheres(twin, [name])
+            before, previous = body_spheres(twin, [name]), region
             if move is None:  # an articulation turned half-way
                 j = twin.articulations[name]["joints"]
                 lo = np.array([d.position_lower_limits()[0] for _, d in j])
@@ -437,19 +440,27 @@ def test_an_incremental_update_equals_a_full_rebuild_on_random_changes(scene0):
             else:
                 twin.set_object_pose(name, RigidTransform(move(np.asarray(twin.object_pose(name).translation()))))
             after = body_spheres(twin, [name])
-            upd = update_region(region, twin, sub.target, np.vstack([before, after]), cfg)
+            upd = update_region(region, twin, sub.target, before, after, cfg)
             full = build_region(twin, sub.target, cfg)
             assert np.array_equal(upd.mask, full.mask), name
             np.testing.assert_array_equal(upd.q, full.q)
             assert upd.meta["n_affected"] < upd.mask.size
-            changed_any += int(not np.array_equal(upd.mask, region.mask))
-            region = full
+            # without the old proof's trace every candidate near the change counts: more to prove
+            blind = update_region(replace(region, trace=None), twin, sub.target, before, after, cfg)
+            assert np.array_equal(blind.mask, full.mask) and blind.trace is None
+            n_affected[0] += upd.meta["n_affected"]
+            n_affected[1] += blind.meta["n_affected"]
+            region = upd  # the next change updates the update: its trace must hold in the new state
+            changed_any += int(not np.array_equal(full.mask, previous.mask))
         assert changed_any >= 2, "the changes must move some members in or out of G_r"
+        assert 0 < n_affected[0] < n_affected[1]
         with pytest.raises(ConfigurationError, match="another RegionBuildConfig"):
-            update_region(region, twin, sub.target, np.zeros((0, 4)), RegionBuildConfig(res=0.2, n_yaw=18))
+            update_region(
+                region, twin, sub.target, np.zeros((0, 4)), np.zeros((0, 4)), RegionBuildConfig(res=0.2, n_yaw=18)
+            )
         other = next(s for s in subtask_targets(twin, L, load_embedded_task(0, "set_table")) if s.type == "pick")
         with pytest.raises(ConfigurationError, match="full build"):
-            update_region(region, twin, other.target, np.zeros((0, 4)), cfg)
+            update_region(region, twin, other.target, np.zeros((0, 4)), np.zeros((0, 4)), cfg)
     finally:
         reset_state(twin, L)
 
@@ -458,7 +469,8 @@ def test_the_incremental_robot_cover_holds_the_robot_where_drake_puts_it(scene0)
     """The update's cover of a G_r candidate touches every point of the robot's collision
     hulls where Drake puts them in that configuration (the canonical solutions turned by the
     pan, placed at the base pose) and misses a point far above the robot."""
-    from mpahrl.region_goal.builder import reach_slots, tables_for
+    from mpahrl.region_goal.builder import tables_for
+    from mpahrl.region_goal.candidates import reach_slots
     from mpahrl.region_goal.incremental import robot_cover
     from mpahrl.robot.fetch_spec import BASE_JOINTS, FINGER_JOINTS
     from mpahrl.scene.footprint import local_points

@@ -36,16 +36,21 @@ from mpahrl.artifact_cache import ArtifactKind
 from mpahrl.ik import batched_ik
 from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.arm_spheres import ArmSpheres
-from mpahrl.ik.targets import ApproachFamily, GraspTarget, closing_roll_error
+from mpahrl.ik.targets import ApproachFamily, GraspTarget
+from mpahrl.region_goal.candidates import (
+    PAN,
+    ROLL,
+    Candidates,
+    enumerate_candidates,
+    forget_candidates,
+    grid_candidates,
+)
 from mpahrl.region_goal.free_proof import FreeProof
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 from mpahrl.region_goal.storage import StaleRegionMapError
 from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked_runs  # noqa: F401  (re-exported)
 from mpahrl.scene.obstacle_grid import ObstacleDistanceGrid
-from mpahrl.geometry import wrap_angle
 
-PAN = "shoulder_pan_joint"
-ROLL = "wrist_roll_joint"
 HANDLE_BETAS = np.deg2rad([-60.0, -30.0, 0.0, 30.0, 60.0])
 """Approach azimuths (relative to the arm's pan direction) tabulated for handle families."""
 BEARING_STEPS = np.deg2rad([8.0, 16.0, 24.0, 36.0, 50.0, 65.0])
@@ -126,17 +131,6 @@ class _Table:
     the same for every target the table serves, so computed once."""
 
 
-def _closing_roll(chain: ArmChain, q: np.ndarray, closing: str) -> np.ndarray:
-    """wrist_roll offsets aligning the finger closing axis (gripper y) as ``closing`` asks."""
-    if closing in ("any", "world"):  # "world": turned per candidate (see _roll_to_closing)
-        return np.zeros(len(q))
-    _, R = chain.forward(q)
-    y_z, z_z = R[:, 2, 1], R[:, 2, 2]
-    if closing == "vertical":
-        return np.arctan2(z_z, y_z)
-    return np.arctan2(-y_z, z_z)
-
-
 _TABLES: dict[tuple, _Table] = {}
 """Tables per (family, height, build parameters) in this process."""
 _SOLVED: dict[str, tuple] = {}
@@ -155,6 +149,7 @@ def forget_tables() -> None:
     """Drop this process's tables (the disk cache stays): the next build reads or solves them."""
     _TABLES.clear()
     _SOLVED.clear()
+    forget_candidates()
 
 
 def _solve_key(family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> dict:
@@ -448,99 +443,10 @@ def _frontier(solve, cells: np.ndarray, nbr: int, side: list, sign: float, subst
     return q, ok, delta
 
 
-@dataclass
-class _Slot:
-    """The poses from which one table slot (family table, beta, solution k) reaches the
-    target, before any geometry test: ``idx`` into the poses, the slot's canonical solutions
-    ``qc`` (n_rho, 8) with the closing roll applied and their link ``frames`` (P, R of
-    ``ArmChain.link_frames``), each pose's rho ``cell``, pan angle ``pan`` and ``dpan`` (the
-    turn from the canonical solution)."""
-
-    idx: np.ndarray
-    qc: np.ndarray
-    frames: tuple
-    cell: np.ndarray
-    pan: np.ndarray
-    dpan: np.ndarray
-    family: ApproachFamily = None  # the target's family the slot serves
-
-
-def reach_slots(chain: ArmChain, tables: list, target: GraspTarget, poses: np.ndarray):
-    """Every table slot with the poses it reaches the target from: rho in range, pan within
-    limits, handle approach azimuth allowed (kinematics only: no geometry)."""
-    ipan = chain.names.index(PAN)
-    pan_lo, pan_hi = chain.lower[ipan], chain.upper[ipan]
-    sx, sy = chain.pan_axis_xy()
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    dx, dy = target.position[0] - poses[:, 0], target.position[1] - poses[:, 1]
-    bx, by = c * dx + s * dy - sx, -s * dx + c * dy - sy  # target relative to the pan axis, base frame
-    rho = np.hypot(bx, by)
-    theta = np.arctan2(by, bx)
-    for tab, fam in zip(tables, target.families):
-        ir = np.rint((rho - tab.rho[0]) / (tab.rho[1] - tab.rho[0])).astype(np.int64)
-        in_range = (ir >= 0) & (ir < len(tab.rho))
-        irc = np.clip(ir, 0, len(tab.rho) - 1)
-        for ib, beta in enumerate(tab.beta):
-            for k in range(tab.ok.shape[2]):
-                okk = tab.ok[irc, ib, k] & in_range
-                delta = tab.delta[irc, ib, k]
-                pan = theta - delta + tab.q[irc, ib, k, ipan]
-                okk &= (pan >= pan_lo) & (pan <= pan_hi)
-                if tab.family.mode == "azimuth":
-                    world_az = beta + delta + poses[:, 2] + pan
-                    okk &= np.abs(wrap_angle(world_az - tab.family.azimuth)) <= tab.family.half_width
-                idx = np.flatnonzero(okk)
-                if idx.size == 0:
-                    continue
-                if not tab.slots:
-                    _fill_slots(chain, tab)
-                qc, frames = tab.slots[ib, k]
-                cell = irc[idx]
-                yield _Slot(idx, qc, frames, cell, pan[idx], pan[idx] - tab.q[cell, ib, k, ipan], fam)
-
-
-def _fill_slots(chain: ArmChain, tab: _Table) -> None:
-    """Every slot's canonical solutions (pan of the table, for every rho cell) with the closing
-    roll applied, and their link frames: in one batch (per-slot calls cost more in overhead
-    than in arithmetic)."""
-    iroll = chain.names.index(ROLL)
-    nr, nb, S, nq = tab.q.shape
-    Q = tab.q.reshape(-1, nq)
-    qc = Q.copy()
-    qc[:, iroll] = wrap_angle(qc[:, iroll] + _closing_roll(chain, Q, tab.family.closing))
-    P, R = chain.link_frames(qc)
-    qc, P, R = qc.reshape(nr, nb, S, nq), P.reshape(nr, nb, S, *P.shape[1:]), R.reshape(nr, nb, S, *R.shape[1:])
-    for ib in range(nb):
-        for k in range(S):
-            tab.slots[ib, k] = (qc[:, ib, k], (P[:, ib, k], R[:, ib, k]))
-
-
-def _roll_to_closing(qa: np.ndarray, R_tcp: np.ndarray, turn: np.ndarray, iroll: int, closing_azimuth: float):
-    """``qa`` (n, 8) with the wrist roll turned so that the closing axis of each top-down
-    gripper lies along the world azimuth ``closing_azimuth``: about the approach axis, so the
-    TCP stays where it is. ``R_tcp`` (n, 3, 3): the TCP frames in base_link before the pan
-    turned by ``turn`` (n,) more, with the base yaw, about the vertical. Of the two turns the
-    one that lands closer (the approach may be tilted a few degrees). The roll joint turns
-    about the gripper's x axis, so a roll e moves the closing axis (gripper y) to
-    cos e y + sin e z: no kinematics needed."""
-    y, z = R_tcp[:, :, 1], R_tcp[:, :, 2]
-
-    def roll_error(e):  # of the closing axes after a roll e, turned into the world
-        y_e = np.cos(e)[:, None] * y + np.sin(e)[:, None] * z
-        c, s = np.cos(turn), np.sin(turn)
-        y_w = np.stack([c * y_e[:, 0] - s * y_e[:, 1], s * y_e[:, 0] + c * y_e[:, 1], y_e[:, 2]], axis=1)
-        return closing_roll_error(y_w, closing_azimuth)
-
-    err = roll_error(np.zeros(len(qa)))
-    best, best_res = qa, np.full(len(qa), np.inf)
-    for sign in (1.0, -1.0):
-        q = qa.copy()
-        q[:, iroll] = wrap_angle(q[:, iroll] + sign * err)
-        res = np.abs(roll_error(sign * err))
-        better = res < best_res
-        best = np.where(better[:, None], q, best)
-        best_res = np.minimum(res, best_res)
-    return best
+UNSEEN, BLOCKED, MISSES, COLLIDES, COLLIDES_BASE, COLLIDES_ARM, FREE = -1, 0, 1, 2, 3, 4, 5
+"""What the membership proof found for a candidate (``SolvedPoses.codes``): not examined;
+proven colliding by the link balls (not a try); off the target (kinematics); colliding in
+Drake (whether the base takes part unknown, known to, known not to); collision-free."""
 
 
 @dataclass
@@ -554,6 +460,22 @@ class SolvedPoses:
     n_checked: int  # Drake collision queries
     grid: object = None  # the prefilter's ObstacleDistanceGrid (None: no prefilter)
     n_free: int = 0  # members proven collision-free without Drake (free proof)
+    decided: np.ndarray = None
+    """(n,) how many of each pose's first candidates (in :class:`Candidates` order) its result
+    depends on: a change of the scene that none of them comes near leaves it."""
+    codes: np.ndarray = None
+    """(n_candidates,) int8 outcome of each candidate (UNSEEN ... FREE); only those of ranks
+    below ``decided`` are kept as facts (the ball test runs ahead in windows)."""
+
+
+@dataclass
+class ProofTrace:
+    """What a region map's membership depends on, for :func:`incremental.update_region`: per
+    grid pose the ``decided`` count, per candidate of :func:`candidates.grid_candidates` the
+    outcome code in the state the map was built or updated for."""
+
+    decided: np.ndarray  # (n_poses,) int32
+    codes: np.ndarray  # (n_candidates,) int8
 
 
 def tables_for(chain: ArmChain, target: GraspTarget, cfg: RegionBuildConfig, base_height: float) -> list:
@@ -570,59 +492,69 @@ def solve_poses(
     poses: np.ndarray,
     grid=None,
     free_proof: bool = False,
+    cands: Candidates | None = None,
+    known: np.ndarray | None = None,
+    ball_first: np.ndarray | None = None,
 ) -> SolvedPoses:
     """Membership of each base pose in ``poses`` in the twin's current state. Each pose's
     result depends on that pose alone, so any subset of a grid gives the full build's answer
     for those poses (what the incremental update relies on). ``grid``: the prefilter's
     distance grid of this state when the caller has it (else it is built). ``free_proof``:
     candidates the robot's cover spheres prove collision-free skip Drake's broad check
-    (:mod:`mpahrl.region_goal.free_proof`; the same map, in numpy slower than Drake)."""
+    (:mod:`mpahrl.region_goal.free_proof`; the same map, in numpy slower than Drake).
+    ``cands``: :func:`enumerate_candidates` of ``poses`` when the caller has them; ``known``:
+    outcome codes already known to hold in this state (UNSEEN: find out), ``ball_first``:
+    known colliding candidates to put through the ball test first (it may now block them)."""
     spec = twin.spec
     tables = tables_for(chain, target, cfg, base_height)
-    ipan, iroll = chain.names.index(PAN), chain.names.index(ROLL)
     # the base cannot stand where its inscribed disc meets an obstacle (exact, conservative)
     free_base = ~base_blocked_runs(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
-    # candidate (pose, table entry) pairs reachable from a free base (kinematics only)
-    balls = _BallTest(twin, chain, target, cfg, base_height, grid) if cfg.collision_prefilter else None
-    cand_pose, cand_q, cand_row, cand_dpan = [], [], [], []
+    if cands is None:
+        cands = enumerate_candidates(chain, tables, target, poses)
+    codes = np.full(len(cands.pose), UNSEEN, np.int8) if known is None else np.array(known, dtype=np.int8)
+    # a blocked base decides its pose before any candidate: that outcome is the first one's
+    decided = np.where(cands.count > 0, 1, 0).astype(np.int32)
+    keep = free_base[cands.pose]
     reachable = np.zeros(len(poses), dtype=bool)
-    for sl in reach_slots(chain, tables, target, poses):
-        keep = free_base[sl.idx]
-        idx, cell, pan, dpan = sl.idx[keep], sl.cell[keep], sl.pan[keep], sl.dpan[keep]
-        if idx.size == 0:
-            continue
-        reachable[idx] = True
-        qa = sl.qc[cell].copy()
-        qa[:, ipan] = pan
-        if sl.family is not None and sl.family.closing == "world":
-            R_tcp = sl.frames[1][cell, -1]  # canonical TCP frames (pan of the table)
-            qa = _roll_to_closing(qa, R_tcp, poses[idx, 2] + dpan, iroll, sl.family.closing_azimuth)
-        cand_pose.append(idx)
-        cand_q.append(qa)
-        cand_dpan.append(dpan)
-        if balls is not None:
-            cand_row.append(balls.add_slot(sl.qc, sl.frames) + cell)
+    reachable[cands.pose[keep]] = True
+    balls = _BallTest(twin, chain, target, cfg, base_height, grid) if cfg.collision_prefilter else None
     mask = np.zeros(len(poses), dtype=bool)
     q_members: dict[int, np.ndarray] = {}
     n_proven = n_checked = n_free = 0  # ball-test drops, Drake collision queries, free proofs
-    if cand_pose:
-        pose_idx = np.concatenate(cand_pose)
-        qa_all = np.concatenate(cand_q)
-        rest = spec.rest_qpos
-        dq = np.linalg.norm(qa_all - rest[chain.index_in_q], axis=1)
-        order = np.lexsort((dq, pose_idx))  # per pose, the solution closest to rest first
-        pose_idx, qa_all = pose_idx[order], qa_all[order]
-        dpan_all = np.concatenate(cand_dpan)[order]
-        row_all = np.concatenate(cand_row)[order] if balls is not None else None
-        start = np.flatnonzero(np.r_[True, pose_idx[1:] != pose_idx[:-1]])
-        rank = np.arange(len(pose_idx)) - np.repeat(start, np.diff(np.r_[start, len(pose_idx)]))
+    if keep.any():
+        kj = np.flatnonzero(keep)
+        pose_idx, dpan_all, rank = cands.pose[kj], cands.dpan[kj], cands.rank[kj]
+        qa_all = cands.arm_q(kj)
+        cur = codes[kj]
+        bf = np.zeros(len(kj), bool) if ball_first is None else np.asarray(ball_first, bool)[kj]
+        row_all = None
+        if balls is not None:
+            first = np.zeros(len(cands.slots), dtype=np.int64)
+            for k in np.unique(cands.slot[kj]):
+                first[k] = balls.add_slot(cands.slots[k].qc, cands.slots[k].frames)
+            row_all = first[cands.slot[kj]] + cands.cell[kj]
+        settled = np.unique(pose_idx)
+        decided[settled] = cands.count[settled]  # all, unless one decides earlier
+        q_full = spec.rest_qpos.copy()
         proof = FreeProof(twin, chain, target, cfg.rho_max, cfg.finger_opening, base_height) if free_proof else None
+        proven = np.zeros(len(kj), dtype=bool)
         tries = np.zeros(len(poses), dtype=np.int64)
         done = np.zeros(len(poses), dtype=bool)  # member found, or out of tries
-        q_full = rest.copy()
         ix, iy, iyaw = (spec.index(j) for j in ("root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"))
         fingers = spec.indices(("l_gripper_finger_joint", "r_gripper_finger_joint"))
         base_group = twin.base_group_bodies()
+
+        def set_robot(pi: int, j: int) -> np.ndarray:
+            q = q_full.copy()
+            q[[ix, iy, iyaw]] = poses[pi]
+            q[chain.index_in_q] = qa_all[j]
+            q[fingers] = cfg.finger_opening
+            twin.set_robot_q(q, validate=False)
+            return q
+
+        def base_collides() -> bool:
+            return any(kind == "robot-scene" and a in base_group for kind, a, _, _ in twin.penetrations())
+
         # Each pose tries its candidates in order until one is confirmed or max_solutions have
         # failed in Drake (the ball test's drops do not count). The candidates go in windows of
         # rank 0, 1, 2-3, 4-7, ... so that the ball test sees only those of unsettled poses.
@@ -635,46 +567,54 @@ def solve_poses(
                 if win.size == 0:
                     continue
                 if balls is not None:
-                    hit = balls.blocked(row_all[win], dpan_all[win], poses[pose_idx[win]])
-                    n_proven += int(hit.sum())
-                    win = win[~hit]
-                if win.size == 0:
-                    continue
-                p_W, R_W = chain.forward_world(qa_all[win], poses[pose_idx[win]], base_height)
-                at_target = target.reached_many(p_W, R_W, cfg.tol_pos, cfg.tol_ang)
-                free = np.zeros(len(win), dtype=bool)
-                if proof is not None:
-                    free = proof.proven_free(poses[pose_idx[win]], qa_all[win])
-                for j, reaches, proven_free in zip(win.tolist(), at_target.tolist(), free.tolist()):
+                    t = win[(cur[win] == UNSEEN) | bf[win]]
+                    if t.size:
+                        hit = balls.blocked(row_all[t], dpan_all[t], poses[pose_idx[t]])
+                        n_proven += int(hit.sum())
+                        cur[t[hit]] = BLOCKED
+                ev = win[cur[win] == UNSEEN]
+                if ev.size:
+                    p_W, R_W = chain.forward_world(qa_all[ev], poses[pose_idx[ev]], base_height)
+                    cur[ev[~target.reached_many(p_W, R_W, cfg.tol_pos, cfg.tol_ang)]] = MISSES
+                    if proof is not None:
+                        proven[ev] = proof.proven_free(poses[pose_idx[ev]], qa_all[ev])
+                for j in win.tolist():
                     pi = int(pose_idx[j])
-                    if done[pi]:
+                    c = int(cur[j])
+                    if done[pi] or c == BLOCKED:
                         continue
                     tries[pi] += 1
                     if tries[pi] >= cfg.max_solutions:
                         done[pi] = True  # this is its last try
-                    if not reaches:
+                        decided[pi] = rank[j] + 1
+                    if c == MISSES:
                         continue
-                    q = q_full.copy()
-                    q[[ix, iy, iyaw]] = poses[pi]
-                    q[chain.index_in_q] = qa_all[j]
-                    q[fingers] = cfg.finger_opening
-                    twin.set_robot_q(q, validate=False)
-                    if proven_free:  # the broad check would find nothing: only the palm's allowance is open
-                        collides = twin.gripper_allowance_exceeded()
-                        n_free += int(not collides)
-                    else:
-                        n_checked += 1
-                        collides = twin.has_collisions()
-                    if collides:
-                        if tries[pi] == 1 and any(
-                            kind == "robot-scene" and a in base_group for kind, a, _, _ in twin.penetrations()
-                        ):
-                            done[pi] = True  # the base itself collides: no arm solution can help
-                        continue
-                    mask[pi] = done[pi] = True
-                    q_members[pi] = q
+                    if c == UNSEEN:  # reaches the target: Drake decides
+                        q = set_robot(pi, j)
+                        if proven[j]:  # the broad check would find nothing: only the palm's allowance is open
+                            collides = twin.gripper_allowance_exceeded()
+                            n_free += int(not collides)
+                        else:
+                            n_checked += 1
+                            collides = twin.has_collisions()
+                        c = cur[j] = COLLIDES if collides else FREE
+                        if c == COLLIDES and tries[pi] == 1:
+                            c = cur[j] = COLLIDES_BASE if base_collides() else COLLIDES_ARM
+                    elif c == FREE:
+                        q = set_robot(pi, j)
+                    elif c == COLLIDES and tries[pi] == 1:  # known to collide; the base's part matters now
+                        set_robot(pi, j)
+                        c = cur[j] = COLLIDES_BASE if base_collides() else COLLIDES_ARM
+                    if c == FREE:
+                        mask[pi] = done[pi] = True
+                        decided[pi] = rank[j] + 1
+                        q_members[pi] = q
+                    elif c == COLLIDES_BASE and tries[pi] == 1:
+                        done[pi] = True  # the base itself collides: no arm solution can help
+                        decided[pi] = rank[j] + 1
+        codes[kj] = cur
     grid = balls.grid if balls is not None else None
-    return SolvedPoses(mask, q_members, reachable, n_proven, n_checked, grid, n_free)
+    return SolvedPoses(mask, q_members, reachable, n_proven, n_checked, grid, n_free, decided, codes)
 
 
 def target_record(target: GraspTarget) -> dict:
@@ -705,7 +645,8 @@ def build_region(
     z = float(target.position[2]) - base_height
     tables_for(chain, target, cfg, base_height)
     t_table = time.perf_counter() - t0
-    res = solve_poses(twin, target, cfg, base_height, chain, grid.all_poses(), free_proof=free_proof)
+    cands = grid_candidates(chain, tables_for(chain, target, cfg, base_height), target, cfg, base_height)
+    res = solve_poses(twin, target, cfg, base_height, chain, grid.all_poses(), free_proof=free_proof, cands=cands)
     fingerprint = twin.scene_fingerprint()
     keep_prefilter_grid(twin, fingerprint, target, cfg, res.grid)
     members = np.flatnonzero(res.mask)
@@ -734,8 +675,15 @@ def build_region(
         "config": asdict(cfg),
         "scene_fingerprint": fingerprint,
     }
+    shape = (grid.n_xy, grid.n_xy, grid.n_yaw)
     return RegionGoal(
-        grid, res.mask.reshape(grid.n_xy, grid.n_xy, grid.n_yaw), q_arr, target_record(target), reason, meta
+        grid,
+        res.mask.reshape(shape),
+        q_arr,
+        target_record(target),
+        reason,
+        meta,
+        trace=ProofTrace(res.decided, res.codes),
     )
 
 

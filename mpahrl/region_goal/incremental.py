@@ -1,13 +1,15 @@
-"""Update a stored G_r for a changed scene instead of rebuilding it.
+"""Update a G_r for a changed scene instead of rebuilding it.
 
-A pose's membership depends only on that pose's candidate configurations (see
-``builder.solve_poses``) and, through the geometry tests, on the scene around them. When a few
-bodies move (an object placed by an earlier subtask, a door turned), only poses with a
-candidate configuration that comes near a changed body, where it was or where it is now, can
-change. ``update_region`` finds them with spheres that *cover* every robot collision geometry
-(:class:`RobotCover`) against spheres covering the changed bodies, re-proves just those poses
-and keeps the rest: the result equals a full rebuild in the new state (tested on random
-changes).
+A pose's membership depends only on its own candidate configurations, tried in a fixed order
+(``builder.solve_poses``), and through the geometry tests on the scene around them. A build
+keeps its proof's trace (``builder.ProofTrace``): how many candidates each pose's result
+depended on and what each of them met. When a few bodies move (an object placed by an earlier
+subtask, a door turned), only candidates that come near a moved body, where it was or where
+it is now, can meet something else; spheres that *cover* every robot collision geometry
+(:class:`RobotCover`) against spheres covering the bodies find them, and whether the body
+left or arrived says which outcomes can change. ``update_region`` re-runs just the poses with
+such a candidate, re-testing only those candidates, and keeps the rest: the result equals a
+full rebuild in the new state (tested on random changes, update after update).
 """
 
 from __future__ import annotations
@@ -23,16 +25,23 @@ from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.cover_tree import robot_geometry_poses
 from mpahrl.ik.targets import GraspTarget
 from mpahrl.region_goal.builder import (
+    BLOCKED,
+    COLLIDES,
+    COLLIDES_ARM,
+    COLLIDES_BASE,
+    FREE,
+    UNSEEN,
+    ProofTrace,
     RegionBuildConfig,
     SolvedPoses,
     arm_spheres,
     keep_prefilter_grid,
     prefilter_grid,
-    reach_slots,
     solve_poses,
     tables_for,
     target_record,
 )
+from mpahrl.region_goal.candidates import grid_candidates
 from mpahrl.region_goal.region import RegionGoal
 
 PAN_JOINT = "shoulder_pan_joint"
@@ -144,6 +153,10 @@ class RobotCover:
         """(n,) True where the robot at candidate i (canonical solutions ``qc`` turned by
         ``dpan[i]`` about the pan axis, rho cell ``cell[i]``, base pose ``poses[i]``) comes
         within NEAR_MARGIN of one of ``spheres`` (K, 4)."""
+        return self.near_each(qc, cell, dpan, poses, spheres, chain, base_height, frames).any(axis=1)
+
+    def near_each(self, qc, cell, dpan, poses, spheres, chain: ArmChain, base_height: float, frames=None):
+        """(n, K): :meth:`near` per sphere."""
         C0, reach_t, reach_b = self._canonical(qc, chain, frames)
         px, py = chain.pan_axis_xy()
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
@@ -154,7 +167,7 @@ class RobotCover:
         dt = np.hypot(tx[:, None] - spheres[None, :, 0], ty[:, None] - spheres[None, :, 1])
         db = np.hypot(poses[:, 0:1] - spheres[None, :, 0], poses[:, 1:2] - spheres[None, :, 1])
         maybe = np.any((dt < reach_t[cell][:, None] + rk) | (db < reach_b[cell][:, None] + rk), axis=1)
-        out = np.zeros(len(poses), dtype=bool)
+        out = np.zeros((len(poses), len(spheres)), dtype=bool)
         m = np.flatnonzero(maybe)
         if m.size == 0:
             return out
@@ -173,7 +186,7 @@ class RobotCover:
         c3 = spheres[:, :3]
         d2 = np.einsum("msi,msi->ms", W, W)[:, :, None] - 2.0 * (W @ c3.T) + np.einsum("ki,ki->k", c3, c3)
         lim = (self.radius[:, None] + spheres[None, :, 3] + NEAR_MARGIN) ** 2  # (S, K)
-        out[m] = (d2 < lim).reshape(len(m), -1).any(axis=1)
+        out[m] = (d2 < lim).any(axis=1)
         return out
 
 
@@ -188,52 +201,101 @@ def robot_cover(twin, chain: ArmChain, finger_opening: float) -> RobotCover:
 
 
 def affected_poses(
-    twin, target: GraspTarget, cfg: RegionBuildConfig, spheres: np.ndarray, base_height: float = 0.0, chain=None
-) -> np.ndarray:
-    """(n_poses,) True for the grid poses whose membership may depend on geometry inside
-    ``spheres`` (K, 4): some kinematic candidate comes near it."""
+    twin,
+    target: GraspTarget,
+    cfg: RegionBuildConfig,
+    removed: np.ndarray,
+    added: np.ndarray,
+    base_height: float = 0.0,
+    chain: ArmChain | None = None,
+    trace: ProofTrace | None = None,
+):
+    """The grid poses whose membership may change when the geometry inside ``removed`` (K, 4)
+    goes and the geometry inside ``added`` comes, and what stays known about their candidates:
+    (affected (n_poses,) bool, known codes, ball_first) for :func:`builder.solve_poses`, the
+    last two over :func:`candidates.grid_candidates` (None without a ``trace``).
+
+    Without a trace every candidate of a pose counts and any that comes near a change makes
+    the pose affected. With the trace of the old state only the candidates the pose's result
+    depended on count, and only where the change can alter their outcome: geometry taken away
+    can free a colliding candidate but never make a free one collide, geometry added the
+    reverse (a colliding candidate may then be blocked by the balls instead, which changes the
+    pose's count of tries, so it goes through the ball test again)."""
     if twin.attached is not None:
         raise ConfigurationError(
             "affected_poses: the twin holds an object; the robot cover does not include it, so the update "
             "would be unsound (region maps are built with held objects at their goals): rebuild instead"
         )
     chain = chain or ArmChain(twin.spec)
+    cands = grid_candidates(chain, tables_for(chain, target, cfg, base_height), target, cfg, base_height)
     poses = cfg.grid(target.position[:2]).all_poses()
+    removed = np.asarray(removed, dtype=np.float64).reshape(-1, 4)
+    added = np.asarray(added, dtype=np.float64).reshape(-1, 4)
+    spheres = np.vstack([removed, added])
+    is_added = np.r_[np.zeros(len(removed), bool), np.ones(len(added), bool)]
     out = np.zeros(len(poses), dtype=bool)
+    known = None if trace is None else trace.codes.copy()
+    ball_first = None if trace is None else np.zeros(len(known), dtype=bool)
     if len(spheres) == 0:
-        return out
+        return out, known, ball_first
     cover = robot_cover(twin, chain, cfg.finger_opening)
     gap = np.min(np.linalg.norm(poses[:, None, :2] - spheres[None, :, :2], axis=-1) - spheres[None, :, 3], axis=1)
     close = gap < cover.reach(chain) + NEAR_MARGIN  # farther poses cannot touch any sphere
+    if trace is not None:
+        close &= trace.decided > 0  # no candidate: kinematics alone decided it
     if not close.any():
-        return out
+        return out, known, ball_first
     idx_close = np.flatnonzero(close)
-    sub = poses[idx_close]
-    tables = tables_for(chain, target, cfg, base_height)
-    hit = np.zeros(len(sub), dtype=bool)
-    for sl in reach_slots(chain, tables, target, sub):
-        todo = ~hit[sl.idx]
-        if not todo.any():
+    sub, j_full = cands.of_poses(close)
+    jl = np.arange(len(sub.pose)) if trace is None else np.flatnonzero(sub.rank < trace.decided[close][sub.pose])
+    jl = jl[np.argsort(sub.slot[jl], kind="stable")]
+    near_removed = np.zeros(len(jl), dtype=bool)
+    near_added = np.zeros(len(jl), dtype=bool)
+    for pos in np.split(np.arange(len(jl)), np.flatnonzero(np.diff(sub.slot[jl])) + 1):
+        if pos.size == 0:
             continue
-        i = sl.idx[todo]
-        hit[i] |= cover.near(sl.qc, sl.cell[todo], sl.dpan[todo], sub[i], spheres, chain, base_height, sl.frames)
-    out[idx_close[hit]] = True
-    return out
+        seg = jl[pos]
+        sl = sub.slots[sub.slot[seg[0]]]
+        hit = cover.near_each(
+            sl.qc, sub.cell[seg], sub.dpan[seg], poses[idx_close[sub.pose[seg]]], spheres, chain, base_height, sl.frames
+        )
+        near_removed[pos] = hit[:, ~is_added].any(axis=1)
+        near_added[pos] = hit[:, is_added].any(axis=1)
+    if trace is None:
+        out[idx_close[sub.pose[jl[near_removed | near_added]]]] = True
+        return out, None, None
+    jf = j_full[jl]
+    o = trace.codes[jf]
+    collides = (o == COLLIDES) | (o == COLLIDES_BASE) | (o == COLLIDES_ARM)
+    reset = near_removed & (collides | (o == BLOCKED) | (o == UNSEEN))
+    reset |= near_added & ((o == FREE) | (o == UNSEEN))
+    again = near_added & collides & ~reset
+    known[jf[reset]] = UNSEEN
+    known[jf[again & (o == COLLIDES_ARM)]] = COLLIDES  # whether the base now takes part is open
+    ball_first[jf[again]] = True
+    out[idx_close[sub.pose[jl[reset | again]]]] = True
+    # an affected pose may now go past the candidates its old result depended on: unknown there
+    c = np.flatnonzero(out[cands.pose])
+    beyond = c[cands.rank[c] >= trace.decided[cands.pose[c]]]
+    known[beyond] = UNSEEN
+    ball_first[beyond] = False
+    return out, known, ball_first
 
 
 def update_region(
     old: RegionGoal,
     twin,
     target: GraspTarget,
-    changed: np.ndarray,
+    removed: np.ndarray,
+    added: np.ndarray,
     cfg: RegionBuildConfig = RegionBuildConfig(),
     base_height: float = 0.0,
     chain: ArmChain | None = None,
 ) -> RegionGoal:
     """G_r of ``target`` in the twin's current state, from ``old`` (built for the same target
-    and config in a state that differs only inside ``changed``: spheres (K, 4) covering the
-    moved bodies where they were and where they are now, e.g. ``body_spheres`` before and
-    after). Equals ``build_region`` in the current state."""
+    and config in a state that differs only where bodies moved: ``removed`` (K, 4) spheres
+    covering them where they were, ``added`` where they are now, e.g. ``body_spheres`` before
+    and after). Equals ``build_region`` in the current state."""
     t0 = time.perf_counter()
     if old.meta.get("config") != asdict(cfg):
         raise ConfigurationError("update_region: the stored map was built with another RegionBuildConfig; rebuild it")
@@ -244,11 +306,15 @@ def update_region(
         )
     chain = chain or ArmChain(twin.spec)
     grid = old.grid
-    affected = affected_poses(
-        twin, target, cfg, np.asarray(changed, dtype=np.float64).reshape(-1, 4), base_height, chain
-    )
+    cands = grid_candidates(chain, tables_for(chain, target, cfg, base_height), target, cfg, base_height)
+    trace = old.trace
+    if not (
+        isinstance(trace, ProofTrace) and len(trace.codes) == len(cands.pose) and len(trace.decided) == old.mask.size
+    ):
+        trace = None
+    affected, known, ball_first = affected_poses(twin, target, cfg, removed, added, base_height, chain, trace)
     idx = np.flatnonzero(affected)
-    changed = np.asarray(changed, dtype=np.float64).reshape(-1, 4)
+    changed = np.vstack([np.reshape(removed, (-1, 4)), np.reshape(added, (-1, 4))]).astype(np.float64)
     fingerprint = twin.scene_fingerprint()
     pre = None
     if cfg.collision_prefilter:  # the old state's grid, updated where the bodies moved (else built anew)
@@ -257,10 +323,23 @@ def update_region(
             balls = arm_spheres(twin, chain)
             cap = float(balls.radius.max()) + 2 * cfg.prefilter_res
             pre = old_grid.updated(twin, changed, cap, target.ignore_bodies, balls.geometries)
+    j = None
     if len(idx):
-        res = solve_poses(twin, target, cfg, base_height, chain, grid.all_poses()[idx], pre)
+        sub, j = cands.of_poses(affected)
+        res = solve_poses(
+            twin,
+            target,
+            cfg,
+            base_height,
+            chain,
+            grid.all_poses()[idx],
+            pre,
+            cands=sub,
+            known=None if known is None else known[j],
+            ball_first=None if ball_first is None else ball_first[j],
+        )
     else:  # nothing near the change: no pose to prove again
-        res = SolvedPoses(np.zeros(0, bool), {}, np.zeros(0, bool), 0, 0, pre)
+        res = SolvedPoses(np.zeros(0, bool), {}, np.zeros(0, bool), 0, 0, pre, 0, np.zeros(0, np.int32))
     keep_prefilter_grid(twin, fingerprint, target, cfg, res.grid)
     mask = old.mask.reshape(-1).copy()
     old_rows = {int(p): r for r, p in enumerate(np.flatnonzero(mask))}
@@ -270,6 +349,13 @@ def update_region(
     q = np.zeros((len(members), old.q.shape[1]), np.float32)
     for r, p in enumerate(members):
         q[r] = new_q[p] if p in new_q else old.q[old_rows[p]]
+    new_trace = None
+    if trace is not None:
+        decided = trace.decided.copy()
+        decided[idx] = res.decided
+        if j is not None:
+            known[j] = res.codes
+        new_trace = ProofTrace(decided, known)
     meta = {
         **old.meta,
         "seconds": {"update": time.perf_counter() - t0},
@@ -280,4 +366,4 @@ def update_region(
         "prefilter_grid": "updated" if pre is not None else ("built" if res.grid is not None else "none"),
     }
     reason = "" if len(members) else "every member was lost to the changed bodies"
-    return RegionGoal(grid, mask.reshape(old.mask.shape), q, dict(old.target), reason, meta)
+    return RegionGoal(grid, mask.reshape(old.mask.shape), q, dict(old.target), reason, meta, trace=new_trace)

@@ -74,6 +74,9 @@ class RegionGoal:
     reason: str = ""
     """Why the region is empty (or a note on how it was built)."""
     meta: dict[str, Any] = field(default_factory=dict)
+    trace: Any = field(default=None, repr=False)
+    """What each pose's membership depends on (``builder.ProofTrace``), for incremental
+    updates; None: unknown (an update then re-proves every pose near the change)."""
     _dist: np.ndarray | None = field(default=None, repr=False)
 
     @property

@@ -200,7 +200,7 @@ class SubtaskContext:
             _apply_bodies(self.twin, state, names)  # where they were, for their old spheres
             before = body_spheres(self.twin, names)
             self.set_state(sub)  # back exactly as a full build would see it
-            return update_region(region, self.twin, sub.target.target, np.vstack([before, after]), cfg)
+            return update_region(region, self.twin, sub.target.target, before, after, cfg)
         return None
 
     def start_config(self, sub: ResolvedSubtask):
