@@ -267,8 +267,9 @@ def affected_poses(
     jf = j_full[jl]
     o = trace.codes[jf]
     collides = (o == COLLIDES) | (o == COLLIDES_BASE) | (o == COLLIDES_ARM)
+    # (UNSEEN below ``decided``: a pose whose base disc is blocked; more geometry keeps it so)
     reset = near_removed & (collides | (o == BLOCKED) | (o == UNSEEN))
-    reset |= near_added & ((o == FREE) | (o == UNSEEN))
+    reset |= near_added & (o == FREE)
     again = near_added & collides & ~reset
     known[jf[reset]] = UNSEEN
     known[jf[again & (o == COLLIDES_ARM)]] = COLLIDES  # whether the base now takes part is open
