@@ -153,10 +153,6 @@ class RobotCover:
         """(n,) True where the robot at candidate i (canonical solutions ``qc`` turned by
         ``dpan[i]`` about the pan axis, rho cell ``cell[i]``, base pose ``poses[i]``) comes
         within NEAR_MARGIN of one of ``spheres`` (K, 4)."""
-        return self.near_each(qc, cell, dpan, poses, spheres, chain, base_height, frames).any(axis=1)
-
-    def near_each(self, qc, cell, dpan, poses, spheres, chain: ArmChain, base_height: float, frames=None):
-        """(n, K): :meth:`near` per sphere."""
         C0, reach_t, reach_b = self._canonical(qc, chain, frames)
         px, py = chain.pan_axis_xy()
         c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
@@ -167,7 +163,7 @@ class RobotCover:
         dt = np.hypot(tx[:, None] - spheres[None, :, 0], ty[:, None] - spheres[None, :, 1])
         db = np.hypot(poses[:, 0:1] - spheres[None, :, 0], poses[:, 1:2] - spheres[None, :, 1])
         maybe = np.any((dt < reach_t[cell][:, None] + rk) | (db < reach_b[cell][:, None] + rk), axis=1)
-        out = np.zeros((len(poses), len(spheres)), dtype=bool)
+        out = np.zeros(len(poses), dtype=bool)
         m = np.flatnonzero(maybe)
         if m.size == 0:
             return out
@@ -186,7 +182,7 @@ class RobotCover:
         c3 = spheres[:, :3]
         d2 = np.einsum("msi,msi->ms", W, W)[:, :, None] - 2.0 * (W @ c3.T) + np.einsum("ki,ki->k", c3, c3)
         lim = (self.radius[:, None] + spheres[None, :, 3] + NEAR_MARGIN) ** 2  # (S, K)
-        out[m] = (d2 < lim).any(axis=1)
+        out[m] = (d2 < lim).reshape(len(m), -1).any(axis=1)
         return out
 
 
@@ -232,7 +228,6 @@ def affected_poses(
     removed = np.asarray(removed, dtype=np.float64).reshape(-1, 4)
     added = np.asarray(added, dtype=np.float64).reshape(-1, 4)
     spheres = np.vstack([removed, added])
-    is_added = np.r_[np.zeros(len(removed), bool), np.ones(len(added), bool)]
     out = np.zeros(len(poses), dtype=bool)
     known = None if trace is None else trace.codes.copy()
     ball_first = None if trace is None else np.zeros(len(known), dtype=bool)
@@ -249,27 +244,41 @@ def affected_poses(
     sub, j_full = cands.of_poses(close)
     jl = np.arange(len(sub.pose)) if trace is None else np.flatnonzero(sub.rank < trace.decided[close][sub.pose])
     jl = jl[np.argsort(sub.slot[jl], kind="stable")]
+    # which spheres can change each candidate's outcome (without a trace: any)
+    if trace is None:
+        test_removed = test_added = np.ones(len(jl), dtype=bool)
+    else:
+        o = trace.codes[j_full[jl]]
+        collides = (o == COLLIDES) | (o == COLLIDES_BASE) | (o == COLLIDES_ARM)
+        # (UNSEEN below ``decided``: a pose whose base disc is blocked; more geometry keeps it so)
+        test_removed = collides | (o == BLOCKED) | (o == UNSEEN)
+        test_added = collides | (o == FREE)
     near_removed = np.zeros(len(jl), dtype=bool)
     near_added = np.zeros(len(jl), dtype=bool)
     for pos in np.split(np.arange(len(jl)), np.flatnonzero(np.diff(sub.slot[jl])) + 1):
         if pos.size == 0:
             continue
-        seg = jl[pos]
-        sl = sub.slots[sub.slot[seg[0]]]
-        hit = cover.near_each(
-            sl.qc, sub.cell[seg], sub.dpan[seg], poses[idx_close[sub.pose[seg]]], spheres, chain, base_height, sl.frames
-        )
-        near_removed[pos] = hit[:, ~is_added].any(axis=1)
-        near_added[pos] = hit[:, is_added].any(axis=1)
+        sl = sub.slots[sub.slot[jl[pos[0]]]]
+        for test, group, near in ((test_removed, removed, near_removed), (test_added, added, near_added)):
+            p = pos[test[pos]]
+            if p.size == 0 or len(group) == 0:
+                continue
+            seg = jl[p]
+            near[p] = cover.near(
+                sl.qc,
+                sub.cell[seg],
+                sub.dpan[seg],
+                poses[idx_close[sub.pose[seg]]],
+                group,
+                chain,
+                base_height,
+                sl.frames,
+            )
     if trace is None:
         out[idx_close[sub.pose[jl[near_removed | near_added]]]] = True
         return out, None, None
     jf = j_full[jl]
-    o = trace.codes[jf]
-    collides = (o == COLLIDES) | (o == COLLIDES_BASE) | (o == COLLIDES_ARM)
-    # (UNSEEN below ``decided``: a pose whose base disc is blocked; more geometry keeps it so)
-    reset = near_removed & (collides | (o == BLOCKED) | (o == UNSEEN))
-    reset |= near_added & (o == FREE)
+    reset = near_removed | (near_added & (o == FREE))  # (near_removed is tested only where it can free)
     again = near_added & collides & ~reset
     known[jf[reset]] = UNSEEN
     known[jf[again & (o == COLLIDES_ARM)]] = COLLIDES  # whether the base now takes part is open
