@@ -506,11 +506,10 @@ def solve_poses(
     outcome codes already known to hold in this state (UNSEEN: find out), ``ball_first``:
     known colliding candidates to put through the ball test first (it may now block them)."""
     spec = twin.spec
-    tables = tables_for(chain, target, cfg, base_height)
     # the base cannot stand where its inscribed disc meets an obstacle (exact, conservative)
     free_base = ~base_blocked_runs(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
     if cands is None:
-        cands = enumerate_candidates(chain, tables, target, poses)
+        cands = enumerate_candidates(chain, tables_for(chain, target, cfg, base_height), target, poses)
     codes = np.full(len(cands.pose), UNSEEN, np.int8) if known is None else np.array(known, dtype=np.int8)
     # a blocked base decides its pose before any candidate: that outcome is the first one's
     decided = np.where(cands.count > 0, 1, 0).astype(np.int32)
@@ -643,9 +642,9 @@ def build_region(
     spec = twin.spec
     grid = cfg.grid(target.position[:2])
     z = float(target.position[2]) - base_height
-    tables_for(chain, target, cfg, base_height)
+    tables = tables_for(chain, target, cfg, base_height)
     t_table = time.perf_counter() - t0
-    cands = grid_candidates(chain, tables_for(chain, target, cfg, base_height), target, cfg, base_height)
+    cands = grid_candidates(chain, tables, target, cfg, base_height)
     res = solve_poses(twin, target, cfg, base_height, chain, grid.all_poses(), free_proof=free_proof, cands=cands)
     fingerprint = twin.scene_fingerprint()
     keep_prefilter_grid(twin, fingerprint, target, cfg, res.grid)

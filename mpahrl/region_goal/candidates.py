@@ -115,11 +115,6 @@ class Candidates:
     yaw: np.ndarray  # (n_poses,) base yaw of each pose
     slots: list  # SlotRef per slot index
 
-    @property
-    def start(self) -> np.ndarray:
-        """(n_poses,) index of each pose's first candidate."""
-        return np.cumsum(self.count) - self.count
-
     def of_poses(self, keep: np.ndarray) -> tuple["Candidates", np.ndarray]:
         """(the candidates of the poses where ``keep`` (n_poses,) is True, those poses
         renumbered in order; the indices of those candidates here)."""
@@ -191,8 +186,8 @@ def enumerate_candidates(chain: ArmChain, tables: list, target: GraspTarget, pos
 
 
 GRID_CANDIDATES_KEPT = 4
-"""Whole-grid candidate lists kept in this process (~20 B per candidate, ~15 MB for a target
-on a table)."""
+"""Whole-grid candidate lists kept in this process (36 B per candidate: ~27 MB for a target on
+a table, 750 k candidates)."""
 _GRID_CANDIDATES: "OrderedDict[str, Candidates]" = OrderedDict()
 
 

@@ -43,6 +43,7 @@ from mpahrl.region_goal.builder import (
 )
 from mpahrl.region_goal.candidates import grid_candidates
 from mpahrl.region_goal.region import RegionGoal
+from mpahrl.scene.bounding_spheres import shape_sphere
 
 PAN_JOINT = "shoulder_pan_joint"
 
@@ -55,23 +56,12 @@ within its radius), so touching covers is the exact condition; the margin is num
 
 def shape_bounding_sphere(shape) -> tuple[np.ndarray, float]:
     """(centre in the geometry frame, radius) of a sphere containing a Drake shape."""
-    kind = type(shape).__name__
-    if kind == "Sphere":
-        return np.zeros(3), float(shape.radius())
-    if kind == "Box":
-        return np.zeros(3), float(0.5 * np.linalg.norm([shape.width(), shape.depth(), shape.height()]))
-    if kind == "Cylinder":
-        return np.zeros(3), float(np.hypot(shape.radius(), 0.5 * shape.length()))
-    if kind == "Capsule":
-        return np.zeros(3), float(shape.radius() + 0.5 * shape.length())
-    if kind == "Ellipsoid":
-        return np.zeros(3), float(max(shape.a(), shape.b(), shape.c()))
-    if kind in ("Convex", "Mesh"):
-        hull = shape.GetConvexHull()
-        V = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
-        c = 0.5 * (V.min(axis=0) + V.max(axis=0))
-        return c, float(np.linalg.norm(V - c, axis=1).max())
-    raise ConfigurationError(f"no bounding sphere for a Drake {kind}; add it to shape_bounding_sphere")
+    bound = shape_sphere(shape)
+    if bound is None:
+        raise ConfigurationError(
+            f"no bounding sphere for a Drake {type(shape).__name__}; add it to bounding_spheres.shape_sphere"
+        )
+    return bound
 
 
 def body_spheres(twin, names) -> np.ndarray:

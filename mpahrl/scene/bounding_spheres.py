@@ -10,10 +10,9 @@ import math
 import numpy as np
 
 
-def geometry_sphere(inspector, geometry_id) -> tuple[np.ndarray, float] | None:
-    """(centre in the geometry's frame, radius) of a sphere holding the whole shape, or None for
-    a shape without a bound (a half space, an unknown type): callers then query Drake."""
-    shape = inspector.GetShape(geometry_id)
+def shape_sphere(shape) -> tuple[np.ndarray, float] | None:
+    """(centre in the shape's frame, radius) of a sphere holding the whole Drake ``shape``, or
+    None for a shape without a bound (a half space, an unknown type)."""
     name = type(shape).__name__
     zero = np.zeros(3)
     if name == "Box":
@@ -27,19 +26,29 @@ def geometry_sphere(inspector, geometry_id) -> tuple[np.ndarray, float] | None:
     if name == "Ellipsoid":
         return zero, float(max(shape.a(), shape.b(), shape.c()))
     if name in ("Convex", "Mesh"):
-        V = _shape_points(inspector, geometry_id)  # hull vertices in the geometry's frame, scale applied
+        V = _hull_vertices(shape)
         c = 0.5 * (V.min(axis=0) + V.max(axis=0))
         return c, float(np.linalg.norm(V - c, axis=1).max())
     return None
+
+
+def geometry_sphere(inspector, geometry_id) -> tuple[np.ndarray, float] | None:
+    """:func:`shape_sphere` of a geometry (None: callers then query Drake)."""
+    return shape_sphere(inspector.GetShape(geometry_id))
+
+
+def _hull_vertices(shape) -> np.ndarray:
+    """Convex hull vertices of a Convex / Mesh shape in its frame (scale applied)."""
+    hull = shape.GetConvexHull()
+    return np.array([hull.vertex(i) for i in range(hull.num_vertices())], dtype=np.float64)
 
 
 def _shape_points(inspector, geometry_id) -> np.ndarray:
     """Points in the geometry's frame whose convex hull holds the shape."""
     shape = inspector.GetShape(geometry_id)
     if type(shape).__name__ in ("Convex", "Mesh"):
-        hull = shape.GetConvexHull()
-        return np.array([hull.vertex(i) for i in range(hull.num_vertices())], dtype=np.float64)
-    bound = geometry_sphere(inspector, geometry_id)
+        return _hull_vertices(shape)
+    bound = shape_sphere(shape)
     if bound is None:
         raise ValueError(f"no bounding sphere for a {type(shape).__name__}")
     corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, -1).T
