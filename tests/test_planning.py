@@ -456,6 +456,8 @@ def test_planner_config_errors_are_typed(tmp_path):
         PlannerConfig(planner="astar")
     with pytest.raises(PlannerConfigError, match="time_budget"):
         PlannerConfig(time_budget=-1)
+    with pytest.raises(PlannerConfigError, match="shortcut_min_gain"):
+        PlannerConfig(shortcut_min_gain=-0.1)
     with pytest.raises(PlannerConfigError, match="check_budget must be a whole number"):
         PlannerConfig(check_budget=2.5)
     bad = tmp_path / "p.yaml"

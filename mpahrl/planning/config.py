@@ -161,6 +161,7 @@ class PlannerConfig:
             "anytime_max_step",
             "anytime_patience",
             "anytime_min_gain",
+            "shortcut_min_gain",
             "differential_repair_share",
             "geodesic_slack",
             "score_weight",
