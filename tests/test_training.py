@@ -529,6 +529,21 @@ def test_ablate_runs_cells_in_parallel_resumes_cell_by_cell_and_summarises(cache
     assert (mp_run / "summary.json").is_file() and base_log.stat().st_size == before
 
 
+def test_ablate_orders_cells_so_a_stopped_grid_holds_whole_arm_pairs():
+    from mpahrl.apps.train.ablate import AblateConfig, cells
+
+    cfg = AblateConfig(warm_starts={"scratch": [], "bc": ["demos.path=d"]}, seeds=(0, 1))
+    names = [Path(c.run).name for c in cells(cfg)]
+    assert names[:4] == [
+        "mp-challenging-scratch-s0",
+        "base-challenging-scratch-s0",
+        "mp-challenging-bc-s0",
+        "base-challenging-bc-s0",
+    ]
+    assert len(names) == len(set(names)) == 8 and names[-1] == "base-challenging-bc-s1"
+    assert all("seed=1" in c.overrides for c in cells(cfg)[4:])
+
+
 def test_a_damaged_cache_file_is_reported_and_rebuilt(cache_dir, tmp_path):
     """A region map or spawn set cut short (a killed copy, a full disk) is a typed error naming
     the build command where building is not allowed, and is rebuilt where it is."""

@@ -66,8 +66,10 @@ class Cell:
 
 
 def cells(cfg: AblateConfig) -> list[Cell]:
+    """The grid, seed-major with the arms innermost: cells run in this order, so a grid stopped
+    part-way holds whole arm pairs (the same seed, init and warm start in every arm)."""
     out = []
-    for arm, init, warm, seed in itertools.product(cfg.arms, cfg.inits, cfg.warm_starts, cfg.seeds):
+    for seed, warm, init, arm in itertools.product(cfg.seeds, cfg.warm_starts, cfg.inits, cfg.arms):
         name = f"{arm}-{init}-{warm}-s{seed}"
         ov = (*cfg.overrides, *cfg.arms[arm], *cfg.warm_starts[warm], f"env.init={init}", f"seed={seed}")
         out.append(Cell(arm, init, warm, int(seed), tuple(ov), str(Path(cfg.runs_dir) / cfg.name / name)))
