@@ -695,11 +695,35 @@ def test_cover_trees_hold_every_point_of_the_robot_hulls(scene0):
         assert tree.geom_link[gi] == k
 
 
+def test_without_a_compiler_the_free_proof_is_skipped_or_runs_in_numpy(scene0, tmp_path, monkeypatch):
+    from mpahrl.errors import EnvironmentSetupError
+    from mpahrl.region_goal import free_proof
+    from mpahrl.region_goal.free_proof import FreeProof
+
+    env, twin, L = scene0
+    sub = _apple_state(twin, L)
+    chain = ArmChain(twin.spec)
+    proof = FreeProof(twin, chain, sub.target, 1.25, 0.045, 0.0)
+    qa = np.tile(twin.spec.rest_qpos[chain.index_in_q], (4, 1))
+    base = np.c_[np.full(4, sub.target.p[0] - 0.8), np.full(4, sub.target.p[1]), np.zeros(4)]
+    monkeypatch.setenv("MPAHRL_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    free_proof.free_proof_kernel.cache_clear()
+    try:
+        with pytest.warns(RuntimeWarning, match="compiled free proof is unavailable"):
+            assert free_proof.free_proof_kernel() is None
+        with pytest.raises(EnvironmentSetupError, match="C compiler"):
+            proof.proven_free(base, qa, native=True)
+        assert proof.proven_free(base, qa).shape == (4,)  # the numpy walk
+    finally:
+        free_proof.free_proof_kernel.cache_clear()
+
+
 def test_the_free_proof_is_sound_against_drake_and_keeps_the_map(scene0):
     """Every configuration FreeProof calls collision-free is free in Drake (random states near
-    the open fridge, the arm among shelves, walls and the door), and a map built with the
-    proof equals the one built without it."""
-    from mpahrl.region_goal.free_proof import FreeProof
+    the open fridge, the arm among shelves, walls and the door), the compiled walk gives the
+    numpy walk's verdicts, and a map built with the proof equals the one built without it."""
+    from mpahrl.region_goal.free_proof import FreeProof, free_proof_kernel
 
     env, twin, L = scene0
     sub = _apple_state(twin, L)
@@ -710,7 +734,9 @@ def test_the_free_proof_is_sound_against_drake_and_keeps_the_map(scene0):
     base, qa, lo, hi = _random_states(rng, sub.target.p, 1.4, n, chain)
     qa[: n // 2] = spec.rest_qpos[chain.index_in_q] + rng.normal(0, 0.3, (n // 2, 8))  # near rest: more free ones
     qa = np.clip(qa, lo, hi)
-    free = proof.proven_free(base, qa)
+    free = proof.proven_free(base, qa, native=False)
+    if free_proof_kernel() is not None:
+        assert np.array_equal(proof.proven_free(base, qa, native=True), free)
     drake_free = 0
     with twin.allow_gripper_contact(sub.target.ignore_bodies):
         for i in range(n):
@@ -723,7 +749,7 @@ def test_the_free_proof_is_sound_against_drake_and_keeps_the_map(scene0):
             assert not (free[i] and collides), f"state {i}: proven free but Drake finds a collision"
     assert free.sum() > 0.3 * drake_free > 30  # the proof has teeth
     cfg = RegionBuildConfig(res=0.1, n_yaw=18)
-    a = build_region(twin, sub.target, cfg)
+    a = build_region(twin, sub.target, cfg, free_proof=False)
     b = build_region(twin, sub.target, cfg, free_proof=True)
     assert np.array_equal(a.mask, b.mask) and np.array_equal(a.q, b.q)
     assert b.meta["n_proven_free"] > 0 and b.meta["n_drake_checks"] < a.meta["n_drake_checks"]

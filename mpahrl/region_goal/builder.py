@@ -45,7 +45,7 @@ from mpahrl.region_goal.candidates import (
     forget_candidates,
     grid_candidates,
 )
-from mpahrl.region_goal.free_proof import FreeProof
+from mpahrl.region_goal.free_proof import FreeProof, free_proof_kernel
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 from mpahrl.region_goal.storage import StaleRegionMapError
 from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked_runs  # noqa: F401  (re-exported)
@@ -491,7 +491,7 @@ def solve_poses(
     chain: ArmChain,
     poses: np.ndarray,
     grid=None,
-    free_proof: bool = False,
+    free_proof: bool | None = None,
     cands: Candidates | None = None,
     known: np.ndarray | None = None,
     ball_first: np.ndarray | None = None,
@@ -501,11 +501,14 @@ def solve_poses(
     for those poses (what the incremental update relies on). ``grid``: the prefilter's
     distance grid of this state when the caller has it (else it is built). ``free_proof``:
     candidates the robot's cover spheres prove collision-free skip Drake's broad check
-    (:mod:`mpahrl.region_goal.free_proof`; the same map, in numpy slower than Drake).
+    (:mod:`mpahrl.region_goal.free_proof`; the same map); None: where its compiled walk is
+    available (in numpy it costs more than the Drake queries it saves).
     ``cands``: :func:`enumerate_candidates` of ``poses`` when the caller has them; ``known``:
     outcome codes already known to hold in this state (UNSEEN: find out), ``ball_first``:
     known colliding candidates to put through the ball test first (it may now block them)."""
     spec = twin.spec
+    if free_proof is None:
+        free_proof = free_proof_kernel() is not None
     # the base cannot stand where its inscribed disc meets an obstacle (exact, conservative)
     free_base = ~base_blocked_runs(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
     if cands is None:
@@ -633,7 +636,7 @@ def build_region(
     cfg: RegionBuildConfig = RegionBuildConfig(),
     base_height: float = 0.0,
     chain: ArmChain | None = None,
-    free_proof: bool = False,
+    free_proof: bool | None = None,
 ) -> RegionGoal:
     """G_r of ``target`` in the twin's current state (articulations, held object);
     ``free_proof``: see :func:`solve_poses`."""

@@ -12,21 +12,25 @@ gives (tested on random states). The dual of the
 ball test (proven in collision); Drake decides the band where neither proof holds. A twin
 holding an object gets no proof (its held geometry is not covered).
 
-Opt-in (``build_region(..., free_proof=True)``): it proves about half of the members free, but
-its tree walk in numpy costs more than the Drake queries it saves (Drake's broad check is
-~0.07 ms here); a compiled kernel (SIMD sphere tests, as VAMP does) is what would make it pay.
+The walk runs compiled (free_proof_cpu.c, one loop per candidate) where a C compiler is
+available, else in numpy, the reference it is tested against: the same verdicts.
 """
 
 from __future__ import annotations
 
+import ctypes
 import weakref
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
 from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.cover_tree import CoverTree
+from mpahrl.native import load_kernel
 from mpahrl.robot.fetch_spec import FINGER_LINKS, TCP_LINK
-from mpahrl.scene.obstacle_bounds import ObstacleLowerBound
+from mpahrl.scene.obstacle_bounds import REACH, ObstacleLowerBound
+from mpahrl.scene.obstacle_grid import BOX_CELL
 
 MARGIN = 1e-5
 """m: a sphere counts as clear only this far from the bound (rounding of the transforms)."""
@@ -36,6 +40,61 @@ and arm of a candidate at the rim of the reach); outside it nothing is proven.""
 
 HAND_LINKS = (TCP_LINK, *FINGER_LINKS)
 """The bodies ``allow_gripper_contact`` filters against the grasped bodies (palm and fingers)."""
+
+_SRC = Path(__file__).with_name("free_proof_cpu.c")
+
+
+@lru_cache(maxsize=1)
+def free_proof_kernel():
+    """The ctypes function ``proven_free`` (free_proof_cpu.c), or None (with a warning)."""
+    p, i = ctypes.c_void_p, ctypes.c_int64
+    return load_kernel(
+        _SRC,
+        "proven_free",
+        [i, p, p, p, i, p, p, p, p, p, p, p, i, p, i, p, p, p, p, p, p, p, p, p, p],
+        "G_r: the compiled free proof is unavailable; using numpy (slower, the same verdicts)",
+    )
+
+
+def _pack_bounds(bounds: list) -> dict:
+    """The lower bounds of every geometry group as the flat buffers free_proof_cpu.c reads."""
+    gi, gd, boxes, tabs, od, oi, planes, mems = [], [], [], [], [], [], [], []
+    n_box = n_other = n_plane = tab_off = mem_off = 0
+    for b in bounds:
+        bx = b.boxes
+        if bx.table.shape[:3] != b.member.shape[:3] or not np.array_equal(bx.origin, b.cell_origin):
+            raise AssertionError("obstacle bounds: the box table and the member table must share their cells")
+        if len(bx.t):
+            boxes.append(np.concatenate([bx.R.reshape(-1, 9), bx.t, bx.half], axis=1))
+        table = bx.table.reshape(-1, bx.table.shape[3])
+        tabs.append(np.where(table >= 0, table + n_box, -1).ravel())
+        for R, t, sb in b.others:
+            od.append([*np.ravel(R), *t, sb.r, sb.hl, *sb.center])
+            oi.append([sb.kind, n_plane, len(sb.planes)])
+            planes.append(np.asarray(sb.planes, np.float64).reshape(-1, 4))
+            n_plane += len(planes[-1])
+        mem = b.member.reshape(-1).astype(np.uint8)
+        mems.append(mem)
+        gi.append([*bx.table.shape[:3], tab_off, table.shape[1], n_other, len(b.others), mem_off, b.member.shape[3]])
+        gd.append([*b.lo, *b.hi, *bx.origin])
+        n_box, n_other = n_box + len(bx.t), n_other + len(b.others)
+        tab_off, mem_off = tab_off + table.size, mem_off + mem.size
+
+    def arr(parts, width, dtype):
+        a = np.concatenate(parts) if parts else np.zeros((0, width) if width else 0, dtype)
+        return np.ascontiguousarray(a if len(a) else np.zeros((1, width) if width else 1, dtype), dtype=dtype)
+
+    return {
+        "gi": np.ascontiguousarray(gi, dtype=np.int64),
+        "gd": np.ascontiguousarray(gd, dtype=np.float64),
+        "boxes": arr(boxes, 15, np.float64),
+        "tab": arr(tabs, 0, np.int64),
+        "od": arr([np.asarray(od, np.float64)] if od else [], 17, np.float64),
+        "oi": arr([np.asarray(oi, np.int64)] if oi else [], 3, np.int64),
+        "planes": arr(planes, 4, np.float64),
+        "mem": arr(mems, 0, np.uint8),
+    }
+
 
 _TREES: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
 
@@ -91,7 +150,8 @@ class FreeProof:
             geom_group.append(groups[s])
         self.node_group = np.asarray(geom_group, dtype=np.int64)[self.tree.node_geom]
         self.node_link = self.tree.geom_link[self.tree.node_geom]
-        self.stats = {"node_tests": 0, "pair_tests": 0}
+        self.stats = {"node_tests": 0, "pair_tests": 0}  # of the numpy walk
+        self._packed = None
 
     def _world(self, poses, P, R, ci, ni) -> np.ndarray:
         """(n, 3) world centres of nodes ``ni`` of candidates ``ci``."""
@@ -113,14 +173,59 @@ class FreeProof:
             axis=1,
         )
 
-    def proven_free(self, poses: np.ndarray, qa: np.ndarray, frames=None) -> np.ndarray:
+    def proven_free(self, poses: np.ndarray, qa: np.ndarray, frames=None, native: bool | None = None) -> np.ndarray:
         """(n,) True where the robot at base pose ``poses[i]`` (x, y, yaw) with arm
-        configuration ``qa[i]`` (8, chain order), the head at rest, is certainly collision-free."""
+        configuration ``qa[i]`` (8, chain order), the head at rest, is certainly collision-free.
+        ``native``: None: compiled where available; True / False: that walk (True raises where
+        it cannot be built)."""
         n = len(poses)
         alive = np.full(n, self.enabled)
         if n == 0 or not self.enabled:
             return alive
         P, R = frames if frames is not None else self.chain.link_frames(qa)
+        kernel = free_proof_kernel() if native is not False else None
+        if native and kernel is None:
+            from mpahrl.errors import EnvironmentSetupError
+
+            raise EnvironmentSetupError("the compiled free proof needs a C compiler (tools/setup_cc.sh)")
+        if kernel is not None:
+            return self._proven_free_native(kernel, poses, P, R)
+        return self._proven_free_numpy(poses, P, R, alive)
+
+    def _proven_free_native(self, kernel, poses, P, R) -> np.ndarray:
+        if self._packed is None:
+            t = self.tree
+            self._packed = {
+                "tree": [
+                    np.ascontiguousarray(t.center, np.float64),
+                    np.ascontiguousarray(t.radius, np.float64),
+                    np.ascontiguousarray(t.child0, np.int64),
+                    np.ascontiguousarray(t.n_child, np.int64),
+                    np.ascontiguousarray(self.node_link, np.int64),
+                    np.ascontiguousarray(self.node_group, np.int64),
+                    np.ascontiguousarray(t.roots, np.int64),
+                ],
+                "pairs": np.ascontiguousarray(t.roots[self.pairs].reshape(-1, 2), np.int64),
+                **_pack_bounds(self.bounds),
+                "sc": np.array([self.base_height, MARGIN, REACH, BOX_CELL]),
+            }
+        k = self._packed
+        poses = np.ascontiguousarray(poses, np.float64)
+        P, R = np.ascontiguousarray(P, np.float64), np.ascontiguousarray(R, np.float64)
+        alive = np.ones(len(poses), np.uint8)
+        ptr = lambda a: a.ctypes.data  # noqa: E731
+        tree = k["tree"]
+        kernel(
+            len(poses), ptr(poses), ptr(P), ptr(R), P.shape[1],
+            *(ptr(a) for a in tree), len(tree[6]),
+            ptr(k["pairs"]), len(self.pairs),
+            *(ptr(k[name]) for name in ("gi", "gd", "boxes", "tab", "od", "oi", "planes", "mem", "sc")),
+            ptr(alive),
+        )  # fmt: skip
+        return alive.astype(bool)
+
+    def _proven_free_numpy(self, poses, P, R, alive) -> np.ndarray:
+        n = len(poses)
         tree = self.tree
         # (a) scene: every geometry's tree, expanded where it may touch
         G = len(tree.roots)

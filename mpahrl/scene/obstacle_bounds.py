@@ -11,7 +11,7 @@ window get 0: nothing is proven there.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -22,38 +22,53 @@ REACH = BOX_REACH
 """m: the largest distance a bound reports (a ball this large or larger is never proven free)."""
 
 
-def _plane_bound(eq: np.ndarray):
-    return lambda L: (L @ eq[:, :3].T + eq[:, 3]).max(axis=1)
+SPHERE, CYLINDER, CAPSULE, PLANES = range(4)
+"""ShapeBound kinds (the compiled free proof reads the same codes)."""
 
 
-def _shape_bound(shape):
-    """Signed-distance lower bound in the geometry frame, (N, 3) -> (N,), for a non-box shape."""
+@dataclass(frozen=True)
+class ShapeBound:
+    """Signed-distance lower bound of one non-box shape in its geometry frame: a sphere of
+    radius ``r`` about ``center``, a cylinder or capsule of radius ``r`` and half length ``hl``
+    along z, or the largest signed distance to the face planes ``planes`` (E, 4), n . x + d."""
+
+    kind: int
+    r: float = 0.0
+    hl: float = 0.0
+    center: tuple = (0.0, 0.0, 0.0)
+    planes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+
+    def __call__(self, L: np.ndarray) -> np.ndarray:
+        """(N, 3) points in the geometry frame -> (N,) lower bounds."""
+        if self.kind == SPHERE:
+            return np.linalg.norm(L - np.asarray(self.center), axis=1) - self.r
+        if self.kind == CYLINDER:
+            a, b = np.hypot(L[:, 0], L[:, 1]) - self.r, np.abs(L[:, 2]) - self.hl
+            return np.where((a > 0) & (b > 0), np.hypot(a, b), np.maximum(a, b))
+        if self.kind == CAPSULE:
+            return np.linalg.norm(L - np.c_[0 * L[:, :2], np.clip(L[:, 2], -self.hl, self.hl)], axis=1) - self.r
+        return (L @ self.planes[:, :3].T + self.planes[:, 3]).max(axis=1)
+
+
+def _shape_bound(shape) -> ShapeBound:
+    """The lower bound of a non-box Drake shape."""
     name = type(shape).__name__
     if name == "Sphere":
-        r = shape.radius()
-        return lambda L: np.linalg.norm(L, axis=1) - r
+        return ShapeBound(SPHERE, r=shape.radius())
     if name == "Cylinder":
-        r, hl = shape.radius(), shape.length() / 2
-
-        def cylinder(L):
-            a, b = np.hypot(L[:, 0], L[:, 1]) - r, np.abs(L[:, 2]) - hl
-            return np.where((a > 0) & (b > 0), np.hypot(a, b), np.maximum(a, b))
-
-        return cylinder
+        return ShapeBound(CYLINDER, r=shape.radius(), hl=shape.length() / 2)
     if name == "Capsule":
-        r, hl = shape.radius(), shape.length() / 2
-        return lambda L: np.linalg.norm(L - np.c_[0 * L[:, :2], np.clip(L[:, 2], -hl, hl)], axis=1) - r
+        return ShapeBound(CAPSULE, r=shape.radius(), hl=shape.length() / 2)
     if name in ("Convex", "Mesh"):
         from scipy.spatial import ConvexHull, QhullError
 
         hull = shape.GetConvexHull()
         V = np.array([hull.vertex(i) for i in range(hull.num_vertices())])
         try:
-            return _plane_bound(ConvexHull(V).equations)  # n . x + d <= 0 inside, |n| = 1
+            return ShapeBound(PLANES, planes=ConvexHull(V).equations)  # n . x + d <= 0 inside, |n| = 1
         except QhullError:  # flat: its bounding sphere
             c = 0.5 * (V.min(axis=0) + V.max(axis=0))
-            r = float(np.linalg.norm(V - c, axis=1).max())
-            return lambda L: np.linalg.norm(L - c, axis=1) - r
+            return ShapeBound(SPHERE, r=float(np.linalg.norm(V - c, axis=1).max()), center=tuple(map(float, c)))
     raise ConfigurationError(
         f"no distance lower bound for a Drake {name}; add it to obstacle_bounds._shape_bound "
         "(leaving an obstacle out would make a 'proven free' test unsound)"
@@ -68,7 +83,7 @@ class ObstacleLowerBound:
     lo: np.ndarray
     hi: np.ndarray
     boxes: ObstacleBoxes
-    others: list  # (R, t, bound) of the non-box geometries
+    others: list  # (R, t, ShapeBound) of the non-box geometries
     member: np.ndarray  # (nx, ny, nz, M) bool: other geometry m lies within REACH of the cell
     cell_origin: np.ndarray
 
