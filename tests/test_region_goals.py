@@ -735,9 +735,12 @@ def test_the_free_proof_is_sound_against_drake_and_keeps_the_map(scene0):
     qa[: n // 2] = spec.rest_qpos[chain.index_in_q] + rng.normal(0, 0.3, (n // 2, 8))  # near rest: more free ones
     qa = np.clip(qa, lo, hi)
     free = proof.proven_free(base, qa, native=False)
+    base_free = proof.base_clear(base, native=False)
     if free_proof_kernel() is not None:
         assert np.array_equal(proof.proven_free(base, qa, native=True), free)
-    drake_free = 0
+        assert np.array_equal(proof.base_clear(base, native=True), base_free)
+    drake_free = base_hits = 0
+    welded = twin.base_group_bodies()
     with twin.allow_gripper_contact(sub.target.ignore_bodies):
         for i in range(n):
             q = spec.rest_qpos.copy()
@@ -747,7 +750,11 @@ def test_the_free_proof_is_sound_against_drake_and_keeps_the_map(scene0):
             collides = twin.query_object().HasCollisions()
             drake_free += int(not collides)
             assert not (free[i] and collides), f"state {i}: proven free but Drake finds a collision"
+            base_hit = any(k == "robot-scene" and a in welded for k, a, _, _ in twin.penetrations())
+            base_hits += int(base_hit)
+            assert not (base_free[i] and base_hit), f"state {i}: base proven clear but it penetrates the scene"
     assert free.sum() > 0.3 * drake_free > 30  # the proof has teeth
+    assert base_free.sum() > 0.3 * (n - base_hits) and base_hits > 30
     cfg = RegionBuildConfig(res=0.1, n_yaw=18)
     a = build_region(twin, sub.target, cfg, free_proof=False)
     b = build_region(twin, sub.target, cfg, free_proof=True)

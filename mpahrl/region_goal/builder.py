@@ -554,7 +554,13 @@ def solve_poses(
             twin.set_robot_q(q, validate=False)
             return q
 
-        def base_collides() -> bool:
+        base_free = np.zeros(len(poses), dtype=bool)  # the base proven clear of the scene
+        if proof is not None:
+            base_free[settled] = proof.base_clear(poses[settled])
+
+        def base_collides(pi: int) -> bool:
+            if base_free[pi]:
+                return False
             return any(kind == "robot-scene" and a in base_group for kind, a, _, _ in twin.penetrations())
 
         # Each pose tries its candidates in order until one is confirmed or max_solutions have
@@ -601,12 +607,12 @@ def solve_poses(
                             collides = twin.has_collisions()
                         c = cur[j] = COLLIDES if collides else FREE
                         if c == COLLIDES and tries[pi] == 1:
-                            c = cur[j] = COLLIDES_BASE if base_collides() else COLLIDES_ARM
+                            c = cur[j] = COLLIDES_BASE if base_collides(pi) else COLLIDES_ARM
                     elif c == FREE:
                         q = set_robot(pi, j)
                     elif c == COLLIDES and tries[pi] == 1:  # known to collide; the base's part matters now
                         set_robot(pi, j)
-                        c = cur[j] = COLLIDES_BASE if base_collides() else COLLIDES_ARM
+                        c = cur[j] = COLLIDES_BASE if base_collides(pi) else COLLIDES_ARM
                     if c == FREE:
                         mask[pi] = done[pi] = True
                         decided[pi] = rank[j] + 1

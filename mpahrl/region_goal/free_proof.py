@@ -51,7 +51,7 @@ def free_proof_kernel():
     return load_kernel(
         _SRC,
         "proven_free",
-        [i, p, p, p, i, p, p, p, p, p, p, p, i, p, i, p, p, p, p, p, p, p, p, p, p],
+        [i, p, p, p, i, p, p, p, p, p, p, p, i, p, i, p, p, p, p, p, p, p, p, p, i, p],
         "G_r: the compiled free proof is unavailable; using numpy (slower, the same verdicts)",
     )
 
@@ -150,6 +150,11 @@ class FreeProof:
             geom_group.append(groups[s])
         self.node_group = np.asarray(geom_group, dtype=np.int64)[self.tree.node_geom]
         self.node_link = self.tree.geom_link[self.tree.node_geom]
+        welded = {
+            g for b in twin.base_group_bodies() for g in twin.plant.GetCollisionGeometriesForBody(twin.robot_bodies[b])
+        }
+        on_base = {g for g, k in zip(self.tree.geometries, self.tree.geom_link) if k < 0}
+        self.base_sound = welded <= on_base  # base_clear covers every body welded to the base
         self.stats = {"node_tests": 0, "pair_tests": 0}  # of the numpy walk
         self._packed = None
 
@@ -192,7 +197,20 @@ class FreeProof:
             return self._proven_free_native(kernel, poses, P, R)
         return self._proven_free_numpy(poses, P, R, alive)
 
-    def _proven_free_native(self, kernel, poses, P, R) -> np.ndarray:
+    def base_clear(self, poses: np.ndarray, native: bool | None = None) -> np.ndarray:
+        """(n,) True where the geometries welded to the base (the arm's pose does not matter)
+        are certainly clear of the scene at base pose ``poses[i]``: no base-scene contact."""
+        n = len(poses)
+        alive = np.full(n, self.enabled and self.base_sound)
+        if n == 0 or not alive.any():
+            return alive
+        P, R = self.chain.link_frames(self.chain.spec.rest_qpos[self.chain.index_in_q][None])
+        kernel = free_proof_kernel() if native is not False else None
+        if kernel is not None:
+            return self._proven_free_native(kernel, poses, P, R, flags=3)
+        return self._proven_free_numpy(np.asarray(poses), np.repeat(P, n, 0), np.repeat(R, n, 0), alive, base_only=True)
+
+    def _proven_free_native(self, kernel, poses, P, R, flags: int = 0) -> np.ndarray:
         if self._packed is None:
             t = self.tree
             self._packed = {
@@ -220,17 +238,17 @@ class FreeProof:
             *(ptr(a) for a in tree), len(tree[6]),
             ptr(k["pairs"]), len(self.pairs),
             *(ptr(k[name]) for name in ("gi", "gd", "boxes", "tab", "od", "oi", "planes", "mem", "sc")),
-            ptr(alive),
+            flags, ptr(alive),
         )  # fmt: skip
         return alive.astype(bool)
 
-    def _proven_free_numpy(self, poses, P, R, alive) -> np.ndarray:
+    def _proven_free_numpy(self, poses, P, R, alive, base_only: bool = False) -> np.ndarray:
         n = len(poses)
         tree = self.tree
-        # (a) scene: every geometry's tree, expanded where it may touch
-        G = len(tree.roots)
-        ci = np.repeat(np.arange(n), G)
-        ni = np.tile(tree.roots, n)
+        # (a) scene: every geometry's tree (the base's alone: those on link -1), expanded where it may touch
+        roots = tree.roots[self.node_link[tree.roots] < 0] if base_only else tree.roots
+        ci = np.repeat(np.arange(n), len(roots))
+        ni = np.tile(roots, n)
         while ci.size:
             W = self._world(poses, P, R, ci, ni)
             lb = np.empty(len(ci))
@@ -249,7 +267,7 @@ class FreeProof:
             keep = alive[ci]
             ci, ni = ci[keep], ni[keep]
         # (b) self: every pair Drake checks
-        if len(self.pairs):
+        if len(self.pairs) and not base_only:
             ci = np.repeat(np.flatnonzero(alive), len(self.pairs))
             na = np.tile(tree.roots[self.pairs[:, 0]], int(alive.sum()))
             nb = np.tile(tree.roots[self.pairs[:, 1]], int(alive.sum()))

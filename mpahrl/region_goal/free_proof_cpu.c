@@ -15,6 +15,8 @@
  *   others: od (O, 17) [R (9), t (3), r, half length, centre (3)], oi (O, 3) int64 [kind, first
  *   plane, planes]; planes (E, 4) n . x + d; mem uint8: other k listed for a cell.
  *   sc: [base height, margin, reach, cell size].
+ *   flags: bit 0: the base's geometries alone (roots whose link is -1; no robot pairs), bit 1: one
+ *   set of link frames (P, R of candidate 0) for every candidate.
  */
 #include <math.h>
 #include <stdint.h>
@@ -142,7 +144,7 @@ void proven_free(int64_t n, const double *poses, const double *P, const double *
                  const int64_t *pairs, int64_t NP,
                  const int64_t *gi, const double *gd, const double *boxes, const int64_t *tab,
                  const double *od, const int64_t *oi, const double *planes, const uint8_t *mem,
-                 const double *sc, uint8_t *alive)
+                 const double *sc, int64_t flags, uint8_t *alive)
 {
     const Scene s = {gi, tab, oi, gd, boxes, od, planes, mem, sc[2], sc[3]};
     const double h = sc[0], margin = sc[1];
@@ -155,10 +157,13 @@ void proven_free(int64_t n, const double *poses, const double *P, const double *
     for (int64_t i = 0; i < n; ++i) {
         if (!alive[i])
             continue;
-        const double *pose = poses + 3 * i, *Pi = P + 3 * K * i, *Ri = R + 9 * K * i;
+        const int64_t f = (flags & 2) ? 0 : i;
+        const double *pose = poses + 3 * i, *Pi = P + 3 * K * f, *Ri = R + 9 * K * f;
         const double cs = cos(pose[2]), sn = sin(pose[2]);
         int clear = 1;
         for (int64_t g = 0; g < G && clear; ++g) {
+            if ((flags & 1) && link[roots[g]] >= 0)
+                continue;
             int64_t top = 0;
             stack[top++] = roots[g];
             while (top && clear) {
@@ -175,7 +180,7 @@ void proven_free(int64_t n, const double *poses, const double *P, const double *
                     stack[top++] = child0[v] + c;
             }
         }
-        for (int64_t p = 0; p < NP && clear; ++p) {
+        for (int64_t p = 0; p < NP && clear && !(flags & 1); ++p) {
             int64_t top = 0;
             stack[top++] = pairs[2 * p];
             stack[top++] = pairs[2 * p + 1];
