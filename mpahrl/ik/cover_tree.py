@@ -25,6 +25,14 @@ from mpahrl.scene.footprint import local_points
 LEAF_RADIUS = 0.02
 """m: nodes are split until their sphere is this small (a contact shallower than about this
 much is left to Drake)."""
+FINE_LINKS = ("elbow_flex_link", "forearm_roll_link", "wrist_flex_link", "wrist_roll_link", TCP_LINK)
+"""Chain links (and the bodies rigid with them) whose trees go down to ``FINE_LEAF_RADIUS``: in
+a grasp the forearm and wrist pass within a centimetre of the surface the object stands on."""
+FINE_LEAF_RADIUS = 0.006
+"""m: their leaf size (layout 0's mug: 0.02 proves 6 273 of 16 000 candidates free, 0.006 on
+these links 9 528, 0.006 everywhere 10 102 with 16x the nodes)."""
+
+_ARRAYS = ("geom_link", "roots", "node_geom", "center", "radius", "child0", "n_child")
 
 
 @dataclass
@@ -39,12 +47,20 @@ class CoverTree:
     n_child: np.ndarray  # (M,)
 
     @classmethod
-    def from_twin(cls, twin, chain: ArmChain, finger_opening: float, leaf_radius: float = LEAF_RADIUS) -> "CoverTree":
+    def from_twin(
+        cls,
+        twin,
+        chain: ArmChain,
+        finger_opening: float,
+        leaf_radius: float = LEAF_RADIUS,
+        fine_leaf_radius: float = FINE_LEAF_RADIUS,
+    ) -> "CoverTree":
         geoms, links, nodes = [], [], []
+        fine = {i for i, name in enumerate(chain_link_names(twin, chain)) if name in FINE_LINKS}
         for g, k, V in robot_hulls(twin, chain, finger_opening):
             geoms.append(g)
             links.append(k)
-            nodes.append(_tree(V, leaf_radius))
+            nodes.append(_tree(V, fine_leaf_radius if k in fine else leaf_radius))
         sizes = [len(n[1]) for n in nodes]
         offs = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         return cls(
@@ -58,6 +74,19 @@ class CoverTree:
             np.concatenate([n[3] for n in nodes]).astype(np.int64),
         )
 
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Everything but the geometry ids (which belong to one twin), for storing."""
+        return {k: getattr(self, k) for k in _ARRAYS}
+
+    @classmethod
+    def from_arrays(cls, geometries: tuple, arrays: dict) -> "CoverTree":
+        """A stored tree given to a twin's robot geometries (in :func:`robot_geometry_poses` order)."""
+        if len(geometries) != len(arrays["roots"]):
+            raise ConfigurationError(
+                f"cover tree: {len(arrays['roots'])} stored geometries, the twin has {len(geometries)}"
+            )
+        return cls(tuple(geometries), *(np.asarray(arrays[k]) for k in _ARRAYS))
+
     def children(self, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(children of ``nodes`` concatenated, index of each one's parent in ``nodes``)."""
         cnt = self.n_child[nodes]
@@ -65,6 +94,11 @@ class CoverTree:
         start = np.repeat(self.child0[nodes], cnt)
         run = np.arange(len(parent)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         return start + run, parent
+
+
+def chain_link_names(twin, chain: ArmChain) -> list[str]:
+    """The links of ``ArmChain.link_frames`` in order (the moving joints' children, the TCP link)."""
+    return [twin.spec.joints[j.name].child for j in chain.moving] + [TCP_LINK]
 
 
 def robot_geometry_poses(twin, chain: ArmChain, finger_opening: float):
@@ -80,7 +114,7 @@ def robot_geometry_poses(twin, chain: ArmChain, finger_opening: float):
     saved = plant.GetPositions(twin.plant_context, twin.robot).copy()
     twin.set_robot_q(q, validate=False)
     try:
-        links = [spec.joints[j.name].child for j in chain.moving] + [TCP_LINK]
+        links = chain_link_names(twin, chain)
         parent = {j.child: j.parent for j in spec.joints.values()}
         P, R = chain.link_frames(q[chain.index_in_q][None])
         X_WT = plant.EvalBodyPoseInWorld(twin.plant_context, twin.robot_bodies[TCP_LINK])

@@ -585,6 +585,7 @@ def solve_poses(
                     p_W, R_W = chain.forward_world(qa_all[ev], poses[pose_idx[ev]], base_height)
                     cur[ev[~target.reached_many(p_W, R_W, cfg.tol_pos, cfg.tol_ang)]] = MISSES
                     if proof is not None:
+                        ev = ev[cur[ev] == UNSEEN]
                         proven[ev] = proof.proven_free(poses[pose_idx[ev]], qa_all[ev])
                 for j in win.tolist():
                     pi = int(pose_idx[j])

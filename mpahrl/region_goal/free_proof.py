@@ -19,12 +19,15 @@ available, else in numpy, the reference it is tested against: the same verdicts.
 from __future__ import annotations
 
 import ctypes
+import hashlib
+import json
 import weakref
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
+from mpahrl import atomic_io
 from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.cover_tree import CoverTree
 from mpahrl.native import load_kernel
@@ -99,6 +102,45 @@ def _pack_bounds(bounds: list) -> dict:
 _TREES: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
 
 
+def cover_tree(twin, chain: ArmChain, finger_opening: float) -> CoverTree:
+    """The robot's cover tree at this finger opening: from disk (beside the reachability tables,
+    keyed by the robot model, the opening, the leaf sizes and cover_tree.py's source), else built
+    (~3 s) and stored."""
+    from mpahrl.ik import cover_tree as ct
+    from mpahrl.region_goal.builder import TABLES
+    from mpahrl.region_goal.storage import robot_model_hash
+
+    key = {
+        "format": 1,
+        "robot_hash": robot_model_hash(),
+        "finger_opening": round(float(finger_opening), 9),
+        "leaf_radius": ct.LEAF_RADIUS,
+        "fine_leaf_radius": ct.FINE_LEAF_RADIUS,
+        "fine_links": list(ct.FINE_LINKS),
+        "source": hashlib.sha256(Path(ct.__file__).read_bytes()).hexdigest(),
+    }
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:20]
+    rows = ct.robot_geometry_poses(twin, chain, finger_opening)
+    geoms, links = tuple(r[0] for r in rows), [r[1] for r in rows]
+
+    def load(p):
+        with np.load(p, allow_pickle=False) as zf:
+            TABLES.check(p, json.loads(str(zf["meta"])), key)
+            arrays = {k: zf[k] for k in zf.files if k != "meta"}
+        if arrays["geom_link"].tolist() != links:
+            raise TABLES.stale(p, "holds another robot's geometries")
+        return CoverTree.from_arrays(geoms, arrays)
+
+    def save(p, tree):
+        with atomic_io.atomic_path(p, suffix=".npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, meta=np.array(json.dumps(key, sort_keys=True)), **tree.arrays())
+
+    return TABLES.load_or_build(
+        TABLES.root() / f"cover_tree_{digest}.npz", load, lambda: CoverTree.from_twin(twin, chain, finger_opening), save
+    )
+
+
 def _twin_parts(twin, chain: ArmChain, finger_opening: float) -> dict:
     """Per twin (cached): the cover tree, each tree geometry's unfiltered scene geometries, the
     robot geometry pairs Drake checks, and which tree geometries belong to the hand."""
@@ -106,7 +148,7 @@ def _twin_parts(twin, chain: ArmChain, finger_opening: float) -> dict:
     key = round(float(finger_opening), 9)
     if key in per:
         return per[key]
-    tree = CoverTree.from_twin(twin, chain, finger_opening)
+    tree = cover_tree(twin, chain, finger_opening)
     insp = twin.scene_graph.model_inspector()
     scene = twin.scene_geometries()
     sees = [frozenset(s for s in scene if not insp.CollisionFiltered(g, s)) for g in tree.geometries]

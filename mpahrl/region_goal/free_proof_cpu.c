@@ -43,7 +43,7 @@ static void to_local(const double *Rt, const double *p, double *L)
         L[j] = v0 * R[j] + v1 * R[3 + j] + v2 * R[6 + j];
 }
 
-static double shape_bound(const double *o, const int64_t *k, const double *planes, const double *L)
+static double shape_bound(const double *o, const int64_t *k, const double *planes, const double *L, double thr)
 {
     double r = o[12], hl = o[13];
     switch (k[0]) {
@@ -64,22 +64,27 @@ static double shape_bound(const double *o, const int64_t *k, const double *plane
         for (int64_t e = 0; e < k[2]; ++e) {
             const double *q = planes + 4 * (k[1] + e);
             double v = L[0] * q[0] + L[1] * q[1] + L[2] * q[2] + q[3];
-            if (v > best)
+            if (v > best) {
                 best = v;
+                if (best > thr) /* clear of this hull already: the max can only grow */
+                    break;
+            }
         }
         return best;
     }
     }
 }
 
-static double lower_bound(const Scene *s, int64_t g, const double *p)
-{
+static int clear_of(const Scene *s, int64_t g, const double *p, double thr)
+{ /* the lower bound of obstacle_bounds.ObstacleLowerBound.distance at p exceeds thr: each
+   * obstacle's bound is computed as there, and the first one within thr ends the test */
     const int64_t *G = s->gi + 9 * g;
     const double *D = s->gd + 9 * g;
     for (int d = 0; d < 3; ++d)
         if (!(p[d] >= D[d] && p[d] <= D[3 + d]))
-            return 0.0;
-    double out = INFINITY;
+            return 0; /* outside the window: bound 0 */
+    if (!(s->reach > thr))
+        return 0;
     int64_t c[3];
     int ok = 1;
     for (int d = 0; d < 3; ++d) {
@@ -98,13 +103,10 @@ static double lower_bound(const Scene *s, int64_t g, const double *p)
                 if (q > 0)
                     q2 += q * q;
             }
-            double dist = sqrt(q2);
-            if (dist < out)
-                out = dist;
+            if (!(sqrt(q2) > thr))
+                return 0;
         }
     }
-    if (out > s->reach)
-        out = s->reach;
     if (G[6] > 0) {
         for (int d = 0; d < 3; ++d)
             c[d] = c[d] < 0 ? 0 : (c[d] >= G[d] ? G[d] - 1 : c[d]);
@@ -115,12 +117,11 @@ static double lower_bound(const Scene *s, int64_t g, const double *p)
             const double *o = s->od + 17 * (G[5] + k);
             double L[3];
             to_local(o, p, L);
-            double v = shape_bound(o, s->oi + 3 * (G[5] + k), s->planes, L);
-            if (v < out)
-                out = v;
+            if (!(shape_bound(o, s->oi + 3 * (G[5] + k), s->planes, L, thr) > thr))
+                return 0;
         }
     }
-    return out > 0.0 ? out : 0.0;
+    return 1;
 }
 
 static void world(const double *c, int64_t k, const double *P, const double *R, double cs, double sn,
@@ -170,7 +171,7 @@ void proven_free(int64_t n, const double *poses, const double *P, const double *
                 int64_t v = stack[--top];
                 double w[3];
                 world(center + 3 * v, link[v], Pi, Ri, cs, sn, pose, h, w);
-                if (lower_bound(&s, group[v], w) > radius[v] + margin)
+                if (clear_of(&s, group[v], w, radius[v] + margin))
                     continue;
                 if (n_child[v] == 0 || top + n_child[v] > STACK) {
                     clear = 0; /* a leaf may touch (or the stack is full: nothing proven) */
