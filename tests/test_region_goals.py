@@ -695,6 +695,30 @@ def test_cover_trees_hold_every_point_of_the_robot_hulls(scene0):
         assert tree.geom_link[gi] == k
 
 
+def test_the_compiled_ball_test_gives_the_numpy_verdicts(scene0):
+    """Every candidate of a coarse map around the open fridge (shelves, door, walls: voxel
+    bounds and exact box distances) gets the same verdict from both ball tests."""
+    from mpahrl.region_goal.ball_test import BallTest, ball_test_kernel
+    from mpahrl.region_goal.builder import tables_for
+    from mpahrl.region_goal.candidates import enumerate_candidates
+
+    if ball_test_kernel() is None:
+        pytest.skip("no C compiler: the numpy ball test alone runs")
+    env, twin, L = scene0
+    sub = _apple_state(twin, L)
+    cfg, chain = RegionBuildConfig(res=0.1, n_yaw=18), ArmChain(twin.spec)
+    poses = cfg.grid(sub.target.position[:2]).all_poses()
+    cands = enumerate_candidates(chain, tables_for(chain, sub.target, cfg, 0.0), sub.target, poses)
+    balls = BallTest(twin, chain, sub.target, cfg, 0.0)
+    first = np.zeros(len(cands.slots), np.int64)
+    for k in np.unique(cands.slot):
+        first[k] = balls.add_slot(cands.slots[k].qc, cands.slots[k].frames)
+    rows, at = first[cands.slot] + cands.cell, poses[cands.pose]
+    ref = balls.blocked(rows, cands.dpan, at, native=False)
+    assert np.array_equal(balls.blocked(rows, cands.dpan, at), ref)
+    assert 1_000 < (~ref).sum() and ref.sum() > 10_000
+
+
 def test_without_a_compiler_the_free_proof_is_skipped_or_runs_in_numpy(scene0, tmp_path, monkeypatch):
     from mpahrl.errors import EnvironmentSetupError
     from mpahrl.region_goal import free_proof

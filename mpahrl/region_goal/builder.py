@@ -15,7 +15,7 @@ the target body, the palm graze it). Only confirmed poses enter G_r.
 
 Before Drake, a sound batched test drops the (pose, solution) pairs whose arm certainly
 collides (balls inside the link hulls vs an upper bound on the distance to the obstacles,
-:class:`_BallTest`): most candidate pairs drive the arm through furniture, and without the test
+:class:`~mpahrl.region_goal.ball_test.BallTest`): most candidate pairs drive the arm through furniture, and without the test
 they used up the Drake queries and the per-pose budget of ``max_solutions`` tries.
 """
 
@@ -35,8 +35,8 @@ from mpahrl import atomic_io
 from mpahrl.artifact_cache import ArtifactKind
 from mpahrl.ik import batched_ik
 from mpahrl.ik.arm_kinematics import ArmChain
-from mpahrl.ik.arm_spheres import ArmSpheres
 from mpahrl.ik.targets import ApproachFamily, GraspTarget
+from mpahrl.region_goal.ball_test import BallTest, arm_spheres  # noqa: F401  (re-exported)
 from mpahrl.region_goal.candidates import (
     PAN,
     ROLL,
@@ -45,11 +45,10 @@ from mpahrl.region_goal.candidates import (
     forget_candidates,
     grid_candidates,
 )
-from mpahrl.region_goal.free_proof import FreeProof, free_proof_kernel
+from mpahrl.region_goal.free_proof import FreeProof, forget_trees, free_proof_kernel
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 from mpahrl.region_goal.storage import StaleRegionMapError
 from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked_runs  # noqa: F401  (re-exported)
-from mpahrl.scene.obstacle_grid import ObstacleDistanceGrid
 
 HANDLE_BETAS = np.deg2rad([-60.0, -30.0, 0.0, 30.0, 60.0])
 """Approach azimuths (relative to the arm's pan direction) tabulated for handle families."""
@@ -146,10 +145,12 @@ build parameters the solve depends on."""
 
 
 def forget_tables() -> None:
-    """Drop this process's tables (the disk cache stays): the next build reads or solves them."""
+    """Drop this process's tables, candidates and cover trees (the disk cache stays): the next
+    build reads or solves them."""
     _TABLES.clear()
     _SOLVED.clear()
     forget_candidates()
+    forget_trees()
 
 
 def _solve_key(family: ApproachFamily, z: float, cfg: RegionBuildConfig) -> dict:
@@ -519,7 +520,7 @@ def solve_poses(
     keep = free_base[cands.pose]
     reachable = np.zeros(len(poses), dtype=bool)
     reachable[cands.pose[keep]] = True
-    balls = _BallTest(twin, chain, target, cfg, base_height, grid) if cfg.collision_prefilter else None
+    balls = BallTest(twin, chain, target, cfg, base_height, grid) if cfg.collision_prefilter else None
     mask = np.zeros(len(poses), dtype=bool)
     q_members: dict[int, np.ndarray] = {}
     n_proven = n_checked = n_free = 0  # ball-test drops, Drake collision queries, free proofs
@@ -555,10 +556,15 @@ def solve_poses(
             return q
 
         base_free = np.zeros(len(poses), dtype=bool)  # the base proven clear of the scene
-        if proof is not None:
-            base_free[settled] = proof.base_clear(poses[settled])
+        base_known = np.full(len(poses), proof is None)
+
+        def prove_bases(pis: np.ndarray) -> None:
+            pis = pis[~base_known[pis]]
+            if pis.size:
+                base_free[pis], base_known[pis] = proof.base_clear(poses[pis]), True
 
         def base_collides(pi: int) -> bool:
+            prove_bases(np.array([pi]))
             if base_free[pi]:
                 return False
             return any(kind == "robot-scene" and a in base_group for kind, a, _, _ in twin.penetrations())
@@ -587,6 +593,7 @@ def solve_poses(
                     if proof is not None:
                         ev = ev[cur[ev] == UNSEEN]
                         proven[ev] = proof.proven_free(poses[pose_idx[ev]], qa_all[ev])
+                        prove_bases(np.unique(pose_idx[ev[tries[pose_idx[ev]] == 0]]))  # first tries ask for the base
                 for j in win.tolist():
                     pi = int(pose_idx[j])
                     c = int(cur[j])
@@ -696,16 +703,6 @@ def build_region(
     )
 
 
-_SPHERES: "weakref.WeakKeyDictionary[object, ArmSpheres]" = weakref.WeakKeyDictionary()
-"""Balls per scene twin (they carry that twin's Drake geometry ids, so they are never shared)."""
-
-
-def arm_spheres(twin, chain: ArmChain) -> ArmSpheres:
-    if twin not in _SPHERES:
-        _SPHERES[twin] = ArmSpheres.from_twin(twin, chain)
-    return _SPHERES[twin]
-
-
 PREFILTER_GRIDS_KEPT = 2
 """Prefilter distance grids kept per twin (~30 MB each at the default resolution) for
 incremental updates of the maps built with them."""
@@ -737,84 +734,3 @@ def prefilter_grid(twin, fingerprint: str, target: GraspTarget, cfg: RegionBuild
     """The prefilter grid a map of ``target`` was built with in the state ``fingerprint``
     (None when it is no longer kept)."""
     return _GRIDS.get(twin, {}).get(_grid_key(twin, fingerprint, target, cfg))
-
-
-class _BallTest:
-    """Sound "proven in collision" test for candidate (pose, table entry) pairs.
-
-    The balls inside the arm links (:mod:`mpahrl.ik.arm_spheres`) are placed once per table
-    slot at its canonical solutions; a candidate only turns them about the vertical pan axis by
-    its pan angle (every link after the pan joint) and then by the base pose, so the test costs
-    a rotation and a distance-grid lookup per ball, no forward kinematics. A ball that certainly
-    meets an obstacle means Drake would reject the configuration too: G_r is unchanged, the
-    Drake queries are spent on candidates that can succeed.
-    """
-
-    def __init__(
-        self, twin, chain: ArmChain, target: GraspTarget, cfg: RegionBuildConfig, base_height: float, grid=None
-    ) -> None:
-        self.spheres, self.chain, self.base_height = arm_spheres(twin, chain), chain, base_height
-        self.grid = grid or ObstacleDistanceGrid.from_twin(
-            twin,
-            target.position[:2],
-            cfg.rho_max + cfg.prefilter_margin,
-            res=cfg.prefilter_res,
-            exclude_bodies=target.ignore_bodies,
-            robot_geometries=self.spheres.geometries,
-        )
-        self.pan_xy = chain.pan_axis_xy()
-        self._rows: dict = {}  # id(q_canon) -> (q_canon, first row)
-        self._parts: list = []
-        self._n_rows = 0
-        self._C0 = None  # (rows, S, 3) every registered slot's balls, concatenated
-
-    def add_slot(self, q_canon: np.ndarray, frames=None) -> int:
-        """Registers a table slot's canonical solutions ``q_canon`` (n_rho, 8) and returns the
-        row of its first rho cell: candidate rows for :meth:`blocked` are that plus the cell.
-        The slot's balls are placed once, arm balls relative to the pan axis."""
-        key = id(q_canon)
-        hit = self._rows.get(key)
-        if hit is not None and hit[0] is q_canon:
-            return hit[1]
-        C0 = self.spheres.world_centers(np.zeros((len(q_canon), 3)), q_canon, self.chain, self.base_height, frames)
-        px, py = self.pan_xy
-        C0[..., 0] -= np.where(self.spheres.link >= 1, px, 0.0)
-        C0[..., 1] -= np.where(self.spheres.link >= 1, py, 0.0)
-        off = self._n_rows
-        self._rows[key] = (q_canon, off)
-        self._parts.append(C0)
-        self._n_rows += len(C0)
-        self._C0 = None
-        return off
-
-    def blocked(self, rows: np.ndarray, dpan: np.ndarray, poses: np.ndarray) -> np.ndarray:
-        """(n,) True where candidate i (canonical solution row ``rows[i]`` of
-        :meth:`add_slot`, turned by ``dpan[i]`` at base pose ``poses[i]``) certainly collides."""
-        if self._C0 is None:
-            self._C0 = np.concatenate(self._parts)
-        C0, cell = self._C0, rows
-        px, py = self.pan_xy
-        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        # arm balls: W = base + R(yaw) pan_xy + R(yaw + dpan) c'; torso balls: W = base + R(yaw) c
-        tx, ty = poses[:, 0] + c * px - s * py, poses[:, 1] + s * px + c * py
-        phi = poses[:, 2] + dpan
-        cp, sp = np.cos(phi), np.sin(phi)
-        hit = np.zeros(len(cell), dtype=bool)
-        live = np.arange(len(cell))
-        # link by link from the gripper down: most candidates are settled by the first links
-        for link in np.unique(self.spheres.link)[::-1]:
-            if live.size == 0:
-                break
-            sel = np.flatnonzero(self.spheres.link == link)
-            C = C0[cell[live][:, None], sel[None, :]]  # (n, k, 3)
-            if link >= 1:
-                ox, oy, cc, ss = tx[live, None], ty[live, None], cp[live, None], sp[live, None]
-            else:
-                ox, oy, cc, ss = poses[live, 0:1], poses[live, 1:2], c[live, None], s[live, None]
-            W = np.stack(
-                [ox + cc * C[..., 0] - ss * C[..., 1], oy + ss * C[..., 0] + cc * C[..., 1], C[..., 2]], axis=-1
-            )
-            h = self.spheres.any_hit(self.grid, W, sel)
-            hit[live[h]] = True
-            live = live[~h]
-        return hit

@@ -141,6 +141,11 @@ def cover_tree(twin, chain: ArmChain, finger_opening: float) -> CoverTree:
     )
 
 
+def forget_trees() -> None:
+    """Drop this process's cover trees (those on disk stay)."""
+    _TREES.clear()
+
+
 def _twin_parts(twin, chain: ArmChain, finger_opening: float) -> dict:
     """Per twin (cached): the cover tree, each tree geometry's unfiltered scene geometries, the
     robot geometry pairs Drake checks, and which tree geometries belong to the hand."""
@@ -182,13 +187,16 @@ class FreeProof:
         lo, hi = np.array([c[0] - h, c[1] - h, -0.1]), np.array([c[0] + h, c[1] + h, 2.2])
         grasped = frozenset(g for b in target.ignore_bodies for g in twin.entities[b].geometries)
         groups: dict[frozenset, int] = {}
+        placed: dict = {}  # scene geometry poses, shared by the groups
         self.bounds: list[ObstacleLowerBound] = []
         geom_group = []
         for sees, hand in zip(parts["sees"], parts["hand"]):
             s = sees - grasped if hand else sees
             if s not in groups:
                 groups[s] = len(self.bounds)
-                self.bounds.append(ObstacleLowerBound.from_twin(twin, sorted(s, key=lambda g: g.get_value()), lo, hi))
+                self.bounds.append(
+                    ObstacleLowerBound.from_twin(twin, sorted(s, key=lambda g: g.get_value()), lo, hi, placed)
+                )
             geom_group.append(groups[s])
         self.node_group = np.asarray(geom_group, dtype=np.int64)[self.tree.node_geom]
         self.node_link = self.tree.geom_link[self.tree.node_geom]
