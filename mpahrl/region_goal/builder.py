@@ -593,7 +593,9 @@ def solve_poses(
                     if proof is not None:
                         ev = ev[cur[ev] == UNSEEN]
                         proven[ev] = proof.proven_free(poses[pose_idx[ev]], qa_all[ev])
-                        prove_bases(np.unique(pose_idx[ev[tries[pose_idx[ev]] == 0]]))  # first tries ask for the base
+                if proof is not None:  # a first try that collides asks whether the base does
+                    ask = win[(cur[win] != BLOCKED) & (cur[win] != MISSES) & (cur[win] != FREE)]
+                    prove_bases(np.unique(pose_idx[ask[tries[pose_idx[ask]] == 0]]))
                 for j in win.tolist():
                     pi = int(pose_idx[j])
                     c = int(cur[j])

@@ -207,6 +207,7 @@ class FreeProof:
         self.base_sound = welded <= on_base  # base_clear covers every body welded to the base
         self.stats = {"node_tests": 0, "pair_tests": 0}  # of the numpy walk
         self._packed = None
+        self._rest_frames = None
 
     def _world(self, poses, P, R, ci, ni) -> np.ndarray:
         """(n, 3) world centres of nodes ``ni`` of candidates ``ci``."""
@@ -254,7 +255,9 @@ class FreeProof:
         alive = np.full(n, self.enabled and self.base_sound)
         if n == 0 or not alive.any():
             return alive
-        P, R = self.chain.link_frames(self.chain.spec.rest_qpos[self.chain.index_in_q][None])
+        if self._rest_frames is None:  # any arm configuration: the base's geometries do not use it
+            self._rest_frames = self.chain.link_frames(self.chain.spec.rest_qpos[self.chain.index_in_q][None])
+        P, R = self._rest_frames
         kernel = free_proof_kernel() if native is not False else None
         if kernel is not None:
             return self._proven_free_native(kernel, poses, P, R, flags=3)
