@@ -66,25 +66,25 @@ def reach_slots(chain: ArmChain, tables: list, target: GraspTarget, poses: np.nd
     theta = np.arctan2(by, bx)
     for tab, fam in zip(tables, target.families):
         ir = np.rint((rho - tab.rho[0]) / (tab.rho[1] - tab.rho[0])).astype(np.int64)
-        in_range = (ir >= 0) & (ir < len(tab.rho))
-        irc = np.clip(ir, 0, len(tab.rho) - 1)
+        sel = np.flatnonzero((ir >= 0) & (ir < len(tab.rho)))  # the poses within the table's rho range
+        irc, th, yaw = ir[sel], theta[sel], poses[sel, 2]
         for ib, beta in enumerate(tab.beta):
             for k in range(tab.ok.shape[2]):
-                okk = tab.ok[irc, ib, k] & in_range
+                okk = tab.ok[irc, ib, k]
                 delta = tab.delta[irc, ib, k]
-                pan = theta - delta + tab.q[irc, ib, k, ipan]
+                pan = th - delta + tab.q[irc, ib, k, ipan]
                 okk &= (pan >= pan_lo) & (pan <= pan_hi)
                 if tab.family.mode == "azimuth":
-                    world_az = beta + delta + poses[:, 2] + pan
+                    world_az = beta + delta + yaw + pan
                     okk &= np.abs(wrap_angle(world_az - tab.family.azimuth)) <= tab.family.half_width
-                idx = np.flatnonzero(okk)
-                if idx.size == 0:
+                hit = np.flatnonzero(okk)
+                if hit.size == 0:
                     continue
                 if not tab.slots:
                     _fill_slots(chain, tab)
                 qc, frames = tab.slots[ib, k]
-                cell = irc[idx]
-                yield _Slot(idx, qc, frames, cell, pan[idx], pan[idx] - tab.q[cell, ib, k, ipan], fam)
+                cell = irc[hit]
+                yield _Slot(sel[hit], qc, frames, cell, pan[hit], pan[hit] - tab.q[cell, ib, k, ipan], fam)
 
 
 @dataclass(frozen=True)
