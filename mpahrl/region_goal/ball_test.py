@@ -1,6 +1,6 @@
 """The sound "proven in collision" prefilter of G_r's candidates (:class:`BallTest`): balls
 inside the arm links against an upper bound on the distance to the scene. Runs compiled
-(ball_test_cpu.c) where a C compiler is available, else in numpy, the reference it is tested
+(proofs_cpu.c) where a C compiler is available, else in numpy, the reference it is tested
 against (the same verdicts)."""
 
 from __future__ import annotations
@@ -18,12 +18,12 @@ from mpahrl.ik.targets import GraspTarget
 from mpahrl.native import load_kernel
 from mpahrl.scene.obstacle_grid import BOX_CELL, ObstacleDistanceGrid
 
-_SRC = Path(__file__).with_name("ball_test_cpu.c")
+_SRC = Path(__file__).with_name("proofs_cpu.c")
 
 
 @lru_cache(maxsize=1)
 def ball_test_kernel():
-    """The ctypes function ``ball_test`` (ball_test_cpu.c), or None (with a warning)."""
+    """The ctypes function ``ball_test`` (proofs_cpu.c), or None (with a warning)."""
     p, i = ctypes.c_void_p, ctypes.c_int64
     return load_kernel(
         _SRC,

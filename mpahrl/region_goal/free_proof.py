@@ -12,7 +12,7 @@ gives (tested on random states). The dual of the
 ball test (proven in collision); Drake decides the band where neither proof holds. A twin
 holding an object gets no proof (its held geometry is not covered).
 
-The walk runs compiled (free_proof_cpu.c, one loop per candidate) where a C compiler is
+The walk runs compiled (proofs_cpu.c, one loop per candidate) where a C compiler is
 available, else in numpy, the reference it is tested against: the same verdicts.
 """
 
@@ -44,12 +44,12 @@ and arm of a candidate at the rim of the reach); outside it nothing is proven.""
 HAND_LINKS = (TCP_LINK, *FINGER_LINKS)
 """The bodies ``allow_gripper_contact`` filters against the grasped bodies (palm and fingers)."""
 
-_SRC = Path(__file__).with_name("free_proof_cpu.c")
+_SRC = Path(__file__).with_name("proofs_cpu.c")
 
 
 @lru_cache(maxsize=1)
 def free_proof_kernel():
-    """The ctypes function ``proven_free`` (free_proof_cpu.c), or None (with a warning)."""
+    """The ctypes function ``proven_free`` (proofs_cpu.c), or None (with a warning)."""
     p, i = ctypes.c_void_p, ctypes.c_int64
     return load_kernel(
         _SRC,
@@ -60,7 +60,7 @@ def free_proof_kernel():
 
 
 def _pack_bounds(bounds: list) -> dict:
-    """The lower bounds of every geometry group as the flat buffers free_proof_cpu.c reads."""
+    """The lower bounds of every geometry group as the flat buffers proofs_cpu.c reads."""
     gi, gd, boxes, tabs, od, oi, planes, mems = [], [], [], [], [], [], [], []
     n_box = n_other = n_plane = tab_off = mem_off = 0
     for b in bounds:
