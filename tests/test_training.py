@@ -544,6 +544,33 @@ def test_ablate_orders_cells_so_a_stopped_grid_holds_whole_arm_pairs():
     assert all("seed=1" in c.overrides for c in cells(cfg)[4:])
 
 
+def test_ablate_summarises_a_grid_part_way(tmp_path):
+    """A grid stopped part-way (a warm start with no evaluation yet) is summarised from the
+    cells that have run, without warnings, the empty group drawn as such."""
+    import warnings
+
+    from mpahrl.apps.train.ablate import AblateConfig, cells, summarize
+
+    cfg = AblateConfig(
+        name="part",
+        warm_starts={"scratch": [], "bc": ["demos.path=d"]},
+        seeds=(0,),
+        runs_dir=str(tmp_path / "runs"),
+        results_dir=str(tmp_path / "results"),
+    )
+    for c in cells(cfg):
+        if c.warm == "scratch":
+            Path(c.run).mkdir(parents=True)
+            rows = [{"step": s, "success_once": v, "success_at_end": v} for s, v in ((25, 0.0), (50, 0.5))]
+            (Path(c.run) / "evals.json").write_text(json.dumps(rows))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = summarize(cfg)
+    assert res["groups"]["challenging/bc"] == {} and res["groups"]["challenging/scratch"]["mp"]["steps_to_50"] == 50
+    table = (tmp_path / "results" / "part" / "table.md").read_text()
+    assert "| challenging/scratch | base | 1 |" in table and "challenging/bc" not in table
+
+
 def test_a_damaged_cache_file_is_reported_and_rebuilt(cache_dir, tmp_path):
     """A region map or spawn set cut short (a killed copy, a full disk) is a typed error naming
     the build command where building is not allowed, and is rebuilt where it is."""

@@ -196,7 +196,10 @@ def summarize(cfg: AblateConfig, command: str | None = None) -> dict:
             ax.plot(steps, mean, label=f"{arm} (n={len(curves)})")
             ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
         ax.set(title=group, xlabel="env steps", ylabel="eval success_once", ylim=(-0.02, 1.02))
-        ax.legend()
+        if ax.lines:
+            ax.legend()
+        else:  # no cell of this group has evaluated yet (a grid summarised part-way)
+            ax.text(0.5, 0.5, "no evaluations yet", ha="center", va="center", transform=ax.transAxes)
     fig.tight_layout()
     out.mkdir(parents=True, exist_ok=True)
     save_figure(fig, out / "curves.png", dpi=110)
