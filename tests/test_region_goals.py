@@ -695,6 +695,29 @@ def test_cover_trees_hold_every_point_of_the_robot_hulls(scene0):
         assert tree.geom_link[gi] == k
 
 
+def test_the_cover_tree_is_stored_once_and_read_back_for_a_twin(scene0, tmp_path, monkeypatch):
+    """The robot's cover tree is built once per robot model and opening, stored beside the
+    reachability tables and read back with this twin's geometry ids; a damaged file is rebuilt."""
+    from mpahrl.ik.cover_tree import CoverTree
+    from mpahrl.region_goal.free_proof import cover_tree
+
+    env, twin, L = scene0
+    chain = ArmChain(twin.spec)
+    monkeypatch.setenv("MPAHRL_TABLE_DIR", str(tmp_path))
+    built = cover_tree(twin, chain, 0.045)
+    files = list(tmp_path.glob("cover_tree_*.npz"))
+    assert len(files) == 1
+    stamp = files[0].stat().st_mtime_ns
+    read = cover_tree(twin, chain, 0.045)
+    assert files[0].stat().st_mtime_ns == stamp and read.geometries == built.geometries
+    assert all(np.array_equal(a, b) for a, b in zip(read.arrays().values(), built.arrays().values()))
+    fresh = CoverTree.from_twin(twin, chain, 0.045)
+    assert np.array_equal(fresh.radius, built.radius) and np.array_equal(fresh.center, built.center)
+    files[0].write_bytes(files[0].read_bytes()[:100])  # cut short
+    again = cover_tree(twin, chain, 0.045)
+    assert np.array_equal(again.radius, built.radius) and files[0].stat().st_size > 1000
+
+
 def test_the_compiled_ball_test_gives_the_numpy_verdicts(scene0):
     """Every candidate of a coarse map around the open fridge (shelves, door, walls: voxel
     bounds and exact box distances) gets the same verdict from both ball tests."""
