@@ -721,11 +721,12 @@ def test_the_cover_tree_is_stored_once_and_read_back_for_a_twin(scene0, tmp_path
 def test_the_compiled_ball_test_gives_the_numpy_verdicts(scene0):
     """Every candidate of a coarse map around the open fridge (shelves, door, walls: voxel
     bounds and exact box distances) gets the same verdict from both ball tests."""
-    from mpahrl.region_goal.ball_test import BallTest, ball_test_kernel
+    from mpahrl.region_goal.ball_test import BallTest
+    from mpahrl.region_goal.proof_kernels import proof_kernel
     from mpahrl.region_goal.builder import tables_for
     from mpahrl.region_goal.candidates import enumerate_candidates
 
-    if ball_test_kernel() is None:
+    if proof_kernel("ball_test") is None:
         pytest.skip("no C compiler: the numpy ball test alone runs")
     env, twin, L = scene0
     sub = _apple_state(twin, L)
@@ -744,7 +745,7 @@ def test_the_compiled_ball_test_gives_the_numpy_verdicts(scene0):
 
 def test_without_a_compiler_the_free_proof_is_skipped_or_runs_in_numpy(scene0, tmp_path, monkeypatch):
     from mpahrl.errors import EnvironmentSetupError
-    from mpahrl.region_goal import free_proof
+    from mpahrl.region_goal import proof_kernels
     from mpahrl.region_goal.free_proof import FreeProof
 
     env, twin, L = scene0
@@ -755,22 +756,23 @@ def test_without_a_compiler_the_free_proof_is_skipped_or_runs_in_numpy(scene0, t
     base = np.c_[np.full(4, sub.target.p[0] - 0.8), np.full(4, sub.target.p[1]), np.zeros(4)]
     monkeypatch.setenv("MPAHRL_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
-    free_proof.free_proof_kernel.cache_clear()
+    proof_kernels.proof_kernel.cache_clear()
     try:
         with pytest.warns(RuntimeWarning, match="compiled free proof is unavailable"):
-            assert free_proof.free_proof_kernel() is None
+            assert proof_kernels.proof_kernel("proven_free") is None
         with pytest.raises(EnvironmentSetupError, match="C compiler"):
             proof.proven_free(base, qa, native=True)
         assert proof.proven_free(base, qa).shape == (4,)  # the numpy walk
     finally:
-        free_proof.free_proof_kernel.cache_clear()
+        proof_kernels.proof_kernel.cache_clear()
 
 
 def test_the_free_proof_is_sound_against_drake_and_keeps_the_map(scene0):
     """Every configuration FreeProof calls collision-free is free in Drake (random states near
     the open fridge, the arm among shelves, walls and the door), the compiled walk gives the
     numpy walk's verdicts, and a map built with the proof equals the one built without it."""
-    from mpahrl.region_goal.free_proof import FreeProof, free_proof_kernel
+    from mpahrl.region_goal.free_proof import FreeProof
+    from mpahrl.region_goal.proof_kernels import proof_kernel
 
     env, twin, L = scene0
     sub = _apple_state(twin, L)
@@ -783,7 +785,7 @@ def test_the_free_proof_is_sound_against_drake_and_keeps_the_map(scene0):
     qa = np.clip(qa, lo, hi)
     free = proof.proven_free(base, qa, native=False)
     base_free = proof.base_clear(base, native=False)
-    if free_proof_kernel() is not None:
+    if proof_kernel("proven_free") is not None:
         assert np.array_equal(proof.proven_free(base, qa, native=True), free)
         assert np.array_equal(proof.base_clear(base, native=True), base_free)
     drake_free = base_hits = 0

@@ -5,33 +5,15 @@ against (the same verdicts)."""
 
 from __future__ import annotations
 
-import ctypes
 import weakref
-from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
 
 from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.arm_spheres import MARGIN, ArmSpheres
 from mpahrl.ik.targets import GraspTarget
-from mpahrl.native import load_kernel
+from mpahrl.region_goal.proof_kernels import proof_kernel
 from mpahrl.scene.obstacle_grid import BOX_CELL, ObstacleDistanceGrid
-
-_SRC = Path(__file__).with_name("proofs_cpu.c")
-
-
-@lru_cache(maxsize=1)
-def ball_test_kernel():
-    """The ctypes function ``ball_test`` (proofs_cpu.c), or None (with a warning)."""
-    p, i = ctypes.c_void_p, ctypes.c_int64
-    return load_kernel(
-        _SRC,
-        "ball_test",
-        [i, p, p, p, p, p, i, p, p, p, p, p, p, p, p, p],
-        "G_r: the compiled ball test is unavailable; using numpy (slower, the same verdicts)",
-    )
-
 
 _SPHERES: "weakref.WeakKeyDictionary[object, ArmSpheres]" = weakref.WeakKeyDictionary()
 """Balls per scene twin (they carry that twin's Drake geometry ids, so they are never shared)."""
@@ -103,7 +85,7 @@ class BallTest:
         tx, ty = poses[:, 0] + c * px - s * py, poses[:, 1] + s * px + c * py
         phi = poses[:, 2] + dpan
         cp, sp = np.cos(phi), np.sin(phi)
-        kernel = ball_test_kernel() if native is not False else None
+        kernel = proof_kernel("ball_test") if native is not False else None
         if kernel is not None:
             return self._blocked_native(
                 kernel, rows, np.stack([c, s, cp, sp], axis=1), np.stack([tx, ty], axis=1), poses

@@ -45,7 +45,8 @@ from mpahrl.region_goal.candidates import (
     forget_candidates,
     grid_candidates,
 )
-from mpahrl.region_goal.free_proof import FreeProof, forget_trees, free_proof_kernel
+from mpahrl.region_goal.free_proof import FreeProof, forget_trees
+from mpahrl.region_goal.proof_kernels import proof_kernel
 from mpahrl.region_goal.region import RegionGoal, RegionGrid
 from mpahrl.region_goal.storage import StaleRegionMapError
 from mpahrl.scene.footprint import BASE_INSCRIBED_RADIUS, BASE_SLICE_Z, base_blocked_runs  # noqa: F401  (re-exported)
@@ -509,7 +510,7 @@ def solve_poses(
     known colliding candidates to put through the ball test first (it may now block them)."""
     spec = twin.spec
     if free_proof is None:
-        free_proof = free_proof_kernel() is not None
+        free_proof = proof_kernel("proven_free") is not None
     # the base cannot stand where its inscribed disc meets an obstacle (exact, conservative)
     free_base = ~base_blocked_runs(poses[:, :2], twin.upright_box_slices(BASE_SLICE_Z + base_height))
     if cands is None:

@@ -18,11 +18,9 @@ available, else in numpy, the reference it is tested against: the same verdicts.
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
 import json
 import weakref
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +28,7 @@ import numpy as np
 from mpahrl import atomic_io
 from mpahrl.ik.arm_kinematics import ArmChain
 from mpahrl.ik.cover_tree import CoverTree
-from mpahrl.native import load_kernel
+from mpahrl.region_goal.proof_kernels import proof_kernel
 from mpahrl.robot.fetch_spec import FINGER_LINKS, TCP_LINK
 from mpahrl.scene.obstacle_bounds import REACH, ObstacleLowerBound
 from mpahrl.scene.obstacle_grid import BOX_CELL
@@ -43,20 +41,6 @@ and arm of a candidate at the rim of the reach); outside it nothing is proven.""
 
 HAND_LINKS = (TCP_LINK, *FINGER_LINKS)
 """The bodies ``allow_gripper_contact`` filters against the grasped bodies (palm and fingers)."""
-
-_SRC = Path(__file__).with_name("proofs_cpu.c")
-
-
-@lru_cache(maxsize=1)
-def free_proof_kernel():
-    """The ctypes function ``proven_free`` (proofs_cpu.c), or None (with a warning)."""
-    p, i = ctypes.c_void_p, ctypes.c_int64
-    return load_kernel(
-        _SRC,
-        "proven_free",
-        [i, p, p, p, i, p, p, p, p, p, p, p, i, p, i, p, p, p, p, p, p, p, p, p, i, p],
-        "G_r: the compiled free proof is unavailable; using numpy (slower, the same verdicts)",
-    )
 
 
 def _pack_bounds(bounds: list) -> dict:
@@ -239,7 +223,7 @@ class FreeProof:
         if n == 0 or not self.enabled:
             return alive
         P, R = frames if frames is not None else self.chain.link_frames(qa)
-        kernel = free_proof_kernel() if native is not False else None
+        kernel = proof_kernel("proven_free") if native is not False else None
         if native and kernel is None:
             from mpahrl.errors import EnvironmentSetupError
 
@@ -258,7 +242,7 @@ class FreeProof:
         if self._rest_frames is None:  # any arm configuration: the base's geometries do not use it
             self._rest_frames = self.chain.link_frames(self.chain.spec.rest_qpos[self.chain.index_in_q][None])
         P, R = self._rest_frames
-        kernel = free_proof_kernel() if native is not False else None
+        kernel = proof_kernel("proven_free") if native is not False else None
         if kernel is not None:
             return self._proven_free_native(kernel, poses, P, R, flags=3)
         return self._proven_free_numpy(np.asarray(poses), np.repeat(P, n, 0), np.repeat(R, n, 0), alive, base_only=True)

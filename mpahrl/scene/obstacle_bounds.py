@@ -90,8 +90,8 @@ class ObstacleLowerBound:
     @classmethod
     def from_twin(cls, twin, geometries, lo, hi, placed: dict | None = None) -> "ObstacleLowerBound":
         """Bounds for the scene geometries ``geometries`` (ids) of the twin in its current state.
-        ``placed``: a cache of (shape, R, t, world AABB lo, hi) per geometry in this state (and
-        of the shape bounds), shared by the bounds of several geometry sets (filled here)."""
+        ``placed``: a cache of [shape, R, t, world AABB lo, hi, shape bound or None] per geometry
+        in this state, shared by the bounds of several geometry sets (filled here)."""
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         glo, ghi = lo - REACH, hi + REACH  # every geometry within REACH of the window
         insp, qo = twin.scene_graph.model_inspector(), twin.query_object()
@@ -102,16 +102,16 @@ class ObstacleLowerBound:
                 X = qo.GetPoseInWorld(g)
                 R, t = X.rotation().matrix(), X.translation()
                 shape = insp.GetShape(g)
-                placed[g] = (shape, R, t, *_world_aabb(shape, R, t))
-            shape, R, t, a, b = placed[g]
+                placed[g] = [shape, R, t, *_world_aabb(shape, R, t), None]
+            shape, R, t, a, b, bound = placed[g]
             if np.any(b < glo) or np.any(a > ghi):
                 continue
             if type(shape).__name__ == "Box":
                 box_rows.append((R, t, np.array([shape.width(), shape.depth(), shape.height()]) / 2, a, b))
             else:
-                if (g, "bound") not in placed:
-                    placed[g, "bound"] = _shape_bound(shape)
-                others.append((R, t, placed[g, "bound"]))
+                if bound is None:
+                    bound = placed[g][5] = _shape_bound(shape)
+                others.append((R, t, bound))
                 aabbs.append((a, b))
         boxes = ObstacleBoxes.from_rows(box_rows, glo, ghi)
         n = np.maximum(np.ceil((ghi - glo) / BOX_CELL).astype(int), 1)
